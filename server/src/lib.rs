@@ -1,0 +1,11 @@
+//! FAME on the Unitree H1_2: the robot model, its rigid-body dynamics, the hand-force estimator
+//! and hand IK, and (growing) the simulator, policies, control loop, server and tools.
+//!
+//! Data flows top to bottom: [`model`] (the description) → [`dynamics`] (kinematics, Jacobians,
+//! RNEA) → [`estimator`] (hand forces from joint torques) and [`ik`] (hand targets → arm angles).
+
+pub mod bench;
+pub mod dynamics;
+pub mod estimator;
+pub mod ik;
+pub mod model;
