@@ -1,1 +1,185 @@
-//! placeholder
+//! `fame bench`: timings of the hot paths, printed as a table (or JSON).
+//!
+//! A small harness rather than criterion because the benchmarks ship in the binary: users run
+//! them on the robot's own computer, and each can run its independent reference (Pinocchio,
+//! MuJoCo, onnxruntime) side by side in the same invocation and print the ratio. Method: size
+//! a batch to take about a millisecond, time many batches, report the median (robust on a
+//! noisy machine) with the 10th and 90th percentiles.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use nalgebra::{DMatrix, Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::dynamics::{self, Data, KinematicChain};
+use crate::estimator::BimanualEstimator;
+use crate::ik::{self, HandTarget, IkConfig};
+use crate::model::{JointTables, urdf};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Measurement {
+    pub name: String,
+    pub median_ns: f64,
+    pub p10_ns: f64,
+    pub p90_ns: f64,
+    pub iterations: u64,
+}
+
+/// Times `f`, spending about `budget` in total.
+pub fn measure(name: &str, budget: Duration, mut f: impl FnMut()) -> Measurement {
+    // Calibrate: double the batch until one takes >= 1 ms.
+    let mut batch: u64 = 1;
+    loop {
+        let start = Instant::now();
+        for _ in 0..batch {
+            f();
+        }
+        if start.elapsed() >= Duration::from_millis(1) || batch >= 1 << 30 {
+            break;
+        }
+        batch *= 2;
+    }
+    let mut samples = Vec::new();
+    let deadline = Instant::now() + budget;
+    while samples.len() < 20 || (Instant::now() < deadline && samples.len() < 10_000) {
+        let start = Instant::now();
+        for _ in 0..batch {
+            f();
+        }
+        samples.push(start.elapsed().as_nanos() as f64 / batch as f64);
+    }
+    samples.sort_by(f64::total_cmp);
+    let at = |p: f64| samples[((samples.len() - 1) as f64 * p).round() as usize];
+    Measurement {
+        name: name.to_string(),
+        median_ns: at(0.5),
+        p10_ns: at(0.1),
+        p90_ns: at(0.9),
+        iterations: batch * samples.len() as u64,
+    }
+}
+
+/// Renders measurements as an aligned table, in microseconds.
+pub fn table(rows: &[Measurement]) -> String {
+    let width = rows.iter().map(|r| r.name.len()).max().unwrap_or(0);
+    let mut out = format!(
+        "{:width$}  {:>10}  {:>10}  {:>10}\n",
+        "benchmark", "median µs", "p10 µs", "p90 µs"
+    );
+    for r in rows {
+        out += &format!(
+            "{:width$}  {:>10.3}  {:>10.3}  {:>10.3}\n",
+            r.name,
+            r.median_ns / 1e3,
+            r.p10_ns / 1e3,
+            r.p90_ns / 1e3
+        );
+    }
+    out
+}
+
+/// The dynamics and estimator benchmarks of one control tick, at configuration C1.
+pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
+    let model = urdf::h12();
+    let tables = JointTables::h12();
+    let q = tables.pose_with_upper_body(&tables.preset("C1").expect("C1 preset").q_ub);
+    let base = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, 1.0),
+        UnitQuaternion::from_euler_angles(0.02, 0.05, 0.3),
+    );
+    let gravity = Vector3::new(0.0, 0.0, -9.81);
+    let torso_from_world = UnitQuaternion::from_euler_angles(0.02, 0.05, 0.0).inverse();
+    let g_torso = torso_from_world * gravity;
+    let mut out = Vec::new();
+
+    let chains = [
+        KinematicChain::new(model, &tables.frames.torso, &tables.frames.left_hand)
+            .expect("left arm chain"),
+        KinematicChain::new(model, &tables.frames.torso, &tables.frames.right_hand)
+            .expect("right arm chain"),
+    ];
+    let mut chain_data = [chains[0].data(), chains[1].data()];
+    let mut q_arm = vec![0.0; chains[0].len()];
+    out.push(measure(
+        "arms: FK + hand Jacobians + gravity torques (both)",
+        budget,
+        || {
+            for (chain, data) in chains.iter().zip(chain_data.iter_mut()) {
+                chain.gather(black_box(&q), &mut q_arm);
+                chain.forward(data, &q_arm);
+                chain.gravity_torques(data, black_box(&g_torso));
+            }
+            black_box(&chain_data);
+        },
+    ));
+
+    let mut estimator = BimanualEstimator::h12();
+    let tau: Vec<f64> = (0..model.nq()).map(|i| 0.5 * (i as f64).sin()).collect();
+    out.push(measure("estimator: both hands", budget, || {
+        black_box(estimator.estimate(black_box(&q), black_box(&tau), black_box(&g_torso)));
+    }));
+
+    let mut data = Data::new(model);
+    let mut jac = DMatrix::zeros(3, model.nv());
+    let frames = [
+        model
+            .frame_index(&tables.frames.left_hand)
+            .expect("left hand frame"),
+        model
+            .frame_index(&tables.frames.right_hand)
+            .expect("right hand frame"),
+        model
+            .frame_index(&tables.frames.torso)
+            .expect("torso frame"),
+    ];
+    out.push(measure(
+        "whole tree: FK + 3 frame Jacobians + gravity",
+        budget,
+        || {
+            dynamics::gravity_torques(model, &mut data, black_box(&base), black_box(&q), &gravity);
+            for &f in &frames {
+                dynamics::frame_jacobian(model, &data, f, &mut jac, None);
+            }
+            black_box(&jac);
+        },
+    ));
+
+    let v: Vec<f64> = (0..model.nv())
+        .map(|i| 0.3 * (i as f64 * 0.7).cos())
+        .collect();
+    let a: Vec<f64> = (0..model.nv())
+        .map(|i| 0.5 * (i as f64 * 1.3).sin())
+        .collect();
+    out.push(measure("whole tree: RNEA", budget, || {
+        black_box(dynamics::rnea(
+            model,
+            &mut data,
+            black_box(&base),
+            black_box(&q),
+            &v,
+            &a,
+            &gravity,
+        ));
+    }));
+
+    let (chain, ik_data) = (&chains[0], &mut chain_data[0]);
+    let mut q_start = vec![0.0; chain.len()];
+    chain.gather(&q, &mut q_start);
+    chain.forward(ik_data, &q_start);
+    // A drag step: the hand target 2 cm away from where the hand is.
+    let target = HandTarget {
+        position_m: ik_data.root_from_tip.translation.vector + Vector3::new(0.02, -0.01, 0.01),
+        orientation: None,
+    };
+    out.push(measure("hand IK: 2 cm drag step", budget, || {
+        black_box(ik::solve(
+            chain,
+            ik_data,
+            black_box(&q_start),
+            &target,
+            &IkConfig::default(),
+        ));
+    }));
+    out
+}

@@ -36,7 +36,10 @@ impl Default for EstimatorConfig {
     fn default() -> Self {
         // 3 cm: the H12's wrists give the hand point lever arms of 2-10 cm about the wrist axes
         // and 20-50 cm about the shoulder; below 3 cm, 0.1 N m of torque error is > 3 N of force.
-        EstimatorConfig { singular_threshold_m: 0.03, max_damping_m: 0.03 }
+        EstimatorConfig {
+            singular_threshold_m: 0.03,
+            max_damping_m: 0.03,
+        }
     }
 }
 
@@ -72,7 +75,11 @@ impl HandForceEstimator {
         config: EstimatorConfig,
     ) -> Result<HandForceEstimator, ModelError> {
         let chain = KinematicChain::new(model, torso_body, hand_frame)?;
-        Ok(HandForceEstimator { data: chain.data(), chain, config })
+        Ok(HandForceEstimator {
+            data: chain.data(),
+            chain,
+            config,
+        })
     }
 
     pub fn chain(&self) -> &KinematicChain {
@@ -81,17 +88,26 @@ impl HandForceEstimator {
 
     /// Estimate from the arm's angles and measured torques (chain order, rad and N m) and gravity
     /// in the torso frame (m/s^2).
-    pub fn estimate(&mut self, q_arm: &[f64], tau_arm: &[f64], gravity_in_torso: &Vector3<f64>) -> ForceEstimate {
-        assert_eq!(tau_arm.len(), self.chain.len(), "estimate: tau has the wrong length");
+    pub fn estimate(
+        &mut self,
+        q_arm: &[f64],
+        tau_arm: &[f64],
+        gravity_in_torso: &Vector3<f64>,
+    ) -> ForceEstimate {
+        assert_eq!(
+            tau_arm.len(),
+            self.chain.len(),
+            "estimate: tau has the wrong length"
+        );
         self.chain.forward(&mut self.data, q_arm);
         self.chain.gravity_torques(&mut self.data, gravity_in_torso);
         let jac = &self.data.linear_jacobian;
         // J (tau - tau_g) and J J^T, accumulated column by column: no temporaries.
         let mut j_residual = Vector3::zeros();
         let mut jjt = Matrix3::zeros();
-        for k in 0..self.chain.len() {
+        for (k, (tau, tau_g)) in tau_arm.iter().zip(&self.data.gravity_torques).enumerate() {
             let column = jac.fixed_view::<3, 1>(0, k);
-            j_residual += column * (tau_arm[k] - self.data.gravity_torques[k]);
+            j_residual += column * (tau - tau_g);
             jjt += column * column.transpose();
         }
         let eigen = SymmetricEigen::new(jjt);
@@ -125,11 +141,21 @@ impl HandForceEstimator {
 
     /// The torques the arm's motors measure at rest under a hand force `force_in_torso`:
     /// `tau_g - J^T F` (the forward model the estimator inverts; used by tests and tools).
-    pub fn static_torques(&mut self, q_arm: &[f64], force_in_torso: &Vector3<f64>, gravity_in_torso: &Vector3<f64>) -> Vec<f64> {
+    pub fn static_torques(
+        &mut self,
+        q_arm: &[f64],
+        force_in_torso: &Vector3<f64>,
+        gravity_in_torso: &Vector3<f64>,
+    ) -> Vec<f64> {
         self.chain.forward(&mut self.data, q_arm);
         self.chain.gravity_torques(&mut self.data, gravity_in_torso);
         let jt_f = self.data.linear_jacobian.transpose() * force_in_torso;
-        self.data.gravity_torques.iter().zip(jt_f.iter()).map(|(g, f)| g - f).collect()
+        self.data
+            .gravity_torques
+            .iter()
+            .zip(jt_f.iter())
+            .map(|(g, f)| g - f)
+            .collect()
     }
 }
 
@@ -143,13 +169,18 @@ pub struct BimanualEstimator {
 }
 
 impl BimanualEstimator {
-    pub fn new(model: &RobotModel, tables: &JointTables, config: EstimatorConfig) -> Result<BimanualEstimator, ModelError> {
+    pub fn new(
+        model: &RobotModel,
+        tables: &JointTables,
+        config: EstimatorConfig,
+    ) -> Result<BimanualEstimator, ModelError> {
         let f = &tables.frames;
         let left = HandForceEstimator::new(model, &f.torso, &f.left_hand, config)?;
         let right = HandForceEstimator::new(model, &f.torso, &f.right_hand, config)?;
-        for (arm, chain, listed) in
-            [("left", left.chain(), &tables.groups.left_arm), ("right", right.chain(), &tables.groups.right_arm)]
-        {
+        for (arm, chain, listed) in [
+            ("left", left.chain(), &tables.groups.left_arm),
+            ("right", right.chain(), &tables.groups.right_arm),
+        ] {
             if &chain.joints != listed {
                 return Err(ModelError::Tables(format!(
                     "the {arm} hand's chain is joints {:?}, the tables list {listed:?}",
@@ -158,17 +189,31 @@ impl BimanualEstimator {
             }
         }
         let n = left.chain().len();
-        Ok(BimanualEstimator { left, right, q_arm: vec![0.0; n], tau_arm: vec![0.0; n] })
+        Ok(BimanualEstimator {
+            left,
+            right,
+            q_arm: vec![0.0; n],
+            tau_arm: vec![0.0; n],
+        })
     }
 
     /// The H12's estimator with default tuning.
     pub fn h12() -> BimanualEstimator {
-        BimanualEstimator::new(crate::model::urdf::h12(), JointTables::h12(), EstimatorConfig::default())
-            .expect("the H12 model and tables agree")
+        BimanualEstimator::new(
+            crate::model::urdf::h12(),
+            JointTables::h12(),
+            EstimatorConfig::default(),
+        )
+        .expect("the H12 model and tables agree")
     }
 
     /// [left, right] estimates from joint angles `q` and measured torques `tau` (motor order).
-    pub fn estimate(&mut self, q: &[f64], tau: &[f64], gravity_in_torso: &Vector3<f64>) -> [ForceEstimate; 2] {
+    pub fn estimate(
+        &mut self,
+        q: &[f64],
+        tau: &[f64],
+        gravity_in_torso: &Vector3<f64>,
+    ) -> [ForceEstimate; 2] {
         let mut out = [None, None];
         for (slot, hand) in out.iter_mut().zip([&mut self.left, &mut self.right]) {
             hand.chain.gather(q, &mut self.q_arm);
@@ -180,6 +225,9 @@ impl BimanualEstimator {
 }
 
 /// Gravity in the torso frame from the torso's world orientation (e.g. the torso IMU's quaternion).
-pub fn gravity_in_frame(world_from_frame: &nalgebra::UnitQuaternion<f64>, gravity_world: &Vector3<f64>) -> Vector3<f64> {
+pub fn gravity_in_frame(
+    world_from_frame: &nalgebra::UnitQuaternion<f64>,
+    gravity_world: &Vector3<f64>,
+) -> Vector3<f64> {
     world_from_frame.inverse() * gravity_world
 }

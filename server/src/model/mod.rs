@@ -31,7 +31,11 @@ pub struct Inertia {
 
 impl Inertia {
     pub fn zero() -> Self {
-        Self { mass_kg: 0.0, com_m: Vector3::zeros(), rotational_kgm2: Matrix3::zeros() }
+        Self {
+            mass_kg: 0.0,
+            com_m: Vector3::zeros(),
+            rotational_kgm2: Matrix3::zeros(),
+        }
     }
 
     /// The inertia of `self` and `other` as one body; `other` is placed by `placement`
@@ -46,12 +50,17 @@ impl Inertia {
         let rotation = placement.rotation.to_rotation_matrix();
         let other_rot = rotation * other.rotational_kgm2 * rotation.transpose();
         // Parallel-axis theorem moves both inertias to the common centre of mass.
-        let shift = |m: f64, d: Vector3<f64>| m * (Matrix3::identity() * d.dot(&d) - d * d.transpose());
+        let shift =
+            |m: f64, d: Vector3<f64>| m * (Matrix3::identity() * d.dot(&d) - d * d.transpose());
         let rotational_kgm2 = self.rotational_kgm2
             + shift(self.mass_kg, self.com_m - com_m)
             + other_rot
             + shift(other.mass_kg, other_com.coords - com_m);
-        Inertia { mass_kg, com_m, rotational_kgm2 }
+        Inertia {
+            mass_kg,
+            com_m,
+            rotational_kgm2,
+        }
     }
 }
 
@@ -67,14 +76,27 @@ pub struct Shape {
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Geometry {
-    Box { size_m: Vector3<f64> },
+    Box {
+        size_m: Vector3<f64>,
+    },
     /// A cylinder along its local z axis, as URDF defines it.
-    Cylinder { radius_m: f64, length_m: f64 },
+    Cylinder {
+        radius_m: f64,
+        length_m: f64,
+    },
     /// A capsule along its local z axis; `length_m` is between the two sphere centres.
-    Capsule { radius_m: f64, length_m: f64 },
-    Sphere { radius_m: f64 },
+    Capsule {
+        radius_m: f64,
+        length_m: f64,
+    },
+    Sphere {
+        radius_m: f64,
+    },
     /// A mesh file (path as resolved by the loader) with a per-axis scale.
-    Mesh { path: String, scale: Vector3<f64> },
+    Mesh {
+        path: String,
+        scale: Vector3<f64>,
+    },
 }
 
 /// Range and actuator limits of a revolute joint.
@@ -164,7 +186,9 @@ impl RobotModel {
 
     /// The frame, or an error naming it.
     pub fn frame(&self, name: &str) -> Result<&Frame, ModelError> {
-        self.frame_index(name).map(|i| &self.frames[i]).ok_or_else(|| ModelError::MissingFrame(name.to_string()))
+        self.frame_index(name)
+            .map(|i| &self.frames[i])
+            .ok_or_else(|| ModelError::MissingFrame(name.to_string()))
     }
 
     /// The body moved by joint `joint`.
@@ -222,7 +246,9 @@ pub enum ModelError {
     NoRoot,
     #[error("URDF has several root links: {0:?}")]
     SeveralRoots(Vec<String>),
-    #[error("joint `{joint}` has type `{kind}`, which the model does not support (revolute, continuous and fixed only)")]
+    #[error(
+        "joint `{joint}` has type `{kind}`, which the model does not support (revolute, continuous and fixed only)"
+    )]
     UnsupportedJoint { joint: String, kind: String },
     #[error("joint `{0}` names a link that does not exist")]
     DanglingJoint(String),
@@ -233,5 +259,8 @@ pub enum ModelError {
     #[error("joint tables: {0}")]
     Tables(String),
     #[error("reading `{path}`: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }

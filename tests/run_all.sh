@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Runs every test of the project. Sets up the independent references the tests compare against
+# (Pinocchio from PyPI, in a virtual environment under target/) and runs the Rust test suite.
+# Needs: the Rust toolchain and Python 3 with venv. Used as is by .ci/run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv="${FAME_VENV:-$PWD/target/pyref}"
+requirements=tests/reference/requirements.txt
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv"
+fi
+# Reinstall when the requirements change (the stamp is their checksum).
+stamp="$venv/.requirements.sha256"
+if ! sha256sum --status -c "$stamp" 2>/dev/null; then
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
+  sha256sum "$requirements" > "$stamp"
+fi
+export FAME_PYTHON="$venv/bin/python"
+
+cargo test --release --locked "$@"
