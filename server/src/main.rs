@@ -16,8 +16,9 @@ use fame::model::{Geometry, JointTables, urdf};
     about = "Force-adaptive humanoid balance (FAME) on the Unitree H1_2"
 )]
 struct Cli {
+    /// With no subcommand: the main job (today the model summary; the server once it exists).
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -54,7 +55,12 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    match Cli::parse().command {
+    let command = Cli::parse().command.unwrap_or(Command::Model {
+        urdf: None,
+        meshes: None,
+        json: false,
+    });
+    match command {
         Command::Model {
             urdf: path,
             meshes,
