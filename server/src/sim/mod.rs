@@ -1,0 +1,416 @@
+//! The simulated H12: rapier3d (f64) with the robot as one multibody in reduced coordinates,
+//! on a flat ground, actuated like the real motors.
+//!
+//! Every physics step (dt 5 ms, 200 Hz as in the paper) the project computes each joint's PD
+//! torque `tau = kp (q* - q) - kd dq` from the current command, clips it at the URDF effort
+//! limit and applies it as a joint torque (an equal and opposite pair of body torques about the
+//! joint axis on child and parent, which the multibody maps to exactly that generalized force).
+//! A motor armature (reflected rotor inertia, MuJoCo's `armature`) on every joint keeps this
+//! explicit PD stable at 5 ms on the light wrist links. The torque applied is what the backend
+//! reports as measured (the estimator's input), with optional sensor noise.
+//!
+//! Each [`Simulator`] owns its whole world: many run side by side in one process (evaluation,
+//! training) without shared state, and a [`Snapshot`] restores one in microseconds.
+
+mod build;
+pub mod randomization;
+mod sensors;
+
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand::rngs::SmallRng;
+use rapier::math::Real;
+use rapier::prelude::*;
+
+/// The rapier flavour: one line to switch precision (`rapier3d` is f32, `rapier3d_f64` f64).
+pub(crate) use rapier3d_f64 as rapier;
+
+use crate::model::tables::{GainSet, Gains};
+use crate::model::{JointTables, ModelError, RobotModel};
+pub use randomization::Randomization;
+pub use sensors::{FallReason, FallStatus, ImuReading, SimState};
+
+/// Physics time step of the paper, s.
+pub const PHYSICS_DT_S: f64 = 0.005;
+/// A joint's hard stop is handed to the solver once the joint is this close to it (rad): more
+/// than a step's travel at the joints' rated speeds (31.4 rad/s x 5 ms = 0.16 rad).
+const LIMIT_MARGIN_RAD: f64 = 0.2;
+/// Physics steps per control step (50 Hz control).
+pub const DECIMATION: usize = 4;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    pub physics_dt_s: f64,
+    /// Reflected rotor inertia on every joint, kg m^2 (0.01, as Unitree's MJCF for MuJoCo).
+    pub armature_kgm2: f64,
+    /// Hold the pelvis fixed in the air (for tests of the arms and of the standing PD).
+    pub fixed_base: bool,
+    /// Pelvis pose at reset (the base height keeps the soles just on the ground for the default pose).
+    pub initial_base: Isometry3<f64>,
+    /// Ground friction coefficient and restitution.
+    pub friction: f64,
+    pub restitution: f64,
+    /// Standard deviation of the noise added to the reported joint torques, N m.
+    pub torque_noise_nm: f64,
+    /// Solver iterations per step.
+    pub solver_iterations: usize,
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            physics_dt_s: PHYSICS_DT_S,
+            armature_kgm2: 0.01,
+            fixed_base: false,
+            initial_base: Isometry3::translation(0.0, 0.0, 1.0),
+            friction: 1.0,
+            restitution: 0.0,
+            torque_noise_nm: 0.0,
+            solver_iterations: 4,
+            seed: 0,
+        }
+    }
+}
+
+/// What the joints are told each physics step: PD targets, gains and a feed-forward torque
+/// (motor order, the same fields as Unitree's LowCmd motor command).
+#[derive(Clone, Debug, PartialEq)]
+pub struct JointCommand {
+    pub q_target_rad: Vec<f64>,
+    pub dq_target_radps: Vec<f64>,
+    pub kp: Vec<f64>,
+    pub kd: Vec<f64>,
+    pub tau_ff_nm: Vec<f64>,
+}
+
+impl JointCommand {
+    /// Hold `q` with the given gains.
+    pub fn hold(q: &[f64], gains: &[Gains]) -> JointCommand {
+        JointCommand {
+            q_target_rad: q.to_vec(),
+            dq_target_radps: vec![0.0; q.len()],
+            kp: gains.iter().map(|g| g.kp).collect(),
+            kd: gains.iter().map(|g| g.kd).collect(),
+            tau_ff_nm: vec![0.0; q.len()],
+        }
+    }
+
+    /// The default pose at the paper's training gains.
+    pub fn default_pose(tables: &JointTables) -> JointCommand {
+        JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training))
+    }
+}
+
+/// A full copy of a simulator's dynamic state.
+#[derive(Clone)]
+pub struct Snapshot {
+    world: build::World,
+    sensors: sensors::SensorMemory,
+    time_s: f64,
+    steps: u64,
+    command: JointCommand,
+    pending: std::collections::VecDeque<(u64, JointCommand)>,
+    hand_forces_world_n: [Vector3<f64>; 2],
+    tau_nm: Vec<f64>,
+    rng: SmallRng,
+}
+
+pub struct Simulator {
+    model: RobotModel,
+    config: SimConfig,
+    world: build::World,
+    links: build::Links,
+    pipeline: PhysicsPipeline,
+    ccd: CCDSolver,
+    params: IntegrationParameters,
+    randomization: Randomization,
+    command: JointCommand,
+    /// Commands waiting out the control delay, with the step they take effect at.
+    pending: std::collections::VecDeque<(u64, JointCommand)>,
+    /// World-frame forces at the hand points (left, right), N; ground truth for the estimator.
+    hand_forces_world_n: [Vector3<f64>; 2],
+    /// Torques applied at the last step, motor order, N m.
+    tau_nm: Vec<f64>,
+    sensors: sensors::SensorMemory,
+    time_s: f64,
+    steps: u64,
+    rng: SmallRng,
+    initial: Option<Box<Snapshot>>,
+    hand_frames: [usize; 2],
+    gravity: Vector3<f64>,
+    lower_rad: Vec<f64>,
+    upper_rad: Vec<f64>,
+}
+
+impl Simulator {
+    /// The project's H12 with the default configuration, in the default pose.
+    pub fn h12(config: SimConfig) -> Result<Simulator, ModelError> {
+        Simulator::new(crate::model::urdf::h12().clone(), JointTables::h12(), config)
+    }
+
+    pub fn new(model: RobotModel, tables: &JointTables, config: SimConfig) -> Result<Simulator, ModelError> {
+        tables.check_against(&model)?;
+        let (world, links) = build::build_world(&model, &config);
+        let (lower_rad, upper_rad) = (model.lower_limits(), model.upper_limits());
+        let mut params = IntegrationParameters { dt: config.physics_dt_s as Real, ..Default::default() };
+        params.num_solver_iterations = config.solver_iterations;
+        let hand_frames = [
+            model.frame_index(&tables.frames.left_hand).ok_or_else(|| ModelError::MissingFrame(tables.frames.left_hand.clone()))?,
+            model.frame_index(&tables.frames.right_hand).ok_or_else(|| ModelError::MissingFrame(tables.frames.right_hand.clone()))?,
+        ];
+        let imu = model.frame(&tables.frames.imu)?.clone();
+        let nq = model.nq();
+        let mut sim = Simulator {
+            sensors: sensors::SensorMemory::new(imu, nq),
+            model,
+            world,
+            links,
+            pipeline: PhysicsPipeline::new(),
+            ccd: CCDSolver::new(),
+            params,
+            randomization: Randomization::none(nq),
+            command: JointCommand::default_pose(tables),
+            pending: Default::default(),
+            hand_forces_world_n: [Vector3::zeros(); 2],
+            tau_nm: vec![0.0; nq],
+            time_s: 0.0,
+            steps: 0,
+            rng: SmallRng::seed_from_u64(config.seed),
+            initial: None,
+            hand_frames,
+            gravity: Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2),
+            lower_rad,
+            upper_rad,
+            config,
+        };
+        let q0 = tables.default_pose();
+        sim.set_configuration(&sim.config.initial_base.clone(), &q0);
+        sim.refresh_sensors();
+        sim.initial = Some(Box::new(sim.snapshot()));
+        Ok(sim)
+    }
+
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    pub fn gravity(&self) -> Vector3<f64> {
+        self.gravity
+    }
+
+    pub fn command(&self) -> &JointCommand {
+        &self.command
+    }
+
+    /// The command the motors follow from now on, or after the randomized control delay.
+    pub fn set_command(&mut self, command: JointCommand) {
+        assert_eq!(command.q_target_rad.len(), self.model.nq(), "command has the wrong length");
+        let delay = self.randomization.control_delay_steps as u64;
+        if delay == 0 {
+            self.pending.clear();
+            self.command = command;
+        } else {
+            self.pending.push_back((self.steps + delay, command));
+        }
+    }
+
+    /// World-frame forces at the left and right hand points, N (held until changed).
+    pub fn set_hand_forces(&mut self, left_n: Vector3<f64>, right_n: Vector3<f64>) {
+        self.hand_forces_world_n = [left_n, right_n];
+    }
+
+    pub fn hand_forces(&self) -> [Vector3<f64>; 2] {
+        self.hand_forces_world_n
+    }
+
+    /// Adds `delta_mps` to the pelvis's linear velocity (a push, as legged_gym's).
+    pub fn push_base(&mut self, delta_mps: Vector3<f64>) {
+        let rb = &mut self.world.bodies[self.links.bodies[0]];
+        let v = rb.linvel() + build::to_glam(&delta_mps);
+        rb.set_linvel(v, true);
+        self.links.sync_root_velocity(&mut self.world);
+    }
+
+    pub fn randomization(&self) -> &Randomization {
+        &self.randomization
+    }
+
+    /// Installs domain randomization; physical properties (masses, friction, ...) take effect now.
+    pub fn set_randomization(&mut self, randomization: Randomization) {
+        randomization.apply_to_world(&self.model, &mut self.world, &self.links);
+        self.randomization = randomization;
+    }
+
+    /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
+    pub fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
+        self.links.set_configuration(&mut self.world, world_from_base, q);
+        self.sensors.forget_velocity();
+    }
+
+    /// Back to the state right after construction (default pose, at rest, time 0), or to a
+    /// given configuration after that.
+    pub fn reset(&mut self, configuration: Option<(&Isometry3<f64>, &[f64])>) {
+        let initial = self.initial.take().expect("initial snapshot");
+        self.restore(&initial);
+        self.initial = Some(initial);
+        if let Some((base, q)) = configuration {
+            self.set_configuration(base, q);
+            self.refresh_sensors();
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            world: self.world.clone(),
+            sensors: self.sensors.clone(),
+            time_s: self.time_s,
+            steps: self.steps,
+            command: self.command.clone(),
+            pending: self.pending.clone(),
+            hand_forces_world_n: self.hand_forces_world_n,
+            tau_nm: self.tau_nm.clone(),
+            rng: self.rng.clone(),
+        }
+    }
+
+    pub fn restore(&mut self, snapshot: &Snapshot) {
+        self.world.clone_from(&snapshot.world);
+        self.sensors.clone_from(&snapshot.sensors);
+        self.time_s = snapshot.time_s;
+        self.steps = snapshot.steps;
+        self.command.clone_from(&snapshot.command);
+        self.pending.clone_from(&snapshot.pending);
+        self.hand_forces_world_n = snapshot.hand_forces_world_n;
+        self.tau_nm.clone_from(&snapshot.tau_nm);
+        self.rng = snapshot.rng.clone();
+    }
+
+    /// One physics step: PD torques from the command, hand forces, integrate, sensors.
+    pub fn step(&mut self) {
+        while self.pending.front().is_some_and(|(due, _)| *due <= self.steps) {
+            self.command = self.pending.pop_front().expect("front exists").1;
+        }
+        let (q, dq) = self.links.joint_state(&self.world);
+        let r = &self.randomization;
+        for j in 0..self.model.nq() {
+            let c = &self.command;
+            // Randomized motors: gains scaled, an offset on the actuated position.
+            let kp = c.kp[j] * r.kp_scale[j];
+            let kd = c.kd[j] * r.kd_scale[j];
+            let error = c.q_target_rad[j] + r.actuation_offset_rad[j] - q[j];
+            let mut tau = kp * error + kd * (c.dq_target_radps[j] - dq[j]) + c.tau_ff_nm[j];
+            if r.joint_injection_nm > 0.0 {
+                tau += self.rng.random_range(-r.joint_injection_nm..r.joint_injection_nm);
+            }
+            let limit = self.model.joints[j].limits.effort_nm;
+            self.tau_nm[j] = tau.clamp(-limit, limit);
+        }
+        self.links.arm_limits_near(&mut self.world, LIMIT_MARGIN_RAD, &self.lower_rad, &self.upper_rad);
+        self.links.clear_forces(&mut self.world);
+        self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
+        for (hand, force) in self.hand_frames.iter().zip(self.hand_forces_world_n) {
+            if force != Vector3::zeros() {
+                let frame = &self.model.frames[*hand];
+                self.links.apply_force_at(&mut self.world, frame.body, &frame.placement, &force);
+            }
+        }
+        let w = &mut self.world;
+        self.pipeline.step(
+            build::to_glam(&self.gravity),
+            &self.params,
+            &mut w.islands,
+            &mut w.broad_phase,
+            &mut w.narrow_phase,
+            &mut w.bodies,
+            &mut w.colliders,
+            &mut w.impulse_joints,
+            &mut w.multibody_joints,
+            &mut w.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+        self.time_s += self.config.physics_dt_s;
+        self.steps += 1;
+        self.refresh_sensors();
+    }
+
+    /// `DECIMATION` physics steps: one control period.
+    pub fn step_control(&mut self) {
+        for _ in 0..DECIMATION {
+            self.step();
+        }
+    }
+
+    fn refresh_sensors(&mut self) {
+        self.sensors.update(&self.model, &self.world, &self.links, self.config.physics_dt_s, &self.gravity);
+    }
+
+    /// The sensors and ground truth after the last step. Joint torques carry the configured
+    /// noise (drawn anew each call); `tau_applied_nm` is the noiseless truth.
+    pub fn state(&mut self) -> SimState {
+        let (q, dq) = {
+            let (q, dq) = self.links.joint_state(&self.world);
+            (q.to_vec(), dq.to_vec())
+        };
+        let mut tau_measured = self.tau_nm.clone();
+        if self.config.torque_noise_nm > 0.0 {
+            let noise = rand_distr::Normal::new(0.0, self.config.torque_noise_nm).expect("finite noise level");
+            for t in &mut tau_measured {
+                *t += self.rng.sample(noise);
+            }
+        }
+        let base = self.links.base_pose(&self.world);
+        let (base_linvel, base_angvel) = self.links.base_velocity(&self.world);
+        let hand_points = self.hand_frames.map(|f| {
+            let frame = &self.model.frames[f];
+            (self.links.body_pose(&self.world, frame.body) * Point3::from(frame.placement.translation.vector)).coords
+        });
+        SimState {
+            time_s: self.time_s,
+            q_rad: q,
+            dq_radps: dq,
+            tau_measured_nm: tau_measured,
+            tau_applied_nm: self.tau_nm.clone(),
+            imu: self.sensors.imu,
+            base_pose: base,
+            base_linvel_world_mps: base_linvel,
+            base_angvel_world_radps: base_angvel,
+            foot_forces_world_n: self.links.foot_forces(&self.world, self.config.physics_dt_s),
+            hand_forces_world_n: self.hand_forces_world_n,
+            hand_points_world_m: hand_points,
+            fall: self.fall_status(),
+        }
+    }
+
+    /// Fallen when the pelvis is low, the torso tilts far, or anything but a foot touches the ground.
+    pub fn fall_status(&self) -> FallStatus {
+        let base = self.links.base_pose(&self.world);
+        let torso_up = self.links.body_pose(&self.world, self.links.torso_body).rotation * Vector3::z();
+        sensors::fall_status(base.translation.vector.z, torso_up, self.links.non_foot_ground_contact(&self.world))
+    }
+
+    /// Pose of a model body in the world.
+    pub fn body_pose(&self, body: usize) -> Isometry3<f64> {
+        self.links.body_pose(&self.world, body)
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The torso's world orientation (what its IMU reports, noiseless).
+    pub fn torso_orientation(&self) -> UnitQuaternion<f64> {
+        self.links.body_pose(&self.world, self.links.torso_body).rotation
+    }
+}
+

@@ -1,0 +1,117 @@
+//! What the simulated robot's sensors read, and the ground truth beside it.
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use super::build::{Links, World};
+use crate::model::{Frame, RobotModel};
+
+/// The torso IMU (`imu_link`), as Unitree's LowState reports it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuReading {
+    /// Orientation of the IMU frame in the world.
+    pub orientation: UnitQuaternion<f64>,
+    /// Angular velocity in the IMU frame, rad/s.
+    pub gyroscope_radps: Vector3<f64>,
+    /// Specific force in the IMU frame, m/s^2 (at rest: +9.81 along the frame's up).
+    pub accelerometer_mps2: Vector3<f64>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FallReason {
+    /// The pelvis dropped below [`FALL_PELVIS_HEIGHT_M`].
+    PelvisLow,
+    /// The torso tilted more than [`FALL_TILT_RAD`] from upright.
+    TorsoTilt,
+    /// Something other than a foot touches the ground.
+    NonFootContact,
+}
+
+/// The evaluation's definition of fallen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FallStatus {
+    pub fallen: bool,
+    pub reason: Option<FallReason>,
+}
+
+/// Below this the pelvis is down: the lowest commanded base height of the paper's protocol is
+/// 0.7 m, a standing H12's pelvis is at about 1.0 m.
+pub const FALL_PELVIS_HEIGHT_M: f64 = 0.5;
+/// Beyond this tilt of the torso's up axis from the vertical, the robot is not upright (60°).
+pub const FALL_TILT_RAD: f64 = std::f64::consts::FRAC_PI_3;
+
+pub fn fall_status(pelvis_height_m: f64, torso_up_world: Vector3<f64>, non_foot_contact: bool) -> FallStatus {
+    let reason = if non_foot_contact {
+        Some(FallReason::NonFootContact)
+    } else if pelvis_height_m < FALL_PELVIS_HEIGHT_M {
+        Some(FallReason::PelvisLow)
+    } else if torso_up_world.z < FALL_TILT_RAD.cos() {
+        Some(FallReason::TorsoTilt)
+    } else {
+        None
+    };
+    FallStatus { fallen: reason.is_some(), reason }
+}
+
+/// Sensors and ground truth after a physics step (motor order for joints).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimState {
+    pub time_s: f64,
+    pub q_rad: Vec<f64>,
+    pub dq_radps: Vec<f64>,
+    /// What the motors report (`tau_est`): the applied torque plus the configured noise.
+    pub tau_measured_nm: Vec<f64>,
+    pub tau_applied_nm: Vec<f64>,
+    pub imu: ImuReading,
+    pub base_pose: Isometry3<f64>,
+    pub base_linvel_world_mps: Vector3<f64>,
+    pub base_angvel_world_radps: Vector3<f64>,
+    /// Ground reaction force on the left and right foot, world frame.
+    pub foot_forces_world_n: [Vector3<f64>; 2],
+    /// Ground truth: the forces applied at the hand points, world frame.
+    pub hand_forces_world_n: [Vector3<f64>; 2],
+    pub hand_points_world_m: [Vector3<f64>; 2],
+    pub fall: FallStatus,
+}
+
+/// The IMU needs the previous step's velocity for its accelerometer.
+#[derive(Clone, Debug)]
+pub struct SensorMemory {
+    imu_frame: Frame,
+    previous_velocity: Option<Vector3<f64>>,
+    pub imu: ImuReading,
+}
+
+impl SensorMemory {
+    pub fn new(imu_frame: Frame, _nq: usize) -> SensorMemory {
+        SensorMemory {
+            imu_frame,
+            previous_velocity: None,
+            imu: ImuReading {
+                orientation: UnitQuaternion::identity(),
+                gyroscope_radps: Vector3::zeros(),
+                accelerometer_mps2: Vector3::zeros(),
+            },
+        }
+    }
+
+    pub fn forget_velocity(&mut self) {
+        self.previous_velocity = None;
+    }
+
+    pub fn update(&mut self, _model: &RobotModel, world: &World, links: &Links, dt_s: f64, gravity: &Vector3<f64>) {
+        let body = self.imu_frame.body;
+        let pose = links.body_pose(world, body) * self.imu_frame.placement;
+        let (velocity, angular) = links.body_velocity(world, body, &self.imu_frame.placement.translation.vector);
+        let acceleration = match self.previous_velocity {
+            Some(previous) => (velocity - previous) / dt_s,
+            None => Vector3::zeros(),
+        };
+        self.previous_velocity = Some(velocity);
+        let to_imu = pose.rotation.inverse();
+        self.imu = ImuReading {
+            orientation: pose.rotation,
+            gyroscope_radps: to_imu * angular,
+            accelerometer_mps2: to_imu * (acceleration - gravity),
+        };
+    }
+}
