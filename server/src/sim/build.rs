@@ -122,7 +122,8 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
 
     // Bodies placed at the zero configuration; `set_configuration` moves them afterwards.
     let mut data = Data::new(model);
-    dynamics::forward_kinematics(model, &mut data, &config.initial_base, &vec![0.0; model.nq()]);
+    let base = config.initial_base.unwrap_or_else(|| Isometry3::translation(0.0, 0.0, 1.0));
+    dynamics::forward_kinematics(model, &mut data, &base, &vec![0.0; model.nq()]);
     let mut bodies = Vec::new();
     let mut foot_colliders = [Vec::new(), Vec::new()];
     let mut other_colliders = Vec::new();
@@ -236,13 +237,15 @@ impl Links {
     /// rapier builds a constraint (and a solve against the 33 x 33 mass matrix) for every limited
     /// joint every step, active or not: that was a tenth of the step. Arm a joint's limit only
     /// while the joint is within `margin_rad` of it, which is all the solver needs to stop it.
-    pub fn arm_limits_near(&mut self, world: &mut World, margin_rad: f64, lower: &[f64], upper: &[f64]) {
+    /// "Near" looks two steps ahead at the joint's current speed.
+    pub fn arm_limits_near(&mut self, world: &mut World, margin_rad: f64, dt_s: f64, lower: &[f64], upper: &[f64]) {
         self.joint_state(world);
-        let q = self.q.clone();
+        let (q, dq) = (self.q.clone(), self.dq.clone());
         let link_ids = self.link_ids.clone();
         let (mb, _) = self.multibody_mut(world);
         for (j, angle) in q.iter().enumerate() {
-            let near = *angle < lower[j] + margin_rad || *angle > upper[j] - margin_rad;
+            let reach = margin_rad + 2.0 * dt_s * dq[j].abs();
+            let near = *angle < lower[j] + reach || *angle > upper[j] - reach;
             if !(lower[j].is_finite() && upper[j].is_finite()) {
                 continue;
             }

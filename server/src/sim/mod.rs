@@ -15,6 +15,7 @@
 mod build;
 pub mod randomization;
 mod sensors;
+pub mod validation;
 
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -32,11 +33,48 @@ pub use sensors::{FallReason, FallStatus, ImuReading, SimState};
 
 /// Physics time step of the paper, s.
 pub const PHYSICS_DT_S: f64 = 0.005;
-/// A joint's hard stop is handed to the solver once the joint is this close to it (rad): more
-/// than a step's travel at the joints' rated speeds (31.4 rad/s x 5 ms = 0.16 rad).
-const LIMIT_MARGIN_RAD: f64 = 0.2;
+/// A joint's hard stop is handed to the solver once the joint is this close to it (rad), plus
+/// two steps of travel at its current speed.
+const LIMIT_MARGIN_RAD: f64 = 0.05;
 /// Physics steps per control step (50 Hz control).
 pub const DECIMATION: usize = 4;
+
+/// The upright pelvis pose (at heading `yaw_rad`) that puts the lowest point of the feet's
+/// collision shapes on the ground, for joint angles `q`.
+pub fn standing_base(model: &RobotModel, q: &[f64], yaw_rad: f64) -> Isometry3<f64> {
+    let mut data = crate::dynamics::Data::new(model);
+    let upright = Isometry3::from_parts(Default::default(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad));
+    crate::dynamics::forward_kinematics(model, &mut data, &upright, q);
+    let lowest = model
+        .bodies
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| b.name.ends_with("ankle_roll_link"))
+        .flat_map(|(i, b)| b.collisions.iter().map(move |s| (i, s)))
+        .map(|(i, shape)| lowest_point(&(data.world_from_body[i] * shape.origin), &shape.geometry))
+        .fold(f64::INFINITY, f64::min);
+    let height = if lowest.is_finite() { -lowest } else { 1.0 };
+    Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, height), upright.rotation)
+}
+
+/// The lowest world z of a shape placed at `pose`.
+fn lowest_point(pose: &Isometry3<f64>, geometry: &crate::model::Geometry) -> f64 {
+    use crate::model::Geometry;
+    let z = pose.translation.vector.z;
+    let axes = pose.rotation.to_rotation_matrix();
+    // The world z components of the shape's local axes.
+    let zc = |i: usize| axes.matrix()[(2, i)];
+    match geometry {
+        Geometry::Box { size_m } => z - (0..3).map(|i| 0.5 * size_m[i] * zc(i).abs()).sum::<f64>(),
+        Geometry::Cylinder { radius_m, length_m } => {
+            let a = zc(2).abs();
+            z - 0.5 * length_m * a - radius_m * (1.0 - a * a).max(0.0).sqrt()
+        }
+        Geometry::Capsule { radius_m, length_m } => z - 0.5 * length_m * zc(2).abs() - radius_m,
+        Geometry::Sphere { radius_m } => z - radius_m,
+        Geometry::Mesh { .. } => f64::INFINITY,
+    }
+}
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
@@ -45,13 +83,15 @@ pub struct SimConfig {
     pub armature_kgm2: f64,
     /// Hold the pelvis fixed in the air (for tests of the arms and of the standing PD).
     pub fixed_base: bool,
-    /// Pelvis pose at reset (the base height keeps the soles just on the ground for the default pose).
-    pub initial_base: Isometry3<f64>,
+    /// Pelvis pose at reset; `None` stands the default pose with its soles flat on the ground.
+    pub initial_base: Option<Isometry3<f64>>,
     /// Ground friction coefficient and restitution.
     pub friction: f64,
     pub restitution: f64,
     /// Standard deviation of the noise added to the reported joint torques, N m.
     pub torque_noise_nm: f64,
+    /// Derate the motors' torque with speed up to the URDF's velocity limit (see `step`).
+    pub torque_speed_limit: bool,
     /// Solver iterations per step.
     pub solver_iterations: usize,
     pub seed: u64,
@@ -63,11 +103,14 @@ impl Default for SimConfig {
             physics_dt_s: PHYSICS_DT_S,
             armature_kgm2: 0.01,
             fixed_base: false,
-            initial_base: Isometry3::translation(0.0, 0.0, 1.0),
+            initial_base: None,
             friction: 1.0,
             restitution: 0.0,
             torque_noise_nm: 0.0,
-            solver_iterations: 4,
+            torque_speed_limit: true,
+            // rapier's iterations are substeps, each rebuilding the 33-DoF mass matrix (most of a
+            // step's cost); one is enough at 5 ms for this contact scene (see the README).
+            solver_iterations: 1,
             seed: 0,
         }
     }
@@ -185,7 +228,8 @@ impl Simulator {
             config,
         };
         let q0 = tables.default_pose();
-        sim.set_configuration(&sim.config.initial_base.clone(), &q0);
+        let base = sim.config.initial_base.unwrap_or_else(|| standing_base(&sim.model, &q0, 0.0));
+        sim.set_configuration(&base, &q0);
         sim.refresh_sensors();
         sim.initial = Some(Box::new(sim.snapshot()));
         Ok(sim)
@@ -221,6 +265,11 @@ impl Simulator {
         } else {
             self.pending.push_back((self.steps + delay, command));
         }
+    }
+
+    /// The command being followed, to edit a few joints in place (bypasses the control delay).
+    pub fn command_mut(&mut self) -> &mut JointCommand {
+        &mut self.command
     }
 
     /// World-frame forces at the left and right hand points, N (held until changed).
@@ -311,10 +360,16 @@ impl Simulator {
             if r.joint_injection_nm > 0.0 {
                 tau += self.rng.random_range(-r.joint_injection_nm..r.joint_injection_nm);
             }
-            let limit = self.model.joints[j].limits.effort_nm;
+            let limits = &self.model.joints[j].limits;
+            let mut limit = limits.effort_nm;
+            // A motor's torque-speed line: driving along its motion, the torque available falls
+            // to zero at the rated speed (braking, against the motion, keeps the full torque).
+            if self.config.torque_speed_limit && tau * dq[j] > 0.0 && limits.velocity_radps > 0.0 {
+                limit *= (1.0 - dq[j].abs() / limits.velocity_radps).max(0.0);
+            }
             self.tau_nm[j] = tau.clamp(-limit, limit);
         }
-        self.links.arm_limits_near(&mut self.world, LIMIT_MARGIN_RAD, &self.lower_rad, &self.upper_rad);
+        self.links.arm_limits_near(&mut self.world, LIMIT_MARGIN_RAD, self.config.physics_dt_s, &self.lower_rad, &self.upper_rad);
         self.links.clear_forces(&mut self.world);
         self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
         for (hand, force) in self.hand_frames.iter().zip(self.hand_forces_world_n) {

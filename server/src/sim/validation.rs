@@ -1,0 +1,330 @@
+//! The simulator's validation scenarios, as functions that measure and report (no thresholds
+//! here): the test suite asserts on them, and `fame sim-check` prints them.
+
+use nalgebra::{Isometry3, Vector3};
+use serde::Serialize;
+
+use super::{JointCommand, SimConfig, Simulator};
+use crate::dynamics::{self, Data};
+use crate::estimator::BimanualEstimator;
+use crate::model::JointTables;
+use crate::model::tables::GainSet;
+
+/// Pelvis height that counts as fallen in the passive-fall comparison with MuJoCo, m.
+pub const PASSIVE_FALL_HEIGHT_M: f64 = 0.6;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PassiveFall {
+    pub initial_pelvis_z_m: f64,
+    /// First time the pelvis is below [`PASSIVE_FALL_HEIGHT_M`], s.
+    pub time_to_fall_s: Option<f64>,
+    /// Pelvis displacement from the start at that time, world frame, m.
+    pub displacement_at_fall_m: Option<[f64; 3]>,
+}
+
+/// Joint PD at the training gains holding the default pose, released from rest with the soles
+/// flat on the ground: the ankles cannot hold the robot up, and it tips over.
+pub fn passive_fall(horizon_s: f64) -> PassiveFall {
+    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+    let start = sim.body_pose(0).translation.vector;
+    let mut out = PassiveFall { initial_pelvis_z_m: start.z, time_to_fall_s: None, displacement_at_fall_m: None };
+    while sim.time_s() < horizon_s {
+        sim.step();
+        let p = sim.body_pose(0).translation.vector;
+        if p.z < PASSIVE_FALL_HEIGHT_M {
+            let d = p - start;
+            out.time_to_fall_s = Some(sim.time_s());
+            out.displacement_at_fall_m = Some([d.x, d.y, d.z]);
+            break;
+        }
+    }
+    out
+}
+
+/// A joint's settled angle against a prediction.
+#[derive(Clone, Debug, Serialize)]
+pub struct JointComparison {
+    pub joint: String,
+    pub measured: f64,
+    pub predicted: f64,
+}
+
+impl JointComparison {
+    pub fn error(&self) -> f64 {
+        (self.measured - self.predicted).abs()
+    }
+}
+
+/// Where the PD at the training gains balances gravity with the pelvis at `base`:
+/// `kp (q* - q) = tau_g(q)`, by fixed-point iteration on the dynamics module's gravity torques.
+pub fn gravity_equilibrium(base: &Isometry3<f64>, q_target: &[f64]) -> Vec<f64> {
+    let model = crate::model::urdf::h12();
+    let gains = JointTables::h12().gains(GainSet::Training);
+    let gravity = Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
+    let mut data = Data::new(model);
+    let mut q = q_target.to_vec();
+    for _ in 0..60 {
+        let tau_g = dynamics::gravity_torques(model, &mut data, base, &q, &gravity).clone();
+        for j in 0..q.len() {
+            q[j] = q_target[j] - tau_g[6 + j] / gains[j].kp;
+        }
+    }
+    q
+}
+
+/// The pelvis fixed 0.5 m above its standing height, PD at the training gains holding an
+/// upper-body preset (or the default pose). The arms' lightly damped modes take seconds to die
+/// out from a step, so `start_at_equilibrium` starts them where gravity balances the PD.
+fn fixed_base(preset_q_ub: Option<&[f64]>, start_at_equilibrium: bool) -> (Simulator, Vec<f64>) {
+    let tables = JointTables::h12();
+    let q = match preset_q_ub {
+        Some(q_ub) => tables.pose_with_upper_body(q_ub),
+        None => tables.default_pose(),
+    };
+    let mut base = super::standing_base(crate::model::urdf::h12(), &q, 0.0);
+    base.translation.vector.z += 0.5;
+    let mut sim = Simulator::h12(SimConfig { fixed_base: true, initial_base: Some(base), ..Default::default() })
+        .expect("H12 simulator");
+    let start = if start_at_equilibrium { gravity_equilibrium(&base, &q) } else { q.clone() };
+    sim.set_configuration(&base, &start);
+    sim.set_command(JointCommand::hold(&q, &tables.gains(GainSet::Training)));
+    (sim, q)
+}
+
+fn run_for(sim: &mut Simulator, duration_s: f64) {
+    let end = sim.time_s() + duration_s;
+    while sim.time_s() < end {
+        sim.step();
+    }
+}
+
+/// With the pelvis fixed in the air the PD settles where its torque balances gravity:
+/// `kp (q0 - q) = tau_g(q)`. Predicted by iterating that on the dynamics module's gravity torques.
+pub fn fixed_base_sag(settle_s: f64) -> Vec<JointComparison> {
+    let model = crate::model::urdf::h12();
+    let (mut sim, q0) = fixed_base(None, false);
+    run_for(&mut sim, settle_s);
+    let state = sim.state();
+    let predicted = gravity_equilibrium(&state.base_pose, &q0);
+    model
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(j, joint)| JointComparison {
+            joint: joint.name.clone(),
+            measured: state.q_rad[j] - q0[j],
+            predicted: predicted[j] - q0[j],
+        })
+        .collect()
+}
+
+/// Measured arm torques after settling in a preset, against the dynamics module's gravity
+/// torques at the measured pose.
+pub fn static_arm_torques(q_ub: &[f64], settle_s: f64) -> Vec<JointComparison> {
+    let tables = JointTables::h12();
+    let model = crate::model::urdf::h12();
+    let (mut sim, _) = fixed_base(Some(q_ub), true);
+    run_for(&mut sim, settle_s);
+    let state = sim.state();
+    let mut data = Data::new(model);
+    let tau_g = dynamics::gravity_torques(model, &mut data, &state.base_pose, &state.q_rad, &sim.gravity()).clone();
+    tables
+        .groups
+        .left_arm
+        .iter()
+        .chain(&tables.groups.right_arm)
+        .map(|&j| JointComparison {
+            joint: model.joints[j].name.clone(),
+            measured: state.tau_measured_nm[j],
+            predicted: tau_g[6 + j],
+        })
+        .collect()
+}
+
+/// The 26 directions of the cube's faces, edges and corners, normalised.
+pub fn cube_directions() -> Vec<Vector3<f64>> {
+    let mut out = Vec::new();
+    for x in -1..=1 {
+        for y in -1..=1 {
+            for z in -1..=1 {
+                if (x, y, z) != (0, 0, 0) {
+                    out.push(Vector3::new(x as f64, y as f64, z as f64).normalize());
+                }
+            }
+        }
+    }
+    out
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EstimatorCase {
+    pub preset: String,
+    pub applied_n: [[f64; 3]; 2],
+    pub estimated_n: [[f64; 3]; 2],
+    /// Largest per-axis error over both hands, N.
+    pub max_axis_error_n: f64,
+    pub near_singular: bool,
+}
+
+/// The estimated hand forces (world frame) from the simulator's measured torques.
+pub fn estimate_world(sim: &mut Simulator, estimator: &mut BimanualEstimator) -> ([Vector3<f64>; 2], bool) {
+    let state = sim.state();
+    let torso = sim.torso_orientation();
+    let g_torso = torso.inverse() * sim.gravity();
+    let e = estimator.estimate(&state.q_rad, &state.tau_measured_nm, &g_torso);
+    ([torso * e[0].force_n, torso * e[1].force_n], e[0].near_singular || e[1].near_singular)
+}
+
+/// Pelvis fixed, arms in a preset, a force on each hand: the estimate once settled.
+/// The left hand gets direction `i`, the right one the direction opposite in the list.
+pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64) -> Vec<EstimatorCase> {
+    let tables = JointTables::h12();
+    let q_ub = &tables.preset(preset).expect("known preset").q_ub;
+    let (mut sim, _) = fixed_base(Some(q_ub), true);
+    let start = sim.snapshot();
+    let mut estimator = BimanualEstimator::h12();
+    let directions = cube_directions();
+    let n = directions.len();
+    let mut out = Vec::new();
+    for i in 0..n {
+        sim.restore(&start);
+        let forces = [directions[i] * magnitude_n, directions[n - 1 - i] * magnitude_n];
+        sim.set_hand_forces(forces[0], forces[1]);
+        run_for(&mut sim, settle_s);
+        let (estimate, near_singular) = estimate_world(&mut sim, &mut estimator);
+        let error = (0..2).map(|h| (estimate[h] - forces[h]).amax()).fold(0.0, f64::max);
+        out.push(EstimatorCase {
+            preset: preset.to_string(),
+            applied_n: forces.map(|f| [f.x, f.y, f.z]),
+            estimated_n: estimate.map(|f| [f.x, f.y, f.z]),
+            max_axis_error_n: error,
+            near_singular,
+        });
+    }
+    out
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepReport {
+    pub rmse_n: f64,
+    pub max_error_n: f64,
+    pub peak_joint_speed_radps: f64,
+    pub samples: usize,
+}
+
+/// Pelvis fixed, a constant force on both hands, the arms swept at `speed_radps` peak (shoulder
+/// pitch and elbow, sinusoidally around the nominal pose): the estimate's error each control tick.
+pub fn estimator_sweep(force_n: Vector3<f64>, speed_radps: f64, duration_s: f64) -> SweepReport {
+    let (mut sim, q_nominal) = fixed_base(None, true);
+    sim.set_hand_forces(force_n, force_n);
+    // Let the force settle before the sweep starts.
+    run_for(&mut sim, 2.0);
+    let mut estimator = BimanualEstimator::h12();
+    let amplitude = 0.5;
+    let omega = speed_radps / amplitude;
+    let swept = [13, 16, 20, 23];
+    let t0 = sim.time_s();
+    let (mut sum_sq, mut max_error, mut samples, mut peak) = (0.0, 0.0f64, 0usize, 0.0f64);
+    while sim.time_s() - t0 < duration_s {
+        let t = sim.time_s() - t0;
+        let command = sim.command_mut();
+        for &j in &swept {
+            command.q_target_rad[j] = q_nominal[j] + amplitude * (omega * t).sin();
+            command.dq_target_radps[j] = amplitude * omega * (omega * t).cos();
+        }
+        sim.step_control();
+        let (estimate, _) = estimate_world(&mut sim, &mut estimator);
+        let state = sim.state();
+        peak = swept.iter().map(|&j| state.dq_radps[j].abs()).fold(peak, f64::max);
+        for e in estimate {
+            let err = e - force_n;
+            sum_sq += err.norm_squared() / 3.0;
+            max_error = max_error.max(err.amax());
+            samples += 1;
+        }
+    }
+    SweepReport { rmse_n: (sum_sq / samples as f64).sqrt(), max_error_n: max_error, peak_joint_speed_radps: peak, samples }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RobustnessReport {
+    pub scenario: String,
+    pub steps: u64,
+    pub all_finite: bool,
+    /// Largest excursion of any joint beyond its limits, rad.
+    pub worst_limit_violation_rad: f64,
+    /// The same in steps of travel at the joint's rated speed: rapier's joint limits engage
+    /// once a joint is past them, so a joint at speed overshoots by a step or two of travel
+    /// before the stop pushes it back.
+    pub worst_limit_violation_steps: f64,
+    pub max_pelvis_speed_mps: f64,
+}
+
+fn watch(sim: &mut Simulator, scenario: &str, steps: u64, mut each: impl FnMut(&mut Simulator, u64)) -> RobustnessReport {
+    let model = sim.model().clone();
+    let mut report = RobustnessReport {
+        scenario: scenario.to_string(),
+        steps,
+        all_finite: true,
+        worst_limit_violation_rad: 0.0,
+        worst_limit_violation_steps: 0.0,
+        max_pelvis_speed_mps: 0.0,
+    };
+    for k in 0..steps {
+        each(sim, k);
+        sim.step();
+        let s = sim.state();
+        let finite = s.q_rad.iter().chain(&s.dq_radps).chain(&s.tau_measured_nm).all(|v| v.is_finite())
+            && s.base_pose.translation.vector.iter().all(|v| v.is_finite());
+        report.all_finite &= finite;
+        for (q, j) in s.q_rad.iter().zip(&model.joints) {
+            let beyond = (j.limits.lower_rad - q).max(q - j.limits.upper_rad).max(0.0);
+            report.worst_limit_violation_rad = report.worst_limit_violation_rad.max(beyond);
+            let step_travel = j.limits.velocity_radps * sim.config().physics_dt_s;
+            report.worst_limit_violation_steps = report.worst_limit_violation_steps.max(beyond / step_travel);
+        }
+        report.max_pelvis_speed_mps = report.max_pelvis_speed_mps.max(s.base_linvel_world_mps.norm());
+    }
+    report
+}
+
+/// No NaN or blow-up: +-60 N on the hands, full-speed sweeps across the arm limits, a fall,
+/// and a reset afterwards (which must give back the initial state exactly).
+pub fn robustness() -> (Vec<RobustnessReport>, bool) {
+    let tables = JointTables::h12();
+    let mut reports = Vec::new();
+    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+    let initial = sim.state();
+    // 60 N each way on both hands while standing (it may fall: that is allowed, NaN is not).
+    reports.push(watch(&mut sim, "hand forces +-60 N", 800, |sim, k| {
+        let sign = if (k / 100) % 2 == 0 { 1.0 } else { -1.0 };
+        let f = Vector3::new(60.0, -60.0, 60.0) * sign;
+        sim.set_hand_forces(f, -f);
+    }));
+    sim.reset(None);
+    // Arm targets jumping between the joint limits every 0.25 s: full-speed sweeps.
+    let model = sim.model().clone();
+    let arms: Vec<usize> = tables.groups.left_arm.iter().chain(&tables.groups.right_arm).copied().collect();
+    let mut fixed = Simulator::h12(SimConfig {
+        fixed_base: true,
+        initial_base: Some(Isometry3::translation(0.0, 0.0, 1.6)),
+        ..Default::default()
+    })
+    .expect("H12 simulator");
+    reports.push(watch(&mut fixed, "arm sweeps across the limits", 800, |sim, k| {
+        if k % 50 == 0 {
+            let to_upper = (k / 50) % 2 == 0;
+            let command = sim.command_mut();
+            for &j in &arms {
+                let l = &model.joints[j].limits;
+                command.q_target_rad[j] = if to_upper { l.upper_rad } else { l.lower_rad };
+            }
+        }
+    }));
+    // A fall to the ground (the passive PD cannot stand), then a reset.
+    reports.push(watch(&mut sim, "fall to the ground", 800, |_, _| {}));
+    sim.reset(None);
+    let after_reset = sim.state();
+    let reset_exact = after_reset == initial;
+    (reports, reset_exact)
+}

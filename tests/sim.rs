@@ -1,0 +1,202 @@
+//! The simulator's validation (issue: simulation, tests 7a-d), each asserting numbers, plus
+//! determinism, snapshots and independent instances.
+
+mod common;
+
+use fame::model::JointTables;
+use fame::sim::validation::{self, PASSIVE_FALL_HEIGHT_M};
+use fame::sim::{JointCommand, SimConfig, Simulator};
+use nalgebra::Vector3;
+
+/// 7a: PD at the training gains cannot hold the default pose up; MuJoCo on Unitree's MJCF,
+/// set up the same way by tests/reference/mujoco_reference.py, falls forward after 1.6-1.8 s.
+/// The project's robot falls the same way, within 30 % of MuJoCo's time.
+#[test]
+fn passive_fall_matches_mujoco() {
+    let mjcf = common::shared_dir().join("h1_2/h1_2_handless.xml");
+    let out = common::run_reference("mujoco_reference.py", &[mjcf.to_str().unwrap(), "fall"]);
+    let reference: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mujoco_s = reference["time_to_fall_s"].as_f64().expect("MuJoCo's robot falls");
+    let mujoco_dx = reference["displacement_at_fall_m"][0].as_f64().unwrap();
+    let ours = validation::passive_fall(5.0);
+    let ours_s = ours.time_to_fall_s.expect("the project's robot falls");
+    let [dx, dy, _] = ours.displacement_at_fall_m.unwrap();
+    eprintln!(
+        "fall below {PASSIVE_FALL_HEIGHT_M} m: ours {ours_s:.3} s (dx {dx:.3} m), MuJoCo {mujoco_s:.3} s (dx {mujoco_dx:.3} m); \
+         pelvis start {:.4} vs {:.4} m",
+        ours.initial_pelvis_z_m,
+        reference["initial_pelvis_z_m"].as_f64().unwrap()
+    );
+    assert!((1.3..=2.2).contains(&mujoco_s), "MuJoCo reference out of its measured range: {mujoco_s}");
+    assert!((ours_s - mujoco_s).abs() <= 0.3 * mujoco_s, "ours {ours_s} s vs MuJoCo {mujoco_s} s");
+    // Forward, like MuJoCo's: mostly along +x.
+    assert!(dx > 0.3 && mujoco_dx > 0.3 && dy.abs() < 0.2 * dx, "dx {dx} dy {dy}");
+    // Both start with the soles flat on the floor, so the pelvis heights agree.
+    assert!((ours.initial_pelvis_z_m - reference["initial_pelvis_z_m"].as_f64().unwrap()).abs() < 1e-3);
+}
+
+/// 7a: pelvis fixed in the air: the PD settles at the default pose minus gravity's sag.
+#[test]
+fn fixed_base_pd_sags_as_gravity_predicts() {
+    let comparisons = validation::fixed_base_sag(6.0);
+    let mut worst = (0.0f64, String::new());
+    for c in &comparisons {
+        let tolerance = (0.1 * c.predicted.abs()).max(0.002);
+        assert!(c.error() <= tolerance, "{}: sag {:.5} rad, predicted {:.5}", c.joint, c.measured, c.predicted);
+        if c.error() > worst.0 {
+            worst = (c.error(), c.joint.clone());
+        }
+    }
+    // Something actually sags: the elbows carry the forearms at kp 40.
+    assert!(comparisons.iter().any(|c| c.predicted.abs() > 0.02));
+    eprintln!("sag: worst error {:.2e} rad at {}", worst.0, worst.1);
+}
+
+/// 7b: pelvis fixed, arms still in each of C1-C5: measured arm torques = gravity torques to 1 %.
+#[test]
+fn static_arm_torques_equal_gravity_torques() {
+    let tables = JointTables::h12();
+    let mut worst = 0.0f64;
+    for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
+        for c in validation::static_arm_torques(&preset.q_ub, 2.0) {
+            // 1 % of the torque, with a floor of 1 % of a newton-metre for the wrists that carry
+            // almost nothing (a few thousandths of a newton-metre).
+            let tolerance = (0.01 * c.predicted.abs()).max(0.01);
+            assert!(c.error() <= tolerance, "{} {}: {:.5} vs {:.5} N m", preset.id, c.joint, c.measured, c.predicted);
+            if c.predicted.abs() > 1.0 {
+                worst = worst.max(c.error() / c.predicted.abs());
+            }
+        }
+    }
+    eprintln!("static torques: worst relative error {:.3} % (joints over 1 N m)", worst * 100.0);
+}
+
+/// 7c: the estimator against the simulator's true hand forces: C1-C5, 40 N in 26 directions on
+/// each hand, pelvis fixed: within 0.5 N per axis once settled.
+#[test]
+fn estimator_matches_true_forces_in_c1_to_c5() {
+    let tables = JointTables::h12();
+    let mut worst = 0.0f64;
+    let mut cases = 0;
+    for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
+        for case in validation::estimator_static(&preset.id, 40.0, 3.0) {
+            cases += 1;
+            assert!(
+                case.max_axis_error_n <= 0.5,
+                "{}: applied {:?} estimated {:?}",
+                case.preset,
+                case.applied_n,
+                case.estimated_n
+            );
+            worst = worst.max(case.max_axis_error_n);
+        }
+    }
+    eprintln!("estimator vs truth: {cases} cases x 2 hands, worst per-axis error {worst:.4} N");
+}
+
+/// 7c: during a 1 rad/s arm sweep under a constant 20 N: RMSE <= 3 N.
+#[test]
+fn estimator_during_a_sweep() {
+    let report = validation::estimator_sweep(Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0);
+    eprintln!("sweep: {report:?}");
+    assert!(report.peak_joint_speed_radps > 0.8, "the sweep moves: {report:?}");
+    assert!(report.rmse_n <= 3.0, "{report:?}");
+}
+
+/// 7d: no NaN or blow-up; a reset gives the initial state back exactly.
+#[test]
+fn robust_under_abuse() {
+    let (reports, reset_exact) = validation::robustness();
+    for r in &reports {
+        eprintln!("{r:?}");
+        assert!(r.all_finite, "{}", r.scenario);
+        // At most two steps of travel at rated speed past a hard stop (0.31 rad for the
+        // wrists, 0.2 rad for the elbows), after which the stop pushes the joint back.
+        assert!(r.worst_limit_violation_steps < 2.0, "{}: {} rad past a limit", r.scenario, r.worst_limit_violation_rad);
+        assert!(r.max_pelvis_speed_mps < 10.0, "{}: pelvis at {} m/s", r.scenario, r.max_pelvis_speed_mps);
+    }
+    assert!(reset_exact);
+}
+
+#[test]
+fn deterministic_and_snapshots_restore_exactly() {
+    let run = |seed: u64| {
+        let mut sim = Simulator::h12(SimConfig { seed, torque_noise_nm: 0.05, ..Default::default() }).unwrap();
+        sim.set_hand_forces(Vector3::new(5.0, 0.0, -10.0), Vector3::zeros());
+        for _ in 0..100 {
+            sim.step();
+        }
+        sim.state()
+    };
+    assert_eq!(run(3), run(3));
+    assert_ne!(run(3).tau_measured_nm, run(4).tau_measured_nm);
+
+    let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+    for _ in 0..50 {
+        sim.step();
+    }
+    let snapshot = sim.snapshot();
+    for _ in 0..50 {
+        sim.step();
+    }
+    let straight = sim.state();
+    sim.restore(&snapshot);
+    for _ in 0..50 {
+        sim.step();
+    }
+    assert_eq!(sim.state(), straight);
+}
+
+#[test]
+fn independent_instances_in_threads_match_serial_runs() {
+    let run = |push: f64| {
+        let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+        sim.push_base(Vector3::new(push, 0.0, 0.0));
+        for _ in 0..60 {
+            sim.step();
+        }
+        sim.state().base_pose.translation.vector
+    };
+    let serial: Vec<_> = [0.0, 0.2, 0.4].iter().map(|p| run(*p)).collect();
+    let threaded: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = [0.0, 0.2, 0.4].iter().map(|p| s.spawn(move || run(*p))).collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(serial, threaded);
+    assert!(serial[2].x > serial[0].x + 0.005, "the push moves the pelvis");
+}
+
+#[test]
+fn sensors_read_gravity_and_weight_at_rest() {
+    let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+    let mass = sim.model().total_mass_kg();
+    // Standing (it tips only after ~1 s): averaged over 0.2-0.6 s the feet carry the weight.
+    let (mut load, mut n) = (0.0, 0);
+    while sim.time_s() < 0.6 {
+        sim.step();
+        if sim.time_s() > 0.2 {
+            let s = sim.state();
+            load += s.foot_forces_world_n[0].z + s.foot_forces_world_n[1].z;
+            n += 1;
+        }
+    }
+    let load = load / n as f64;
+    assert!((load - mass * 9.81).abs() < 0.03 * mass * 9.81, "feet carry {load:.1} N of {:.1}", mass * 9.81);
+    assert!(!sim.state().fall.fallen);
+    // Pelvis fixed, at rest: the torso IMU reads +g up and no rotation.
+    let mut fixed = Simulator::h12(SimConfig {
+        fixed_base: true,
+        initial_base: Some(nalgebra::Isometry3::translation(0.0, 0.0, 1.5)),
+        ..Default::default()
+    })
+    .unwrap();
+    for _ in 0..400 {
+        fixed.step();
+    }
+    let s = fixed.state();
+    let specific_force_world = s.imu.orientation * s.imu.accelerometer_mps2;
+    assert!((specific_force_world - Vector3::new(0.0, 0.0, 9.81)).norm() < 0.01, "{specific_force_world:?}");
+    assert!(s.imu.gyroscope_radps.norm() < 1e-3);
+    // The applied command is the default pose at the training gains.
+    assert_eq!(sim.command(), &JointCommand::default_pose(JointTables::h12()));
+}
