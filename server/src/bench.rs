@@ -183,3 +183,71 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
     }));
     out
 }
+
+/// Simulator throughput, measured on the first second after releasing the H12 in the default
+/// pose at the training gains (both feet on the ground), replayed from a snapshot.
+#[derive(Clone, Debug, Serialize)]
+pub struct SimThroughput {
+    pub physics_step_us: f64,
+    pub real_time_factor: f64,
+    pub snapshot_restore_us: f64,
+    pub threads: usize,
+    pub steps_per_s_all_cores: f64,
+    pub real_time_factor_all_cores: f64,
+}
+
+pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
+    use crate::sim::{SimConfig, Simulator};
+    let replay = |sim: &mut Simulator, start: &crate::sim::Snapshot, deadline: Instant| {
+        let mut steps = 0u64;
+        while Instant::now() < deadline {
+            sim.restore(start);
+            for _ in 0..200 {
+                sim.step();
+            }
+            steps += 200;
+        }
+        steps
+    };
+    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+    let start = sim.snapshot();
+    let t0 = Instant::now();
+    let steps = replay(&mut sim, &start, t0 + budget);
+    let step_s = t0.elapsed().as_secs_f64() / steps as f64;
+    let restore = measure(
+        "snapshot restore",
+        budget.min(Duration::from_millis(300)),
+        || sim.restore(&start),
+    );
+
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let t0 = Instant::now();
+    let deadline = t0 + budget;
+    let total: u64 = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(move || {
+                    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+                    let start = sim.snapshot();
+                    replay(&mut sim, &start, deadline)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum()
+    });
+    let rate = total as f64 / t0.elapsed().as_secs_f64();
+    let dt = crate::sim::PHYSICS_DT_S;
+    SimThroughput {
+        physics_step_us: step_s * 1e6,
+        real_time_factor: dt / step_s,
+        snapshot_restore_us: restore.median_ns / 1e3,
+        threads,
+        steps_per_s_all_cores: rate,
+        real_time_factor_all_cores: rate * dt,
+    }
+}

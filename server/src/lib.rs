@@ -6,7 +6,7 @@
 
 pub mod bench;
 pub mod dynamics;
-pub mod sim;
 pub mod estimator;
 pub mod ik;
 pub mod model;
+pub mod sim;

@@ -35,9 +35,21 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the simulator's validation scenarios and print a short report.
+    SimCheck {
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Also run MuJoCo's passive fall on Unitree's MJCF (needs ../shared and the reference Python).
+        #[arg(long)]
+        mujoco: bool,
+        #[arg(long)]
+        python: Option<String>,
+    },
     /// Time the hot paths (and their independent references, side by side).
     Bench {
-        /// Which benchmarks: `dynamics` (kinematics, Jacobians, gravity, RNEA, estimator, IK).
+        /// Which benchmarks: `dynamics` (kinematics, Jacobians, gravity, RNEA, estimator, IK)
+        /// or `sim` (the simulator's real-time factor, against MuJoCo).
         #[arg(default_value = "dynamics")]
         which: String,
         /// Seconds spent on each benchmark.
@@ -66,6 +78,11 @@ fn main() -> Result<()> {
             meshes,
             json,
         } => model_summary(path, meshes, json),
+        Command::SimCheck {
+            json,
+            mujoco,
+            python,
+        } => sim_check(json, mujoco, python),
         Command::Bench {
             which,
             seconds,
@@ -161,11 +178,12 @@ fn run_bench(
     python: Option<String>,
     json: bool,
 ) -> Result<()> {
-    anyhow::ensure!(
-        which == "dynamics",
-        "unknown benchmark `{which}` (available: dynamics)"
-    );
     let budget = Duration::from_secs_f64(seconds.max(0.05));
+    match which {
+        "dynamics" => {}
+        "sim" => return sim_bench(budget, reference, python, json),
+        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim)"),
+    }
     let rows = bench::dynamics_benchmarks(budget);
     let reference = if reference {
         pinocchio_reference(python, seconds)
@@ -208,36 +226,186 @@ fn run_bench(
     Ok(())
 }
 
-/// Runs tests/reference/pinocchio_bench.py on the project's URDF.
-fn pinocchio_reference(python: Option<String>, seconds: f64) -> Result<serde_json::Value> {
+fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
+    use fame::sim::validation;
+    let tables = JointTables::h12();
+    let fall = validation::passive_fall(5.0);
+    let mujoco_fall = if mujoco {
+        let mjcf =
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+        Some(run_reference_script(
+            python,
+            "mujoco_reference.py",
+            &[mjcf.display().to_string(), "fall".into()],
+        ))
+    } else {
+        None
+    };
+    let sag = validation::fixed_base_sag(6.0);
+    let sag_worst = sag.iter().map(|c| c.error()).fold(0.0, f64::max);
+    let mut static_worst = 0.0f64;
+    let mut estimator_worst = 0.0f64;
+    for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
+        for c in validation::static_arm_torques(&preset.q_ub, 2.0) {
+            if c.predicted.abs() > 1.0 {
+                static_worst = static_worst.max(c.error() / c.predicted.abs());
+            }
+        }
+        for case in validation::estimator_static(&preset.id, 40.0, 3.0) {
+            estimator_worst = estimator_worst.max(case.max_axis_error_n);
+        }
+    }
+    let sweep = validation::estimator_sweep(nalgebra::Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0);
+    let (robustness, reset_exact) = validation::robustness();
+    let report = serde_json::json!({
+        "passive_fall": fall,
+        "mujoco_passive_fall": mujoco_fall.as_ref().map(|r| r.as_ref().map_err(|e| e.to_string()).ok()),
+        "sag_worst_error_rad": sag_worst,
+        "static_torque_worst_relative_error": static_worst,
+        "estimator_static_worst_axis_error_n": estimator_worst,
+        "estimator_sweep": sweep,
+        "robustness": robustness,
+        "reset_restores_initial_state": reset_exact,
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let fall_s = fall
+        .time_to_fall_s
+        .map(|t| format!("{t:.3} s"))
+        .unwrap_or_else(|| "never".into());
+    println!(
+        "passive PD at the training gains, released standing: pelvis below 0.6 m after {fall_s}"
+    );
+    if let Some(Ok(m)) = &mujoco_fall {
+        println!(
+            "  MuJoCo on Unitree's MJCF, same set-up: {:.3} s",
+            m["time_to_fall_s"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    println!("pelvis fixed, PD sag against gravity's prediction: worst error {sag_worst:.2e} rad");
+    println!(
+        "static arm torques in C1-C5 against gravity torques: worst {:.2e} %",
+        static_worst * 100.0
+    );
+    println!(
+        "estimator, C1-C5, 40 N in 26 directions, settled: worst per-axis error {estimator_worst:.3} N"
+    );
+    println!(
+        "estimator during a {:.1} rad/s arm sweep under 20 N: RMSE {:.2} N, max {:.2} N",
+        sweep.peak_joint_speed_radps, sweep.rmse_n, sweep.max_error_n
+    );
+    for r in &robustness {
+        println!(
+            "{}: finite {}, worst past a limit {:.3} rad, pelvis speed <= {:.2} m/s",
+            r.scenario, r.all_finite, r.worst_limit_violation_rad, r.max_pelvis_speed_mps
+        );
+    }
+    println!("reset restores the initial state exactly: {reset_exact}");
+    Ok(())
+}
+
+fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bool) -> Result<()> {
+    let ours = bench::sim_benchmarks(budget);
+    let mujoco = if reference {
+        let mjcf =
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+        anyhow::ensure!(
+            mjcf.is_file(),
+            "MuJoCo's reference needs Unitree's MJCF at {}",
+            mjcf.display()
+        );
+        run_reference_script(
+            python,
+            "mujoco_reference.py",
+            &[
+                mjcf.display().to_string(),
+                "bench".into(),
+                budget.as_secs_f64().to_string(),
+            ],
+        )
+    } else {
+        Err(anyhow::anyhow!("skipped"))
+    };
+    if json {
+        let value = serde_json::json!({"fame": ours, "mujoco": mujoco.as_ref().ok(), "mujoco_error": mujoco.as_ref().err().map(|e| e.to_string())});
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    println!("H12, both feet on the ground, first second after release, dt 5 ms, PD every step:");
+    println!(
+        "  fame (rapier 0.36, f64): {:.1} µs/step, {:.1}x real time on one core",
+        ours.physics_step_us, ours.real_time_factor
+    );
+    println!("  snapshot restore: {:.1} µs", ours.snapshot_restore_us);
+    println!(
+        "  {} instances on {} cores: {:.0} steps/s, {:.1}x real time",
+        ours.threads, ours.threads, ours.steps_per_s_all_cores, ours.real_time_factor_all_cores
+    );
+    match mujoco {
+        Ok(m) => {
+            let us = m["us_per_step"].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "  MuJoCo {} (Unitree's MJCF, PD in Python): {:.1} µs/step, {:.1}x real time",
+                m["mujoco_version"].as_str().unwrap_or("?"),
+                us,
+                m["real_time_factor"].as_f64().unwrap_or(f64::NAN)
+            );
+            println!(
+                "  ratio fame / MuJoCo step time: {:.2}",
+                ours.physics_step_us / us
+            );
+        }
+        Err(e) => println!("  (MuJoCo not run: {e})"),
+    }
+    Ok(())
+}
+
+/// Runs a script of tests/reference with the reference Python and parses its JSON output.
+fn run_reference_script(
+    python: Option<String>,
+    script: &str,
+    args: &[String],
+) -> Result<serde_json::Value> {
     let python = python
         .or_else(|| std::env::var("FAME_PYTHON").ok())
         .unwrap_or_else(|| "python3".into());
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let script = root.join("tests/reference/pinocchio_bench.py");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/reference")
+        .join(script);
     anyhow::ensure!(
-        script.is_file(),
+        path.is_file(),
         "{} not found (run from a checkout)",
-        script.display()
+        path.display()
     );
-    let dir = std::env::temp_dir().join(format!("fame-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let urdf_path = dir.join("h12.urdf");
-    std::fs::write(&urdf_path, urdf::H12_URDF)?;
     let output = std::process::Command::new(&python)
-        .arg(&script)
-        .arg(&urdf_path)
-        .arg(seconds.to_string())
+        .arg(&path)
+        .args(args)
         .output()
         .with_context(|| format!("running {python}"))?;
-    let _ = std::fs::remove_dir_all(&dir);
     anyhow::ensure!(
         output.status.success(),
-        "pinocchio_bench.py failed (pip install -r tests/reference/requirements.txt): {}",
+        "{script} failed (pip install -r tests/reference/requirements.txt): {}",
         String::from_utf8_lossy(&output.stderr)
             .lines()
             .last()
             .unwrap_or("")
     );
     Ok(serde_json::from_slice(&output.stdout)?)
+}
+
+/// Runs tests/reference/pinocchio_bench.py on the project's URDF.
+fn pinocchio_reference(python: Option<String>, seconds: f64) -> Result<serde_json::Value> {
+    let dir = std::env::temp_dir().join(format!("fame-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let urdf_path = dir.join("h12.urdf");
+    std::fs::write(&urdf_path, urdf::H12_URDF)?;
+    let result = run_reference_script(
+        python,
+        "pinocchio_bench.py",
+        &[urdf_path.display().to_string(), seconds.to_string()],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    result
 }
