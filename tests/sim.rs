@@ -263,3 +263,103 @@ fn sensors_read_gravity_and_weight_at_rest() {
         &JointCommand::default_pose(JointTables::h12())
     );
 }
+
+/// Domain randomization hooks (SPEC 5): draws stay in the paper's ranges, and each one acts.
+#[test]
+fn randomization_draws_within_ranges_and_acts() {
+    use fame::sim::randomization::{Randomization, RandomizationRanges};
+    use rand::SeedableRng;
+    let model = fame::model::urdf::h12();
+    let ranges = RandomizationRanges::default();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    for _ in 0..200 {
+        let r = Randomization::sample(&ranges, model, &mut rng);
+        assert!((0.1..=3.0).contains(&r.friction.unwrap()));
+        assert!((0.0..=1.0).contains(&r.restitution.unwrap()));
+        assert!(r.link_mass_scale.iter().all(|s| (0.8..=1.2).contains(s)));
+        assert!((-3.0..=5.0).contains(&r.payload_kg));
+        assert!(r.body_displacement_m.iter().all(|d| d.abs() <= 0.1));
+        assert!(
+            r.kp_scale
+                .iter()
+                .chain(&r.kd_scale)
+                .all(|s| (0.9..=1.1).contains(s))
+        );
+        assert!(r.actuation_offset_rad.iter().all(|o| o.abs() <= 0.05));
+        assert!(r.control_delay_steps <= 4);
+        let push = Randomization::push(&ranges, &mut rng);
+        assert!(push.z == 0.0 && push.norm() <= 0.5);
+        let q = Randomization::initial_pose(
+            &ranges,
+            model,
+            &JointTables::h12().default_pose(),
+            &mut rng,
+        );
+        for (v, j) in q.iter().zip(&model.joints) {
+            assert!(*v >= j.limits.lower_rad && *v <= j.limits.upper_rad);
+        }
+    }
+
+    // A 5 kg payload and 1.2x link masses: the feet carry the heavier robot.
+    let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+    let mut heavy = Randomization::none(model.nq());
+    heavy.payload_kg = 5.0;
+    heavy.link_mass_scale = vec![1.2; model.bodies.len()];
+    sim.set_randomization(heavy);
+    let (mut load, mut n) = (0.0, 0);
+    while sim.time_s() < 0.5 {
+        sim.step();
+        if sim.time_s() > 0.2 {
+            let s = sim.state();
+            load += s.foot_forces_world_n[0].z + s.foot_forces_world_n[1].z;
+            n += 1;
+        }
+    }
+    let expected = (model.total_mass_kg() * 1.2 + 5.0) * 9.81;
+    assert!(
+        (load / n as f64 - expected).abs() < 0.03 * expected,
+        "{} vs {expected}",
+        load / n as f64
+    );
+
+    // Weaker gains sag more; a control delay holds the old command for its steps.
+    let mut fixed = Simulator::h12(SimConfig {
+        fixed_base: true,
+        initial_base: Some(nalgebra::Isometry3::translation(0.0, 0.0, 1.5)),
+        ..Default::default()
+    })
+    .unwrap();
+    let start = fixed.snapshot();
+    let mut elbow_after = |r: Randomization| {
+        fixed.restore(&start);
+        fixed.set_randomization(r);
+        for _ in 0..600 {
+            fixed.step();
+        }
+        fixed.state().q_rad[16]
+    };
+    let mut soft = Randomization::none(model.nq());
+    soft.kp_scale = vec![0.9; model.nq()];
+    let q_nominal = elbow_after(Randomization::none(model.nq()));
+    let q_soft = elbow_after(soft);
+    let q0 = JointTables::h12().default_pose()[16];
+    assert!(
+        (q_soft - q0).abs() > (q_nominal - q0).abs() * 1.05,
+        "{q_soft} vs {q_nominal}"
+    );
+
+    fixed.restore(&start);
+    let mut delayed = Randomization::none(model.nq());
+    delayed.control_delay_steps = 3;
+    fixed.set_randomization(delayed);
+    let mut command = fixed.command().clone();
+    command.q_target_rad[16] += 0.5;
+    let before = fixed.command().clone();
+    fixed.set_command(command.clone());
+    for _ in 0..3 {
+        assert_eq!(fixed.command(), &before);
+        fixed.step();
+    }
+    fixed.step();
+    assert_eq!(fixed.command(), &command);
+}
