@@ -5,8 +5,10 @@
 //! RNEA) → [`estimator`] (hand forces from joint torques) and [`ik`] (hand targets → arm angles).
 
 pub mod bench;
+pub mod control;
 pub mod dynamics;
 pub mod estimator;
 pub mod ik;
 pub mod model;
+pub mod policy;
 pub mod sim;

@@ -127,7 +127,7 @@ impl Default for SimConfig {
 
 /// What the joints are told each physics step: PD targets, gains and a feed-forward torque
 /// (motor order, the same fields as Unitree's LowCmd motor command).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct JointCommand {
     pub q_target_rad: Vec<f64>,
     pub dq_target_radps: Vec<f64>,

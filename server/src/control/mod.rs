@@ -1,0 +1,285 @@
+//! The 50 Hz control side. Controllers (the learned policies from bundles and the model-based
+//! `com_balance`) sit behind one interface, [`Controller`]; [`ControlLoop`] runs the estimator,
+//! the active controller, live switching with blending, the NaN fallback and the safety limits.
+//! Nothing here knows which robot backend it drives.
+
+pub mod com_balance;
+pub mod policy_controller;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::estimator::{BimanualEstimator, ForceEstimate};
+use crate::model::{JointTables, RobotModel};
+use crate::sim::{ImuReading, JointCommand};
+pub use com_balance::ComBalanceController;
+pub use policy_controller::PolicyController;
+
+/// Control period of the paper, s (50 Hz).
+pub const CONTROL_DT_S: f64 = 0.02;
+/// Controller switches blend the joint command over this long, s.
+pub const SWITCH_BLEND_S: f64 = 0.25;
+
+/// What the operator (or the curriculum, or the evaluation) asks for.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Targets {
+    /// Upper-body joint targets q_ub (torso, left arm, right arm), rad.
+    pub upper_body_rad: Vec<f64>,
+    /// Commanded base height h_cmd, m (the paper's nominal: 1.0).
+    pub base_height_m: f64,
+    /// Velocity command (zero for standing).
+    pub velocity_command: [f64; 3],
+}
+
+impl Targets {
+    pub fn nominal(tables: &JointTables) -> Targets {
+        Targets {
+            upper_body_rad: tables.upper_body_of(&tables.default_pose()),
+            base_height_m: 1.0,
+            velocity_command: [0.0; 3],
+        }
+    }
+}
+
+/// The robot's sensors as any backend reports them (motor order).
+#[derive(Clone, Copy, Debug)]
+pub struct Sensors<'a> {
+    pub q_rad: &'a [f64],
+    pub dq_radps: &'a [f64],
+    /// Measured joint torques (the motors' `tau_est`), N m.
+    pub tau_nm: &'a [f64],
+    pub imu: &'a ImuReading,
+    /// Ground-truth hand forces, world frame, where the backend has them (simulation).
+    pub true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
+}
+
+/// What a controller sees each tick.
+#[derive(Clone, Copy, Debug)]
+pub struct TickInput<'a> {
+    pub sensors: Sensors<'a>,
+    pub targets: &'a Targets,
+    /// The hand forces for the encoder, world frame: estimated, or true with oracle forces.
+    pub hand_forces_world_n: [Vector3<f64>; 2],
+}
+
+/// What a controller returns each tick.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TickOutput {
+    pub command: JointCommand,
+    /// The raw action a_t (12), for policies.
+    pub action: Vec<f32>,
+    /// The latent z_t (8), for FAME.
+    pub latent: Vec<f32>,
+    /// Î_t: estimated base velocity (3) and the HIM latent (32), for policies that give it.
+    pub him: Vec<f32>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    #[error("{0} produced a non-finite value")]
+    NonFinite(String),
+    #[error(transparent)]
+    Inference(#[from] crate::policy::BundleError),
+}
+
+pub trait Controller: Send {
+    fn name(&self) -> &str;
+    /// Forget histories (after a reset, or when the controller takes over).
+    fn reset(&mut self);
+    fn tick(&mut self, input: &TickInput) -> Result<TickOutput, ControlError>;
+}
+
+/// Everything the loop did in one tick, for the UI, logs and tests.
+#[derive(Clone, Debug)]
+pub struct TickReport {
+    pub controller: String,
+    pub command: JointCommand,
+    pub output: TickOutput,
+    /// The estimator's view of both hands (torso frame, with conditioning).
+    pub estimates: [ForceEstimate; 2],
+    /// The estimated forces in the world frame.
+    pub estimated_forces_world_n: [Vector3<f64>; 2],
+    /// What the encoder was given.
+    pub encoder_forces_world_n: [Vector3<f64>; 2],
+    /// Set on the tick a controller failed and `com_balance` took over.
+    pub fallback: Option<String>,
+    /// Time left in a blend between controllers, s.
+    pub blend_remaining_s: f64,
+}
+
+struct Blend {
+    from: JointCommand,
+    remaining_s: f64,
+}
+
+/// The control loop: one per robot.
+pub struct ControlLoop {
+    tables: JointTables,
+    lower_rad: Vec<f64>,
+    upper_rad: Vec<f64>,
+    estimator: BimanualEstimator,
+    controllers: Vec<Box<dyn Controller>>,
+    active: usize,
+    /// Where `com_balance` is among `controllers` (the fallback).
+    fallback: usize,
+    blend: Option<Blend>,
+    last_command: Option<JointCommand>,
+    /// Feed the encoder the true forces instead of the estimate (debugging, simulation only).
+    pub oracle_forces: bool,
+}
+
+impl ControlLoop {
+    /// A loop with `com_balance` and the given controllers; `com_balance` is active first.
+    pub fn new(model: &RobotModel, tables: &JointTables, mut controllers: Vec<Box<dyn Controller>>) -> ControlLoop {
+        controllers.insert(0, Box::new(ComBalanceController::new(model, tables)));
+        ControlLoop {
+            tables: tables.clone(),
+            lower_rad: model.lower_limits(),
+            upper_rad: model.upper_limits(),
+            estimator: BimanualEstimator::new(model, tables, Default::default()).expect("model and tables agree"),
+            controllers,
+            active: 0,
+            fallback: 0,
+            blend: None,
+            last_command: None,
+            oracle_forces: false,
+        }
+    }
+
+    pub fn controller_names(&self) -> Vec<String> {
+        self.controllers.iter().map(|c| c.name().to_string()).collect()
+    }
+
+    pub fn active_name(&self) -> &str {
+        self.controllers[self.active].name()
+    }
+
+    /// Makes `name` the active controller; the command blends from the current one.
+    pub fn switch_to(&mut self, name: &str) -> Result<(), String> {
+        let index = self
+            .controllers
+            .iter()
+            .position(|c| c.name() == name)
+            .ok_or_else(|| format!("no controller `{name}` (available: {})", self.controller_names().join(", ")))?;
+        if index != self.active {
+            self.activate(index);
+        }
+        Ok(())
+    }
+
+    fn activate(&mut self, index: usize) {
+        self.controllers[index].reset();
+        self.active = index;
+        if let Some(from) = self.last_command.clone() {
+            self.blend = Some(Blend { from, remaining_s: SWITCH_BLEND_S });
+        }
+    }
+
+    /// After the robot was reset: histories go, no blending from the old state.
+    pub fn reset(&mut self) {
+        for c in &mut self.controllers {
+            c.reset();
+        }
+        self.blend = None;
+        self.last_command = None;
+    }
+
+    /// One control tick.
+    pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
+        let torso = sensors.imu.orientation;
+        let g_torso = torso.inverse() * Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
+        let estimates = self.estimator.estimate(sensors.q_rad, sensors.tau_nm, &g_torso);
+        let estimated = estimates.map(|e| torso * e.force_n);
+        let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
+            (true, Some(truth)) => truth,
+            _ => estimated,
+        };
+        let targets = self.safe_targets(targets);
+        let input = TickInput { sensors: *sensors, targets: &targets, hand_forces_world_n: encoder_forces };
+        let mut fallback = None;
+        let output = match self.controllers[self.active].tick(&input) {
+            Ok(out) if finite(&out) => out,
+            failed => {
+                let why = match failed {
+                    Err(e) => e.to_string(),
+                    Ok(_) => format!("{} produced a non-finite command", self.active_name()),
+                };
+                fallback = Some(format!("{why}; falling back to com_balance"));
+                self.activate(self.fallback);
+                self.controllers[self.fallback].tick(&input).expect("com_balance does not fail")
+            }
+        };
+        let mut command = output.command.clone();
+        self.clamp(&mut command);
+        let mut blend_remaining_s = 0.0;
+        if let Some(blend) = &mut self.blend {
+            blend.remaining_s -= CONTROL_DT_S;
+            let w = (blend.remaining_s / SWITCH_BLEND_S).clamp(0.0, 1.0);
+            mix(&mut command, &blend.from, w);
+            blend_remaining_s = blend.remaining_s.max(0.0);
+            if blend.remaining_s <= 0.0 {
+                self.blend = None;
+            }
+        }
+        self.last_command = Some(command.clone());
+        TickReport {
+            controller: self.active_name().to_string(),
+            command,
+            output,
+            estimates,
+            estimated_forces_world_n: estimated,
+            encoder_forces_world_n: encoder_forces,
+            fallback,
+            blend_remaining_s,
+        }
+    }
+
+    /// Upper-body targets within the joint limits, finite; h_cmd within the paper's range.
+    fn safe_targets(&self, targets: &Targets) -> Targets {
+        let ub = &self.tables.groups.upper_body;
+        let default = self.tables.default_pose();
+        Targets {
+            upper_body_rad: ub
+                .iter()
+                .enumerate()
+                .map(|(k, &j)| {
+                    let v = targets.upper_body_rad.get(k).copied().filter(|v| v.is_finite()).unwrap_or(default[j]);
+                    v.clamp(self.lower_rad[j], self.upper_rad[j])
+                })
+                .collect(),
+            base_height_m: if targets.base_height_m.is_finite() { targets.base_height_m.clamp(0.6, 1.05) } else { 1.0 },
+            velocity_command: targets.velocity_command.map(|v| if v.is_finite() { v } else { 0.0 }),
+        }
+    }
+
+    fn clamp(&self, command: &mut JointCommand) {
+        for (j, q) in command.q_target_rad.iter_mut().enumerate() {
+            *q = q.clamp(self.lower_rad[j], self.upper_rad[j]);
+        }
+    }
+}
+
+fn finite(out: &TickOutput) -> bool {
+    let c = &out.command;
+    c.q_target_rad.iter().chain(&c.dq_target_radps).chain(&c.kp).chain(&c.kd).chain(&c.tau_ff_nm).all(|v| v.is_finite())
+        && out.action.iter().chain(&out.latent).chain(&out.him).all(|v| v.is_finite())
+}
+
+/// `command = (1 - w) command + w from`, field by field.
+fn mix(command: &mut JointCommand, from: &JointCommand, w: f64) {
+    let lerp = |a: &mut Vec<f64>, b: &Vec<f64>| {
+        for (x, y) in a.iter_mut().zip(b) {
+            *x = (1.0 - w) * *x + w * y;
+        }
+    };
+    lerp(&mut command.q_target_rad, &from.q_target_rad);
+    lerp(&mut command.dq_target_radps, &from.dq_target_radps);
+    lerp(&mut command.kp, &from.kp);
+    lerp(&mut command.kd, &from.kd);
+    lerp(&mut command.tau_ff_nm, &from.tau_ff_nm);
+}
+
+/// The pelvis heading (yaw) from the torso IMU and the torso joint angle.
+pub fn pelvis_yaw(imu_orientation: &UnitQuaternion<f64>, torso_joint_rad: f64) -> f64 {
+    let (_, _, torso_yaw) = imu_orientation.euler_angles();
+    torso_yaw - torso_joint_rad
+}

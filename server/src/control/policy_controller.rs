@@ -1,0 +1,147 @@
+//! A learned policy from a bundle (Base, Base+Curr, FAME, or one brought from elsewhere) as a
+//! [`Controller`]: encoder, observation history, actor, leg targets `q0 + scale * a`.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::{ControlError, Controller, TickInput, TickOutput, pelvis_yaw};
+use crate::model::JointTables;
+use crate::policy::observation::{ObservationBuilder, ObservationInput};
+use crate::policy::{Actor, ForceFrame, PolicyBundle};
+use crate::sim::JointCommand;
+
+pub struct PolicyController {
+    name: String,
+    bundle: PolicyBundle,
+    observation: ObservationBuilder,
+    upper_body: Vec<usize>,
+    torso_joint: usize,
+    base: JointCommand,
+    action: Vec<f32>,
+    last_action: Vec<f32>,
+    latent: Vec<f32>,
+    him: Vec<f32>,
+    encoder_input: Vec<f32>,
+    head_input: Vec<f32>,
+}
+
+impl PolicyController {
+    /// `name` is how the UI and the CLI call it (e.g. `fame`, or the bundle's folder name).
+    pub fn new(name: &str, bundle: PolicyBundle, tables: &JointTables) -> PolicyController {
+        let m = &bundle.manifest;
+        let base = JointCommand {
+            q_target_rad: m.default_pose_rad.clone(),
+            dq_target_radps: vec![0.0; m.joints.len()],
+            kp: m.kp.clone(),
+            kd: m.kd.clone(),
+            tau_ff_nm: vec![0.0; m.joints.len()],
+        };
+        let actions = m.action.joints.len();
+        let latent = m.encoder.as_ref().map_or(0, |e| e.latent_size);
+        PolicyController {
+            name: name.to_string(),
+            observation: ObservationBuilder::new(m),
+            upper_body: tables.groups.upper_body.clone(),
+            torso_joint: tables.index("torso_joint").expect("H12 torso joint"),
+            base,
+            action: vec![0.0; actions],
+            last_action: vec![0.0; actions],
+            latent: vec![0.0; latent],
+            him: Vec::new(),
+            encoder_input: Vec::with_capacity(21),
+            head_input: Vec::new(),
+            bundle,
+        }
+    }
+
+    pub fn bundle(&self) -> &PolicyBundle {
+        &self.bundle
+    }
+
+    /// The encoder's input [q_ub, F_L, F_R] in the manifest's force frame.
+    fn encoder_input(&mut self, input: &TickInput) -> &[f32] {
+        let spec = self.bundle.manifest.encoder.as_ref().expect("an encoder");
+        let s = &input.sensors;
+        let to_frame: UnitQuaternion<f64> = match spec.force_frame {
+            ForceFrame::World => UnitQuaternion::identity(),
+            ForceFrame::Heading => {
+                UnitQuaternion::from_euler_angles(0.0, 0.0, -pelvis_yaw(&s.imu.orientation, s.q_rad[self.torso_joint]))
+            }
+            ForceFrame::Torso => s.imu.orientation.inverse(),
+        };
+        self.encoder_input.clear();
+        self.encoder_input.extend(self.upper_body.iter().map(|&j| s.q_rad[j] as f32));
+        for f in input.hand_forces_world_n {
+            let f: Vector3<f64> = to_frame * f * spec.force_scale;
+            self.encoder_input.extend(f.iter().map(|v| *v as f32));
+        }
+        &self.encoder_input
+    }
+}
+
+impl Controller for PolicyController {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn reset(&mut self) {
+        self.observation.reset();
+        self.last_action.fill(0.0);
+    }
+
+    fn tick(&mut self, input: &TickInput) -> Result<TickOutput, ControlError> {
+        if self.bundle.encoder.is_some() {
+            let x = self.encoder_input(input).to_vec();
+            let encoder = self.bundle.encoder.as_mut().expect("an encoder");
+            encoder.run_into(&x, &mut [&mut self.latent])?;
+        }
+        let s = &input.sensors;
+        let observation = ObservationInput {
+            command: input.targets.velocity_command,
+            base_height_command_m: input.targets.base_height_m,
+            gyroscope_radps: s.imu.gyroscope_radps,
+            projected_gravity: s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
+            q_rad: s.q_rad,
+            dq_radps: s.dq_radps,
+            last_action: &self.last_action,
+        };
+        let latent = if self.latent.is_empty() { None } else { Some(self.latent.as_slice()) };
+        let actor_input = self.observation.push(&observation, latent).to_vec();
+        match &mut self.bundle.actor {
+            Actor::OneGraph { net, has_him } => {
+                if *has_him {
+                    self.him.resize(crate::policy::HIM_SIZE, 0.0);
+                    net.run_into(&actor_input, &mut [&mut self.action, &mut self.him])?;
+                } else {
+                    net.run_into(&actor_input, &mut [&mut self.action])?;
+                }
+            }
+            Actor::TwoGraphs { estimator, policy } => {
+                self.him.resize(estimator.output_sizes[0], 0.0);
+                estimator.run_into(&actor_input, &mut [&mut self.him])?;
+                self.head_input.clear();
+                self.head_input.extend_from_slice(self.observation.newest());
+                self.head_input.extend_from_slice(&self.him);
+                policy.run_into(&self.head_input, &mut [&mut self.action])?;
+            }
+        }
+        if self.action.iter().any(|a| !a.is_finite()) {
+            return Err(ControlError::NonFinite(format!("policy `{}`", self.name)));
+        }
+        let spec = &self.bundle.manifest.action;
+        if let Some(clip) = spec.clip {
+            let clip = clip as f32;
+            for a in &mut self.action {
+                *a = a.clamp(-clip, clip);
+            }
+        }
+        self.last_action.copy_from_slice(&self.action);
+        let mut command = self.base.clone();
+        for (&motor, a) in self.bundle.action_motors.iter().zip(&self.action) {
+            command.q_target_rad[motor] = self.base.q_target_rad[motor] + spec.scale * *a as f64;
+        }
+        for (&j, &q) in self.upper_body.iter().zip(&input.targets.upper_body_rad) {
+            command.q_target_rad[j] = q;
+        }
+        Ok(TickOutput { command, action: self.action.clone(), latent: self.latent.clone(), him: self.him.clone() })
+    }
+}
