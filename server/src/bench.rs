@@ -251,3 +251,62 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
         real_time_factor_all_cores: rate * dt,
     }
 }
+
+/// One control tick of a FAME bundle (estimator, observation history, encoder, actor) and its
+/// networks alone, on a fixture bundle of the paper's sizes written to `dir`.
+pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measurement> {
+    use crate::control::{ControlLoop, PolicyController, Sensors, Targets};
+    use crate::policy::onnx_writer::HistoryOrder;
+    use crate::policy::{Manifest, PaperNetworks, PolicyBundle, Variant, write_bundle};
+    use rand::SeedableRng;
+    let tables = JointTables::h12();
+    let manifest = Manifest::paper(Variant::Fame, "bench", HistoryOrder::NewestFirst);
+    let nets = PaperNetworks::random(&manifest, &mut rand::rngs::StdRng::seed_from_u64(1));
+    write_bundle(dir, &manifest, &nets.graphs(&manifest)).expect("bench bundle written");
+    let bundle = PolicyBundle::load(dir).expect("bench bundle loads");
+    let mut encoder = bundle.encoder.clone().expect("FAME has an encoder");
+    let mut actor = match &bundle.actor {
+        crate::policy::Actor::OneGraph { net, .. } => net.clone(),
+        crate::policy::Actor::TwoGraphs { .. } => unreachable!("paper bundles are one graph"),
+    };
+    let mut out = Vec::new();
+    let x_enc = vec![0.1f32; 21];
+    out.push(measure("encoder mu (21 -> 8), tract", budget, || {
+        black_box(encoder.run(black_box(&x_enc)).expect("encoder runs"));
+    }));
+    let x_actor = vec![0.1f32; manifest.actor_input_size()];
+    out.push(measure("actor (252 -> 12 + 35), tract", budget, || {
+        black_box(actor.run(black_box(&x_actor)).expect("actor runs"));
+    }));
+    let model = urdf::h12();
+    let mut control = ControlLoop::new(
+        model,
+        tables,
+        vec![Box::new(PolicyController::new("fame", bundle, tables))],
+    );
+    control.switch_to("fame").expect("fame controller");
+    let q = tables.pose_with_upper_body(&tables.preset("C1").expect("C1").q_ub);
+    let dq = vec![0.0; q.len()];
+    let tau: Vec<f64> = (0..q.len()).map(|i| 0.3 * (i as f64).sin()).collect();
+    let imu = crate::sim::ImuReading {
+        orientation: UnitQuaternion::from_euler_angles(0.01, 0.03, 0.2),
+        gyroscope_radps: Vector3::new(0.01, -0.02, 0.0),
+        accelerometer_mps2: Vector3::new(0.0, 0.0, 9.81),
+    };
+    let targets = Targets::nominal(tables);
+    out.push(measure(
+        "control tick: estimator + observation + encoder + actor",
+        budget,
+        || {
+            let sensors = Sensors {
+                q_rad: &q,
+                dq_radps: &dq,
+                tau_nm: &tau,
+                imu: &imu,
+                true_hand_forces_world_n: None,
+            };
+            black_box(control.tick(black_box(&sensors), &targets));
+        },
+    ));
+    out
+}

@@ -49,7 +49,8 @@ enum Command {
     /// Time the hot paths (and their independent references, side by side).
     Bench {
         /// Which benchmarks: `dynamics` (kinematics, Jacobians, gravity, RNEA, estimator, IK)
-        /// or `sim` (the simulator's real-time factor, against MuJoCo).
+        /// `sim` (the simulator's real-time factor, against MuJoCo) or `control` (one control
+        /// tick of a FAME bundle, against onnxruntime).
         #[arg(default_value = "dynamics")]
         which: String,
         /// Seconds spent on each benchmark.
@@ -182,7 +183,8 @@ fn run_bench(
     match which {
         "dynamics" => {}
         "sim" => return sim_bench(budget, reference, python, json),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim)"),
+        "control" => return control_bench(budget, reference, python, json),
+        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control)"),
     }
     let rows = bench::dynamics_benchmarks(budget);
     let reference = if reference {
@@ -222,6 +224,62 @@ fn run_bench(
             }
         }
         Err(e) => println!("\n(reference not run: {e})"),
+    }
+    Ok(())
+}
+
+fn control_bench(
+    budget: Duration,
+    reference: bool,
+    python: Option<String>,
+    json: bool,
+) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("fame-bench-control-{}", std::process::id()));
+    let rows = bench::control_benchmarks(budget, &dir);
+    let ort = if reference {
+        let seconds = budget.as_secs_f64().to_string();
+        let encoder = dir.join("encoder.onnx").display().to_string();
+        let actor = dir.join("actor.onnx").display().to_string();
+        let args = [
+            "bench".to_string(),
+            seconds,
+            encoder.clone(),
+            "x_enc".into(),
+            "21".into(),
+            actor.clone(),
+            "obs".into(),
+            "252".into(),
+        ];
+        run_reference_script(python, "onnxruntime_run.py", &args).map(|v| (v, encoder, actor))
+    } else {
+        Err(anyhow::anyhow!("skipped"))
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    if json {
+        let value =
+            serde_json::json!({"rows": rows, "onnxruntime": ort.as_ref().ok().map(|(v, _, _)| v)});
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    print!("{}", bench::table(&rows));
+    match ort {
+        Ok((v, encoder, actor)) => {
+            println!(
+                "\nside by side with onnxruntime {} (one thread, called from Python):",
+                v["onnxruntime_version"].as_str().unwrap_or("?")
+            );
+            for (row, file) in rows.iter().take(2).zip([encoder, actor]) {
+                let us = v[&file].as_f64().unwrap_or(f64::NAN);
+                println!(
+                    "  {:32} tract {:>7.2} µs  onnxruntime {:>7.2} µs  ratio {:.2}",
+                    row.name,
+                    row.median_ns / 1e3,
+                    us,
+                    row.median_ns / 1e3 / us
+                );
+            }
+        }
+        Err(e) => println!("\n(onnxruntime not run: {e})"),
     }
     Ok(())
 }

@@ -38,7 +38,9 @@ impl Mlp {
                 Dense {
                     inputs: w[0],
                     outputs: w[1],
-                    weight: (0..w[0] * w[1]).map(|_| rng.random_range(-bound..bound)).collect(),
+                    weight: (0..w[0] * w[1])
+                        .map(|_| rng.random_range(-bound..bound))
+                        .collect(),
                     bias: (0..w[1]).map(|_| rng.random_range(-bound..bound)).collect(),
                 }
             })
@@ -80,7 +82,10 @@ pub fn elu(x: f32) -> f32 {
 
 fn tensor_type(size: usize) -> pb::TypeProto {
     use pb::tensor_shape_proto::{Dimension, dimension::Value};
-    let dims = [1, size as i64].map(|d| Dimension { value: Some(Value::DimValue(d)), ..Default::default() });
+    let dims = [1, size as i64].map(|d| Dimension {
+        value: Some(Value::DimValue(d)),
+        ..Default::default()
+    });
     pb::TypeProto {
         value: Some(pb::type_proto::Value::TensorType(pb::type_proto::Tensor {
             elem_type: pb::tensor_proto::DataType::Float as i32,
@@ -167,7 +172,11 @@ impl GraphBuilder {
 
     /// A `[1, size]` float input.
     pub fn input(&mut self, name: &str, size: usize) -> String {
-        self.inputs.push(pb::ValueInfoProto { name: name.into(), r#type: Some(tensor_type(size)), ..Default::default() });
+        self.inputs.push(pb::ValueInfoProto {
+            name: name.into(),
+            r#type: Some(tensor_type(size)),
+            ..Default::default()
+        });
         name.to_string()
     }
 
@@ -180,13 +189,21 @@ impl GraphBuilder {
             op_type: "Identity".into(),
             ..Default::default()
         });
-        self.outputs.push(pb::ValueInfoProto { name: name.into(), r#type: Some(tensor_type(size)), ..Default::default() });
+        self.outputs.push(pb::ValueInfoProto {
+            name: name.into(),
+            r#type: Some(tensor_type(size)),
+            ..Default::default()
+        });
     }
 
     pub fn mlp(&mut self, input: &str, mlp: &Mlp) -> String {
         let mut h = input.to_string();
         for (k, layer) in mlp.layers.iter().enumerate() {
-            let w = self.float_initializer("weight", vec![layer.outputs as i64, layer.inputs as i64], layer.weight.clone());
+            let w = self.float_initializer(
+                "weight",
+                vec![layer.outputs as i64, layer.inputs as i64],
+                layer.weight.clone(),
+            );
             let b = self.float_initializer("bias", vec![layer.outputs as i64], layer.bias.clone());
             h = self.node("Gemm", &[&h, &w, &b], vec![attribute_int("transB", 1)]);
             if k + 1 < mlp.layers.len() {
@@ -210,7 +227,11 @@ impl GraphBuilder {
 
     /// `x / max(|x|_2, eps)` along the columns (PyTorch's `F.normalize`).
     pub fn l2_normalize(&mut self, input: &str) -> String {
-        let norm = self.node("ReduceL2", &[input], vec![attribute_int("keepdims", 1), axes_attribute(&[1])]);
+        let norm = self.node(
+            "ReduceL2",
+            &[input],
+            vec![attribute_int("keepdims", 1), axes_attribute(&[1])],
+        );
         let eps = self.float_initializer("eps", vec![], vec![1e-12]);
         let floor = self.node("Max", &[&norm, &eps], vec![]);
         self.node("Div", &[input, &floor], vec![])
@@ -223,7 +244,10 @@ impl GraphBuilder {
             producer_name: "fame".into(),
             producer_version: env!("CARGO_PKG_VERSION").into(),
             doc_string: doc.into(),
-            opset_import: vec![pb::OperatorSetIdProto { domain: String::new(), version: OPSET }],
+            opset_import: vec![pb::OperatorSetIdProto {
+                domain: String::new(),
+                version: OPSET,
+            }],
             graph: Some(pb::GraphProto {
                 name: "fame".into(),
                 node: self.nodes,
@@ -268,7 +292,14 @@ pub enum HistoryOrder {
 /// `step_size` numbers; the estimator maps all of it to `him` = [base velocity (3), latent],
 /// the latent L2-normalised as HIMLoco does; the policy head maps [newest step, him] to
 /// `actions`. Outputs: `actions` and `him`.
-pub fn him_actor_graph(estimator: &Mlp, head: &Mlp, step_size: usize, history: usize, order: HistoryOrder, doc: &str) -> Vec<u8> {
+pub fn him_actor_graph(
+    estimator: &Mlp,
+    head: &Mlp,
+    step_size: usize,
+    history: usize,
+    order: HistoryOrder,
+    doc: &str,
+) -> Vec<u8> {
     let mut g = GraphBuilder::new();
     let obs = g.input("obs", step_size * history);
     let raw = g.mlp(&obs, estimator);
@@ -289,9 +320,21 @@ pub fn him_actor_graph(estimator: &Mlp, head: &Mlp, step_size: usize, history: u
 }
 
 /// The HIM actor computed directly (the reference for [`him_actor_graph`]): (actions, him).
-pub fn him_actor_forward(estimator: &Mlp, head: &Mlp, step_size: usize, history: usize, order: HistoryOrder, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
+pub fn him_actor_forward(
+    estimator: &Mlp,
+    head: &Mlp,
+    step_size: usize,
+    history: usize,
+    order: HistoryOrder,
+    obs: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
     let mut him = estimator.forward(obs);
-    let norm = him[3..].iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    let norm = him[3..]
+        .iter()
+        .map(|v| v * v)
+        .sum::<f32>()
+        .sqrt()
+        .max(1e-12);
     for v in &mut him[3..] {
         *v /= norm;
     }
