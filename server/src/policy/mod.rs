@@ -39,8 +39,8 @@ pub enum Actor {
         has_him: bool,
     },
     TwoGraphs {
-        estimator: OnnxNet,
-        policy: OnnxNet,
+        estimator: Box<OnnxNet>,
+        policy: Box<OnnxNet>,
     },
 }
 
