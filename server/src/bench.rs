@@ -266,7 +266,7 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
     let bundle = PolicyBundle::load(dir).expect("bench bundle loads");
     let mut encoder = bundle.encoder.clone().expect("FAME has an encoder");
     let mut actor = match &bundle.actor {
-        crate::policy::Actor::OneGraph { net, .. } => net.clone(),
+        crate::policy::Actor::OneGraph { net, .. } => (**net).clone(),
         crate::policy::Actor::TwoGraphs { .. } => unreachable!("paper bundles are one graph"),
     };
     let mut out = Vec::new();

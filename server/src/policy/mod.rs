@@ -34,10 +34,7 @@ pub enum BundleError {
 #[derive(Clone, Debug)]
 pub enum Actor {
     /// outputs: actions, and Î when the graph has it.
-    OneGraph {
-        net: OnnxNet,
-        has_him: bool,
-    },
+    OneGraph { net: Box<OnnxNet>, has_him: bool },
     TwoGraphs {
         estimator: Box<OnnxNet>,
         policy: Box<OnnxNet>,
@@ -139,7 +136,10 @@ impl PolicyBundle {
                     manifest.step_size() + him,
                     &[(policy_output.as_str(), Some(actions))],
                 )?;
-                Actor::TwoGraphs { estimator: Box::new(estimator), policy: Box::new(policy) }
+                Actor::TwoGraphs {
+                    estimator: Box::new(estimator),
+                    policy: Box::new(policy),
+                }
             }
         };
         Ok(PolicyBundle {
