@@ -111,7 +111,7 @@ impl PolicyBundle {
                     &outputs,
                 )?;
                 Actor::OneGraph {
-                    net,
+                    net: Box::new(net),
                     has_him: him_output.is_some(),
                 }
             }
