@@ -49,9 +49,6 @@ fn main() {
             }
         }
         let s = sim.state();
-        println!(
-            "{label}: fallen {} drift {:.4} m z {:.3}",
-            s.fall.fallen, drift, s.base_pose.translation.vector.z
-        );
+        println!("{label}: fallen {} drift {:.4} m z {:.3}", s.fall.fallen, drift, s.base_pose.translation.vector.z);
     }
 }

@@ -12,11 +12,7 @@ use fame::sim::{SimConfig, SimState, Simulator};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 
-fn tick(
-    control: &mut ControlLoop,
-    sim: &mut Simulator,
-    targets: &Targets,
-) -> (SimState, TickReport) {
+fn tick(control: &mut ControlLoop, sim: &mut Simulator, targets: &Targets) -> (SimState, TickReport) {
     let state = sim.state();
     let sensors = Sensors {
         q_rad: &state.q_rad,
@@ -53,16 +49,8 @@ fn com_balance_stands_with_and_without_loads() {
     let targets = Targets::nominal(tables);
     for (label, left, limit_m) in [
         ("unloaded", Vector3::zeros(), 0.02),
-        (
-            "30 N down on the left hand",
-            Vector3::new(0.0, 0.0, -30.0),
-            0.05,
-        ),
-        (
-            "20 N forward on the left hand",
-            Vector3::new(20.0, 0.0, 0.0),
-            0.05,
-        ),
+        ("30 N down on the left hand", Vector3::new(0.0, 0.0, -30.0), 0.05),
+        ("20 N forward on the left hand", Vector3::new(20.0, 0.0, 0.0), 0.05),
     ] {
         let mut sim = Simulator::h12(SimConfig::default()).unwrap();
         let mut control = ControlLoop::new(model, tables, vec![]);
@@ -73,21 +61,14 @@ fn com_balance_stands_with_and_without_loads() {
         while sim.time_s() < 10.0 {
             tick(&mut control, &mut sim, &targets);
             let p = sim.body_pose(0).translation.vector;
-            assert!(
-                !sim.fall_status().fallen,
-                "{label}: fell at {:.2} s",
-                sim.time_s()
-            );
+            assert!(!sim.fall_status().fallen, "{label}: fell at {:.2} s", sim.time_s());
             match after_1s {
                 None if sim.time_s() >= 1.0 => after_1s = Some(p),
                 Some(p1) => drift = drift.max((p - p1).xy().norm()),
                 None => {}
             }
         }
-        eprintln!(
-            "com_balance, {label}: stood 10 s, pelvis drift after 1 s {:.2} cm",
-            drift * 100.0
-        );
+        eprintln!("com_balance, {label}: stood 10 s, pelvis drift after 1 s {:.2} cm", drift * 100.0);
         assert!(drift < limit_m, "{label}: drift {drift} m");
     }
 }
@@ -105,10 +86,7 @@ fn estimator_matches_true_forces_standing_under_com_balance() {
         let q = tables.pose_with_upper_body(&preset.q_ub);
         let mut sim = Simulator::h12(SimConfig::default()).unwrap();
         sim.set_configuration(&fame::sim::standing_base(model, &q, 0.0), &q);
-        let targets = Targets {
-            upper_body_rad: preset.q_ub.clone(),
-            ..Targets::nominal(tables)
-        };
+        let targets = Targets { upper_body_rad: preset.q_ub.clone(), ..Targets::nominal(tables) };
         let mut control = ControlLoop::new(model, tables, vec![]);
         while sim.time_s() < 1.0 {
             tick(&mut control, &mut sim, &targets);
@@ -124,30 +102,18 @@ fn estimator_matches_true_forces_standing_under_com_balance() {
             while sim.time_s() < end {
                 report = Some(tick(&mut control, &mut sim, &targets).1);
             }
-            assert!(
-                !sim.fall_status().fallen,
-                "{} direction {i}: fell",
-                preset.id
-            );
+            assert!(!sim.fall_status().fallen, "{} direction {i}: fell", preset.id);
             // The estimate of the last tick, against the forces applied.
             let estimated = report.unwrap().estimated_forces_world_n;
             for h in 0..2 {
                 let e = (estimated[h] - forces[h]).amax();
                 worst = worst.max(e);
                 cases += 1;
-                assert!(
-                    e <= 0.5,
-                    "{} direction {i} hand {h}: {:?} vs {:?}",
-                    preset.id,
-                    estimated[h],
-                    forces[h]
-                );
+                assert!(e <= 0.5, "{} direction {i} hand {h}: {:?} vs {:?}", preset.id, estimated[h], forces[h]);
             }
         }
     }
-    eprintln!(
-        "estimator standing under com_balance: {cases} hands, worst per-axis error {worst:.3} N"
-    );
+    eprintln!("estimator standing under com_balance: {cases} hands, worst per-axis error {worst:.3} N");
 }
 
 /// A policy whose actor produces NaN: the loop falls back to com_balance and says so.
@@ -165,11 +131,7 @@ fn nan_actions_fall_back_to_com_balance() {
     control.switch_to("nan").unwrap();
     let mut sim = Simulator::h12(SimConfig::default()).unwrap();
     let (_, report) = tick(&mut control, &mut sim, &Targets::nominal(tables));
-    assert!(
-        report.fallback.as_deref().unwrap().contains("non-finite"),
-        "{:?}",
-        report.fallback
-    );
+    assert!(report.fallback.as_deref().unwrap().contains("non-finite"), "{:?}", report.fallback);
     assert_eq!(report.controller, "com_balance");
     assert!(report.command.q_target_rad.iter().all(|q| q.is_finite()));
     // And it keeps standing on com_balance.
@@ -187,11 +149,7 @@ fn switching_blends_without_a_jump() {
     let dir = fixture_bundle("switch_bundle", Variant::Base, 10, 3.0);
     let policy = PolicyController::new("fixture", PolicyBundle::load(&dir).unwrap(), tables);
     let mut control = ControlLoop::new(urdf::h12(), tables, vec![Box::new(policy)]);
-    let mut sim = Simulator::h12(SimConfig {
-        fixed_base: true,
-        ..Default::default()
-    })
-    .unwrap();
+    let mut sim = Simulator::h12(SimConfig { fixed_base: true, ..Default::default() }).unwrap();
     let targets = Targets::nominal(tables);
     let before = tick(&mut control, &mut sim, &targets).1.command;
     // What the fixture alone would command at the switch, from the same state.
@@ -204,29 +162,17 @@ fn switching_blends_without_a_jump() {
         imu: &state.imu,
         true_hand_forces_world_n: None,
     };
-    let input = fame::control::TickInput {
-        sensors,
-        targets: &targets,
-        hand_forces_world_n: [Vector3::zeros(); 2],
-    };
+    let input = fame::control::TickInput { sensors, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     let alone = solo.tick(&input).unwrap().command;
     control.switch_to("fixture").unwrap();
     let first = tick(&mut control, &mut sim, &targets).1;
-    let largest = |a: &[f64], b: &[f64]| {
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max)
-    };
+    let largest = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
     let full = largest(&alone.q_target_rad, &before.q_target_rad);
     let jump = largest(&first.command.q_target_rad, &before.q_target_rad);
     eprintln!(
         "switch: the fixture alone would move a target {full:.3} rad; the first blended tick moves it {jump:.3} rad"
     );
-    assert!(
-        full > 0.05,
-        "the fixture's command differs from com_balance's"
-    );
+    assert!(full > 0.05, "the fixture's command differs from com_balance's");
     // The first tick takes one twelfth of the way (0.02 s of 0.25 s), not all of it.
     assert!(jump < 0.15 * full, "{jump} of {full}");
     let mut remaining = vec![first.blend_remaining_s];
@@ -256,14 +202,8 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         ..Default::default()
     })
     .unwrap();
-    sim.set_hand_forces(
-        Vector3::new(5.0, -3.0, -15.0),
-        Vector3::new(0.0, 8.0, -10.0),
-    );
-    let targets = Targets {
-        base_height_m: 0.85,
-        ..Targets::nominal(tables)
-    };
+    sim.set_hand_forces(Vector3::new(5.0, -3.0, -15.0), Vector3::new(0.0, 8.0, -10.0));
+    let targets = Targets { base_height_m: 0.85, ..Targets::nominal(tables) };
     let imu = model.frame("imu_link").unwrap().clone();
     let mut last_action = vec![0.0f32; 12];
     let mut ticks = 0;
@@ -279,10 +219,7 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         let o = &obs[..84]; // newest first: [o_t (76), z_t (8)]
         let close = |got: &[f32], want: &[f64], tol: f64, what: &str| {
             for (k, (g, w)) in got.iter().zip(want).enumerate() {
-                assert!(
-                    (*g as f64 - w).abs() <= tol,
-                    "tick {ticks} {what}[{k}]: {g} vs {w}"
-                );
+                assert!((*g as f64 - w).abs() <= tol, "tick {ticks} {what}[{k}]: {g} vs {w}");
             }
         };
         close(&o[0..3], &[0.0; 3], 0.0, "command");
@@ -297,30 +234,11 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         close(&o[37..64], &dq_scaled, 1e-5, "dq");
         let last: Vec<f64> = last_action.iter().map(|a| *a as f64).collect();
         close(&o[64..76], &last, 0.0, "last action");
-        close(
-            &o[76..84],
-            &report
-                .output
-                .latent
-                .iter()
-                .map(|v| *v as f64)
-                .collect::<Vec<_>>(),
-            0.0,
-            "latent",
-        );
+        close(&o[76..84], &report.output.latent.iter().map(|v| *v as f64).collect::<Vec<_>>(), 0.0, "latent");
         // The encoder saw q_ub and the estimated forces, in the heading frame (yaw 0 here).
         let enc = &report.output.encoder_input;
-        close(
-            &enc[..15],
-            &tables.upper_body_of(&truth.q_rad),
-            1e-6,
-            "q_ub",
-        );
-        let f: Vec<f64> = report
-            .estimated_forces_world_n
-            .iter()
-            .flat_map(|v| v.iter().copied())
-            .collect();
+        close(&enc[..15], &tables.upper_body_of(&truth.q_rad), 1e-6, "q_ub");
+        let f: Vec<f64> = report.estimated_forces_world_n.iter().flat_map(|v| v.iter().copied()).collect();
         close(&enc[15..21], &f, 1e-4, "forces");
         last_action = report.output.action.clone();
         ticks += 1;

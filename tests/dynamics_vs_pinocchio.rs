@@ -40,33 +40,17 @@ struct Sample {
 }
 
 fn reference() -> Reference {
-    let out =
-        std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pinocchio_reference.json");
+    let out = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pinocchio_reference.json");
     let urdf = common::official_urdf();
     common::run_reference(
         "pinocchio_reference.py",
-        &[
-            urdf.to_str().unwrap(),
-            "--count",
-            "200",
-            "--seed",
-            "20261213",
-            "--out",
-            out.to_str().unwrap(),
-        ],
+        &[urdf.to_str().unwrap(), "--count", "200", "--seed", "20261213", "--out", out.to_str().unwrap()],
     );
     serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap()
 }
 
 fn compare(model: &RobotModel, reference: &Reference, label: &str) {
-    assert_eq!(
-        model
-            .joints
-            .iter()
-            .map(|j| j.name.clone())
-            .collect::<Vec<_>>(),
-        reference.joint_names
-    );
+    assert_eq!(model.joints.iter().map(|j| j.name.clone()).collect::<Vec<_>>(), reference.joint_names);
     assert!(reference.samples.len() >= 200);
     let gravity = Vector3::from(reference.gravity);
     let mut data = Data::new(model);
@@ -83,9 +67,7 @@ fn compare(model: &RobotModel, reference: &Reference, label: &str) {
         dynamics::forward_kinematics(model, &mut data, &base, &sample.q);
         let placements = worst.entry("link placements").or_default();
         for (name, expected) in &sample.placements {
-            let frame = model
-                .frame_index(name)
-                .unwrap_or_else(|| panic!("{label} lacks frame {name}"));
+            let frame = model.frame_index(name).unwrap_or_else(|| panic!("{label} lacks frame {name}"));
             let pose = dynamics::frame_placement(model, &data, frame);
             let rotation = pose.rotation.to_rotation_matrix();
             for r in 0..3 {
@@ -106,9 +88,7 @@ fn compare(model: &RobotModel, reference: &Reference, label: &str) {
         for (name, expected) in &sample.jacobians {
             let frame = model.frame_index(name).unwrap();
             if let Some(point) = sample.hand_points.get(name) {
-                let ours = dynamics::frame_placement(model, &data, frame)
-                    .translation
-                    .vector;
+                let ours = dynamics::frame_placement(model, &data, frame).translation.vector;
                 let points = worst.entry("hand points").or_default();
                 for r in 0..3 {
                     points.check(|| format!("{name} sample {s} [{r}]"), ours[r], point[r]);
@@ -118,16 +98,8 @@ fn compare(model: &RobotModel, reference: &Reference, label: &str) {
             let jac = worst.entry("frame jacobians").or_default();
             for r in 0..6 {
                 for c in 0..nv {
-                    let ours = if r < 3 {
-                        linear[(r, c)]
-                    } else {
-                        angular[(r - 3, c)]
-                    };
-                    jac.check(
-                        || format!("{name} sample {s} J[{r},{c}]"),
-                        ours,
-                        expected[r][c],
-                    );
+                    let ours = if r < 3 { linear[(r, c)] } else { angular[(r - 3, c)] };
+                    jac.check(|| format!("{name} sample {s} J[{r},{c}]"), ours, expected[r][c]);
                 }
             }
         }
@@ -142,10 +114,7 @@ fn compare(model: &RobotModel, reference: &Reference, label: &str) {
         for i in 0..nv {
             g_worst.check(|| format!("sample {s} g[{i}]"), tau[i], sample.gravity[i]);
         }
-        let tau = dynamics::rnea(
-            model, &mut data, &base, &sample.q, &sample.v, &sample.a, &gravity,
-        )
-        .clone();
+        let tau = dynamics::rnea(model, &mut data, &base, &sample.q, &sample.v, &sample.a, &gravity).clone();
         let r_worst = worst.entry("rnea").or_default();
         for i in 0..nv {
             r_worst.check(|| format!("sample {s} tau[{i}]"), tau[i], sample.rnea[i]);

@@ -22,21 +22,13 @@ fn random_rotation(rng: &mut StdRng) -> UnitQuaternion<f64> {
 }
 
 fn random_pose(model: &RobotModel, rng: &mut StdRng) -> Vec<f64> {
-    model
-        .joints
-        .iter()
-        .map(|j| rng.random_range(j.limits.lower_rad..j.limits.upper_rad))
-        .collect()
+    model.joints.iter().map(|j| rng.random_range(j.limits.lower_rad..j.limits.upper_rad)).collect()
 }
 
 /// A random force with magnitude up to `max_n`, isotropic direction.
 fn random_force(rng: &mut StdRng, max_n: f64) -> Vector3<f64> {
     loop {
-        let v = Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
+        let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
         if v.norm() > 1e-3 && v.norm() <= 1.0 {
             return v.normalize() * rng.random_range(0.0..max_n);
         }
@@ -57,8 +49,7 @@ fn arm_chain_matches_the_whole_tree() {
         let mut q_arm = vec![0.0; chain.len()];
         let frame = model.frame_index(hand).unwrap();
         for _ in 0..200 {
-            let base =
-                Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.0), random_rotation(&mut rng));
+            let base = Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.0), random_rotation(&mut rng));
             let q = random_pose(model, &mut rng);
             let tau_g = dynamics::gravity_torques(model, &mut data, &base, &q, &GRAVITY).clone();
             let world_from_torso = data.world_from_body[torso];
@@ -67,10 +58,7 @@ fn arm_chain_matches_the_whole_tree() {
             let g_torso = gravity_in_frame(&world_from_torso.rotation, &GRAVITY);
             chain.gravity_torques(&mut chain_data, &g_torso);
             for (k, &j) in chain.joints.iter().enumerate() {
-                assert!(
-                    (chain_data.gravity_torques[k] - tau_g[6 + j]).abs() < 1e-10,
-                    "{hand} joint {j}"
-                );
+                assert!((chain_data.gravity_torques[k] - tau_g[6 + j]).abs() < 1e-10, "{hand} joint {j}");
             }
             // The tip pose and the Jacobian, rotated to the world, are the whole tree's.
             let tip_world = world_from_torso * chain_data.root_from_tip;
@@ -78,21 +66,12 @@ fn arm_chain_matches_the_whole_tree() {
             assert!((tip_world.translation.vector - frame_world.translation.vector).norm() < 1e-12);
             dynamics::frame_jacobian(model, &data, frame, &mut jac, None);
             for (k, &j) in chain.joints.iter().enumerate() {
-                let ours =
-                    world_from_torso.rotation * chain_data.linear_jacobian.column(k).into_owned();
-                assert!(
-                    (ours - jac.column(6 + j)).norm() < 1e-12,
-                    "{hand} column {j}"
-                );
+                let ours = world_from_torso.rotation * chain_data.linear_jacobian.column(k).into_owned();
+                assert!((ours - jac.column(6 + j)).norm() < 1e-12, "{hand} column {j}");
             }
         }
     }
-    assert_eq!(
-        tables.groups.left_arm,
-        KinematicChain::new(model, "torso_link", "left_hand_point")
-            .unwrap()
-            .joints
-    );
+    assert_eq!(tables.groups.left_arm, KinematicChain::new(model, "torso_link", "left_hand_point").unwrap().joints);
 }
 
 /// Random poses in and around C1-C5 (each upper-body joint within +-0.25 rad of the preset),
@@ -103,20 +82,8 @@ fn round_trip_recovers_forces_around_c1_to_c5() {
     let tables = JointTables::h12();
     let mut estimator = BimanualEstimator::h12();
     let mut forward = [
-        HandForceEstimator::new(
-            model,
-            "torso_link",
-            "left_hand_point",
-            EstimatorConfig::default(),
-        )
-        .unwrap(),
-        HandForceEstimator::new(
-            model,
-            "torso_link",
-            "right_hand_point",
-            EstimatorConfig::default(),
-        )
-        .unwrap(),
+        HandForceEstimator::new(model, "torso_link", "left_hand_point", EstimatorConfig::default()).unwrap(),
+        HandForceEstimator::new(model, "torso_link", "right_hand_point", EstimatorConfig::default()).unwrap(),
     ];
     let mut rng = StdRng::seed_from_u64(7);
     let (mut worst_n, mut cases, mut flagged) = (0.0f64, 0, 0);
@@ -130,11 +97,8 @@ fn round_trip_recovers_forces_around_c1_to_c5() {
                     q[i] = (q[i] + rng.random_range(-0.25..0.25)).clamp(l.lower_rad, l.upper_rad);
                 }
             }
-            let torso_tilt = UnitQuaternion::from_euler_angles(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                0.0,
-            );
+            let torso_tilt =
+                UnitQuaternion::from_euler_angles(rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), 0.0);
             let g_torso = gravity_in_frame(&torso_tilt, &GRAVITY);
             let forces = [random_force(&mut rng, 60.0), random_force(&mut rng, 60.0)];
             let mut tau = vec![0.0; model.nq()];
@@ -157,17 +121,11 @@ fn round_trip_recovers_forces_around_c1_to_c5() {
                 }
                 let error = (estimate.force_n - force).amax();
                 worst_n = worst_n.max(error);
-                assert!(
-                    error < 1e-6,
-                    "{} trial {trial}: error {error:.3e} N for {force:?}",
-                    preset.id
-                );
+                assert!(error < 1e-6, "{} trial {trial}: error {error:.3e} N for {force:?}", preset.id);
             }
         }
     }
-    eprintln!(
-        "round trip: {cases} hands, worst error {worst_n:.2e} N, {flagged} flagged, min sigma {min_sigma:.4} m"
-    );
+    eprintln!("round trip: {cases} hands, worst error {worst_n:.2e} N, {flagged} flagged, min sigma {min_sigma:.4} m");
     // C1-C5 and their neighbourhoods are far from the arm's singularities.
     assert_eq!(flagged, 0);
 }
@@ -177,13 +135,7 @@ fn hanging_load_reads_as_its_weight_in_the_world() {
     // 2 kg hanging from the left hand: F = (0, 0, -19.62) N in the world, whatever the tilt.
     let model = urdf::h12();
     let tables = JointTables::h12();
-    let mut left = HandForceEstimator::new(
-        model,
-        "torso_link",
-        "left_hand_point",
-        EstimatorConfig::default(),
-    )
-    .unwrap();
+    let mut left = HandForceEstimator::new(model, "torso_link", "left_hand_point", EstimatorConfig::default()).unwrap();
     let load_world = Vector3::new(0.0, 0.0, -2.0 * 9.81);
     let q = tables.pose_with_upper_body(&tables.preset("C1").unwrap().q_ub);
     let mut q_arm = vec![0.0; 7];
@@ -214,8 +166,7 @@ fn near_singular_poses_are_flagged_and_damped() {
       <joint name="hand_joint" type="fixed"><origin xyz="0.3 0 0"/><parent link="l3"/><child link="hand"/></joint>
     </robot>"#;
     let model = urdf::from_urdf_str(arm, &Default::default()).unwrap();
-    let mut estimator =
-        HandForceEstimator::new(&model, "torso", "hand", EstimatorConfig::default()).unwrap();
+    let mut estimator = HandForceEstimator::new(&model, "torso", "hand", EstimatorConfig::default()).unwrap();
     let force = Vector3::new(0.0, 5.0, -10.0);
 
     let bent = [0.3, 0.4, 1.2];

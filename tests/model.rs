@@ -30,10 +30,7 @@ fn project_model_carries_the_official_figures() {
     // SPEC 1: imu_link on torso_link at (-0.04452, -0.01891, 0.27756).
     let imu = ours.frame("imu_link").unwrap();
     assert_eq!(ours.bodies[imu.body].name, "torso_link");
-    assert_eq!(
-        imu.placement.translation.vector,
-        nalgebra::Vector3::new(-0.04452, -0.01891, 0.27756)
-    );
+    assert_eq!(imu.placement.translation.vector, nalgebra::Vector3::new(-0.04452, -0.01891, 0.27756));
     JointTables::h12().check_against(&theirs).unwrap();
 }
 
@@ -49,13 +46,7 @@ fn official_urdf_keeps_mesh_visuals_and_gets_primitive_collisions() {
                 mesh_visuals += 1;
             }
         }
-        assert!(
-            body.collisions
-                .iter()
-                .all(|c| !matches!(c.geometry, Geometry::Mesh { .. })),
-            "{}",
-            body.name
-        );
+        assert!(body.collisions.iter().all(|c| !matches!(c.geometry, Geometry::Mesh { .. })), "{}", body.name);
         assert_eq!(body.collisions, project_body.collisions, "{}", body.name);
     }
     assert!(mesh_visuals >= 28, "{mesh_visuals}");
@@ -82,38 +73,27 @@ fn paper_joint_names_load_as_aliases() {
     assert_eq!(model.joints[16].name, "left_elbow_joint");
     assert_eq!(model.joints[17].name, "left_wrist_roll_joint");
     assert_eq!(model.joint_index("right_elbow_roll_joint"), Some(24));
-    assert_eq!(
-        model.frame_index("left_elbow_roll_link"),
-        model.frame_index("left_wrist_roll_link")
-    );
+    assert_eq!(model.frame_index("left_elbow_roll_link"), model.frame_index("left_wrist_roll_link"));
     JointTables::h12().check_against(&model).unwrap();
 }
 
 #[test]
 fn official_meshes_become_the_visuals_on_request() {
     let dir = common::shared_dir().join("h1_2/meshes");
-    let model = urdf::h12_with(&urdf::LoadOptions {
-        mesh_dir: Some(dir),
-        ..Default::default()
-    })
-    .unwrap();
+    let model = urdf::h12_with(&urdf::LoadOptions { mesh_dir: Some(dir), ..Default::default() }).unwrap();
     for body in &model.bodies {
         assert!(
-            body.visuals.iter().any(|v| matches!(&v.geometry, Geometry::Mesh { path, .. } if std::path::Path::new(path).is_file())),
+            body.visuals
+                .iter()
+                .any(|v| matches!(&v.geometry, Geometry::Mesh { path, .. } if std::path::Path::new(path).is_file())),
             "{} has no mesh visual",
             body.name
         );
         // Collisions stay primitive.
-        assert!(
-            body.collisions
-                .iter()
-                .all(|c| !matches!(c.geometry, Geometry::Mesh { .. }))
-        );
+        assert!(body.collisions.iter().all(|c| !matches!(c.geometry, Geometry::Mesh { .. })));
     }
     let wrist = &model.bodies[model.body_index("right_wrist_yaw_link").unwrap()];
-    assert!(
-        matches!(&wrist.visuals[0].geometry, Geometry::Mesh { path, .. } if path.ends_with("wrist_yaw_link.STL"))
-    );
+    assert!(matches!(&wrist.visuals[0].geometry, Geometry::Mesh { path, .. } if path.ends_with("wrist_yaw_link.STL")));
     // The torso body draws its logo too (a fixed link lumped into it).
     let torso = &model.bodies[model.body_index("torso_link").unwrap()];
     assert_eq!(torso.visuals.len(), 2);
@@ -125,18 +105,12 @@ fn feet_are_the_sole_outline() {
     // the ankle-roll joint; their lowest points (radius 0.005) are where the official mesh ends.
     let model = urdf::h12();
     for side in ["left", "right"] {
-        let foot = &model.bodies[model
-            .body_index(&format!("{side}_ankle_roll_link"))
-            .unwrap()];
+        let foot = &model.bodies[model.body_index(&format!("{side}_ankle_roll_link")).unwrap()];
         assert_eq!(foot.collisions.len(), 4);
-        let (mut min, mut max) = (
-            nalgebra::Vector3::repeat(f64::INFINITY),
-            nalgebra::Vector3::repeat(f64::NEG_INFINITY),
-        );
+        let (mut min, mut max) =
+            (nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY));
         for c in &foot.collisions {
-            let Geometry::Cylinder { radius_m, length_m } = c.geometry else {
-                panic!("foot shapes are cylinders")
-            };
+            let Geometry::Cylinder { radius_m, length_m } = c.geometry else { panic!("foot shapes are cylinders") };
             let axis = c.origin.rotation * nalgebra::Vector3::z();
             for end in [-0.5, 0.5] {
                 let p = c.origin.translation.vector + axis * (end * length_m);

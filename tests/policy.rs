@@ -6,9 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use fame::policy::onnx_writer::{self, HistoryOrder, Mlp};
-use fame::policy::{
-    ActorSpec, BundleError, Manifest, OnnxNet, PaperNetworks, PolicyBundle, Variant, write_bundle,
-};
+use fame::policy::{ActorSpec, BundleError, Manifest, OnnxNet, PaperNetworks, PolicyBundle, Variant, write_bundle};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -19,12 +17,7 @@ fn tmp(name: &str) -> PathBuf {
     dir
 }
 
-fn paper_bundle(
-    dir: &Path,
-    variant: Variant,
-    order: HistoryOrder,
-    seed: u64,
-) -> (Manifest, PaperNetworks) {
+fn paper_bundle(dir: &Path, variant: Variant, order: HistoryOrder, seed: u64) -> (Manifest, PaperNetworks) {
     let manifest = Manifest::paper(variant, variant.label(), order);
     let nets = PaperNetworks::random(&manifest, &mut StdRng::seed_from_u64(seed));
     write_bundle(dir, &manifest, &nets.graphs(&manifest)).unwrap();
@@ -32,9 +25,7 @@ fn paper_bundle(
 }
 
 fn random_inputs(n: usize, size: usize, rng: &mut StdRng) -> Vec<Vec<f32>> {
-    (0..n)
-        .map(|_| (0..size).map(|_| rng.random_range(-2.0..2.0)).collect())
-        .collect()
+    (0..n).map(|_| (0..size).map(|_| rng.random_range(-2.0..2.0)).collect()).collect()
 }
 
 #[test]
@@ -42,42 +33,21 @@ fn written_onnx_agrees_in_tract_onnxruntime_and_directly() {
     let mut rng = StdRng::seed_from_u64(1);
     let mut cases = Vec::new();
     let mut expected = Vec::new();
-    for (variant, order) in [
-        (Variant::Fame, HistoryOrder::NewestFirst),
-        (Variant::Base, HistoryOrder::NewestLast),
-    ] {
+    for (variant, order) in [(Variant::Fame, HistoryOrder::NewestFirst), (Variant::Base, HistoryOrder::NewestLast)] {
         let dir = tmp(&format!("onnx_{}", variant.label()));
         let (manifest, nets) = paper_bundle(&dir, variant, order, 3);
         let size = manifest.actor_input_size();
         assert_eq!(size, if variant == Variant::Fame { 252 } else { 228 });
         let inputs = random_inputs(10, size, &mut rng);
-        let mut actor = OnnxNet::load(
-            &dir.join("actor.onnx"),
-            "obs",
-            size,
-            &[("actions", Some(12)), ("him", Some(35))],
-        )
-        .unwrap();
+        let mut actor =
+            OnnxNet::load(&dir.join("actor.onnx"), "obs", size, &[("actions", Some(12)), ("him", Some(35))]).unwrap();
         let mut rows = Vec::new();
         for x in &inputs {
             let tract = actor.run(x).unwrap();
-            let (actions, him) = onnx_writer::him_actor_forward(
-                &nets.estimator,
-                &nets.head,
-                manifest.step_size(),
-                3,
-                order,
-                x,
-            );
-            for (a, b) in tract[0]
-                .iter()
-                .zip(&actions)
-                .chain(tract[1].iter().zip(&him))
-            {
-                assert!(
-                    (a - b).abs() <= 1e-5 * b.abs().max(1.0),
-                    "tract {a} vs direct {b}"
-                );
+            let (actions, him) =
+                onnx_writer::him_actor_forward(&nets.estimator, &nets.head, manifest.step_size(), 3, order, x);
+            for (a, b) in tract[0].iter().zip(&actions).chain(tract[1].iter().zip(&him)) {
+                assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "tract {a} vs direct {b}");
             }
             rows.push(tract);
         }
@@ -85,8 +55,7 @@ fn written_onnx_agrees_in_tract_onnxruntime_and_directly() {
         expected.push(rows);
         if let Some(encoder) = &nets.encoder {
             let inputs = random_inputs(10, 21, &mut rng);
-            let mut net =
-                OnnxNet::load(&dir.join("encoder.onnx"), "x_enc", 21, &[("z", Some(8))]).unwrap();
+            let mut net = OnnxNet::load(&dir.join("encoder.onnx"), "x_enc", 21, &[("z", Some(8))]).unwrap();
             let mut rows = Vec::new();
             for x in &inputs {
                 let tract = net.run(x).unwrap();
@@ -101,27 +70,15 @@ fn written_onnx_agrees_in_tract_onnxruntime_and_directly() {
     }
     let file = tmp("onnxruntime_cases").join("cases.json");
     std::fs::write(&file, serde_json::to_string(&cases).unwrap()).unwrap();
-    let out: serde_json::Value = serde_json::from_str(&common::run_reference(
-        "onnxruntime_run.py",
-        &[file.to_str().unwrap()],
-    ))
-    .unwrap();
+    let out: serde_json::Value =
+        serde_json::from_str(&common::run_reference("onnxruntime_run.py", &[file.to_str().unwrap()])).unwrap();
     let mut worst = 0.0f64;
     for (case, rows) in out["cases"].as_array().unwrap().iter().zip(&expected) {
         for (ort_row, tract_row) in case.as_array().unwrap().iter().zip(rows) {
             // onnxruntime returns outputs by graph order: actions, him (actor) or z (encoder).
-            let names: Vec<&str> = if tract_row.len() == 2 {
-                vec!["actions", "him"]
-            } else {
-                vec!["z"]
-            };
+            let names: Vec<&str> = if tract_row.len() == 2 { vec!["actions", "him"] } else { vec!["z"] };
             for (name, tract) in names.iter().zip(tract_row) {
-                let ort: Vec<f64> = ort_row[*name]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|v| v.as_f64().unwrap())
-                    .collect();
+                let ort: Vec<f64> = ort_row[*name].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
                 assert_eq!(ort.len(), tract.len());
                 for (a, b) in tract.iter().zip(&ort) {
                     let d = (*a as f64 - b).abs();
@@ -131,10 +88,7 @@ fn written_onnx_agrees_in_tract_onnxruntime_and_directly() {
             }
         }
     }
-    eprintln!(
-        "tract vs onnxruntime {}: worst |diff| {worst:.2e}",
-        out["onnxruntime_version"]
-    );
+    eprintln!("tract vs onnxruntime {}: worst |diff| {worst:.2e}", out["onnxruntime_version"]);
 }
 
 #[test]
@@ -163,10 +117,7 @@ fn bundles_load_with_one_or_two_actor_graphs() {
         &dir,
         &manifest,
         &[
-            (
-                "estimator.onnx",
-                onnx_writer::mlp_graph(&estimator, "history", "him", ""),
-            ),
+            ("estimator.onnx", onnx_writer::mlp_graph(&estimator, "history", "him", "")),
             ("policy.onnx", onnx_writer::mlp_graph(&head, "x", "a", "")),
         ],
     )
@@ -186,10 +137,7 @@ fn load_error(dir: &Path) -> String {
 fn bad_bundles_give_clear_errors() {
     // No folder, no manifest.
     let dir = tmp("bad_missing");
-    assert!(matches!(
-        PolicyBundle::load(&dir),
-        Err(BundleError::MissingFile(_))
-    ));
+    assert!(matches!(PolicyBundle::load(&dir), Err(BundleError::MissingFile(_))));
     // Manifest not JSON, or missing a field.
     std::fs::write(dir.join("manifest.json"), "{ not json").unwrap();
     assert!(load_error(&dir).contains("manifest"));
@@ -202,21 +150,12 @@ fn bad_bundles_give_clear_errors() {
     // Inconsistent fields.
     type Edit = Box<dyn Fn(&mut Manifest)>;
     let cases: Vec<(Edit, &str)> = vec![
-        (
-            Box::new(|m| m.kp.pop().map(|_| ()).unwrap()),
-            "`kp` has 26 values",
-        ),
+        (Box::new(|m| m.kp.pop().map(|_| ()).unwrap()), "`kp` has 26 values"),
         (Box::new(|m| m.encoder = None), "needs an `encoder`"),
         (Box::new(|m| m.format = "other/9".into()), "format"),
-        (
-            Box::new(|m| m.action.joints[0] = "left_hand_joint".into()),
-            "left_hand_joint",
-        ),
+        (Box::new(|m| m.action.joints[0] = "left_hand_joint".into()), "left_hand_joint"),
         (Box::new(|m| m.joints.swap(0, 1)), "motor order"),
-        (
-            Box::new(|m| m.observation.history_length = 4),
-            "latent_history",
-        ),
+        (Box::new(|m| m.observation.history_length = 4), "latent_history"),
     ];
     for (k, (edit, expected)) in cases.iter().enumerate() {
         let dir = tmp(&format!("bad_case_{k}"));
@@ -225,43 +164,22 @@ fn bad_bundles_give_clear_errors() {
         edit(&mut manifest);
         write_bundle(&dir, &manifest, &graphs).unwrap();
         let error = load_error(&dir);
-        assert!(
-            error.contains(expected),
-            "case {k}: `{error}` lacks `{expected}`"
-        );
+        assert!(error.contains(expected), "case {k}: `{error}` lacks `{expected}`");
     }
 
     // Missing graph file, garbage graph, wrong input size, wrong output name.
     let dir = tmp("bad_graphs");
     let (manifest, nets) = paper_bundle(&dir, Variant::Fame, HistoryOrder::NewestFirst, 7);
     std::fs::remove_file(dir.join("encoder.onnx")).unwrap();
-    assert!(
-        matches!(PolicyBundle::load(&dir), Err(BundleError::MissingFile(f)) if f.ends_with("encoder.onnx"))
-    );
+    assert!(matches!(PolicyBundle::load(&dir), Err(BundleError::MissingFile(f)) if f.ends_with("encoder.onnx")));
     std::fs::write(dir.join("encoder.onnx"), b"definitely not protobuf").unwrap();
     assert!(load_error(&dir).contains("not a readable ONNX model"));
     let mut rng = StdRng::seed_from_u64(8);
     let wrong = Mlp::random(&[20, 8, 8], &mut rng);
-    std::fs::write(
-        dir.join("encoder.onnx"),
-        onnx_writer::mlp_graph(&wrong, "x_enc", "z", ""),
-    )
-    .unwrap();
-    assert!(
-        load_error(&dir).contains("does not take a [1, 21] input"),
-        "{}",
-        load_error(&dir)
-    );
+    std::fs::write(dir.join("encoder.onnx"), onnx_writer::mlp_graph(&wrong, "x_enc", "z", "")).unwrap();
+    assert!(load_error(&dir).contains("does not take a [1, 21] input"), "{}", load_error(&dir));
     let renamed = nets.encoder.as_ref().unwrap();
-    std::fs::write(
-        dir.join("encoder.onnx"),
-        onnx_writer::mlp_graph(renamed, "x_enc", "latent", ""),
-    )
-    .unwrap();
-    assert!(
-        load_error(&dir).contains("no output named `z`"),
-        "{}",
-        load_error(&dir)
-    );
+    std::fs::write(dir.join("encoder.onnx"), onnx_writer::mlp_graph(renamed, "x_enc", "latent", "")).unwrap();
+    assert!(load_error(&dir).contains("no output named `z`"), "{}", load_error(&dir));
     let _ = manifest;
 }

@@ -16,9 +16,7 @@ fn passive_fall_matches_mujoco() {
     let mjcf = common::shared_dir().join("h1_2/h1_2_handless.xml");
     let out = common::run_reference("mujoco_reference.py", &[mjcf.to_str().unwrap(), "fall"]);
     let reference: serde_json::Value = serde_json::from_str(&out).unwrap();
-    let mujoco_s = reference["time_to_fall_s"]
-        .as_f64()
-        .expect("MuJoCo's robot falls");
+    let mujoco_s = reference["time_to_fall_s"].as_f64().expect("MuJoCo's robot falls");
     let mujoco_dx = reference["displacement_at_fall_m"][0].as_f64().unwrap();
     let ours = validation::passive_fall(5.0);
     let ours_s = ours.time_to_fall_s.expect("the project's robot falls");
@@ -29,23 +27,12 @@ fn passive_fall_matches_mujoco() {
         ours.initial_pelvis_z_m,
         reference["initial_pelvis_z_m"].as_f64().unwrap()
     );
-    assert!(
-        (1.3..=2.2).contains(&mujoco_s),
-        "MuJoCo reference out of its measured range: {mujoco_s}"
-    );
-    assert!(
-        (ours_s - mujoco_s).abs() <= 0.3 * mujoco_s,
-        "ours {ours_s} s vs MuJoCo {mujoco_s} s"
-    );
+    assert!((1.3..=2.2).contains(&mujoco_s), "MuJoCo reference out of its measured range: {mujoco_s}");
+    assert!((ours_s - mujoco_s).abs() <= 0.3 * mujoco_s, "ours {ours_s} s vs MuJoCo {mujoco_s} s");
     // Forward, like MuJoCo's: mostly along +x.
-    assert!(
-        dx > 0.3 && mujoco_dx > 0.3 && dy.abs() < 0.2 * dx,
-        "dx {dx} dy {dy}"
-    );
+    assert!(dx > 0.3 && mujoco_dx > 0.3 && dy.abs() < 0.2 * dx, "dx {dx} dy {dy}");
     // Both start with the soles flat on the floor, so the pelvis heights agree.
-    assert!(
-        (ours.initial_pelvis_z_m - reference["initial_pelvis_z_m"].as_f64().unwrap()).abs() < 1e-3
-    );
+    assert!((ours.initial_pelvis_z_m - reference["initial_pelvis_z_m"].as_f64().unwrap()).abs() < 1e-3);
 }
 
 /// 7a: pelvis fixed in the air: the PD settles at the default pose minus gravity's sag.
@@ -55,13 +42,7 @@ fn fixed_base_pd_sags_as_gravity_predicts() {
     let mut worst = (0.0f64, String::new());
     for c in &comparisons {
         let tolerance = (0.1 * c.predicted.abs()).max(0.002);
-        assert!(
-            c.error() <= tolerance,
-            "{}: sag {:.5} rad, predicted {:.5}",
-            c.joint,
-            c.measured,
-            c.predicted
-        );
+        assert!(c.error() <= tolerance, "{}: sag {:.5} rad, predicted {:.5}", c.joint, c.measured, c.predicted);
         if c.error() > worst.0 {
             worst = (c.error(), c.joint.clone());
         }
@@ -81,23 +62,13 @@ fn static_arm_torques_equal_gravity_torques() {
             // 1 % of the torque, with a floor of 1 % of a newton-metre for the wrists that carry
             // almost nothing (a few thousandths of a newton-metre).
             let tolerance = (0.01 * c.predicted.abs()).max(0.01);
-            assert!(
-                c.error() <= tolerance,
-                "{} {}: {:.5} vs {:.5} N m",
-                preset.id,
-                c.joint,
-                c.measured,
-                c.predicted
-            );
+            assert!(c.error() <= tolerance, "{} {}: {:.5} vs {:.5} N m", preset.id, c.joint, c.measured, c.predicted);
             if c.predicted.abs() > 1.0 {
                 worst = worst.max(c.error() / c.predicted.abs());
             }
         }
     }
-    eprintln!(
-        "static torques: worst relative error {:.3} % (joints over 1 N m)",
-        worst * 100.0
-    );
+    eprintln!("static torques: worst relative error {:.3} % (joints over 1 N m)", worst * 100.0);
 }
 
 /// 7c: the estimator against the simulator's true hand forces: C1-C5, 40 N in 26 directions on
@@ -128,10 +99,7 @@ fn estimator_matches_true_forces_in_c1_to_c5() {
 fn estimator_during_a_sweep() {
     let report = validation::estimator_sweep(Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0);
     eprintln!("sweep: {report:?}");
-    assert!(
-        report.peak_joint_speed_radps > 0.8,
-        "the sweep moves: {report:?}"
-    );
+    assert!(report.peak_joint_speed_radps > 0.8, "the sweep moves: {report:?}");
     assert!(report.rmse_n <= 3.0, "{report:?}");
 }
 
@@ -150,12 +118,7 @@ fn robust_under_abuse() {
             r.scenario,
             r.worst_limit_violation_rad
         );
-        assert!(
-            r.max_pelvis_speed_mps < 10.0,
-            "{}: pelvis at {} m/s",
-            r.scenario,
-            r.max_pelvis_speed_mps
-        );
+        assert!(r.max_pelvis_speed_mps < 10.0, "{}: pelvis at {} m/s", r.scenario, r.max_pelvis_speed_mps);
     }
     assert!(reset_exact);
 }
@@ -163,12 +126,7 @@ fn robust_under_abuse() {
 #[test]
 fn deterministic_and_snapshots_restore_exactly() {
     let run = |seed: u64| {
-        let mut sim = Simulator::h12(SimConfig {
-            seed,
-            torque_noise_nm: 0.05,
-            ..Default::default()
-        })
-        .unwrap();
+        let mut sim = Simulator::h12(SimConfig { seed, torque_noise_nm: 0.05, ..Default::default() }).unwrap();
         sim.set_hand_forces(Vector3::new(5.0, 0.0, -10.0), Vector3::zeros());
         for _ in 0..100 {
             sim.step();
@@ -206,17 +164,11 @@ fn independent_instances_in_threads_match_serial_runs() {
     };
     let serial: Vec<_> = [0.0, 0.2, 0.4].iter().map(|p| run(*p)).collect();
     let threaded: Vec<_> = std::thread::scope(|s| {
-        let handles: Vec<_> = [0.0, 0.2, 0.4]
-            .iter()
-            .map(|p| s.spawn(move || run(*p)))
-            .collect();
+        let handles: Vec<_> = [0.0, 0.2, 0.4].iter().map(|p| s.spawn(move || run(*p))).collect();
         handles.into_iter().map(|h| h.join().unwrap()).collect()
     });
     assert_eq!(serial, threaded);
-    assert!(
-        serial[2].x > serial[0].x + 0.005,
-        "the push moves the pelvis"
-    );
+    assert!(serial[2].x > serial[0].x + 0.005, "the push moves the pelvis");
 }
 
 #[test]
@@ -234,11 +186,7 @@ fn sensors_read_gravity_and_weight_at_rest() {
         }
     }
     let load = load / n as f64;
-    assert!(
-        (load - mass * 9.81).abs() < 0.03 * mass * 9.81,
-        "feet carry {load:.1} N of {:.1}",
-        mass * 9.81
-    );
+    assert!((load - mass * 9.81).abs() < 0.03 * mass * 9.81, "feet carry {load:.1} N of {:.1}", mass * 9.81);
     assert!(!sim.state().fall.fallen);
     // Pelvis fixed, at rest: the torso IMU reads +g up and no rotation.
     let mut fixed = Simulator::h12(SimConfig {
@@ -252,16 +200,10 @@ fn sensors_read_gravity_and_weight_at_rest() {
     }
     let s = fixed.state();
     let specific_force_world = s.imu.orientation * s.imu.accelerometer_mps2;
-    assert!(
-        (specific_force_world - Vector3::new(0.0, 0.0, 9.81)).norm() < 0.01,
-        "{specific_force_world:?}"
-    );
+    assert!((specific_force_world - Vector3::new(0.0, 0.0, 9.81)).norm() < 0.01, "{specific_force_world:?}");
     assert!(s.imu.gyroscope_radps.norm() < 1e-3);
     // The applied command is the default pose at the training gains.
-    assert_eq!(
-        sim.command(),
-        &JointCommand::default_pose(JointTables::h12())
-    );
+    assert_eq!(sim.command(), &JointCommand::default_pose(JointTables::h12()));
 }
 
 /// Domain randomization hooks (SPEC 5): draws stay in the paper's ranges, and each one acts.
@@ -279,22 +221,12 @@ fn randomization_draws_within_ranges_and_acts() {
         assert!(r.link_mass_scale.iter().all(|s| (0.8..=1.2).contains(s)));
         assert!((-3.0..=5.0).contains(&r.payload_kg));
         assert!(r.body_displacement_m.iter().all(|d| d.abs() <= 0.1));
-        assert!(
-            r.kp_scale
-                .iter()
-                .chain(&r.kd_scale)
-                .all(|s| (0.9..=1.1).contains(s))
-        );
+        assert!(r.kp_scale.iter().chain(&r.kd_scale).all(|s| (0.9..=1.1).contains(s)));
         assert!(r.actuation_offset_rad.iter().all(|o| o.abs() <= 0.05));
         assert!(r.control_delay_steps <= 4);
         let push = Randomization::push(&ranges, &mut rng);
         assert!(push.z == 0.0 && push.norm() <= 0.5);
-        let q = Randomization::initial_pose(
-            &ranges,
-            model,
-            &JointTables::h12().default_pose(),
-            &mut rng,
-        );
+        let q = Randomization::initial_pose(&ranges, model, &JointTables::h12().default_pose(), &mut rng);
         for (v, j) in q.iter().zip(&model.joints) {
             assert!(*v >= j.limits.lower_rad && *v <= j.limits.upper_rad);
         }
@@ -316,11 +248,7 @@ fn randomization_draws_within_ranges_and_acts() {
         }
     }
     let expected = (model.total_mass_kg() * 1.2 + 5.0) * 9.81;
-    assert!(
-        (load / n as f64 - expected).abs() < 0.03 * expected,
-        "{} vs {expected}",
-        load / n as f64
-    );
+    assert!((load / n as f64 - expected).abs() < 0.03 * expected, "{} vs {expected}", load / n as f64);
 
     // Weaker gains sag more; a control delay holds the old command for its steps.
     let mut fixed = Simulator::h12(SimConfig {
@@ -343,10 +271,7 @@ fn randomization_draws_within_ranges_and_acts() {
     let q_nominal = elbow_after(Randomization::none(model.nq()));
     let q_soft = elbow_after(soft);
     let q0 = JointTables::h12().default_pose()[16];
-    assert!(
-        (q_soft - q0).abs() > (q_nominal - q0).abs() * 1.05,
-        "{q_soft} vs {q_nominal}"
-    );
+    assert!((q_soft - q0).abs() > (q_nominal - q0).abs() * 1.05, "{q_soft} vs {q_nominal}");
 
     fixed.restore(&start);
     let mut delayed = Randomization::none(model.nq());

@@ -63,10 +63,7 @@ pub fn measure(name: &str, budget: Duration, mut f: impl FnMut()) -> Measurement
 /// Renders measurements as an aligned table, in microseconds.
 pub fn table(rows: &[Measurement]) -> String {
     let width = rows.iter().map(|r| r.name.len()).max().unwrap_or(0);
-    let mut out = format!(
-        "{:width$}  {:>10}  {:>10}  {:>10}\n",
-        "benchmark", "median µs", "p10 µs", "p90 µs"
-    );
+    let mut out = format!("{:width$}  {:>10}  {:>10}  {:>10}\n", "benchmark", "median µs", "p10 µs", "p90 µs");
     for r in rows {
         out += &format!(
             "{:width$}  {:>10.3}  {:>10.3}  {:>10.3}\n",
@@ -84,35 +81,27 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
     let model = urdf::h12();
     let tables = JointTables::h12();
     let q = tables.pose_with_upper_body(&tables.preset("C1").expect("C1 preset").q_ub);
-    let base = Isometry3::from_parts(
-        Translation3::new(0.0, 0.0, 1.0),
-        UnitQuaternion::from_euler_angles(0.02, 0.05, 0.3),
-    );
+    let base =
+        Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.0), UnitQuaternion::from_euler_angles(0.02, 0.05, 0.3));
     let gravity = Vector3::new(0.0, 0.0, -9.81);
     let torso_from_world = UnitQuaternion::from_euler_angles(0.02, 0.05, 0.0).inverse();
     let g_torso = torso_from_world * gravity;
     let mut out = Vec::new();
 
     let chains = [
-        KinematicChain::new(model, &tables.frames.torso, &tables.frames.left_hand)
-            .expect("left arm chain"),
-        KinematicChain::new(model, &tables.frames.torso, &tables.frames.right_hand)
-            .expect("right arm chain"),
+        KinematicChain::new(model, &tables.frames.torso, &tables.frames.left_hand).expect("left arm chain"),
+        KinematicChain::new(model, &tables.frames.torso, &tables.frames.right_hand).expect("right arm chain"),
     ];
     let mut chain_data = [chains[0].data(), chains[1].data()];
     let mut q_arm = vec![0.0; chains[0].len()];
-    out.push(measure(
-        "arms: FK + hand Jacobians + gravity torques (both)",
-        budget,
-        || {
-            for (chain, data) in chains.iter().zip(chain_data.iter_mut()) {
-                chain.gather(black_box(&q), &mut q_arm);
-                chain.forward(data, &q_arm);
-                chain.gravity_torques(data, black_box(&g_torso));
-            }
-            black_box(&chain_data);
-        },
-    ));
+    out.push(measure("arms: FK + hand Jacobians + gravity torques (both)", budget, || {
+        for (chain, data) in chains.iter().zip(chain_data.iter_mut()) {
+            chain.gather(black_box(&q), &mut q_arm);
+            chain.forward(data, &q_arm);
+            chain.gravity_torques(data, black_box(&g_torso));
+        }
+        black_box(&chain_data);
+    }));
 
     let mut estimator = BimanualEstimator::h12();
     let tau: Vec<f64> = (0..model.nq()).map(|i| 0.5 * (i as f64).sin()).collect();
@@ -123,44 +112,22 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
     let mut data = Data::new(model);
     let mut jac = DMatrix::zeros(3, model.nv());
     let frames = [
-        model
-            .frame_index(&tables.frames.left_hand)
-            .expect("left hand frame"),
-        model
-            .frame_index(&tables.frames.right_hand)
-            .expect("right hand frame"),
-        model
-            .frame_index(&tables.frames.torso)
-            .expect("torso frame"),
+        model.frame_index(&tables.frames.left_hand).expect("left hand frame"),
+        model.frame_index(&tables.frames.right_hand).expect("right hand frame"),
+        model.frame_index(&tables.frames.torso).expect("torso frame"),
     ];
-    out.push(measure(
-        "whole tree: FK + 3 frame Jacobians + gravity",
-        budget,
-        || {
-            dynamics::gravity_torques(model, &mut data, black_box(&base), black_box(&q), &gravity);
-            for &f in &frames {
-                dynamics::frame_jacobian(model, &data, f, &mut jac, None);
-            }
-            black_box(&jac);
-        },
-    ));
+    out.push(measure("whole tree: FK + 3 frame Jacobians + gravity", budget, || {
+        dynamics::gravity_torques(model, &mut data, black_box(&base), black_box(&q), &gravity);
+        for &f in &frames {
+            dynamics::frame_jacobian(model, &data, f, &mut jac, None);
+        }
+        black_box(&jac);
+    }));
 
-    let v: Vec<f64> = (0..model.nv())
-        .map(|i| 0.3 * (i as f64 * 0.7).cos())
-        .collect();
-    let a: Vec<f64> = (0..model.nv())
-        .map(|i| 0.5 * (i as f64 * 1.3).sin())
-        .collect();
+    let v: Vec<f64> = (0..model.nv()).map(|i| 0.3 * (i as f64 * 0.7).cos()).collect();
+    let a: Vec<f64> = (0..model.nv()).map(|i| 0.5 * (i as f64 * 1.3).sin()).collect();
     out.push(measure("whole tree: RNEA", budget, || {
-        black_box(dynamics::rnea(
-            model,
-            &mut data,
-            black_box(&base),
-            black_box(&q),
-            &v,
-            &a,
-            &gravity,
-        ));
+        black_box(dynamics::rnea(model, &mut data, black_box(&base), black_box(&q), &v, &a, &gravity));
     }));
 
     let (chain, ik_data) = (&chains[0], &mut chain_data[0]);
@@ -173,13 +140,7 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
         orientation: None,
     };
     out.push(measure("hand IK: 2 cm drag step", budget, || {
-        black_box(ik::solve(
-            chain,
-            ik_data,
-            black_box(&q_start),
-            &target,
-            &IkConfig::default(),
-        ));
+        black_box(ik::solve(chain, ik_data, black_box(&q_start), &target, &IkConfig::default()));
     }));
     out
 }
@@ -214,15 +175,9 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
     let t0 = Instant::now();
     let steps = replay(&mut sim, &start, t0 + budget);
     let step_s = t0.elapsed().as_secs_f64() / steps as f64;
-    let restore = measure(
-        "snapshot restore",
-        budget.min(Duration::from_millis(300)),
-        || sim.restore(&start),
-    );
+    let restore = measure("snapshot restore", budget.min(Duration::from_millis(300)), || sim.restore(&start));
 
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let t0 = Instant::now();
     let deadline = t0 + budget;
     let total: u64 = std::thread::scope(|s| {
@@ -235,10 +190,7 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
                 })
             })
             .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("bench thread"))
-            .sum()
+        handles.into_iter().map(|h| h.join().expect("bench thread")).sum()
     });
     let rate = total as f64 / t0.elapsed().as_secs_f64();
     let dt = crate::sim::PHYSICS_DT_S;
@@ -279,11 +231,7 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
         black_box(actor.run(black_box(&x_actor)).expect("actor runs"));
     }));
     let model = urdf::h12();
-    let mut control = ControlLoop::new(
-        model,
-        tables,
-        vec![Box::new(PolicyController::new("fame", bundle, tables))],
-    );
+    let mut control = ControlLoop::new(model, tables, vec![Box::new(PolicyController::new("fame", bundle, tables))]);
     control.switch_to("fame").expect("fame controller");
     let q = tables.pose_with_upper_body(&tables.preset("C1").expect("C1").q_ub);
     let dq = vec![0.0; q.len()];
@@ -294,19 +242,9 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
         accelerometer_mps2: Vector3::new(0.0, 0.0, 9.81),
     };
     let targets = Targets::nominal(tables);
-    out.push(measure(
-        "control tick: estimator + observation + encoder + actor",
-        budget,
-        || {
-            let sensors = Sensors {
-                q_rad: &q,
-                dq_radps: &dq,
-                tau_nm: &tau,
-                imu: &imu,
-                true_hand_forces_world_n: None,
-            };
-            black_box(control.tick(black_box(&sensors), &targets));
-        },
-    ));
+    out.push(measure("control tick: estimator + observation + encoder + actor", budget, || {
+        let sensors = Sensors { q_rad: &q, dq_radps: &dq, tau_nm: &tau, imu: &imu, true_hand_forces_world_n: None };
+        black_box(control.tick(black_box(&sensors), &targets));
+    }));
     out
 }

@@ -36,10 +36,7 @@ impl Default for EstimatorConfig {
     fn default() -> Self {
         // 3 cm: the H12's wrists give the hand point lever arms of 2-10 cm about the wrist axes
         // and 20-50 cm about the shoulder; below 3 cm, 0.1 N m of torque error is > 3 N of force.
-        EstimatorConfig {
-            singular_threshold_m: 0.03,
-            max_damping_m: 0.03,
-        }
+        EstimatorConfig { singular_threshold_m: 0.03, max_damping_m: 0.03 }
     }
 }
 
@@ -75,11 +72,7 @@ impl HandForceEstimator {
         config: EstimatorConfig,
     ) -> Result<HandForceEstimator, ModelError> {
         let chain = KinematicChain::new(model, torso_body, hand_frame)?;
-        Ok(HandForceEstimator {
-            data: chain.data(),
-            chain,
-            config,
-        })
+        Ok(HandForceEstimator { data: chain.data(), chain, config })
     }
 
     pub fn chain(&self) -> &KinematicChain {
@@ -88,17 +81,8 @@ impl HandForceEstimator {
 
     /// Estimate from the arm's angles and measured torques (chain order, rad and N m) and gravity
     /// in the torso frame (m/s^2).
-    pub fn estimate(
-        &mut self,
-        q_arm: &[f64],
-        tau_arm: &[f64],
-        gravity_in_torso: &Vector3<f64>,
-    ) -> ForceEstimate {
-        assert_eq!(
-            tau_arm.len(),
-            self.chain.len(),
-            "estimate: tau has the wrong length"
-        );
+    pub fn estimate(&mut self, q_arm: &[f64], tau_arm: &[f64], gravity_in_torso: &Vector3<f64>) -> ForceEstimate {
+        assert_eq!(tau_arm.len(), self.chain.len(), "estimate: tau has the wrong length");
         self.chain.forward(&mut self.data, q_arm);
         self.chain.gravity_torques(&mut self.data, gravity_in_torso);
         let jac = &self.data.linear_jacobian;
@@ -150,12 +134,7 @@ impl HandForceEstimator {
         self.chain.forward(&mut self.data, q_arm);
         self.chain.gravity_torques(&mut self.data, gravity_in_torso);
         let jt_f = self.data.linear_jacobian.transpose() * force_in_torso;
-        self.data
-            .gravity_torques
-            .iter()
-            .zip(jt_f.iter())
-            .map(|(g, f)| g - f)
-            .collect()
+        self.data.gravity_torques.iter().zip(jt_f.iter()).map(|(g, f)| g - f).collect()
     }
 }
 
@@ -177,10 +156,9 @@ impl BimanualEstimator {
         let f = &tables.frames;
         let left = HandForceEstimator::new(model, &f.torso, &f.left_hand, config)?;
         let right = HandForceEstimator::new(model, &f.torso, &f.right_hand, config)?;
-        for (arm, chain, listed) in [
-            ("left", left.chain(), &tables.groups.left_arm),
-            ("right", right.chain(), &tables.groups.right_arm),
-        ] {
+        for (arm, chain, listed) in
+            [("left", left.chain(), &tables.groups.left_arm), ("right", right.chain(), &tables.groups.right_arm)]
+        {
             if &chain.joints != listed {
                 return Err(ModelError::Tables(format!(
                     "the {arm} hand's chain is joints {:?}, the tables list {listed:?}",
@@ -189,31 +167,17 @@ impl BimanualEstimator {
             }
         }
         let n = left.chain().len();
-        Ok(BimanualEstimator {
-            left,
-            right,
-            q_arm: vec![0.0; n],
-            tau_arm: vec![0.0; n],
-        })
+        Ok(BimanualEstimator { left, right, q_arm: vec![0.0; n], tau_arm: vec![0.0; n] })
     }
 
     /// The H12's estimator with default tuning.
     pub fn h12() -> BimanualEstimator {
-        BimanualEstimator::new(
-            crate::model::urdf::h12(),
-            JointTables::h12(),
-            EstimatorConfig::default(),
-        )
-        .expect("the H12 model and tables agree")
+        BimanualEstimator::new(crate::model::urdf::h12(), JointTables::h12(), EstimatorConfig::default())
+            .expect("the H12 model and tables agree")
     }
 
     /// [left, right] estimates from joint angles `q` and measured torques `tau` (motor order).
-    pub fn estimate(
-        &mut self,
-        q: &[f64],
-        tau: &[f64],
-        gravity_in_torso: &Vector3<f64>,
-    ) -> [ForceEstimate; 2] {
+    pub fn estimate(&mut self, q: &[f64], tau: &[f64], gravity_in_torso: &Vector3<f64>) -> [ForceEstimate; 2] {
         let mut out = [None, None];
         for (slot, hand) in out.iter_mut().zip([&mut self.left, &mut self.right]) {
             hand.chain.gather(q, &mut self.q_arm);

@@ -69,11 +69,8 @@ pub fn solve(
 ) -> IkResult {
     let n = chain.len();
     let rows = if target.orientation.is_some() { 6 } else { 3 };
-    let mut q: Vec<f64> = q_start
-        .iter()
-        .enumerate()
-        .map(|(k, v)| v.clamp(chain.lower_rad[k], chain.upper_rad[k]))
-        .collect();
+    let mut q: Vec<f64> =
+        q_start.iter().enumerate().map(|(k, v)| v.clamp(chain.lower_rad[k], chain.upper_rad[k])).collect();
     let mut jac = DMatrix::zeros(rows, n);
     let mut error = DVector::zeros(rows);
     let mut iterations = 0;
@@ -92,13 +89,11 @@ pub fn solve(
     let (mut position, mut rotation) = errors(data);
     while iterations < config.max_iterations && !tolerance_met(&position, &rotation) {
         iterations += 1;
-        jac.view_mut((0, 0), (3, n))
-            .copy_from(&data.linear_jacobian);
+        jac.view_mut((0, 0), (3, n)).copy_from(&data.linear_jacobian);
         error.fixed_rows_mut::<3>(0).copy_from(&position);
         if rows == 6 {
             let w = config.orientation_weight_m;
-            jac.view_mut((3, 0), (3, n))
-                .copy_from(&(&data.angular_jacobian * w));
+            jac.view_mut((3, 0), (3, n)).copy_from(&(&data.angular_jacobian * w));
             error.fixed_rows_mut::<3>(3).copy_from(&(rotation * w));
         }
         let jjt = &jac * jac.transpose() + DMatrix::identity(rows, rows) * config.damping.powi(2);
@@ -147,10 +142,7 @@ mod tests {
         // A target made by a known pose is reachable by construction.
         let q_goal = [-0.6, 0.4, 0.2, 0.8, 0.1, 0.2, -0.1];
         chain.forward(&mut data, &q_goal);
-        let target = HandTarget {
-            position_m: data.root_from_tip.translation.vector,
-            orientation: None,
-        };
+        let target = HandTarget { position_m: data.root_from_tip.translation.vector, orientation: None };
         let result = solve(&chain, &mut data, &q0, &target, &IkConfig::default());
         assert!(result.reached, "{result:?}");
         assert!(result.position_error_m < 1e-4);
@@ -165,20 +157,9 @@ mod tests {
         let q_goal = [-0.3, 0.6, -0.4, 0.9, 0.5, -0.2, 0.3];
         chain.forward(&mut data, &q_goal);
         let goal = data.root_from_tip;
-        let target = HandTarget {
-            position_m: goal.translation.vector,
-            orientation: Some(goal.rotation.to_rotation_matrix()),
-        };
-        let result = solve(
-            &chain,
-            &mut data,
-            &q0,
-            &target,
-            &IkConfig {
-                max_iterations: 300,
-                ..Default::default()
-            },
-        );
+        let target =
+            HandTarget { position_m: goal.translation.vector, orientation: Some(goal.rotation.to_rotation_matrix()) };
+        let result = solve(&chain, &mut data, &q0, &target, &IkConfig { max_iterations: 300, ..Default::default() });
         assert!(result.reached, "{result:?}");
         assert!(result.orientation_error_rad < 1e-3);
     }
@@ -187,10 +168,7 @@ mod tests {
     fn unreachable_target_gives_the_closest_pose_and_a_flag() {
         let (chain, mut data, q0) = left_arm();
         // 3 m out in front of the torso: far beyond the arm's ~0.6 m reach.
-        let target = HandTarget {
-            position_m: Vector3::new(3.0, 0.3, 0.3),
-            orientation: None,
-        };
+        let target = HandTarget { position_m: Vector3::new(3.0, 0.3, 0.3), orientation: None };
         let result = solve(&chain, &mut data, &q0, &target, &IkConfig::default());
         assert!(!result.reached);
         chain.forward(&mut data, &result.q);
@@ -198,12 +176,7 @@ mod tests {
         // The arm points at the target: the residual is the distance minus the arm's reach.
         let shoulder = data.root_from_body[0].translation.vector;
         let ideal = (target.position_m - shoulder).norm() - (reach - shoulder).norm();
-        assert!(
-            result.position_error_m < ideal + 0.05,
-            "{} vs {}",
-            result.position_error_m,
-            ideal
-        );
+        assert!(result.position_error_m < ideal + 0.05, "{} vs {}", result.position_error_m, ideal);
         for (k, q) in result.q.iter().enumerate() {
             assert!(*q >= chain.lower_rad[k] - 1e-12 && *q <= chain.upper_rad[k] + 1e-12);
         }

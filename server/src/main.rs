@@ -10,11 +10,7 @@ use fame::bench;
 use fame::model::{Geometry, JointTables, urdf};
 
 #[derive(Parser)]
-#[command(
-    name = "fame",
-    version,
-    about = "Force-adaptive humanoid balance (FAME) on the Unitree H1_2"
-)]
+#[command(name = "fame", version, about = "Force-adaptive humanoid balance (FAME) on the Unitree H1_2")]
 struct Cli {
     /// With no subcommand: the main job (today the model summary; the server once it exists).
     #[command(subcommand)]
@@ -34,6 +30,11 @@ enum Command {
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+    },
+    /// Policy bundles: check one, print the paper's manifest, or write a random-weight fixture.
+    Bundle {
+        #[command(subcommand)]
+        action: BundleAction,
     },
     /// Run the simulator's validation scenarios and print a short report.
     SimCheck {
@@ -67,62 +68,106 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum BundleAction {
+    /// Load a bundle as `fame serve` would and report what it holds, or exactly what is wrong.
+    Check { dir: PathBuf },
+    /// Print the paper's manifest for a variant (a starting point for your own bundle).
+    Template {
+        #[arg(long, default_value = "fame")]
+        variant: String,
+        /// `newest_first` (the paper's [o_t, o_t-1, o_t-2]) or `newest_last`.
+        #[arg(long, default_value = "newest_first")]
+        history_order: String,
+    },
+    /// Write a bundle of the paper's networks with random weights (it will not balance).
+    Fixture {
+        dir: PathBuf,
+        #[arg(long, default_value = "fame")]
+        variant: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+fn parse_variant(v: &str) -> Result<fame::policy::Variant> {
+    serde_json::from_value(serde_json::Value::String(v.to_string()))
+        .map_err(|_| anyhow::anyhow!("unknown variant `{v}` (base, base_curr, fame)"))
+}
+
+fn bundle_command(action: BundleAction) -> Result<()> {
+    use fame::policy::onnx_writer::HistoryOrder;
+    use fame::policy::{Manifest, PaperNetworks, PolicyBundle, write_bundle};
+    match action {
+        BundleAction::Check { dir } => {
+            let bundle = PolicyBundle::load(&dir)?;
+            let m = &bundle.manifest;
+            println!("bundle `{}` ({}): {}", m.name, dir.display(), m.variant.label());
+            println!(
+                "  actor input {} = {} steps x {} ({:?})",
+                m.actor_input_size(),
+                m.observation.history_length,
+                m.step_size(),
+                m.observation.history_order
+            );
+            println!("  action: {} joints, scale {}", m.action.joints.len(), m.action.scale);
+            match &m.encoder {
+                Some(e) => println!(
+                    "  encoder: {} -> {} latents, forces in the {:?} frame",
+                    e.file, e.latent_size, e.force_frame
+                ),
+                None => println!("  no encoder"),
+            }
+            println!("  loads and matches the H12: ok");
+        }
+        BundleAction::Template { variant, history_order } => {
+            let order: HistoryOrder = serde_json::from_value(serde_json::Value::String(history_order.clone()))
+                .map_err(|_| anyhow::anyhow!("unknown history order `{history_order}`"))?;
+            let manifest = Manifest::paper(parse_variant(&variant)?, &variant, order);
+            println!("{}", serde_json::to_string_pretty(&manifest)?);
+        }
+        BundleAction::Fixture { dir, variant, seed } => {
+            use rand::SeedableRng;
+            let manifest =
+                Manifest::paper(parse_variant(&variant)?, &format!("{variant}-fixture"), HistoryOrder::NewestFirst);
+            let nets = PaperNetworks::random(&manifest, &mut rand::rngs::StdRng::seed_from_u64(seed));
+            write_bundle(&dir, &manifest, &nets.graphs(&manifest))?;
+            PolicyBundle::load(&dir)?;
+            println!("wrote a random-weight {variant} bundle to {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
-    let command = Cli::parse().command.unwrap_or(Command::Model {
-        urdf: None,
-        meshes: None,
-        json: false,
-    });
+    let command = Cli::parse().command.unwrap_or(Command::Model { urdf: None, meshes: None, json: false });
     match command {
-        Command::Model {
-            urdf: path,
-            meshes,
-            json,
-        } => model_summary(path, meshes, json),
-        Command::SimCheck {
-            json,
-            mujoco,
-            python,
-        } => sim_check(json, mujoco, python),
-        Command::Bench {
-            which,
-            seconds,
-            no_reference,
-            python,
-            json,
-        } => run_bench(&which, seconds, !no_reference, python, json),
+        Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
+        Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
+        Command::Bundle { action } => bundle_command(action),
+        Command::Bench { which, seconds, no_reference, python, json } => {
+            run_bench(&which, seconds, !no_reference, python, json)
+        }
     }
 }
 
 fn model_summary(path: Option<PathBuf>, meshes: Option<PathBuf>, json: bool) -> Result<()> {
-    let options = urdf::LoadOptions {
-        mesh_dir: meshes,
-        ..Default::default()
-    };
+    let options = urdf::LoadOptions { mesh_dir: meshes, ..Default::default() };
     let model = match &path {
-        Some(p) => {
-            urdf::from_urdf_file(p, &options).with_context(|| format!("loading {}", p.display()))?
-        }
+        Some(p) => urdf::from_urdf_file(p, &options).with_context(|| format!("loading {}", p.display()))?,
         None => urdf::h12_with(&options)?,
     };
     let tables = JointTables::h12();
     let tables_ok = tables.check_against(&model);
-    let mesh_visuals = model
-        .bodies
-        .iter()
-        .flat_map(|b| &b.visuals)
-        .filter(|v| matches!(v.geometry, Geometry::Mesh { .. }))
-        .count();
+    let mesh_visuals =
+        model.bodies.iter().flat_map(|b| &b.visuals).filter(|v| matches!(v.geometry, Geometry::Mesh { .. })).count();
     let hands: Vec<_> = ["left_hand_point", "right_hand_point"]
         .iter()
         .filter_map(|h| {
-            model.frame(h).ok().map(|f| {
-                (
-                    h.to_string(),
-                    model.bodies[f.body].name.clone(),
-                    f.placement.translation.vector,
-                )
-            })
+            model
+                .frame(h)
+                .ok()
+                .map(|f| (h.to_string(), model.bodies[f.body].name.clone(), f.placement.translation.vector))
         })
         .collect();
     if json {
@@ -150,10 +195,7 @@ fn model_summary(path: Option<PathBuf>, meshes: Option<PathBuf>, json: bool) -> 
         model.frames.len(),
         model.total_mass_kg()
     );
-    println!(
-        "{:>3}  {:28} {:>8} {:>8} {:>8} {:>8}",
-        "#", "joint", "lower", "upper", "effort", "vel"
-    );
+    println!("{:>3}  {:28} {:>8} {:>8} {:>8} {:>8}", "#", "joint", "lower", "upper", "effort", "vel");
     for (i, j) in model.joints.iter().enumerate() {
         let l = &j.limits;
         println!(
@@ -172,13 +214,7 @@ fn model_summary(path: Option<PathBuf>, meshes: Option<PathBuf>, json: bool) -> 
     Ok(())
 }
 
-fn run_bench(
-    which: &str,
-    seconds: f64,
-    reference: bool,
-    python: Option<String>,
-    json: bool,
-) -> Result<()> {
+fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>, json: bool) -> Result<()> {
     let budget = Duration::from_secs_f64(seconds.max(0.05));
     match which {
         "dynamics" => {}
@@ -187,11 +223,7 @@ fn run_bench(
         other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control)"),
     }
     let rows = bench::dynamics_benchmarks(budget);
-    let reference = if reference {
-        pinocchio_reference(python, seconds)
-    } else {
-        Err(anyhow::anyhow!("skipped"))
-    };
+    let reference = if reference { pinocchio_reference(python, seconds) } else { Err(anyhow::anyhow!("skipped")) };
     if json {
         let value = serde_json::json!({
             "rows": rows,
@@ -204,13 +236,8 @@ fn run_bench(
     print!("{}", bench::table(&rows));
     match reference {
         Ok(reference) => {
-            let version = reference
-                .get("pinocchio_version")
-                .and_then(|v| v.as_str())
-                .unwrap_or("?");
-            println!(
-                "\nside by side with Pinocchio {version} (from Python, the paper's way of calling it):"
-            );
+            let version = reference.get("pinocchio_version").and_then(|v| v.as_str()).unwrap_or("?");
+            println!("\nside by side with Pinocchio {version} (from Python, the paper's way of calling it):");
             for row in &rows {
                 if let Some(ns) = reference.get(&row.name).and_then(|v| v.as_f64()) {
                     println!(
@@ -228,12 +255,7 @@ fn run_bench(
     Ok(())
 }
 
-fn control_bench(
-    budget: Duration,
-    reference: bool,
-    python: Option<String>,
-    json: bool,
-) -> Result<()> {
+fn control_bench(budget: Duration, reference: bool, python: Option<String>, json: bool) -> Result<()> {
     let dir = std::env::temp_dir().join(format!("fame-bench-control-{}", std::process::id()));
     let rows = bench::control_benchmarks(budget, &dir);
     let ort = if reference {
@@ -256,8 +278,7 @@ fn control_bench(
     };
     let _ = std::fs::remove_dir_all(&dir);
     if json {
-        let value =
-            serde_json::json!({"rows": rows, "onnxruntime": ort.as_ref().ok().map(|(v, _, _)| v)});
+        let value = serde_json::json!({"rows": rows, "onnxruntime": ort.as_ref().ok().map(|(v, _, _)| v)});
         println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(());
     }
@@ -289,13 +310,8 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
     let tables = JointTables::h12();
     let fall = validation::passive_fall(5.0);
     let mujoco_fall = if mujoco {
-        let mjcf =
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
-        Some(run_reference_script(
-            python,
-            "mujoco_reference.py",
-            &[mjcf.display().to_string(), "fall".into()],
-        ))
+        let mjcf = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+        Some(run_reference_script(python, "mujoco_reference.py", &[mjcf.display().to_string(), "fall".into()]))
     } else {
         None
     };
@@ -329,27 +345,14 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
-    let fall_s = fall
-        .time_to_fall_s
-        .map(|t| format!("{t:.3} s"))
-        .unwrap_or_else(|| "never".into());
-    println!(
-        "passive PD at the training gains, released standing: pelvis below 0.6 m after {fall_s}"
-    );
+    let fall_s = fall.time_to_fall_s.map(|t| format!("{t:.3} s")).unwrap_or_else(|| "never".into());
+    println!("passive PD at the training gains, released standing: pelvis below 0.6 m after {fall_s}");
     if let Some(Ok(m)) = &mujoco_fall {
-        println!(
-            "  MuJoCo on Unitree's MJCF, same set-up: {:.3} s",
-            m["time_to_fall_s"].as_f64().unwrap_or(f64::NAN)
-        );
+        println!("  MuJoCo on Unitree's MJCF, same set-up: {:.3} s", m["time_to_fall_s"].as_f64().unwrap_or(f64::NAN));
     }
     println!("pelvis fixed, PD sag against gravity's prediction: worst error {sag_worst:.2e} rad");
-    println!(
-        "static arm torques in C1-C5 against gravity torques: worst {:.2e} %",
-        static_worst * 100.0
-    );
-    println!(
-        "estimator, C1-C5, 40 N in 26 directions, settled: worst per-axis error {estimator_worst:.3} N"
-    );
+    println!("static arm torques in C1-C5 against gravity torques: worst {:.2e} %", static_worst * 100.0);
+    println!("estimator, C1-C5, 40 N in 26 directions, settled: worst per-axis error {estimator_worst:.3} N");
     println!(
         "estimator during a {:.1} rad/s arm sweep under 20 N: RMSE {:.2} N, max {:.2} N",
         sweep.peak_joint_speed_radps, sweep.rmse_n, sweep.max_error_n
@@ -367,21 +370,12 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
 fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bool) -> Result<()> {
     let ours = bench::sim_benchmarks(budget);
     let mujoco = if reference {
-        let mjcf =
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
-        anyhow::ensure!(
-            mjcf.is_file(),
-            "MuJoCo's reference needs Unitree's MJCF at {}",
-            mjcf.display()
-        );
+        let mjcf = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+        anyhow::ensure!(mjcf.is_file(), "MuJoCo's reference needs Unitree's MJCF at {}", mjcf.display());
         run_reference_script(
             python,
             "mujoco_reference.py",
-            &[
-                mjcf.display().to_string(),
-                "bench".into(),
-                budget.as_secs_f64().to_string(),
-            ],
+            &[mjcf.display().to_string(), "bench".into(), budget.as_secs_f64().to_string()],
         )
     } else {
         Err(anyhow::anyhow!("skipped"))
@@ -410,10 +404,7 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
                 us,
                 m["real_time_factor"].as_f64().unwrap_or(f64::NAN)
             );
-            println!(
-                "  ratio fame / MuJoCo step time: {:.2}",
-                ours.physics_step_us / us
-            );
+            println!("  ratio fame / MuJoCo step time: {:.2}", ours.physics_step_us / us);
         }
         Err(e) => println!("  (MuJoCo not run: {e})"),
     }
@@ -421,22 +412,10 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
 }
 
 /// Runs a script of tests/reference with the reference Python and parses its JSON output.
-fn run_reference_script(
-    python: Option<String>,
-    script: &str,
-    args: &[String],
-) -> Result<serde_json::Value> {
-    let python = python
-        .or_else(|| std::env::var("FAME_PYTHON").ok())
-        .unwrap_or_else(|| "python3".into());
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/reference")
-        .join(script);
-    anyhow::ensure!(
-        path.is_file(),
-        "{} not found (run from a checkout)",
-        path.display()
-    );
+fn run_reference_script(python: Option<String>, script: &str, args: &[String]) -> Result<serde_json::Value> {
+    let python = python.or_else(|| std::env::var("FAME_PYTHON").ok()).unwrap_or_else(|| "python3".into());
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/reference").join(script);
+    anyhow::ensure!(path.is_file(), "{} not found (run from a checkout)", path.display());
     let output = std::process::Command::new(&python)
         .arg(&path)
         .args(args)
@@ -445,10 +424,7 @@ fn run_reference_script(
     anyhow::ensure!(
         output.status.success(),
         "{script} failed (pip install -r tests/reference/requirements.txt): {}",
-        String::from_utf8_lossy(&output.stderr)
-            .lines()
-            .last()
-            .unwrap_or("")
+        String::from_utf8_lossy(&output.stderr).lines().last().unwrap_or("")
     );
     Ok(serde_json::from_slice(&output.stdout)?)
 }
@@ -459,11 +435,8 @@ fn pinocchio_reference(python: Option<String>, seconds: f64) -> Result<serde_jso
     std::fs::create_dir_all(&dir)?;
     let urdf_path = dir.join("h12.urdf");
     std::fs::write(&urdf_path, urdf::H12_URDF)?;
-    let result = run_reference_script(
-        python,
-        "pinocchio_bench.py",
-        &[urdf_path.display().to_string(), seconds.to_string()],
-    );
+    let result =
+        run_reference_script(python, "pinocchio_bench.py", &[urdf_path.display().to_string(), seconds.to_string()]);
     let _ = std::fs::remove_dir_all(&dir);
     result
 }

@@ -7,11 +7,7 @@ use std::process::Command;
 /// `../shared` beside the checkout (Unitree's official files; read only by tests and benchmarks).
 pub fn shared_dir() -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared");
-    assert!(
-        dir.join("h1_2").is_dir(),
-        "tests need ../shared beside the checkout (looked in {})",
-        dir.display()
-    );
+    assert!(dir.join("h1_2").is_dir(), "tests need ../shared beside the checkout (looked in {})", dir.display());
     dir
 }
 
@@ -27,19 +23,12 @@ pub fn python() -> String {
 /// Runs a reference script from tests/reference; panics with its stderr when it fails, and says
 /// how to install the references when the module is missing.
 pub fn run_reference(script: &str, args: &[&str]) -> String {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/reference")
-        .join(script);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/reference").join(script);
     let output = Command::new(python())
         .arg(&path)
         .args(args)
         .output()
-        .unwrap_or_else(|e| {
-            panic!(
-                "cannot run {} ({e}); run the suite with tests/run_all.sh",
-                python()
-            )
-        });
+        .unwrap_or_else(|e| panic!("cannot run {} ({e}); run the suite with tests/run_all.sh", python()));
     let stderr = String::from_utf8_lossy(&output.stderr).to_string();
     if !output.status.success() {
         panic!(
@@ -69,10 +58,7 @@ impl Worst {
         let diff = (ours - reference).abs();
         self.max_abs = self.max_abs.max(diff);
         if !agree(ours, reference) && self.failures.len() < 20 {
-            self.failures.push(format!(
-                "{}: ours {ours:.12e} reference {reference:.12e}",
-                what()
-            ));
+            self.failures.push(format!("{}: ours {ours:.12e} reference {reference:.12e}", what()));
         }
     }
 
@@ -83,9 +69,6 @@ impl Worst {
             self.failures.len(),
             self.failures.join("\n")
         );
-        eprintln!(
-            "{label}: {} values agree, max |diff| {:.2e}",
-            self.compared, self.max_abs
-        );
+        eprintln!("{label}: {} values agree, max |diff| {:.2e}", self.compared, self.max_abs);
     }
 }

@@ -71,11 +71,7 @@ impl ComEstimator {
             let centre = if shapes.is_empty() {
                 Vector3::zeros()
             } else {
-                shapes
-                    .iter()
-                    .map(|s| s.origin.translation.vector)
-                    .sum::<Vector3<f64>>()
-                    / shapes.len() as f64
+                shapes.iter().map(|s| s.origin.translation.vector).sum::<Vector3<f64>>() / shapes.len() as f64
             };
             (body, centre)
         };
@@ -106,10 +102,7 @@ impl ComEstimator {
             .map(|(body, point)| (self.data.world_from_body[*body] * Point3::from(*point)).coords)
             .sum::<Vector3<f64>>()
             / 2.0;
-        ComOffset {
-            offset_m: Vector2::new(com.x - mid.x, com.y - mid.y),
-            com_height_m: com.z - mid.z,
-        }
+        ComOffset { offset_m: Vector2::new(com.x - mid.x, com.y - mid.y), com_height_m: com.z - mid.z }
     }
 }
 
@@ -123,11 +116,7 @@ pub struct AnkleStrategy {
 
 impl AnkleStrategy {
     pub fn new(gains: ComBalanceGains) -> AnkleStrategy {
-        AnkleStrategy {
-            gains,
-            previous: None,
-            velocity: Vector2::zeros(),
-        }
+        AnkleStrategy { gains, previous: None, velocity: Vector2::zeros() }
     }
 
     pub fn reset(&mut self) {
@@ -170,14 +159,8 @@ impl ComBalanceController {
             base: crate::sim::JointCommand::default_pose(tables),
             upper_body: tables.groups.upper_body.clone(),
             ankles: [
-                [
-                    index("left_ankle_pitch_joint"),
-                    index("left_ankle_roll_joint"),
-                ],
-                [
-                    index("right_ankle_pitch_joint"),
-                    index("right_ankle_roll_joint"),
-                ],
+                [index("left_ankle_pitch_joint"), index("left_ankle_roll_joint")],
+                [index("right_ankle_pitch_joint"), index("right_ankle_roll_joint")],
             ],
         }
     }
@@ -204,9 +187,6 @@ impl super::Controller for ComBalanceController {
             command.tau_ff_nm[p] = pitch;
             command.tau_ff_nm[r] = roll;
         }
-        Ok(super::TickOutput {
-            command,
-            ..Default::default()
-        })
+        Ok(super::TickOutput { command, ..Default::default() })
     }
 }

@@ -133,18 +133,13 @@ pub struct ControlLoop {
 
 impl ControlLoop {
     /// A loop with `com_balance` and the given controllers; `com_balance` is active first.
-    pub fn new(
-        model: &RobotModel,
-        tables: &JointTables,
-        mut controllers: Vec<Box<dyn Controller>>,
-    ) -> ControlLoop {
+    pub fn new(model: &RobotModel, tables: &JointTables, mut controllers: Vec<Box<dyn Controller>>) -> ControlLoop {
         controllers.insert(0, Box::new(ComBalanceController::new(model, tables)));
         ControlLoop {
             tables: tables.clone(),
             lower_rad: model.lower_limits(),
             upper_rad: model.upper_limits(),
-            estimator: BimanualEstimator::new(model, tables, Default::default())
-                .expect("model and tables agree"),
+            estimator: BimanualEstimator::new(model, tables, Default::default()).expect("model and tables agree"),
             controllers,
             active: 0,
             fallback: 0,
@@ -155,10 +150,7 @@ impl ControlLoop {
     }
 
     pub fn controller_names(&self) -> Vec<String> {
-        self.controllers
-            .iter()
-            .map(|c| c.name().to_string())
-            .collect()
+        self.controllers.iter().map(|c| c.name().to_string()).collect()
     }
 
     pub fn active_name(&self) -> &str {
@@ -171,12 +163,7 @@ impl ControlLoop {
             .controllers
             .iter()
             .position(|c| c.name() == name)
-            .ok_or_else(|| {
-                format!(
-                    "no controller `{name}` (available: {})",
-                    self.controller_names().join(", ")
-                )
-            })?;
+            .ok_or_else(|| format!("no controller `{name}` (available: {})", self.controller_names().join(", ")))?;
         if index != self.active {
             self.activate(index);
         }
@@ -187,10 +174,7 @@ impl ControlLoop {
         self.controllers[index].reset();
         self.active = index;
         if let Some(from) = self.last_command.clone() {
-            self.blend = Some(Blend {
-                from,
-                remaining_s: SWITCH_BLEND_S,
-            });
+            self.blend = Some(Blend { from, remaining_s: SWITCH_BLEND_S });
         }
     }
 
@@ -206,22 +190,15 @@ impl ControlLoop {
     /// One control tick.
     pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
         let torso = sensors.imu.orientation;
-        let g_torso =
-            torso.inverse() * Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
-        let estimates = self
-            .estimator
-            .estimate(sensors.q_rad, sensors.tau_nm, &g_torso);
+        let g_torso = torso.inverse() * Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
+        let estimates = self.estimator.estimate(sensors.q_rad, sensors.tau_nm, &g_torso);
         let estimated = estimates.map(|e| torso * e.force_n);
         let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
             (true, Some(truth)) => truth,
             _ => estimated,
         };
         let targets = self.safe_targets(targets);
-        let input = TickInput {
-            sensors: *sensors,
-            targets: &targets,
-            hand_forces_world_n: encoder_forces,
-        };
+        let input = TickInput { sensors: *sensors, targets: &targets, hand_forces_world_n: encoder_forces };
         let mut fallback = None;
         let output = match self.controllers[self.active].tick(&input) {
             Ok(out) if finite(&out) => out,
@@ -232,9 +209,7 @@ impl ControlLoop {
                 };
                 fallback = Some(format!("{why}; falling back to com_balance"));
                 self.activate(self.fallback);
-                self.controllers[self.fallback]
-                    .tick(&input)
-                    .expect("com_balance does not fail")
+                self.controllers[self.fallback].tick(&input).expect("com_balance does not fail")
             }
         };
         let mut command = output.command.clone();
@@ -271,23 +246,12 @@ impl ControlLoop {
                 .iter()
                 .enumerate()
                 .map(|(k, &j)| {
-                    let v = targets
-                        .upper_body_rad
-                        .get(k)
-                        .copied()
-                        .filter(|v| v.is_finite())
-                        .unwrap_or(default[j]);
+                    let v = targets.upper_body_rad.get(k).copied().filter(|v| v.is_finite()).unwrap_or(default[j]);
                     v.clamp(self.lower_rad[j], self.upper_rad[j])
                 })
                 .collect(),
-            base_height_m: if targets.base_height_m.is_finite() {
-                targets.base_height_m.clamp(0.6, 1.05)
-            } else {
-                1.0
-            },
-            velocity_command: targets
-                .velocity_command
-                .map(|v| if v.is_finite() { v } else { 0.0 }),
+            base_height_m: if targets.base_height_m.is_finite() { targets.base_height_m.clamp(0.6, 1.05) } else { 1.0 },
+            velocity_command: targets.velocity_command.map(|v| if v.is_finite() { v } else { 0.0 }),
         }
     }
 
@@ -300,19 +264,8 @@ impl ControlLoop {
 
 fn finite(out: &TickOutput) -> bool {
     let c = &out.command;
-    c.q_target_rad
-        .iter()
-        .chain(&c.dq_target_radps)
-        .chain(&c.kp)
-        .chain(&c.kd)
-        .chain(&c.tau_ff_nm)
-        .all(|v| v.is_finite())
-        && out
-            .action
-            .iter()
-            .chain(&out.latent)
-            .chain(&out.him)
-            .all(|v| v.is_finite())
+    c.q_target_rad.iter().chain(&c.dq_target_radps).chain(&c.kp).chain(&c.kd).chain(&c.tau_ff_nm).all(|v| v.is_finite())
+        && out.action.iter().chain(&out.latent).chain(&out.him).all(|v| v.is_finite())
 }
 
 /// `command = (1 - w) command + w from`, field by field.

@@ -63,16 +63,13 @@ impl PolicyController {
         let s = &input.sensors;
         let to_frame: UnitQuaternion<f64> = match spec.force_frame {
             ForceFrame::World => UnitQuaternion::identity(),
-            ForceFrame::Heading => UnitQuaternion::from_euler_angles(
-                0.0,
-                0.0,
-                -pelvis_yaw(&s.imu.orientation, s.q_rad[self.torso_joint]),
-            ),
+            ForceFrame::Heading => {
+                UnitQuaternion::from_euler_angles(0.0, 0.0, -pelvis_yaw(&s.imu.orientation, s.q_rad[self.torso_joint]))
+            }
             ForceFrame::Torso => s.imu.orientation.inverse(),
         };
         self.encoder_input.clear();
-        self.encoder_input
-            .extend(self.upper_body.iter().map(|&j| s.q_rad[j] as f32));
+        self.encoder_input.extend(self.upper_body.iter().map(|&j| s.q_rad[j] as f32));
         for f in input.hand_forces_world_n {
             let f: Vector3<f64> = to_frame * f * spec.force_scale;
             self.encoder_input.extend(f.iter().map(|v| *v as f32));
@@ -107,11 +104,7 @@ impl Controller for PolicyController {
             dq_radps: s.dq_radps,
             last_action: &self.last_action,
         };
-        let latent = if self.latent.is_empty() {
-            None
-        } else {
-            Some(self.latent.as_slice())
-        };
+        let latent = if self.latent.is_empty() { None } else { Some(self.latent.as_slice()) };
         let actor_input = self.observation.push(&observation, latent).to_vec();
         match &mut self.bundle.actor {
             Actor::OneGraph { net, has_him } => {

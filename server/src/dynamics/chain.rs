@@ -42,22 +42,14 @@ pub struct ChainData {
 impl KinematicChain {
     /// The chain from `root_body` (excluded) to the frame `tip_frame`. Fails unless the bodies
     /// below the root along the way form an unbranched chain that ends at the tip's body.
-    pub fn new(
-        model: &RobotModel,
-        root_body: &str,
-        tip_frame: &str,
-    ) -> Result<KinematicChain, ModelError> {
-        let root = model
-            .body_index(root_body)
-            .ok_or_else(|| ModelError::MissingFrame(root_body.to_string()))?;
+    pub fn new(model: &RobotModel, root_body: &str, tip_frame: &str) -> Result<KinematicChain, ModelError> {
+        let root = model.body_index(root_body).ok_or_else(|| ModelError::MissingFrame(root_body.to_string()))?;
         let tip = model.frame(tip_frame)?;
         let path = model.joint_path(tip.body);
         let start = path
             .iter()
             .position(|&j| model.bodies[model.joint_body(j)].parent == Some(root))
-            .ok_or_else(|| {
-                ModelError::Tables(format!("`{tip_frame}` does not hang from `{root_body}`"))
-            })?;
+            .ok_or_else(|| ModelError::Tables(format!("`{tip_frame}` does not hang from `{root_body}`")))?;
         let joints: Vec<usize> = path[start..].to_vec();
         for (k, &j) in joints.iter().enumerate() {
             let body = model.joint_body(j);
@@ -75,26 +67,11 @@ impl KinematicChain {
             }
         }
         Ok(KinematicChain {
-            lower_rad: joints
-                .iter()
-                .map(|&j| model.joints[j].limits.lower_rad)
-                .collect(),
-            upper_rad: joints
-                .iter()
-                .map(|&j| model.joints[j].limits.upper_rad)
-                .collect(),
-            placements: joints
-                .iter()
-                .map(|&j| model.bodies[model.joint_body(j)].placement_in_parent)
-                .collect(),
-            axes: joints
-                .iter()
-                .map(|&j| model.joints[j].axis.into_inner())
-                .collect(),
-            inertias: joints
-                .iter()
-                .map(|&j| model.bodies[model.joint_body(j)].inertia.clone())
-                .collect(),
+            lower_rad: joints.iter().map(|&j| model.joints[j].limits.lower_rad).collect(),
+            upper_rad: joints.iter().map(|&j| model.joints[j].limits.upper_rad).collect(),
+            placements: joints.iter().map(|&j| model.bodies[model.joint_body(j)].placement_in_parent).collect(),
+            axes: joints.iter().map(|&j| model.joints[j].axis.into_inner()).collect(),
+            inertias: joints.iter().map(|&j| model.bodies[model.joint_body(j)].inertia.clone()).collect(),
             tip_in_last: tip.placement,
             joints,
         })
@@ -140,8 +117,7 @@ impl KinematicChain {
         for k in 0..self.len() {
             let body = &data.root_from_body[k];
             let axis = body.rotation * self.axes[k];
-            data.linear_jacobian
-                .set_column(k, &axis.cross(&(tip - body.translation.vector)));
+            data.linear_jacobian.set_column(k, &axis.cross(&(tip - body.translation.vector)));
             data.angular_jacobian.set_column(k, &axis);
         }
     }

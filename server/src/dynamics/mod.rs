@@ -56,30 +56,17 @@ fn joint_placement(model: &RobotModel, body: usize, q: &[f64]) -> Isometry3<f64>
     let b = &model.bodies[body];
     match model.body_joint(body) {
         None => b.placement_in_parent,
-        Some(j) => {
-            b.placement_in_parent * UnitQuaternion::from_axis_angle(&model.joints[j].axis, q[j])
-        }
+        Some(j) => b.placement_in_parent * UnitQuaternion::from_axis_angle(&model.joints[j].axis, q[j]),
     }
 }
 
 /// Places every body in the world.
-pub fn forward_kinematics(
-    model: &RobotModel,
-    data: &mut Data,
-    world_from_base: &Isometry3<f64>,
-    q: &[f64],
-) {
-    assert_eq!(
-        q.len(),
-        model.nq(),
-        "forward_kinematics: q has the wrong length"
-    );
+pub fn forward_kinematics(model: &RobotModel, data: &mut Data, world_from_base: &Isometry3<f64>, q: &[f64]) {
+    assert_eq!(q.len(), model.nq(), "forward_kinematics: q has the wrong length");
     data.world_from_body[0] = *world_from_base;
     data.parent_from_body[0] = *world_from_base;
     for body in 1..model.bodies.len() {
-        let parent = model.bodies[body]
-            .parent
-            .expect("non-root body has a parent");
+        let parent = model.bodies[body].parent.expect("non-root body has a parent");
         let placement = joint_placement(model, body, q);
         data.parent_from_body[body] = placement;
         data.world_from_body[body] = data.world_from_body[parent] * placement;
@@ -103,18 +90,10 @@ pub fn point_jacobian(
     out: &mut DMatrix<f64>,
     mut angular_out: Option<&mut DMatrix<f64>>,
 ) {
-    assert_eq!(
-        out.shape(),
-        (3, model.nv()),
-        "point_jacobian: out must be 3 x nv"
-    );
+    assert_eq!(out.shape(), (3, model.nv()), "point_jacobian: out must be 3 x nv");
     out.fill(0.0);
     if let Some(a) = angular_out.as_deref_mut() {
-        assert_eq!(
-            a.shape(),
-            (3, model.nv()),
-            "point_jacobian: angular_out must be 3 x nv"
-        );
+        assert_eq!(a.shape(), (3, model.nv()), "point_jacobian: angular_out must be 3 x nv");
         a.fill(0.0);
     }
     let base = &data.world_from_body[0];
@@ -124,8 +103,7 @@ pub fn point_jacobian(
         let e = rotation.matrix().column(c).into_owned();
         // Base linear velocity is in the pelvis frame: its world direction is the column of R.
         out.fixed_view_mut::<3, 1>(0, c).copy_from(&e);
-        out.fixed_view_mut::<3, 1>(0, 3 + c)
-            .copy_from(&e.cross(&lever));
+        out.fixed_view_mut::<3, 1>(0, 3 + c).copy_from(&e.cross(&lever));
         if let Some(a) = angular_out.as_deref_mut() {
             a.fixed_view_mut::<3, 1>(0, 3 + c).copy_from(&e);
         }
@@ -134,8 +112,7 @@ pub fn point_jacobian(
     while let Some(j) = model.body_joint(b) {
         let pose = &data.world_from_body[b];
         let axis = pose.rotation * model.joints[j].axis.into_inner();
-        out.fixed_view_mut::<3, 1>(0, 6 + j)
-            .copy_from(&axis.cross(&(point_world - pose.translation.vector)));
+        out.fixed_view_mut::<3, 1>(0, 6 + j).copy_from(&axis.cross(&(point_world - pose.translation.vector)));
         if let Some(a) = angular_out.as_deref_mut() {
             a.fixed_view_mut::<3, 1>(0, 6 + j).copy_from(&axis);
         }
@@ -152,14 +129,7 @@ pub fn frame_jacobian(
     angular_out: Option<&mut DMatrix<f64>>,
 ) {
     let origin = frame_placement(model, data, frame).translation.vector;
-    point_jacobian(
-        model,
-        data,
-        model.frames[frame].body,
-        &origin,
-        linear_out,
-        angular_out,
-    );
+    point_jacobian(model, data, model.frames[frame].body, &origin, linear_out, angular_out);
 }
 
 /// The recursive Newton-Euler algorithm: the generalized forces (into `data.tau`) that give
@@ -179,19 +149,12 @@ pub fn rnea<'d>(
     forward_kinematics(model, data, world_from_base, q);
     // Gravity enters as an upward acceleration of the base (Featherstone's trick).
     let gravity_in_base = world_from_base.rotation.inverse() * gravity_world;
-    data.velocity[0] = Motion {
-        linear: Vector3::new(v[0], v[1], v[2]),
-        angular: Vector3::new(v[3], v[4], v[5]),
-    };
-    data.acceleration[0] = Motion {
-        linear: Vector3::new(a[0], a[1], a[2]) - gravity_in_base,
-        angular: Vector3::new(a[3], a[4], a[5]),
-    };
+    data.velocity[0] = Motion { linear: Vector3::new(v[0], v[1], v[2]), angular: Vector3::new(v[3], v[4], v[5]) };
+    data.acceleration[0] =
+        Motion { linear: Vector3::new(a[0], a[1], a[2]) - gravity_in_base, angular: Vector3::new(a[3], a[4], a[5]) };
     for body in 0..model.bodies.len() {
         if let Some(j) = model.body_joint(body) {
-            let parent = model.bodies[body]
-                .parent
-                .expect("non-root body has a parent");
+            let parent = model.bodies[body].parent.expect("non-root body has a parent");
             let placement = &data.parent_from_body[body];
             let axis = model.joints[j].axis.into_inner();
             let joint_motion = Motion::rotation(&axis, v[6 + j]);
@@ -203,8 +166,7 @@ pub fn rnea<'d>(
         }
         let inertia = &model.bodies[body].inertia;
         let h = momentum(inertia, &data.velocity[body]);
-        data.force[body] =
-            momentum(inertia, &data.acceleration[body]) + data.velocity[body].cross_force(&h);
+        data.force[body] = momentum(inertia, &data.acceleration[body]) + data.velocity[body].cross_force(&h);
     }
     backward_pass(model, data);
     &data.tau
@@ -214,9 +176,7 @@ pub fn rnea<'d>(
 fn backward_pass(model: &RobotModel, data: &mut Data) {
     for body in (1..model.bodies.len()).rev() {
         let j = model.body_joint(body).expect("non-root body has a joint");
-        let parent = model.bodies[body]
-            .parent
-            .expect("non-root body has a parent");
+        let parent = model.bodies[body].parent.expect("non-root body has a parent");
         data.tau[6 + j] = model.joints[j].axis.dot(&data.force[body].angular);
         let to_parent = force_to_parent(&data.parent_from_body[body], &data.force[body]);
         data.force[parent] += to_parent;
@@ -241,10 +201,7 @@ pub fn gravity_torques<'d>(
     forward_kinematics(model, data, world_from_base, q);
     for body in 0..model.bodies.len() {
         let up = -(data.world_from_body[body].rotation.inverse() * gravity_world);
-        let acceleration = Motion {
-            linear: up,
-            angular: Vector3::zeros(),
-        };
+        let acceleration = Motion { linear: up, angular: Vector3::zeros() };
         data.force[body] = momentum(&model.bodies[body].inertia, &acceleration);
     }
     backward_pass(model, data);
@@ -260,14 +217,7 @@ pub fn center_of_mass(model: &RobotModel, data: &Data) -> (f64, Vector3<f64>) {
         mass += m;
         moment += m * (pose * Point3::from(body.inertia.com_m)).coords;
     }
-    (
-        mass,
-        if mass > 0.0 {
-            moment / mass
-        } else {
-            Vector3::zeros()
-        },
-    )
+    (mass, if mass > 0.0 { moment / mass } else { Vector3::zeros() })
 }
 
 #[cfg(test)]

@@ -31,11 +31,7 @@ pub struct Inertia {
 
 impl Inertia {
     pub fn zero() -> Self {
-        Self {
-            mass_kg: 0.0,
-            com_m: Vector3::zeros(),
-            rotational_kgm2: Matrix3::zeros(),
-        }
+        Self { mass_kg: 0.0, com_m: Vector3::zeros(), rotational_kgm2: Matrix3::zeros() }
     }
 
     /// The inertia of `self` and `other` as one body; `other` is placed by `placement`
@@ -50,17 +46,12 @@ impl Inertia {
         let rotation = placement.rotation.to_rotation_matrix();
         let other_rot = rotation * other.rotational_kgm2 * rotation.transpose();
         // Parallel-axis theorem moves both inertias to the common centre of mass.
-        let shift =
-            |m: f64, d: Vector3<f64>| m * (Matrix3::identity() * d.dot(&d) - d * d.transpose());
+        let shift = |m: f64, d: Vector3<f64>| m * (Matrix3::identity() * d.dot(&d) - d * d.transpose());
         let rotational_kgm2 = self.rotational_kgm2
             + shift(self.mass_kg, self.com_m - com_m)
             + other_rot
             + shift(other.mass_kg, other_com.coords - com_m);
-        Inertia {
-            mass_kg,
-            com_m,
-            rotational_kgm2,
-        }
+        Inertia { mass_kg, com_m, rotational_kgm2 }
     }
 }
 
@@ -186,9 +177,7 @@ impl RobotModel {
 
     /// The frame, or an error naming it.
     pub fn frame(&self, name: &str) -> Result<&Frame, ModelError> {
-        self.frame_index(name)
-            .map(|i| &self.frames[i])
-            .ok_or_else(|| ModelError::MissingFrame(name.to_string()))
+        self.frame_index(name).map(|i| &self.frames[i]).ok_or_else(|| ModelError::MissingFrame(name.to_string()))
     }
 
     /// The body moved by joint `joint`.
@@ -259,8 +248,5 @@ pub enum ModelError {
     #[error("joint tables: {0}")]
     Tables(String),
     #[error("reading `{path}`: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    Io { path: String, source: std::io::Error },
 }

@@ -86,15 +86,12 @@ impl JointTables {
     /// The built-in H12 tables.
     pub fn h12() -> &'static JointTables {
         static TABLES: OnceLock<JointTables> = OnceLock::new();
-        TABLES.get_or_init(|| {
-            JointTables::from_toml(H12_TABLES).expect("the embedded assets/h12.toml is valid")
-        })
+        TABLES.get_or_init(|| JointTables::from_toml(H12_TABLES).expect("the embedded assets/h12.toml is valid"))
     }
 
     /// Parses and checks the tables' own consistency (lengths, index ranges).
     pub fn from_toml(text: &str) -> Result<JointTables, ModelError> {
-        let tables: JointTables =
-            toml::from_str(text).map_err(|e| ModelError::Tables(e.to_string()))?;
+        let tables: JointTables = toml::from_str(text).map_err(|e| ModelError::Tables(e.to_string()))?;
         let n = tables.joints.len();
         let g = &tables.groups;
         for (group, indices) in [
@@ -104,9 +101,7 @@ impl JointTables {
             ("right_arm", &g.right_arm),
         ] {
             if let Some(bad) = indices.iter().find(|&&i| i >= n) {
-                return Err(ModelError::Tables(format!(
-                    "group `{group}` names joint {bad}, but there are {n}"
-                )));
+                return Err(ModelError::Tables(format!("group `{group}` names joint {bad}, but there are {n}")));
             }
         }
         for p in &tables.presets {
@@ -141,11 +136,7 @@ impl JointTables {
             }
         }
         let mut poses = vec![("default".to_string(), self.default_pose())];
-        poses.extend(
-            self.presets
-                .iter()
-                .map(|p| (p.id.clone(), self.pose_with_upper_body(&p.q_ub))),
-        );
+        poses.extend(self.presets.iter().map(|p| (p.id.clone(), self.pose_with_upper_body(&p.q_ub))));
         for (id, pose) in poses {
             for (q, joint) in pose.iter().zip(&model.joints) {
                 if *q < joint.limits.lower_rad || *q > joint.limits.upper_rad {
@@ -156,12 +147,7 @@ impl JointTables {
                 }
             }
         }
-        for frame in [
-            &self.frames.imu,
-            &self.frames.torso,
-            &self.frames.left_hand,
-            &self.frames.right_hand,
-        ] {
+        for frame in [&self.frames.imu, &self.frames.torso, &self.frames.left_hand, &self.frames.right_hand] {
             model.frame(frame)?;
         }
         Ok(())
@@ -178,9 +164,7 @@ impl JointTables {
     /// Motor index of a joint, by Unitree's or the paper's name.
     pub fn index(&self, name: &str) -> Option<usize> {
         let name = canonical_name(name);
-        self.joints
-            .iter()
-            .position(|j| canonical_name(&j.name) == name)
+        self.joints.iter().position(|j| canonical_name(&j.name) == name)
     }
 
     pub fn default_pose(&self) -> Vec<f64> {
@@ -199,9 +183,7 @@ impl JointTables {
 
     /// A preset by id (`C1`) or by the paper's name (`forward_extended`), case-insensitive.
     pub fn preset(&self, key: &str) -> Option<&Preset> {
-        self.presets
-            .iter()
-            .find(|p| p.id.eq_ignore_ascii_case(key) || p.name.eq_ignore_ascii_case(key))
+        self.presets.iter().find(|p| p.id.eq_ignore_ascii_case(key) || p.name.eq_ignore_ascii_case(key))
     }
 
     /// The default pose with the upper body replaced by `q_ub`.
@@ -235,20 +217,11 @@ mod tests {
         assert_eq!(t.index("right_elbow_roll_joint"), Some(24));
         // SPEC 2 spot checks.
         let q0 = t.default_pose();
-        assert_eq!(
-            (q0[1], q0[3], q0[4], q0[13], q0[16]),
-            (-0.16, 0.36, -0.2, 0.4, 0.3)
-        );
+        assert_eq!((q0[1], q0[3], q0[4], q0[13], q0[16]), (-0.16, 0.36, -0.2, 0.4, 0.3));
         let train = t.gains(GainSet::Training);
-        assert_eq!(
-            (train[4].kp, train[4].kd, train[12].kp, train[26].kd),
-            (60.0, 1.0, 600.0, 0.5)
-        );
+        assert_eq!((train[4].kp, train[4].kd, train[12].kp, train[26].kd), (60.0, 1.0, 600.0, 0.5));
         let real = t.gains(GainSet::RealRobot);
-        assert_eq!(
-            (real[3].kp, real[3].kd, real[13].kp, real[19].kd),
-            (300.0, 4.0, 120.0, 1.0)
-        );
+        assert_eq!((real[3].kp, real[3].kd, real[13].kp, real[19].kd), (300.0, 4.0, 120.0, 1.0));
         let c3 = t.preset("full_sideways").unwrap();
         assert_eq!(c3.id, "C3");
         assert_eq!(&c3.q_ub[..4], &[0.0, 1.3, 0.0, 1.2]);
@@ -259,19 +232,9 @@ mod tests {
     #[test]
     fn inconsistent_tables_are_rejected() {
         let bad = H12_TABLES.replacen("action = [0,", "action = [99,", 1);
-        assert!(
-            JointTables::from_toml(&bad)
-                .unwrap_err()
-                .to_string()
-                .contains("99")
-        );
+        assert!(JointTables::from_toml(&bad).unwrap_err().to_string().contains("99"));
         let short = H12_TABLES.replacen("q_ub = [0.0, -0.9, 0.0, 0.0, 0.5,", "q_ub = [", 1);
-        assert!(
-            JointTables::from_toml(&short)
-                .unwrap_err()
-                .to_string()
-                .contains("C1")
-        );
+        assert!(JointTables::from_toml(&short).unwrap_err().to_string().contains("C1"));
         assert!(JointTables::from_toml("joint = 3").is_err());
     }
 }

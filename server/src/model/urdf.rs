@@ -31,16 +31,13 @@ pub struct LoadOptions {
 /// `elbow_roll`; Unitree's current URDF calls them `elbow` and `wrist_roll`. Same axes, same
 /// offsets: map the paper's names onto Unitree's.
 pub fn canonical_name(name: &str) -> String {
-    name.replace("elbow_pitch", "elbow")
-        .replace("elbow_roll", "wrist_roll")
+    name.replace("elbow_pitch", "elbow").replace("elbow_roll", "wrist_roll")
 }
 
 /// The project's H12 model (primitive geometry), built once per process.
 pub fn h12() -> &'static RobotModel {
     static MODEL: OnceLock<RobotModel> = OnceLock::new();
-    MODEL.get_or_init(|| {
-        build(H12_URDF, &LoadOptions::default()).expect("the embedded assets/h12.urdf is valid")
-    })
+    MODEL.get_or_init(|| build(H12_URDF, &LoadOptions::default()).expect("the embedded assets/h12.urdf is valid"))
 }
 
 /// The project's H12 model with options (for instance official meshes as visuals).
@@ -63,10 +60,8 @@ pub fn from_urdf_str(xml: &str, options: &LoadOptions) -> Result<RobotModel, Mod
 }
 
 pub fn from_urdf_file(path: &Path, options: &LoadOptions) -> Result<RobotModel, ModelError> {
-    let xml = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    let xml =
+        std::fs::read_to_string(path).map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
     let mut options = options.clone();
     if options.base_dir.is_none() {
         options.base_dir = path.parent().map(Path::to_path_buf);
@@ -78,18 +73,13 @@ fn isometry(pose: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = pose.xyz.0;
     let [roll, pitch, yaw] = pose.rpy.0;
     // URDF's rpy is the fixed-axis X-Y-Z rotation Rz(yaw) Ry(pitch) Rx(roll): nalgebra's order.
-    Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
-    )
+    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
 }
 
 fn inertia_of(link: &urdf_rs::Link) -> Inertia {
     let inertial = &link.inertial;
     let i = &inertial.inertia;
-    let in_inertial_axes = Matrix3::new(
-        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-    );
+    let in_inertial_axes = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
     let frame = isometry(&inertial.origin);
     let r = frame.rotation.to_rotation_matrix();
     Inertia {
@@ -111,23 +101,13 @@ fn resolve_mesh(filename: &str, base_dir: Option<&Path>) -> String {
 
 fn geometry_of(g: &urdf_rs::Geometry, base_dir: Option<&Path>) -> Geometry {
     match g {
-        urdf_rs::Geometry::Box { size } => Geometry::Box {
-            size_m: Vector3::from(size.0),
-        },
-        urdf_rs::Geometry::Cylinder { radius, length } => Geometry::Cylinder {
-            radius_m: *radius,
-            length_m: *length,
-        },
-        urdf_rs::Geometry::Capsule { radius, length } => Geometry::Capsule {
-            radius_m: *radius,
-            length_m: *length,
-        },
+        urdf_rs::Geometry::Box { size } => Geometry::Box { size_m: Vector3::from(size.0) },
+        urdf_rs::Geometry::Cylinder { radius, length } => Geometry::Cylinder { radius_m: *radius, length_m: *length },
+        urdf_rs::Geometry::Capsule { radius, length } => Geometry::Capsule { radius_m: *radius, length_m: *length },
         urdf_rs::Geometry::Sphere { radius } => Geometry::Sphere { radius_m: *radius },
         urdf_rs::Geometry::Mesh { filename, scale } => Geometry::Mesh {
             path: resolve_mesh(filename, base_dir),
-            scale: scale
-                .map(|s| Vector3::from(s.0))
-                .unwrap_or_else(|| Vector3::repeat(1.0)),
+            scale: scale.map(|s| Vector3::from(s.0)).unwrap_or_else(|| Vector3::repeat(1.0)),
         },
     }
 }
@@ -140,15 +120,11 @@ fn name_unnamed_materials(xml: &str) -> String {
 
 /// Parses and builds the tree, without completing it from the project's model.
 fn build(xml: &str, options: &LoadOptions) -> Result<RobotModel, ModelError> {
-    let robot = urdf_rs::read_from_string(&name_unnamed_materials(xml))
-        .map_err(|e| ModelError::Parse(e.to_string()))?;
+    let robot =
+        urdf_rs::read_from_string(&name_unnamed_materials(xml)).map_err(|e| ModelError::Parse(e.to_string()))?;
     let base_dir = options.base_dir.as_deref();
 
-    let links: Vec<(String, &urdf_rs::Link)> = robot
-        .links
-        .iter()
-        .map(|l| (canonical_name(&l.name), l))
-        .collect();
+    let links: Vec<(String, &urdf_rs::Link)> = robot.links.iter().map(|l| (canonical_name(&l.name), l)).collect();
     let link_index = |name: &str| links.iter().position(|(n, _)| n == name);
     let joints: Vec<ParsedJoint> = robot
         .joints
@@ -163,16 +139,12 @@ fn build(xml: &str, options: &LoadOptions) -> Result<RobotModel, ModelError> {
         })
         .collect::<Result<_, _>>()?;
 
-    let roots: Vec<usize> = (0..links.len())
-        .filter(|&l| !joints.iter().any(|j| j.2 == l))
-        .collect();
+    let roots: Vec<usize> = (0..links.len()).filter(|&l| !joints.iter().any(|j| j.2 == l)).collect();
     let root = match roots.as_slice() {
         [] => return Err(ModelError::NoRoot),
         [r] => *r,
         _ => {
-            return Err(ModelError::SeveralRoots(
-                roots.iter().map(|&r| links[r].0.clone()).collect(),
-            ));
+            return Err(ModelError::SeveralRoots(roots.iter().map(|&r| links[r].0.clone()).collect()));
         }
     };
 
@@ -213,12 +185,7 @@ impl Builder<'_> {
     /// depth-first, children in document order, as Pinocchio's parser walks a URDF. So joint
     /// order is reproducible and, for Unitree's files, equals the motor order; and bodies are
     /// stored parents first with joint `i` moving body `i + 1`.
-    fn visit(
-        &mut self,
-        link: usize,
-        body: usize,
-        in_body: Isometry3<f64>,
-    ) -> Result<(), ModelError> {
+    fn visit(&mut self, link: usize, body: usize, in_body: Isometry3<f64>) -> Result<(), ModelError> {
         let (name, urdf_link) = &self.links[link];
         let b = &mut self.model.bodies[body];
         b.inertia = b.inertia.lumped_with(&inertia_of(urdf_link), &in_body);
@@ -226,11 +193,7 @@ impl Builder<'_> {
             b.visuals.push(Shape {
                 origin: in_body * isometry(&v.origin),
                 geometry: geometry_of(&v.geometry, self.base_dir),
-                rgba: v
-                    .material
-                    .as_ref()
-                    .and_then(|m| m.color.as_ref())
-                    .map(|c| c.rgba.0),
+                rgba: v.material.as_ref().and_then(|m| m.color.as_ref()).map(|c| c.rgba.0),
             });
         }
         for c in &urdf_link.collision {
@@ -240,11 +203,7 @@ impl Builder<'_> {
                 rgba: None,
             });
         }
-        self.model.frames.push(Frame {
-            name: name.clone(),
-            body,
-            placement: in_body,
-        });
+        self.model.frames.push(Frame { name: name.clone(), body, placement: in_body });
 
         for (joint_name, _, child, joint) in self.joints.iter().filter(|j| j.1 == link) {
             let origin = in_body * isometry(&joint.origin);
@@ -268,16 +227,8 @@ impl Builder<'_> {
                         name: joint_name.clone(),
                         axis: Unit::new_normalize(Vector3::from(joint.axis.xyz.0)),
                         limits: JointLimits {
-                            lower_rad: if continuous {
-                                f64::NEG_INFINITY
-                            } else {
-                                limit.lower
-                            },
-                            upper_rad: if continuous {
-                                f64::INFINITY
-                            } else {
-                                limit.upper
-                            },
+                            lower_rad: if continuous { f64::NEG_INFINITY } else { limit.lower },
+                            upper_rad: if continuous { f64::INFINITY } else { limit.upper },
                             effort_nm: limit.effort,
                             velocity_radps: limit.velocity,
                         },
@@ -304,18 +255,11 @@ fn complete_from(model: &mut RobotModel, reference: &RobotModel) {
         // A file's own primitives are kept; meshes, or no shapes at all (Unitree's file has
         // none on some links, the hands among them), get the project's, so contact behaves the
         // same whichever description of the robot is loaded.
-        let has_mesh = body
-            .collisions
-            .iter()
-            .any(|c| matches!(c.geometry, Geometry::Mesh { .. }));
+        let has_mesh = body.collisions.iter().any(|c| matches!(c.geometry, Geometry::Mesh { .. }));
         if has_mesh || body.collisions.is_empty() {
             body.collisions = match reference.bodies.iter().find(|b| b.name == body.name) {
                 Some(project_body) => project_body.collisions.clone(),
-                None => body
-                    .collisions
-                    .drain(..)
-                    .filter(|c| !matches!(c.geometry, Geometry::Mesh { .. }))
-                    .collect(),
+                None => body.collisions.drain(..).filter(|c| !matches!(c.geometry, Geometry::Mesh { .. })).collect(),
             };
         }
     }
@@ -325,11 +269,7 @@ fn complete_from(model: &mut RobotModel, reference: &RobotModel) {
         }
         let body_name = &reference.bodies[frame.body].name;
         if let Some(body) = model.body_index(body_name) {
-            model.frames.push(Frame {
-                name: frame.name.clone(),
-                body,
-                placement: frame.placement,
-            });
+            model.frames.push(Frame { name: frame.name.clone(), body, placement: frame.placement });
         }
     }
 }
@@ -338,10 +278,7 @@ fn complete_from(model: &mut RobotModel, reference: &RobotModel) {
 /// Unitree names the shared wrist mesh), draws that body with the meshes instead of primitives.
 pub fn use_meshes_from(model: &mut RobotModel, dir: &Path) {
     let find = |link: &str| {
-        let bare = link
-            .strip_prefix("left_")
-            .or_else(|| link.strip_prefix("right_"))
-            .unwrap_or(link);
+        let bare = link.strip_prefix("left_").or_else(|| link.strip_prefix("right_")).unwrap_or(link);
         [link, bare]
             .iter()
             .flat_map(|n| [format!("{n}.STL"), format!("{n}.stl")])
@@ -357,10 +294,7 @@ pub fn use_meshes_from(model: &mut RobotModel, dir: &Path) {
             .filter_map(|f| {
                 find(&f.name).map(|path| Shape {
                     origin: f.placement,
-                    geometry: Geometry::Mesh {
-                        path: path.display().to_string(),
-                        scale: Vector3::repeat(1.0),
-                    },
+                    geometry: Geometry::Mesh { path: path.display().to_string(), scale: Vector3::repeat(1.0) },
                     rgba: color,
                 })
             })
@@ -378,14 +312,8 @@ mod tests {
     #[test]
     fn paper_joint_names_map_to_unitree_names() {
         assert_eq!(canonical_name("left_elbow_pitch_joint"), "left_elbow_joint");
-        assert_eq!(
-            canonical_name("right_elbow_roll_joint"),
-            "right_wrist_roll_joint"
-        );
-        assert_eq!(
-            canonical_name("left_elbow_roll_link"),
-            "left_wrist_roll_link"
-        );
+        assert_eq!(canonical_name("right_elbow_roll_joint"), "right_wrist_roll_joint");
+        assert_eq!(canonical_name("left_elbow_roll_link"), "left_wrist_roll_link");
         assert_eq!(canonical_name("torso_joint"), "torso_joint");
     }
 
@@ -398,38 +326,20 @@ mod tests {
         assert_eq!(m.joints[12].name, "torso_joint");
         assert_eq!(m.joints[26].name, "right_wrist_yaw_joint");
         // Handless H1_2: the URDF's masses add up to about 66 kg (SPEC 1).
-        assert!(
-            (m.total_mass_kg() - 66.0).abs() < 1.5,
-            "{}",
-            m.total_mass_kg()
-        );
-        for f in [
-            "imu_link",
-            "left_hand_point",
-            "right_hand_point",
-            "logo_link",
-        ] {
+        assert!((m.total_mass_kg() - 66.0).abs() < 1.5, "{}", m.total_mass_kg());
+        for f in ["imu_link", "left_hand_point", "right_hand_point", "logo_link"] {
             assert!(m.frame_index(f).is_some(), "{f}");
         }
     }
 
     #[test]
     fn bad_urdf_gives_an_error() {
-        assert!(matches!(
-            from_urdf_str("<robot", &LoadOptions::default()),
-            Err(ModelError::Parse(_))
-        ));
+        assert!(matches!(from_urdf_str("<robot", &LoadOptions::default()), Err(ModelError::Parse(_))));
         let two_roots = r#"<robot name="r"><link name="a"/><link name="b"/></robot>"#;
-        assert!(matches!(
-            from_urdf_str(two_roots, &LoadOptions::default()),
-            Err(ModelError::SeveralRoots(_))
-        ));
+        assert!(matches!(from_urdf_str(two_roots, &LoadOptions::default()), Err(ModelError::SeveralRoots(_))));
         let prismatic = r#"<robot name="r"><link name="a"/><link name="b"/>
             <joint name="j" type="prismatic"><parent link="a"/><child link="b"/>
             <limit lower="0" upper="1" effort="1" velocity="1"/></joint></robot>"#;
-        assert!(matches!(
-            from_urdf_str(prismatic, &LoadOptions::default()),
-            Err(ModelError::UnsupportedJoint { .. })
-        ));
+        assert!(matches!(from_urdf_str(prismatic, &LoadOptions::default()), Err(ModelError::UnsupportedJoint { .. })));
     }
 }

@@ -128,12 +128,7 @@ pub struct EncoderSpec {
 #[serde(untagged)]
 pub enum ActorSpec {
     /// `input` is the flattened history; outputs the actions and Î (estimated velocity + latent).
-    OneGraph {
-        graph: String,
-        input: String,
-        actions_output: String,
-        him_output: Option<String>,
-    },
+    OneGraph { graph: String, input: String, actions_output: String, him_output: Option<String> },
     /// The estimator maps the history to Î; the policy maps [newest step, Î] to the actions.
     TwoGraphs {
         estimator: String,
@@ -175,17 +170,9 @@ fn fifty() -> f64 {
 impl Manifest {
     /// Numbers in one observation step (o_t, plus z_t when the step carries it).
     pub fn step_size(&self) -> usize {
-        let o: usize = self
-            .observation
-            .terms
-            .iter()
-            .map(|t| t.term.size(self.joints.len(), self.action.joints.len()))
-            .sum();
-        o + if self.observation.latent_in_step {
-            self.encoder.as_ref().map_or(0, |e| e.latent_size)
-        } else {
-            0
-        }
+        let o: usize =
+            self.observation.terms.iter().map(|t| t.term.size(self.joints.len(), self.action.joints.len())).sum();
+        o + if self.observation.latent_in_step { self.encoder.as_ref().map_or(0, |e| e.latent_size) } else { 0 }
     }
 
     /// The actor's input size: the history of steps, plus separate latents when not in the steps.
@@ -200,17 +187,12 @@ impl Manifest {
     /// Checks the manifest's own consistency (the graphs are checked against it on loading).
     pub fn validate(&self) -> Result<(), String> {
         if self.format != FORMAT {
-            return Err(format!(
-                "format is `{}`, this runtime reads `{FORMAT}`",
-                self.format
-            ));
+            return Err(format!("format is `{}`, this runtime reads `{FORMAT}`", self.format));
         }
         let n = self.joints.len();
-        for (field, len) in [
-            ("default_pose_rad", self.default_pose_rad.len()),
-            ("kp", self.kp.len()),
-            ("kd", self.kd.len()),
-        ] {
+        for (field, len) in
+            [("default_pose_rad", self.default_pose_rad.len()), ("kp", self.kp.len()), ("kd", self.kd.len())]
+        {
             if len != n {
                 return Err(format!("`{field}` has {len} values for {n} joints"));
             }
@@ -222,27 +204,18 @@ impl Manifest {
             return Err("the action drives no joint".into());
         }
         if !(self.action.scale.is_finite() && self.action.scale > 0.0) {
-            return Err(format!(
-                "action scale {} must be positive",
-                self.action.scale
-            ));
+            return Err(format!("action scale {} must be positive", self.action.scale));
         }
         if self.observation.history_length == 0 {
             return Err("history_length must be at least 1".into());
         }
         if !(self.control_rate_hz > 0.0 && self.control_rate_hz <= 1000.0) {
-            return Err(format!(
-                "control_rate_hz {} is out of range",
-                self.control_rate_hz
-            ));
+            return Err(format!("control_rate_hz {} is out of range", self.control_rate_hz));
         }
         match (self.variant, &self.encoder) {
             (Variant::Fame, None) => return Err("variant `fame` needs an `encoder`".into()),
             (Variant::Base | Variant::BaseCurr, Some(_)) => {
-                return Err(format!(
-                    "variant `{}` has no encoder, but the manifest gives one",
-                    self.variant.label()
-                ));
+                return Err(format!("variant `{}` has no encoder, but the manifest gives one", self.variant.label()));
             }
             _ => {}
         }
@@ -250,9 +223,7 @@ impl Manifest {
             return Err("latent_in_step needs an encoder".into());
         }
         if let Some(e) = &self.encoder {
-            if self.observation.latent_in_step
-                && e.latent_history != self.observation.history_length
-            {
+            if self.observation.latent_in_step && e.latent_history != self.observation.history_length {
                 return Err(format!(
                     "latent_history {} differs from history_length {} although latents ride in the steps",
                     e.latent_history, self.observation.history_length
@@ -263,9 +234,7 @@ impl Manifest {
             }
         }
         let numbers = self.default_pose_rad.iter().chain(&self.kp).chain(&self.kd);
-        if numbers.clone().any(|v| !v.is_finite())
-            || self.kp.iter().chain(&self.kd).any(|v| *v < 0.0)
-        {
+        if numbers.clone().any(|v| !v.is_finite()) || self.kp.iter().chain(&self.kd).any(|v| *v < 0.0) {
             return Err("default pose and gains must be finite, gains non-negative".into());
         }
         Ok(())

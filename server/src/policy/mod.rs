@@ -34,7 +34,10 @@ pub enum BundleError {
 #[derive(Clone, Debug)]
 pub enum Actor {
     /// outputs: actions, and Î when the graph has it.
-    OneGraph { net: Box<OnnxNet>, has_him: bool },
+    OneGraph {
+        net: Box<OnnxNet>,
+        has_him: bool,
+    },
     TwoGraphs {
         estimator: Box<OnnxNet>,
         policy: Box<OnnxNet>,
@@ -64,18 +67,11 @@ impl PolicyBundle {
             if e.kind() == std::io::ErrorKind::NotFound {
                 BundleError::MissingFile(path.display().to_string())
             } else {
-                BundleError::Read {
-                    path: path.display().to_string(),
-                    what: e.to_string(),
-                }
+                BundleError::Read { path: path.display().to_string(), what: e.to_string() }
             }
         })?;
-        let manifest_error = |what: String| BundleError::Manifest {
-            path: path.display().to_string(),
-            what,
-        };
-        let manifest: Manifest =
-            serde_json::from_str(&text).map_err(|e| manifest_error(e.to_string()))?;
+        let manifest_error = |what: String| BundleError::Manifest { path: path.display().to_string(), what };
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| manifest_error(e.to_string()))?;
         manifest.validate().map_err(manifest_error)?;
         let tables = JointTables::h12();
         let action_motors = check_against_robot(&manifest, tables)?;
@@ -94,26 +90,13 @@ impl PolicyBundle {
         };
         let actions = manifest.action.joints.len();
         let actor = match &manifest.actor {
-            ActorSpec::OneGraph {
-                graph,
-                input,
-                actions_output,
-                him_output,
-            } => {
+            ActorSpec::OneGraph { graph, input, actions_output, him_output } => {
                 let mut outputs = vec![(actions_output.as_str(), Some(actions))];
                 if let Some(h) = him_output {
                     outputs.push((h.as_str(), Some(HIM_SIZE)));
                 }
-                let net = OnnxNet::load(
-                    &dir.join(graph),
-                    input,
-                    manifest.actor_input_size(),
-                    &outputs,
-                )?;
-                Actor::OneGraph {
-                    net: Box::new(net),
-                    has_him: him_output.is_some(),
-                }
+                let net = OnnxNet::load(&dir.join(graph), input, manifest.actor_input_size(), &outputs)?;
+                Actor::OneGraph { net: Box::new(net), has_him: him_output.is_some() }
             }
             ActorSpec::TwoGraphs {
                 estimator,
@@ -136,27 +119,15 @@ impl PolicyBundle {
                     manifest.step_size() + him,
                     &[(policy_output.as_str(), Some(actions))],
                 )?;
-                Actor::TwoGraphs {
-                    estimator: Box::new(estimator),
-                    policy: Box::new(policy),
-                }
+                Actor::TwoGraphs { estimator: Box::new(estimator), policy: Box::new(policy) }
             }
         };
-        Ok(PolicyBundle {
-            dir: dir.to_path_buf(),
-            manifest,
-            encoder,
-            actor,
-            action_motors,
-        })
+        Ok(PolicyBundle { dir: dir.to_path_buf(), manifest, encoder, actor, action_motors })
     }
 }
 
 /// The manifest's joints must be the H12's, in motor order; returns the action's motor indices.
-fn check_against_robot(
-    manifest: &Manifest,
-    tables: &JointTables,
-) -> Result<Vec<usize>, BundleError> {
+fn check_against_robot(manifest: &Manifest, tables: &JointTables) -> Result<Vec<usize>, BundleError> {
     if manifest.joints.len() != tables.len() {
         return Err(BundleError::Robot(format!(
             "the manifest lists {} joints, the H12 has {}",
@@ -176,25 +147,14 @@ fn check_against_robot(
         .action
         .joints
         .iter()
-        .map(|j| {
-            tables.index(j).ok_or_else(|| {
-                BundleError::Robot(format!("action joint `{j}` is not an H12 joint"))
-            })
-        })
+        .map(|j| tables.index(j).ok_or_else(|| BundleError::Robot(format!("action joint `{j}` is not an H12 joint"))))
         .collect()
 }
 
 /// Writes a bundle: the manifest and the given ONNX files (name, bytes) into `dir`.
-pub fn write_bundle(
-    dir: &Path,
-    manifest: &Manifest,
-    graphs: &[(&str, Vec<u8>)],
-) -> std::io::Result<()> {
+pub fn write_bundle(dir: &Path, manifest: &Manifest, graphs: &[(&str, Vec<u8>)]) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
-    std::fs::write(
-        dir.join("manifest.json"),
-        serde_json::to_string_pretty(manifest).map_err(std::io::Error::other)?,
-    )?;
+    std::fs::write(dir.join("manifest.json"), serde_json::to_string_pretty(manifest).map_err(std::io::Error::other)?)?;
     for (name, bytes) in graphs {
         std::fs::write(dir.join(name), bytes)?;
     }
@@ -213,26 +173,10 @@ impl PaperNetworks {
     /// policy head [step, Î] -> 512 -> 256 -> 256 -> 12.
     pub fn random(manifest: &Manifest, rng: &mut impl rand::Rng) -> PaperNetworks {
         use onnx_writer::Mlp;
-        let encoder = manifest
-            .encoder
-            .as_ref()
-            .map(|e| Mlp::random(&[21, 256, 128, e.latent_size], rng));
+        let encoder = manifest.encoder.as_ref().map(|e| Mlp::random(&[21, 256, 128, e.latent_size], rng));
         let estimator = Mlp::random(&[manifest.actor_input_size(), 256, 256, HIM_SIZE], rng);
-        let head = Mlp::random(
-            &[
-                manifest.step_size() + HIM_SIZE,
-                512,
-                256,
-                256,
-                manifest.action.joints.len(),
-            ],
-            rng,
-        );
-        PaperNetworks {
-            encoder,
-            estimator,
-            head,
-        }
+        let head = Mlp::random(&[manifest.step_size() + HIM_SIZE, 512, 256, 256, manifest.action.joints.len()], rng);
+        PaperNetworks { encoder, estimator, head }
     }
 
     /// The ONNX files for a one-graph actor bundle, named as [`Manifest::paper`] names them.
@@ -249,10 +193,7 @@ impl PaperNetworks {
             ),
         )];
         if let Some(e) = &self.encoder {
-            out.push((
-                "encoder.onnx",
-                onnx_writer::mlp_graph(e, "x_enc", "z", "upper-body context encoder mu"),
-            ));
+            out.push(("encoder.onnx", onnx_writer::mlp_graph(e, "x_enc", "z", "upper-body context encoder mu")));
         }
         out
     }
@@ -278,12 +219,7 @@ impl Manifest {
             kp: gains.iter().map(|g| g.kp).collect(),
             kd: gains.iter().map(|g| g.kd).collect(),
             action: ActionSpec {
-                joints: tables
-                    .groups
-                    .action
-                    .iter()
-                    .map(|&i| tables.joints[i].name.clone())
-                    .collect(),
+                joints: tables.groups.action.iter().map(|&i| tables.joints[i].name.clone()).collect(),
                 scale: 0.25,
                 clip: Some(100.0),
             },

@@ -43,12 +43,7 @@ impl ObservationBuilder {
             _ => 0,
         };
         ObservationBuilder {
-            terms: manifest
-                .observation
-                .terms
-                .iter()
-                .map(|t| (t.term, t.scale))
-                .collect(),
+            terms: manifest.observation.terms.iter().map(|t| (t.term, t.scale)).collect(),
             default_pose: manifest.default_pose_rad.clone(),
             order: manifest.observation.history_order,
             length: manifest.observation.history_length,
@@ -75,23 +70,13 @@ impl ObservationBuilder {
             match term {
                 Term::Command => out.extend(input.command.iter().map(|v| (v * s) as f32)),
                 Term::BaseHeightCommand => out.push((input.base_height_command_m * s) as f32),
-                Term::AngularVelocity => {
-                    out.extend(input.gyroscope_radps.iter().map(|v| (v * s) as f32))
+                Term::AngularVelocity => out.extend(input.gyroscope_radps.iter().map(|v| (v * s) as f32)),
+                Term::ProjectedGravity => out.extend(input.projected_gravity.iter().map(|v| (v * s) as f32)),
+                Term::JointPosition => {
+                    out.extend(input.q_rad.iter().zip(&self.default_pose).map(|(q, q0)| ((q - q0) * s) as f32))
                 }
-                Term::ProjectedGravity => {
-                    out.extend(input.projected_gravity.iter().map(|v| (v * s) as f32))
-                }
-                Term::JointPosition => out.extend(
-                    input
-                        .q_rad
-                        .iter()
-                        .zip(&self.default_pose)
-                        .map(|(q, q0)| ((q - q0) * s) as f32),
-                ),
                 Term::JointVelocity => out.extend(input.dq_radps.iter().map(|v| (v * s) as f32)),
-                Term::LastAction => {
-                    out.extend(input.last_action.iter().map(|a| (*a as f64 * s) as f32))
-                }
+                Term::LastAction => out.extend(input.last_action.iter().map(|a| (*a as f64 * s) as f32)),
             }
         }
         out
@@ -105,15 +90,13 @@ impl ObservationBuilder {
         } else if self.latent_history > 0 {
             let z = latent.expect("a latent for the latent history").to_vec();
             if self.latents.is_empty() {
-                self.latents
-                    .extend(std::iter::repeat_n(z.clone(), self.latent_history));
+                self.latents.extend(std::iter::repeat_n(z.clone(), self.latent_history));
             }
             self.latents.push_front(z);
             self.latents.truncate(self.latent_history);
         }
         if self.history.is_empty() {
-            self.history
-                .extend(std::iter::repeat_n(step.clone(), self.length));
+            self.history.extend(std::iter::repeat_n(step.clone(), self.length));
         }
         // Newest at the front; flattened below in the manifest's order.
         self.history.push_front(step);

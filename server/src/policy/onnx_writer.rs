@@ -38,9 +38,7 @@ impl Mlp {
                 Dense {
                     inputs: w[0],
                     outputs: w[1],
-                    weight: (0..w[0] * w[1])
-                        .map(|_| rng.random_range(-bound..bound))
-                        .collect(),
+                    weight: (0..w[0] * w[1]).map(|_| rng.random_range(-bound..bound)).collect(),
                     bias: (0..w[1]).map(|_| rng.random_range(-bound..bound)).collect(),
                 }
             })
@@ -82,10 +80,7 @@ pub fn elu(x: f32) -> f32 {
 
 fn tensor_type(size: usize) -> pb::TypeProto {
     use pb::tensor_shape_proto::{Dimension, dimension::Value};
-    let dims = [1, size as i64].map(|d| Dimension {
-        value: Some(Value::DimValue(d)),
-        ..Default::default()
-    });
+    let dims = [1, size as i64].map(|d| Dimension { value: Some(Value::DimValue(d)), ..Default::default() });
     pb::TypeProto {
         value: Some(pb::type_proto::Value::TensorType(pb::type_proto::Tensor {
             elem_type: pb::tensor_proto::DataType::Float as i32,
@@ -199,11 +194,8 @@ impl GraphBuilder {
     pub fn mlp(&mut self, input: &str, mlp: &Mlp) -> String {
         let mut h = input.to_string();
         for (k, layer) in mlp.layers.iter().enumerate() {
-            let w = self.float_initializer(
-                "weight",
-                vec![layer.outputs as i64, layer.inputs as i64],
-                layer.weight.clone(),
-            );
+            let w =
+                self.float_initializer("weight", vec![layer.outputs as i64, layer.inputs as i64], layer.weight.clone());
             let b = self.float_initializer("bias", vec![layer.outputs as i64], layer.bias.clone());
             h = self.node("Gemm", &[&h, &w, &b], vec![attribute_int("transB", 1)]);
             if k + 1 < mlp.layers.len() {
@@ -227,11 +219,7 @@ impl GraphBuilder {
 
     /// `x / max(|x|_2, eps)` along the columns (PyTorch's `F.normalize`).
     pub fn l2_normalize(&mut self, input: &str) -> String {
-        let norm = self.node(
-            "ReduceL2",
-            &[input],
-            vec![attribute_int("keepdims", 1), axes_attribute(&[1])],
-        );
+        let norm = self.node("ReduceL2", &[input], vec![attribute_int("keepdims", 1), axes_attribute(&[1])]);
         let eps = self.float_initializer("eps", vec![], vec![1e-12]);
         let floor = self.node("Max", &[&norm, &eps], vec![]);
         self.node("Div", &[input, &floor], vec![])
@@ -244,10 +232,7 @@ impl GraphBuilder {
             producer_name: "fame".into(),
             producer_version: env!("CARGO_PKG_VERSION").into(),
             doc_string: doc.into(),
-            opset_import: vec![pb::OperatorSetIdProto {
-                domain: String::new(),
-                version: OPSET,
-            }],
+            opset_import: vec![pb::OperatorSetIdProto { domain: String::new(), version: OPSET }],
             graph: Some(pb::GraphProto {
                 name: "fame".into(),
                 node: self.nodes,
@@ -329,12 +314,7 @@ pub fn him_actor_forward(
     obs: &[f32],
 ) -> (Vec<f32>, Vec<f32>) {
     let mut him = estimator.forward(obs);
-    let norm = him[3..]
-        .iter()
-        .map(|v| v * v)
-        .sum::<f32>()
-        .sqrt()
-        .max(1e-12);
+    let norm = him[3..].iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
     for v in &mut him[3..] {
         *v /= norm;
     }

@@ -32,9 +32,7 @@ pub fn pose_to_na(p: &Pose) -> Isometry3<f64> {
     let r = p.rotation;
     Isometry3::from_parts(
         Translation3::from(to_na(p.translation)),
-        UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
-            r.w as f64, r.x as f64, r.y as f64, r.z as f64,
-        )),
+        UnitQuaternion::new_normalize(nalgebra::Quaternion::new(r.w as f64, r.x as f64, r.y as f64, r.z as f64)),
     )
 }
 
@@ -90,21 +88,15 @@ fn shared_shape(shape: &Shape) -> Option<(Pose, SharedShape)> {
     );
     let (shared, local) = match &shape.geometry {
         Geometry::Box { size_m } => (
-            SharedShape::cuboid(
-                (size_m.x / 2.0) as Real,
-                (size_m.y / 2.0) as Real,
-                (size_m.z / 2.0) as Real,
-            ),
+            SharedShape::cuboid((size_m.x / 2.0) as Real, (size_m.y / 2.0) as Real, (size_m.z / 2.0) as Real),
             shape.origin,
         ),
-        Geometry::Cylinder { radius_m, length_m } => (
-            SharedShape::cylinder((length_m / 2.0) as Real, *radius_m as Real),
-            shape.origin * y_to_z,
-        ),
-        Geometry::Capsule { radius_m, length_m } => (
-            SharedShape::capsule_y((length_m / 2.0) as Real, *radius_m as Real),
-            shape.origin * y_to_z,
-        ),
+        Geometry::Cylinder { radius_m, length_m } => {
+            (SharedShape::cylinder((length_m / 2.0) as Real, *radius_m as Real), shape.origin * y_to_z)
+        }
+        Geometry::Capsule { radius_m, length_m } => {
+            (SharedShape::capsule_y((length_m / 2.0) as Real, *radius_m as Real), shape.origin * y_to_z)
+        }
         Geometry::Sphere { radius_m } => (SharedShape::ball(*radius_m as Real), shape.origin),
         Geometry::Mesh { .. } => return None,
     };
@@ -113,9 +105,8 @@ fn shared_shape(shape: &Shape) -> Option<(Pose, SharedShape)> {
 
 /// A rotation taking the x axis onto `axis` (rapier's revolute joints turn about their frames' x).
 fn x_onto(axis: &Vector3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::rotation_between(&Vector3::x(), axis).unwrap_or_else(|| {
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
-    })
+    UnitQuaternion::rotation_between(&Vector3::x(), axis)
+        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI))
 }
 
 pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
@@ -135,30 +126,21 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
             .translation(Vector::new(0.0, 0.0, -0.5))
             .friction(config.friction as Real)
             .restitution(config.restitution as Real)
-            .collision_groups(InteractionGroups::new(
-                GROUND_GROUP,
-                ROBOT_GROUP,
-                InteractionTestMode::And,
-            )),
+            .collision_groups(InteractionGroups::new(GROUND_GROUP, ROBOT_GROUP, InteractionTestMode::And)),
         ground_body,
         &mut world.bodies,
     );
 
     // Bodies placed at the zero configuration; `set_configuration` moves them afterwards.
     let mut data = Data::new(model);
-    let base = config
-        .initial_base
-        .unwrap_or_else(|| Isometry3::translation(0.0, 0.0, 1.0));
+    let base = config.initial_base.unwrap_or_else(|| Isometry3::translation(0.0, 0.0, 1.0));
     dynamics::forward_kinematics(model, &mut data, &base, &vec![0.0; model.nq()]);
     let mut bodies = Vec::new();
     let mut foot_colliders = [Vec::new(), Vec::new()];
     let mut other_colliders = Vec::new();
     for (index, body) in model.bodies.iter().enumerate() {
-        let builder = if index == 0 && config.fixed_base {
-            RigidBodyBuilder::fixed()
-        } else {
-            RigidBodyBuilder::dynamic()
-        };
+        let builder =
+            if index == 0 && config.fixed_base { RigidBodyBuilder::fixed() } else { RigidBodyBuilder::dynamic() };
         let i = &body.inertia;
         let m = &i.rotational_kgm2;
         let inertia = inertia_matrix(m);
@@ -174,8 +156,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
         );
         // One collider per body (a compound for several shapes), so rapier's contact clustering
         // can merge a foot's contacts into one manifold of at most four points.
-        let shapes: Vec<(Pose, SharedShape)> =
-            body.collisions.iter().filter_map(shared_shape).collect();
+        let shapes: Vec<(Pose, SharedShape)> = body.collisions.iter().filter_map(shared_shape).collect();
         if !shapes.is_empty() {
             let collider = if shapes.len() == 1 {
                 ColliderBuilder::new(shapes[0].1.clone()).position(shapes[0].0)
@@ -187,11 +168,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
                     .density(0.0)
                     .friction(config.friction as Real)
                     .restitution(config.restitution as Real)
-                    .collision_groups(InteractionGroups::new(
-                        ROBOT_GROUP,
-                        GROUND_GROUP,
-                        InteractionTestMode::And,
-                    )),
+                    .collision_groups(InteractionGroups::new(ROBOT_GROUP, GROUND_GROUP, InteractionTestMode::And)),
                 handle,
                 &mut world.bodies,
             );
@@ -205,15 +182,10 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
     }
     for (j, joint) in model.joints.iter().enumerate() {
         let child = model.joint_body(j);
-        let parent = model.bodies[child]
-            .parent
-            .expect("joint child has a parent");
+        let parent = model.bodies[child].parent.expect("joint child has a parent");
         let align = Isometry3::from_parts(Translation3::identity(), x_onto(&joint.axis));
         let frame1 = model.bodies[child].placement_in_parent * align;
-        let limits = [
-            joint.limits.lower_rad as Real,
-            joint.limits.upper_rad as Real,
-        ];
+        let limits = [joint.limits.lower_rad as Real, joint.limits.upper_rad as Real];
         let mut builder = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
             .local_frame1(pose_to_glam(&frame1))
             .local_frame2(pose_to_glam(&align))
@@ -228,13 +200,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
     }
     let link_ids = bodies
         .iter()
-        .map(|h| {
-            world
-                .multibody_joints
-                .rigid_body_link(*h)
-                .expect("every body is in the multibody")
-                .id
-        })
+        .map(|h| world.multibody_joints.rigid_body_link(*h).expect("every body is in the multibody").id)
         .collect();
     let links = Links {
         torso_body: model.body_index("torso_link").unwrap_or(0),
@@ -259,33 +225,19 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
 
 impl Links {
     fn multibody<'w>(&self, world: &'w World) -> &'w Multibody {
-        let link = world
-            .multibody_joints
-            .rigid_body_link(self.bodies[0])
-            .expect("root link");
-        world
-            .multibody_joints
-            .get_multibody(link.multibody)
-            .expect("the robot multibody")
+        let link = world.multibody_joints.rigid_body_link(self.bodies[0]).expect("root link");
+        world.multibody_joints.get_multibody(link.multibody).expect("the robot multibody")
     }
 
     fn multibody_mut<'w>(&self, world: &'w mut World) -> (&'w mut Multibody, &'w mut RigidBodySet) {
-        let link = *world
-            .multibody_joints
-            .rigid_body_link(self.bodies[0])
-            .expect("root link");
-        let mb = world
-            .multibody_joints
-            .get_multibody_mut(link.multibody)
-            .expect("the robot multibody");
+        let link = *world.multibody_joints.rigid_body_link(self.bodies[0]).expect("root link");
+        let mb = world.multibody_joints.get_multibody_mut(link.multibody).expect("the robot multibody");
         (mb, &mut world.bodies)
     }
 
     /// Generalized-coordinate index of each joint's degree of freedom.
     fn dof(&self, mb: &Multibody, joint: usize) -> usize {
-        mb.link(self.link_ids[joint + 1])
-            .expect("joint link")
-            .assembly_id()
+        mb.link(self.link_ids[joint + 1]).expect("joint link").assembly_id()
     }
 
     pub fn set_armature(&self, world: &mut World, armature_kgm2: f64) {
@@ -302,14 +254,7 @@ impl Links {
     /// joint every step, active or not: that was a tenth of the step. Arm a joint's limit only
     /// while the joint is within `margin_rad` of it, which is all the solver needs to stop it.
     /// "Near" looks two steps ahead at the joint's current speed.
-    pub fn arm_limits_near(
-        &mut self,
-        world: &mut World,
-        margin_rad: f64,
-        dt_s: f64,
-        lower: &[f64],
-        upper: &[f64],
-    ) {
+    pub fn arm_limits_near(&mut self, world: &mut World, margin_rad: f64, dt_s: f64, lower: &[f64], upper: &[f64]) {
         self.joint_state(world);
         let (q, dq) = (self.q.clone(), self.dq.clone());
         let link_ids = self.link_ids.clone();
@@ -364,19 +309,11 @@ impl Links {
         let point = pose * Point3::from(*point_in_body);
         let com = to_na(rb.center_of_mass());
         let angular = to_na(rb.angvel());
-        (
-            to_na(rb.linvel()) + angular.cross(&(point.coords - com)),
-            angular,
-        )
+        (to_na(rb.linvel()) + angular.cross(&(point.coords - com)), angular)
     }
 
     /// Places the robot and zeroes its velocities.
-    pub fn set_configuration(
-        &self,
-        world: &mut World,
-        world_from_base: &Isometry3<f64>,
-        q: &[f64],
-    ) {
+    pub fn set_configuration(&self, world: &mut World, world_from_base: &Isometry3<f64>, q: &[f64]) {
         world.bodies[self.bodies[0]].set_position(pose_to_glam(world_from_base), true);
         let link_ids = self.link_ids.clone();
         let (mb, bodies) = self.multibody_mut(world);
@@ -425,9 +362,7 @@ impl Links {
     pub fn apply_joint_torques(&self, world: &mut World, model: &RobotModel, tau: &[f64]) {
         for (j, joint) in model.joints.iter().enumerate() {
             let child = model.joint_body(j);
-            let parent = model.bodies[child]
-                .parent
-                .expect("joint child has a parent");
+            let parent = model.bodies[child].parent.expect("joint child has a parent");
             let axis = world.bodies[self.bodies[child]].position().rotation * to_glam(&joint.axis);
             let torque = axis * tau[j] as Real;
             world.bodies[self.bodies[child]].add_torque(torque, false);
@@ -436,13 +371,7 @@ impl Links {
     }
 
     /// A world-frame force at a point fixed to `body` (given by its placement in the body).
-    pub fn apply_force_at(
-        &self,
-        world: &mut World,
-        body: usize,
-        point: &Isometry3<f64>,
-        force: &Vector3<f64>,
-    ) {
+    pub fn apply_force_at(&self, world: &mut World, body: usize, point: &Isometry3<f64>, force: &Vector3<f64>) {
         let rb = &mut world.bodies[self.bodies[body]];
         let at = pose_to_na(rb.position()) * Point3::from(point.translation.vector);
         rb.add_force_at_point(to_glam(force), to_glam(&at.coords), false);
@@ -466,11 +395,8 @@ impl Links {
 
     /// True when a robot collider other than the feet's touches the ground.
     pub fn non_foot_ground_contact(&self, world: &World) -> bool {
-        self.other_colliders.iter().any(|c| {
-            world
-                .narrow_phase
-                .contact_pair(self.ground, *c)
-                .is_some_and(|pair| pair.has_any_active_contact())
-        })
+        self.other_colliders
+            .iter()
+            .any(|c| world.narrow_phase.contact_pair(self.ground, *c).is_some_and(|pair| pair.has_any_active_contact()))
     }
 }

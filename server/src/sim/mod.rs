@@ -46,10 +46,7 @@ pub const DECIMATION: usize = 4;
 /// collision shapes on the ground, for joint angles `q`.
 pub fn standing_base(model: &RobotModel, q: &[f64], yaw_rad: f64) -> Isometry3<f64> {
     let mut data = crate::dynamics::Data::new(model);
-    let upright = Isometry3::from_parts(
-        Default::default(),
-        UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad),
-    );
+    let upright = Isometry3::from_parts(Default::default(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad));
     crate::dynamics::forward_kinematics(model, &mut data, &upright, q);
     let lowest = model
         .bodies
@@ -60,10 +57,7 @@ pub fn standing_base(model: &RobotModel, q: &[f64], yaw_rad: f64) -> Isometry3<f
         .map(|(i, shape)| lowest_point(&(data.world_from_body[i] * shape.origin), &shape.geometry))
         .fold(f64::INFINITY, f64::min);
     let height = if lowest.is_finite() { -lowest } else { 1.0 };
-    Isometry3::from_parts(
-        nalgebra::Translation3::new(0.0, 0.0, height),
-        upright.rotation,
-    )
+    Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, height), upright.rotation)
 }
 
 /// The lowest world z of a shape placed at `pose`.
@@ -198,25 +192,14 @@ pub struct Simulator {
 impl Simulator {
     /// The project's H12 with the default configuration, in the default pose.
     pub fn h12(config: SimConfig) -> Result<Simulator, ModelError> {
-        Simulator::new(
-            crate::model::urdf::h12().clone(),
-            JointTables::h12(),
-            config,
-        )
+        Simulator::new(crate::model::urdf::h12().clone(), JointTables::h12(), config)
     }
 
-    pub fn new(
-        model: RobotModel,
-        tables: &JointTables,
-        config: SimConfig,
-    ) -> Result<Simulator, ModelError> {
+    pub fn new(model: RobotModel, tables: &JointTables, config: SimConfig) -> Result<Simulator, ModelError> {
         tables.check_against(&model)?;
         let (world, links) = build::build_world(&model, &config);
         let (lower_rad, upper_rad) = (model.lower_limits(), model.upper_limits());
-        let mut params = IntegrationParameters {
-            dt: config.physics_dt_s as Real,
-            ..Default::default()
-        };
+        let mut params = IntegrationParameters { dt: config.physics_dt_s as Real, ..Default::default() };
         params.num_solver_iterations = config.solver_iterations;
         let hand_frames = [
             model
@@ -252,10 +235,7 @@ impl Simulator {
             config,
         };
         let q0 = tables.default_pose();
-        let base = sim
-            .config
-            .initial_base
-            .unwrap_or_else(|| standing_base(&sim.model, &q0, 0.0));
+        let base = sim.config.initial_base.unwrap_or_else(|| standing_base(&sim.model, &q0, 0.0));
         sim.set_configuration(&base, &q0);
         sim.refresh_sensors();
         sim.initial = Some(Box::new(sim.snapshot()));
@@ -284,11 +264,7 @@ impl Simulator {
 
     /// The command the motors follow from now on, or after the randomized control delay.
     pub fn set_command(&mut self, command: JointCommand) {
-        assert_eq!(
-            command.q_target_rad.len(),
-            self.model.nq(),
-            "command has the wrong length"
-        );
+        assert_eq!(command.q_target_rad.len(), self.model.nq(), "command has the wrong length");
         let delay = self.randomization.control_delay_steps as u64;
         if delay == 0 {
             self.pending.clear();
@@ -332,8 +308,7 @@ impl Simulator {
 
     /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
     pub fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
-        self.links
-            .set_configuration(&mut self.world, world_from_base, q);
+        self.links.set_configuration(&mut self.world, world_from_base, q);
         self.sensors.forget_velocity();
     }
 
@@ -377,11 +352,7 @@ impl Simulator {
 
     /// One physics step: PD torques from the command, hand forces, integrate, sensors.
     pub fn step(&mut self) {
-        while self
-            .pending
-            .front()
-            .is_some_and(|(due, _)| *due <= self.steps)
-        {
+        while self.pending.front().is_some_and(|(due, _)| *due <= self.steps) {
             self.command = self.pending.pop_front().expect("front exists").1;
         }
         let (q, dq) = self.links.joint_state(&self.world);
@@ -394,9 +365,7 @@ impl Simulator {
             let error = c.q_target_rad[j] + r.actuation_offset_rad[j] - q[j];
             let mut tau = kp * error + kd * (c.dq_target_radps[j] - dq[j]) + c.tau_ff_nm[j];
             if r.joint_injection_nm > 0.0 {
-                tau += self
-                    .rng
-                    .random_range(-r.joint_injection_nm..r.joint_injection_nm);
+                tau += self.rng.random_range(-r.joint_injection_nm..r.joint_injection_nm);
             }
             let limits = &self.model.joints[j].limits;
             let mut limit = limits.effort_nm;
@@ -415,13 +384,11 @@ impl Simulator {
             &self.upper_rad,
         );
         self.links.clear_forces(&mut self.world);
-        self.links
-            .apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
+        self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
         for (hand, force) in self.hand_frames.iter().zip(self.hand_forces_world_n) {
             if force != Vector3::zeros() {
                 let frame = &self.model.frames[*hand];
-                self.links
-                    .apply_force_at(&mut self.world, frame.body, &frame.placement, &force);
+                self.links.apply_force_at(&mut self.world, frame.body, &frame.placement, &force);
             }
         }
         let w = &mut self.world;
@@ -453,13 +420,7 @@ impl Simulator {
     }
 
     fn refresh_sensors(&mut self) {
-        self.sensors.update(
-            &self.model,
-            &self.world,
-            &self.links,
-            self.config.physics_dt_s,
-            &self.gravity,
-        );
+        self.sensors.update(&self.model, &self.world, &self.links, self.config.physics_dt_s, &self.gravity);
     }
 
     /// The sensors and ground truth after the last step. Joint torques carry the configured
@@ -471,8 +432,7 @@ impl Simulator {
         };
         let mut tau_measured = self.tau_nm.clone();
         if self.config.torque_noise_nm > 0.0 {
-            let noise = rand_distr::Normal::new(0.0, self.config.torque_noise_nm)
-                .expect("finite noise level");
+            let noise = rand_distr::Normal::new(0.0, self.config.torque_noise_nm).expect("finite noise level");
             for t in &mut tau_measured {
                 *t += self.rng.sample(noise);
             }
@@ -481,9 +441,7 @@ impl Simulator {
         let (base_linvel, base_angvel) = self.links.base_velocity(&self.world);
         let hand_points = self.hand_frames.map(|f| {
             let frame = &self.model.frames[f];
-            (self.links.body_pose(&self.world, frame.body)
-                * Point3::from(frame.placement.translation.vector))
-            .coords
+            (self.links.body_pose(&self.world, frame.body) * Point3::from(frame.placement.translation.vector)).coords
         });
         SimState {
             time_s: self.time_s,
@@ -495,9 +453,7 @@ impl Simulator {
             base_pose: base,
             base_linvel_world_mps: base_linvel,
             base_angvel_world_radps: base_angvel,
-            foot_forces_world_n: self
-                .links
-                .foot_forces(&self.world, self.config.physics_dt_s),
+            foot_forces_world_n: self.links.foot_forces(&self.world, self.config.physics_dt_s),
             hand_forces_world_n: self.hand_forces_world_n,
             hand_points_world_m: hand_points,
             fall: self.fall_status(),
@@ -507,16 +463,8 @@ impl Simulator {
     /// Fallen when the pelvis is low, the torso tilts far, or anything but a foot touches the ground.
     pub fn fall_status(&self) -> FallStatus {
         let base = self.links.base_pose(&self.world);
-        let torso_up = self
-            .links
-            .body_pose(&self.world, self.links.torso_body)
-            .rotation
-            * Vector3::z();
-        sensors::fall_status(
-            base.translation.vector.z,
-            torso_up,
-            self.links.non_foot_ground_contact(&self.world),
-        )
+        let torso_up = self.links.body_pose(&self.world, self.links.torso_body).rotation * Vector3::z();
+        sensors::fall_status(base.translation.vector.z, torso_up, self.links.non_foot_ground_contact(&self.world))
     }
 
     /// Pose of a model body in the world.
@@ -530,8 +478,6 @@ impl Simulator {
 
     /// The torso's world orientation (what its IMU reports, noiseless).
     pub fn torso_orientation(&self) -> UnitQuaternion<f64> {
-        self.links
-            .body_pose(&self.world, self.links.torso_body)
-            .rotation
+        self.links.body_pose(&self.world, self.links.torso_body).rotation
     }
 }

@@ -77,11 +77,7 @@ pub struct Randomization {
 }
 
 fn uniform(rng: &mut impl Rng, [lo, hi]: [f64; 2]) -> f64 {
-    if hi > lo {
-        rng.random_range(lo..hi)
-    } else {
-        lo
-    }
+    if hi > lo { rng.random_range(lo..hi) } else { lo }
 }
 
 impl Randomization {
@@ -101,27 +97,19 @@ impl Randomization {
         }
     }
 
-    pub fn sample(
-        ranges: &RandomizationRanges,
-        model: &RobotModel,
-        rng: &mut impl Rng,
-    ) -> Randomization {
+    pub fn sample(ranges: &RandomizationRanges, model: &RobotModel, rng: &mut impl Rng) -> Randomization {
         let nq = model.nq();
         let offset = uniform(rng, ranges.actuation_offset_rad);
         Randomization {
             friction: Some(uniform(rng, ranges.friction)),
             restitution: Some(uniform(rng, ranges.restitution)),
-            link_mass_scale: (0..model.bodies.len())
-                .map(|_| uniform(rng, ranges.link_mass_scale))
-                .collect(),
+            link_mass_scale: (0..model.bodies.len()).map(|_| uniform(rng, ranges.link_mass_scale)).collect(),
             payload_kg: uniform(rng, ranges.payload_kg),
             body_displacement_m: Vector3::from_fn(|_, _| uniform(rng, ranges.body_displacement_m)),
             kp_scale: (0..nq).map(|_| uniform(rng, ranges.kp_scale)).collect(),
             kd_scale: (0..nq).map(|_| uniform(rng, ranges.kd_scale)).collect(),
             actuation_offset_rad: vec![offset; nq],
-            joint_injection_nm: ranges.joint_injection_nm[1]
-                .abs()
-                .max(ranges.joint_injection_nm[0].abs()),
+            joint_injection_nm: ranges.joint_injection_nm[1].abs().max(ranges.joint_injection_nm[0].abs()),
             control_delay_steps: if ranges.control_delay_steps[1] > ranges.control_delay_steps[0] {
                 rng.random_range(ranges.control_delay_steps[0]..=ranges.control_delay_steps[1])
             } else {
@@ -131,18 +119,12 @@ impl Randomization {
     }
 
     /// Initial joint positions around `q0`, within the joint limits.
-    pub fn initial_pose(
-        ranges: &RandomizationRanges,
-        model: &RobotModel,
-        q0: &[f64],
-        rng: &mut impl Rng,
-    ) -> Vec<f64> {
+    pub fn initial_pose(ranges: &RandomizationRanges, model: &RobotModel, q0: &[f64], rng: &mut impl Rng) -> Vec<f64> {
         q0.iter()
             .zip(&model.joints)
             .map(|(q, j)| {
-                (q * uniform(rng, ranges.initial_pose_scale)
-                    + uniform(rng, ranges.initial_pose_offset_rad))
-                .clamp(j.limits.lower_rad, j.limits.upper_rad)
+                (q * uniform(rng, ranges.initial_pose_scale) + uniform(rng, ranges.initial_pose_offset_rad))
+                    .clamp(j.limits.lower_rad, j.limits.upper_rad)
             })
             .collect()
     }
@@ -165,8 +147,7 @@ impl Randomization {
                 // Payload and displacement act on the torso, as legged_gym's base randomization.
                 let payload = self.payload_kg.max(-0.5 * inertia.mass_kg);
                 let total = inertia.mass_kg + payload;
-                inertia.com_m +=
-                    self.body_displacement_m * (inertia.mass_kg.max(0.0) / total.max(1e-6));
+                inertia.com_m += self.body_displacement_m * (inertia.mass_kg.max(0.0) / total.max(1e-6));
                 inertia.mass_kg = total;
             }
             let matrix = inertia_matrix(&inertia.rotational_kgm2);
@@ -177,12 +158,8 @@ impl Randomization {
             );
             world.bodies[links.bodies[index]].set_additional_mass_properties(props, true);
         }
-        let colliders = links
-            .foot_colliders
-            .iter()
-            .flatten()
-            .chain(&links.other_colliders)
-            .chain(std::iter::once(&links.ground));
+        let colliders =
+            links.foot_colliders.iter().flatten().chain(&links.other_colliders).chain(std::iter::once(&links.ground));
         for c in colliders {
             let collider = &mut world.colliders[*c];
             if let Some(f) = self.friction {

@@ -39,11 +39,7 @@ pub const FALL_PELVIS_HEIGHT_M: f64 = 0.5;
 /// Beyond this tilt of the torso's up axis from the vertical, the robot is not upright (60°).
 pub const FALL_TILT_RAD: f64 = std::f64::consts::FRAC_PI_3;
 
-pub fn fall_status(
-    pelvis_height_m: f64,
-    torso_up_world: Vector3<f64>,
-    non_foot_contact: bool,
-) -> FallStatus {
+pub fn fall_status(pelvis_height_m: f64, torso_up_world: Vector3<f64>, non_foot_contact: bool) -> FallStatus {
     let reason = if non_foot_contact {
         Some(FallReason::NonFootContact)
     } else if pelvis_height_m < FALL_PELVIS_HEIGHT_M {
@@ -53,10 +49,7 @@ pub fn fall_status(
     } else {
         None
     };
-    FallStatus {
-        fallen: reason.is_some(),
-        reason,
-    }
+    FallStatus { fallen: reason.is_some(), reason }
 }
 
 /// Sensors and ground truth after a physics step (motor order for joints).
@@ -105,18 +98,10 @@ impl SensorMemory {
         self.previous_velocity = None;
     }
 
-    pub fn update(
-        &mut self,
-        _model: &RobotModel,
-        world: &World,
-        links: &Links,
-        dt_s: f64,
-        gravity: &Vector3<f64>,
-    ) {
+    pub fn update(&mut self, _model: &RobotModel, world: &World, links: &Links, dt_s: f64, gravity: &Vector3<f64>) {
         let body = self.imu_frame.body;
         let pose = links.body_pose(world, body) * self.imu_frame.placement;
-        let (velocity, angular) =
-            links.body_velocity(world, body, &self.imu_frame.placement.translation.vector);
+        let (velocity, angular) = links.body_velocity(world, body, &self.imu_frame.placement.translation.vector);
         let acceleration = match self.previous_velocity {
             Some(previous) => (velocity - previous) / dt_s,
             None => Vector3::zeros(),

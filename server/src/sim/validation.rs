@@ -27,11 +27,7 @@ pub struct PassiveFall {
 pub fn passive_fall(horizon_s: f64) -> PassiveFall {
     let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
     let start = sim.body_pose(0).translation.vector;
-    let mut out = PassiveFall {
-        initial_pelvis_z_m: start.z,
-        time_to_fall_s: None,
-        displacement_at_fall_m: None,
-    };
+    let mut out = PassiveFall { initial_pelvis_z_m: start.z, time_to_fall_s: None, displacement_at_fall_m: None };
     while sim.time_s() < horizon_s {
         sim.step();
         let p = sim.body_pose(0).translation.vector;
@@ -87,17 +83,9 @@ fn fixed_base(preset_q_ub: Option<&[f64]>, start_at_equilibrium: bool) -> (Simul
     };
     let mut base = super::standing_base(crate::model::urdf::h12(), &q, 0.0);
     base.translation.vector.z += 0.5;
-    let mut sim = Simulator::h12(SimConfig {
-        fixed_base: true,
-        initial_base: Some(base),
-        ..Default::default()
-    })
-    .expect("H12 simulator");
-    let start = if start_at_equilibrium {
-        gravity_equilibrium(&base, &q)
-    } else {
-        q.clone()
-    };
+    let mut sim = Simulator::h12(SimConfig { fixed_base: true, initial_base: Some(base), ..Default::default() })
+        .expect("H12 simulator");
+    let start = if start_at_equilibrium { gravity_equilibrium(&base, &q) } else { q.clone() };
     sim.set_configuration(&base, &start);
     sim.set_command(JointCommand::hold(&q, &tables.gains(GainSet::Training)));
     (sim, q)
@@ -139,14 +127,7 @@ pub fn static_arm_torques(q_ub: &[f64], settle_s: f64) -> Vec<JointComparison> {
     run_for(&mut sim, settle_s);
     let state = sim.state();
     let mut data = Data::new(model);
-    let tau_g = dynamics::gravity_torques(
-        model,
-        &mut data,
-        &state.base_pose,
-        &state.q_rad,
-        &sim.gravity(),
-    )
-    .clone();
+    let tau_g = dynamics::gravity_torques(model, &mut data, &state.base_pose, &state.q_rad, &sim.gravity()).clone();
     tables
         .groups
         .left_arm
@@ -186,18 +167,12 @@ pub struct EstimatorCase {
 }
 
 /// The estimated hand forces (world frame) from the simulator's measured torques.
-pub fn estimate_world(
-    sim: &mut Simulator,
-    estimator: &mut BimanualEstimator,
-) -> ([Vector3<f64>; 2], bool) {
+pub fn estimate_world(sim: &mut Simulator, estimator: &mut BimanualEstimator) -> ([Vector3<f64>; 2], bool) {
     let state = sim.state();
     let torso = sim.torso_orientation();
     let g_torso = torso.inverse() * sim.gravity();
     let e = estimator.estimate(&state.q_rad, &state.tau_measured_nm, &g_torso);
-    (
-        [torso * e[0].force_n, torso * e[1].force_n],
-        e[0].near_singular || e[1].near_singular,
-    )
+    ([torso * e[0].force_n, torso * e[1].force_n], e[0].near_singular || e[1].near_singular)
 }
 
 /// Pelvis fixed, arms in a preset, a force on each hand: the estimate once settled.
@@ -213,16 +188,11 @@ pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64) -> Vec<Es
     let mut out = Vec::new();
     for i in 0..n {
         sim.restore(&start);
-        let forces = [
-            directions[i] * magnitude_n,
-            directions[n - 1 - i] * magnitude_n,
-        ];
+        let forces = [directions[i] * magnitude_n, directions[n - 1 - i] * magnitude_n];
         sim.set_hand_forces(forces[0], forces[1]);
         run_for(&mut sim, settle_s);
         let (estimate, near_singular) = estimate_world(&mut sim, &mut estimator);
-        let error = (0..2)
-            .map(|h| (estimate[h] - forces[h]).amax())
-            .fold(0.0, f64::max);
+        let error = (0..2).map(|h| (estimate[h] - forces[h]).amax()).fold(0.0, f64::max);
         out.push(EstimatorCase {
             preset: preset.to_string(),
             applied_n: forces.map(|f| [f.x, f.y, f.z]),
@@ -265,10 +235,7 @@ pub fn estimator_sweep(force_n: Vector3<f64>, speed_radps: f64, duration_s: f64)
         sim.step_control();
         let (estimate, _) = estimate_world(&mut sim, &mut estimator);
         let state = sim.state();
-        peak = swept
-            .iter()
-            .map(|&j| state.dq_radps[j].abs())
-            .fold(peak, f64::max);
+        peak = swept.iter().map(|&j| state.dq_radps[j].abs()).fold(peak, f64::max);
         for e in estimate {
             let err = e - force_n;
             sum_sq += err.norm_squared() / 3.0;
@@ -317,26 +284,16 @@ fn watch(
         each(sim, k);
         sim.step();
         let s = sim.state();
-        let finite = s
-            .q_rad
-            .iter()
-            .chain(&s.dq_radps)
-            .chain(&s.tau_measured_nm)
-            .all(|v| v.is_finite())
+        let finite = s.q_rad.iter().chain(&s.dq_radps).chain(&s.tau_measured_nm).all(|v| v.is_finite())
             && s.base_pose.translation.vector.iter().all(|v| v.is_finite());
         report.all_finite &= finite;
         for (q, j) in s.q_rad.iter().zip(&model.joints) {
-            let beyond = (j.limits.lower_rad - q)
-                .max(q - j.limits.upper_rad)
-                .max(0.0);
+            let beyond = (j.limits.lower_rad - q).max(q - j.limits.upper_rad).max(0.0);
             report.worst_limit_violation_rad = report.worst_limit_violation_rad.max(beyond);
             let step_travel = j.limits.velocity_radps * sim.config().physics_dt_s;
-            report.worst_limit_violation_steps =
-                report.worst_limit_violation_steps.max(beyond / step_travel);
+            report.worst_limit_violation_steps = report.worst_limit_violation_steps.max(beyond / step_travel);
         }
-        report.max_pelvis_speed_mps = report
-            .max_pelvis_speed_mps
-            .max(s.base_linvel_world_mps.norm());
+        report.max_pelvis_speed_mps = report.max_pelvis_speed_mps.max(s.base_linvel_world_mps.norm());
     }
     report
 }
@@ -357,34 +314,23 @@ pub fn robustness() -> (Vec<RobustnessReport>, bool) {
     sim.reset(None);
     // Arm targets jumping between the joint limits every 0.25 s: full-speed sweeps.
     let model = sim.model().clone();
-    let arms: Vec<usize> = tables
-        .groups
-        .left_arm
-        .iter()
-        .chain(&tables.groups.right_arm)
-        .copied()
-        .collect();
+    let arms: Vec<usize> = tables.groups.left_arm.iter().chain(&tables.groups.right_arm).copied().collect();
     let mut fixed = Simulator::h12(SimConfig {
         fixed_base: true,
         initial_base: Some(Isometry3::translation(0.0, 0.0, 1.6)),
         ..Default::default()
     })
     .expect("H12 simulator");
-    reports.push(watch(
-        &mut fixed,
-        "arm sweeps across the limits",
-        800,
-        |sim, k| {
-            if k % 50 == 0 {
-                let to_upper = (k / 50) % 2 == 0;
-                let command = sim.command_mut();
-                for &j in &arms {
-                    let l = &model.joints[j].limits;
-                    command.q_target_rad[j] = if to_upper { l.upper_rad } else { l.lower_rad };
-                }
+    reports.push(watch(&mut fixed, "arm sweeps across the limits", 800, |sim, k| {
+        if k % 50 == 0 {
+            let to_upper = (k / 50) % 2 == 0;
+            let command = sim.command_mut();
+            for &j in &arms {
+                let l = &model.joints[j].limits;
+                command.q_target_rad[j] = if to_upper { l.upper_rad } else { l.lower_rad };
             }
-        },
-    ));
+        }
+    }));
     // A fall to the ground (the passive PD cannot stand), then a reset.
     reports.push(watch(&mut sim, "fall to the ground", 800, |_, _| {}));
     sim.reset(None);
