@@ -8,6 +8,7 @@ pub mod bench;
 pub mod control;
 pub mod dynamics;
 pub mod estimator;
+pub mod eval;
 pub mod ik;
 pub mod model;
 pub mod policy;

@@ -36,6 +36,40 @@ enum Command {
         #[command(subcommand)]
         action: BundleAction,
     },
+    /// The paper's evaluation protocol: trials in parallel, resumable; tables and figures.
+    Eval {
+        /// Controllers, comma-separated: `com_balance` and bundle folders of --policies.
+        /// Default: com_balance and every bundle present.
+        #[arg(long, value_delimiter = ',')]
+        controllers: Vec<String>,
+        #[arg(long, value_delimiter = ',', default_value = "C1,C2,C3,C4,C5")]
+        configs: Vec<String>,
+        #[arg(long, default_value_t = 500)]
+        trials: usize,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long, default_value = "eval-out")]
+        out: PathBuf,
+        /// Feed FAME the simulator's true hand forces instead of the estimate.
+        #[arg(long)]
+        oracle_forces: bool,
+        /// Trial horizon, s (the paper: 10).
+        #[arg(long, default_value_t = 10.0)]
+        horizon: f64,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+        /// Skip the PNG figures.
+        #[arg(long)]
+        no_figures: bool,
+    },
+    /// Probes beyond the paper: the directional force envelope and step loads.
+    Probe {
+        #[command(subcommand)]
+        probe: ProbeKind,
+    },
     /// Run the simulator's validation scenarios and print a short report.
     SimCheck {
         /// Print JSON instead of text.
@@ -69,6 +103,51 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum ProbeKind {
+    /// For each of N directions on a sphere, the smallest hand force that topples the robot.
+    Envelope {
+        #[arg(long, default_value = "com_balance")]
+        controller: String,
+        #[arg(long, default_value = "C5")]
+        config: String,
+        /// left, right or both.
+        #[arg(long, default_value = "left")]
+        hands: String,
+        #[arg(long, default_value_t = 32)]
+        directions: usize,
+        #[arg(long, default_value_t = 120.0)]
+        max_force: f64,
+        #[arg(long, default_value_t = 2.0)]
+        tolerance: f64,
+        #[arg(long, default_value_t = 10.0)]
+        horizon: f64,
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long, default_value = "probe-out")]
+        out: PathBuf,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+    },
+    /// The largest mass suddenly hung from the hands (at 1 s) that the robot survives.
+    StepLoad {
+        #[arg(long, default_value = "com_balance")]
+        controller: String,
+        #[arg(long, default_value = "C1")]
+        config: String,
+        #[arg(long, default_value = "both")]
+        hands: String,
+        #[arg(long, default_value_t = 20.0)]
+        max_mass: f64,
+        #[arg(long, default_value_t = 0.25)]
+        tolerance: f64,
+        #[arg(long, default_value_t = 10.0)]
+        horizon: f64,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
 enum BundleAction {
     /// Load a bundle as `fame serve` would and report what it holds, or exactly what is wrong.
     Check { dir: PathBuf },
@@ -88,6 +167,182 @@ enum BundleAction {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+}
+
+fn default_jobs(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval_command(
+    controllers: Vec<String>,
+    configs: Vec<String>,
+    trials: usize,
+    seed: u64,
+    jobs: Option<usize>,
+    out: PathBuf,
+    oracle_forces: bool,
+    horizon: f64,
+    policies: PathBuf,
+    no_figures: bool,
+) -> Result<()> {
+    use fame::eval::{Protocol, plots, report, runner};
+    let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
+    let protocol = Protocol { seed, horizon_s: horizon, oracle_forces, ..Default::default() };
+    let request = runner::EvalRequest {
+        controllers: controllers.clone(),
+        configs: configs.clone(),
+        trials,
+        jobs: default_jobs(jobs),
+        out: out.clone(),
+        policies_dir: policies.clone(),
+        protocol,
+        progress: true,
+    };
+    let total = controllers.len() * configs.len() * trials;
+    eprintln!(
+        "fame eval: {} x {} x {trials} = {total} trials on {} workers -> {}",
+        controllers.len(),
+        configs.len(),
+        request.jobs,
+        out.display()
+    );
+    let summary = runner::run(&request)?;
+    let bundles = runner::load_bundles(&controllers, &policies)?;
+    let variants: Vec<(String, Option<fame::policy::Variant>)> = controllers
+        .iter()
+        .map(|c| (c.clone(), bundles.iter().find(|(n, _)| n == c).map(|(_, b)| b.manifest.variant)))
+        .collect();
+    let title = format!(
+        "Standing success under the paper's protocol ({trials} trials per cell, seed {seed}{})",
+        if oracle_forces { ", oracle forces" } else { "" }
+    );
+    let md = report::markdown(&summary.results, &variants, &configs, &title);
+    std::fs::write(out.join("results.md"), &md)?;
+    std::fs::write(out.join("results.csv"), report::csv(&summary.results, &variants, &configs))?;
+    print!("{md}");
+    if !no_figures {
+        let dir = out.join("figures");
+        std::fs::create_dir_all(&dir)?;
+        for cfg in &configs {
+            for c in &controllers {
+                let cell: Vec<&fame::eval::TrialResult> =
+                    summary.results.iter().filter(|r| &r.controller == c && &r.spec.config == cfg).collect();
+                let path = dir.join(format!("envelope_{cfg}_{c}.png"));
+                let title = format!(
+                    "{cfg} {}: {} of {} trials stood 10 s (green)",
+                    c,
+                    cell.iter().filter(|r| r.success).count(),
+                    cell.len()
+                );
+                if let Err(e) = plots::force_envelope(&path, &cell, &title) {
+                    eprintln!("figures skipped: {e}");
+                    break;
+                }
+            }
+        }
+    }
+    let sim_hours = summary.sim_s / 3600.0;
+    println!(
+        "\n{} new trials ({:.2} sim-hours) in {:.1} s wall: {:.1} sim-seconds per wall-second",
+        summary.new_trials,
+        sim_hours,
+        summary.wall_s,
+        summary.sim_seconds_per_wall_second()
+    );
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "trials": summary.results.len(),
+            "new_trials": summary.new_trials,
+            "wall_s": summary.wall_s,
+            "sim_s": summary.sim_s,
+            "sim_seconds_per_wall_second": summary.sim_seconds_per_wall_second(),
+            "jobs": request.jobs,
+        }))?,
+    )?;
+    Ok(())
+}
+
+fn parse_hands(h: &str) -> Result<fame::eval::probes::Hands> {
+    serde_json::from_value(serde_json::Value::String(h.to_string()))
+        .map_err(|_| anyhow::anyhow!("unknown hands `{h}` (left, right, both)"))
+}
+
+fn probe_command(probe: ProbeKind) -> Result<()> {
+    use fame::eval::{Protocol, plots, probes, runner};
+    match probe {
+        ProbeKind::Envelope {
+            controller,
+            config,
+            hands,
+            directions,
+            max_force,
+            tolerance,
+            horizon,
+            jobs,
+            out,
+            policies,
+        } => {
+            let hands = parse_hands(&hands)?;
+            let bundles: Vec<(String, PathBuf)> = runner::load_bundles(std::slice::from_ref(&controller), &policies)?
+                .into_iter()
+                .map(|(n, b)| (n, b.dir))
+                .collect();
+            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let bar = indicatif::ProgressBar::new(directions as u64);
+            let points = probes::directional_envelope(
+                &bundles,
+                &controller,
+                &config,
+                hands,
+                directions,
+                max_force,
+                tolerance,
+                &protocol,
+                default_jobs(jobs),
+                &|done, _| bar.set_position(done as u64),
+            )
+            .map_err(|e| anyhow::anyhow!(e))?;
+            bar.finish_and_clear();
+            std::fs::create_dir_all(&out)?;
+            std::fs::write(out.join("envelope.json"), serde_json::to_string_pretty(&points)?)?;
+            let cloud: Vec<([f64; 3], f64, bool)> =
+                points.iter().map(|p| (p.direction, p.critical_n, p.toppled)).collect();
+            let title = format!(
+                "{controller}, {config}, {hands:?} hand(s): toppling force per direction (N; x fwd, y left, z up)"
+            );
+            if let Err(e) = plots::envelope_cloud(&out.join("envelope.png"), &cloud, max_force, &title) {
+                eprintln!("figure skipped: {e}");
+            }
+            let toppled: Vec<f64> = points.iter().filter(|p| p.toppled).map(|p| p.critical_n).collect();
+            let weakest = points.iter().min_by(|a, b| a.critical_n.total_cmp(&b.critical_n));
+            println!("{} directions, {} toppled below {max_force} N", points.len(), toppled.len());
+            if let Some(w) = weakest {
+                println!(
+                    "weakest direction ({:.2}, {:.2}, {:.2}): {:.1} N",
+                    w.direction[0], w.direction[1], w.direction[2], w.critical_n
+                );
+            }
+            println!("wrote {}", out.join("envelope.json").display());
+        }
+        ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
+            let hands = parse_hands(&hands)?;
+            let bundles: Vec<(String, PathBuf)> = runner::load_bundles(std::slice::from_ref(&controller), &policies)?
+                .into_iter()
+                .map(|(n, b)| (n, b.dir))
+                .collect();
+            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
+            let kg =
+                probes::largest_step_load(&mut rig, &controller, &config, hands, max_mass, tolerance, 1.0, &protocol)
+                    .map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "{controller}, {config}: the largest mass hung suddenly from {hands:?} hand(s) at 1 s and survived: {kg:.2} kg"
+            );
+        }
+    }
+    Ok(())
 }
 
 fn parse_variant(v: &str) -> Result<fame::policy::Variant> {
@@ -145,6 +400,19 @@ fn main() -> Result<()> {
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
         Command::Bundle { action } => bundle_command(action),
+        Command::Eval {
+            controllers,
+            configs,
+            trials,
+            seed,
+            jobs,
+            out,
+            oracle_forces,
+            horizon,
+            policies,
+            no_figures,
+        } => eval_command(controllers, configs, trials, seed, jobs, out, oracle_forces, horizon, policies, no_figures),
+        Command::Probe { probe } => probe_command(probe),
         Command::Bench { which, seconds, no_reference, python, json } => {
             run_bench(&which, seconds, !no_reference, python, json)
         }

@@ -1,0 +1,162 @@
+//! The paper's evaluation protocol (SPEC 7) and probes beyond it.
+//!
+//! A trial: the robot stands in one of the fixed upper-body configurations C1-C5, soles flat,
+//! under one controller; a constant force acts on each hand for the whole horizon
+//! (F_x, F_y ~ U(-20, 20) N, F_z ~ U(-30, 30) N, world frame) and the base-height command is
+//! h_cmd ~ U(0.7, 1.0) m. Success: not fallen (see `sim::FallStatus`) for the horizon (10 s).
+//!
+//! The paper does not say when the forces start or how they ramp; here they act from the first
+//! step, held constant. Trials are drawn from the seed, the configuration and the trial index
+//! only, so every controller meets the same forces and commands (paired comparison), and a
+//! trial's outcome does not depend on which worker ran it.
+
+pub mod plots;
+pub mod probes;
+pub mod report;
+pub mod runner;
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::control::{ControlLoop, Sensors, Targets};
+use crate::model::JointTables;
+use crate::sim::Simulator;
+
+/// The protocol's parameters (the paper's by default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Protocol {
+    pub seed: u64,
+    pub horizon_s: f64,
+    /// Half-widths of the uniform hand-force distributions per axis, N.
+    pub force_range_n: [f64; 3],
+    pub base_height_range_m: [f64; 2],
+    pub oracle_forces: bool,
+}
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Protocol {
+            seed: 7,
+            horizon_s: 10.0,
+            force_range_n: [20.0, 20.0, 30.0],
+            base_height_range_m: [0.7, 1.0],
+            oracle_forces: false,
+        }
+    }
+}
+
+/// What one trial meets.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialSpec {
+    pub config: String,
+    pub trial: usize,
+    /// World-frame force on the left and right hand points, N.
+    pub forces_n: [[f64; 3]; 2],
+    pub base_height_m: f64,
+    /// When the forces start, s (0 in the paper's protocol; the step-load probe starts later).
+    #[serde(default)]
+    pub force_onset_s: f64,
+}
+
+/// A trial's seed from the protocol's seed, the configuration and the index (SplitMix64 mixing,
+/// so neighbouring indices give unrelated streams).
+pub fn trial_seed(seed: u64, config: &str, trial: usize) -> u64 {
+    let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
+    for b in config.bytes().chain((trial as u64).to_le_bytes()) {
+        h = (h ^ b as u64).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        h ^= h >> 31;
+    }
+    h
+}
+
+impl Protocol {
+    /// Trial `trial` of configuration `config`, drawn as the paper's protocol draws it.
+    pub fn trial(&self, config: &str, trial: usize) -> TrialSpec {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(trial_seed(self.seed, config, trial));
+        let mut force = || {
+            let r = self.force_range_n;
+            [rng.random_range(-r[0]..=r[0]), rng.random_range(-r[1]..=r[1]), rng.random_range(-r[2]..=r[2])]
+        };
+        let forces_n = [force(), force()];
+        let [lo, hi] = self.base_height_range_m;
+        TrialSpec {
+            config: config.to_string(),
+            trial,
+            forces_n,
+            base_height_m: rng.random_range(lo..=hi),
+            force_onset_s: 0.0,
+        }
+    }
+}
+
+/// One trial's outcome (a line of `trials.jsonl`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialResult {
+    pub controller: String,
+    #[serde(flatten)]
+    pub spec: TrialSpec,
+    pub success: bool,
+    /// When the robot fell, s (none if it stood).
+    pub time_of_fall_s: Option<f64>,
+    pub fall_reason: Option<String>,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// Whether the controller failed and `com_balance` finished the trial.
+    pub fell_back: bool,
+}
+
+/// Runs one trial on `sim` with `control` (whose controller `controller` becomes active).
+pub fn run_trial(
+    sim: &mut Simulator,
+    control: &mut ControlLoop,
+    controller: &str,
+    spec: &TrialSpec,
+    protocol: &Protocol,
+) -> Result<TrialResult, String> {
+    let tables = JointTables::h12();
+    let preset = tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?;
+    let q = tables.pose_with_upper_body(&preset.q_ub);
+    sim.reset(Some((&crate::sim::standing_base(sim.model(), &q, 0.0), &q)));
+    control.reset();
+    control.switch_to(controller)?;
+    control.oracle_forces = protocol.oracle_forces;
+    let [l, r] = spec.forces_n;
+    let mut forces_on = false;
+    let targets =
+        Targets { upper_body_rad: preset.q_ub.clone(), base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
+    let mut fell_back = false;
+    let mut fall = None;
+    while sim.time_s() < protocol.horizon_s - 1e-9 {
+        if !forces_on && sim.time_s() >= spec.force_onset_s - 1e-9 {
+            sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
+            forces_on = true;
+        }
+        let state = sim.state();
+        let sensors = Sensors {
+            q_rad: &state.q_rad,
+            dq_radps: &state.dq_radps,
+            tau_nm: &state.tau_measured_nm,
+            imu: &state.imu,
+            true_hand_forces_world_n: Some(state.hand_forces_world_n),
+        };
+        let report = control.tick(&sensors, &targets);
+        fell_back |= report.fallback.is_some();
+        sim.set_command(report.command);
+        sim.step_control();
+        let status = sim.fall_status();
+        if status.fallen {
+            fall = Some((sim.time_s(), status.reason.map(|r| format!("{r:?}"))));
+            break;
+        }
+    }
+    Ok(TrialResult {
+        controller: controller.to_string(),
+        spec: spec.clone(),
+        success: fall.is_none(),
+        time_of_fall_s: fall.as_ref().map(|f| f.0),
+        fall_reason: fall.and_then(|f| f.1),
+        sim_time_s: sim.time_s(),
+        fell_back,
+    })
+}

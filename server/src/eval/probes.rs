@@ -1,0 +1,180 @@
+//! Probes the paper lacks: the directional envelope (for a pose and a controller, the smallest
+//! force that topples the robot, over a sphere of directions on one or both hands) and step
+//! loads (a sudden mass in one or both hands: the largest the robot survives).
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use serde::Serialize;
+
+use super::{Protocol, TrialSpec, run_trial};
+use crate::control::{ControlLoop, Controller, PolicyController};
+use crate::model::{JointTables, urdf};
+use crate::policy::PolicyBundle;
+use crate::sim::{SimConfig, Simulator};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Hands {
+    Left,
+    Right,
+    Both,
+}
+
+impl Hands {
+    fn forces(&self, f: [f64; 3]) -> [[f64; 3]; 2] {
+        match self {
+            Hands::Left => [f, [0.0; 3]],
+            Hands::Right => [[0.0; 3], f],
+            Hands::Both => [f, f],
+        }
+    }
+}
+
+/// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+pub fn sphere_directions(n: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            [r * phi.cos(), r * phi.sin(), z]
+        })
+        .collect()
+}
+
+/// One probe worker's robot and controllers.
+pub struct ProbeRig {
+    sim: Simulator,
+    control: ControlLoop,
+}
+
+impl ProbeRig {
+    /// A rig with `com_balance` and the bundles at `bundles` (name, folder).
+    pub fn new(bundles: &[(String, std::path::PathBuf)]) -> Result<ProbeRig, String> {
+        let tables = JointTables::h12();
+        let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
+        for (name, dir) in bundles {
+            let bundle = PolicyBundle::load(dir).map_err(|e| e.to_string())?;
+            controllers.push(Box::new(PolicyController::new(name, bundle, tables)));
+        }
+        Ok(ProbeRig {
+            sim: Simulator::h12(SimConfig::default()).map_err(|e| e.to_string())?,
+            control: ControlLoop::new(urdf::h12(), tables, controllers),
+        })
+    }
+
+    /// Whether the robot stands the horizon with these forces.
+    pub fn stands(
+        &mut self,
+        controller: &str,
+        config: &str,
+        forces_n: [[f64; 3]; 2],
+        onset_s: f64,
+        protocol: &Protocol,
+    ) -> Result<bool, String> {
+        let spec = TrialSpec { config: config.into(), trial: 0, forces_n, base_height_m: 1.0, force_onset_s: onset_s };
+        Ok(run_trial(&mut self.sim, &mut self.control, controller, &spec, protocol)?.success)
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EnvelopePoint {
+    pub direction: [f64; 3],
+    /// The smallest magnitude found to topple the robot, N (or the probe's maximum if none did).
+    pub critical_n: f64,
+    pub toppled: bool,
+}
+
+/// Bisection on the magnitude per direction, directions spread over `jobs` threads.
+#[allow(clippy::too_many_arguments)]
+pub fn directional_envelope(
+    bundles: &[(String, std::path::PathBuf)],
+    controller: &str,
+    config: &str,
+    hands: Hands,
+    directions: usize,
+    max_n: f64,
+    tolerance_n: f64,
+    protocol: &Protocol,
+    jobs: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<EnvelopePoint>, String> {
+    let dirs = sphere_directions(directions);
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Vec<Result<(usize, EnvelopePoint), String>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..jobs.max(1))
+            .map(|_| {
+                let (dirs, next, done) = (&dirs, &next, &done);
+                s.spawn(move || {
+                    let mut out = Vec::new();
+                    let mut rig = match ProbeRig::new(bundles) {
+                        Ok(rig) => rig,
+                        Err(e) => {
+                            out.push(Err(e));
+                            return out;
+                        }
+                    };
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(d) = dirs.get(i) else { break };
+                        let at = |m: f64| hands.forces(d.map(|c| c * m));
+                        let point = (|| -> Result<EnvelopePoint, String> {
+                            if rig.stands(controller, config, at(max_n), 0.0, protocol)? {
+                                return Ok(EnvelopePoint { direction: *d, critical_n: max_n, toppled: false });
+                            }
+                            let (mut lo, mut hi) = (0.0, max_n);
+                            while hi - lo > tolerance_n {
+                                let mid = 0.5 * (lo + hi);
+                                if rig.stands(controller, config, at(mid), 0.0, protocol)? {
+                                    lo = mid;
+                                } else {
+                                    hi = mid;
+                                }
+                            }
+                            Ok(EnvelopePoint { direction: *d, critical_n: hi, toppled: true })
+                        })();
+                        out.push(point.map(|p| (i, p)));
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, dirs.len());
+                    }
+                    out
+                })
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("probe worker")).collect()
+    });
+    let mut points = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    points.sort_by_key(|(i, _)| *i);
+    Ok(points.into_iter().map(|(_, p)| p).collect())
+}
+
+/// The largest mass (kg) that the robot survives when it is suddenly hung from the hands at
+/// `onset_s` (a downward force m g on each chosen hand), by bisection.
+#[allow(clippy::too_many_arguments)]
+pub fn largest_step_load(
+    rig: &mut ProbeRig,
+    controller: &str,
+    config: &str,
+    hands: Hands,
+    max_kg: f64,
+    tolerance_kg: f64,
+    onset_s: f64,
+    protocol: &Protocol,
+) -> Result<f64, String> {
+    let g = crate::model::STANDARD_GRAVITY_MPS2;
+    let at = |m: f64| hands.forces([0.0, 0.0, -m * g]);
+    if rig.stands(controller, config, at(max_kg), onset_s, protocol)? {
+        return Ok(max_kg);
+    }
+    let (mut lo, mut hi) = (0.0, max_kg);
+    while hi - lo > tolerance_kg {
+        let mid = 0.5 * (lo + hi);
+        if rig.stands(controller, config, at(mid), onset_s, protocol)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok(lo)
+}

@@ -1,0 +1,148 @@
+//! The results table in the paper's layout (per configuration and the mean, per controller),
+//! with 95 % confidence intervals and the paper's numbers beside ours, as markdown and CSV.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+use super::TrialResult;
+use crate::policy::Variant;
+
+/// The paper's success rates (%), Table "success rates per configuration".
+pub fn paper_success_pct(variant: Variant, config: &str) -> Option<f64> {
+    let row = match variant {
+        Variant::Base => [0.0, 0.0, 31.8, 44.2, 71.2],
+        Variant::BaseCurr => [61.2, 30.2, 52.4, 57.2, 56.0],
+        Variant::Fame => [81.6, 50.0, 72.6, 79.6, 85.4],
+    };
+    let mean = match variant {
+        Variant::Base => 29.44,
+        Variant::BaseCurr => 51.40,
+        Variant::Fame => 73.84,
+    };
+    match config {
+        "mean" => Some(mean),
+        c => {
+            c.strip_prefix('C').and_then(|n| n.parse::<usize>().ok()).and_then(|n| row.get(n.wrapping_sub(1)).copied())
+        }
+    }
+}
+
+/// The Wilson score interval for `successes` of `n` at 95 %, in %.
+pub fn wilson_95(successes: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 100.0);
+    }
+    let z = 1.959_964;
+    let (n, p) = (n as f64, successes as f64 / n as f64);
+    let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / (1.0 + z * z / n);
+    (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0))
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cell {
+    pub trials: usize,
+    pub successes: usize,
+    pub success_pct: f64,
+    pub ci_pct: (f64, f64),
+}
+
+/// (controller, config) -> cell; configs in the order given, and "mean" (of the per-config rates,
+/// as the paper averages).
+pub fn table(results: &[TrialResult], controllers: &[String], configs: &[String]) -> BTreeMap<(String, String), Cell> {
+    let mut out = BTreeMap::new();
+    for c in controllers {
+        let mut rates = Vec::new();
+        let (mut all_n, mut all_s) = (0, 0);
+        for cfg in configs {
+            let cell: Vec<&TrialResult> =
+                results.iter().filter(|r| &r.controller == c && &r.spec.config == cfg).collect();
+            let n = cell.len();
+            let s = cell.iter().filter(|r| r.success).count();
+            if n > 0 {
+                rates.push(100.0 * s as f64 / n as f64);
+            }
+            all_n += n;
+            all_s += s;
+            out.insert(
+                (c.clone(), cfg.clone()),
+                Cell {
+                    trials: n,
+                    successes: s,
+                    success_pct: if n > 0 { 100.0 * s as f64 / n as f64 } else { f64::NAN },
+                    ci_pct: wilson_95(s, n),
+                },
+            );
+        }
+        let mean = if rates.is_empty() { f64::NAN } else { rates.iter().sum::<f64>() / rates.len() as f64 };
+        out.insert(
+            (c.clone(), "mean".into()),
+            Cell { trials: all_n, successes: all_s, success_pct: mean, ci_pct: wilson_95(all_s, all_n) },
+        );
+    }
+    out
+}
+
+/// Markdown: a row per configuration and the mean; per controller our rate with its interval,
+/// and the paper's rate for the variant that controller is (where it is one of the paper's).
+pub fn markdown(
+    results: &[TrialResult],
+    controllers: &[(String, Option<Variant>)],
+    configs: &[String],
+    title: &str,
+) -> String {
+    let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
+    let cells = table(results, &names, configs);
+    let mut s = format!(
+        "# {title}\n\nSuccess rate (%), 95 % Wilson interval in brackets; trials per cell in the CSV.\n\n| config |"
+    );
+    for (name, variant) in controllers {
+        let _ = write!(s, " {name} |");
+        if let Some(v) = variant {
+            let _ = write!(s, " paper {} |", v.label());
+        }
+    }
+    s += "\n|---|";
+    for (_, variant) in controllers {
+        s += "---|";
+        if variant.is_some() {
+            s += "---|";
+        }
+    }
+    s += "\n";
+    for cfg in configs.iter().map(String::as_str).chain(std::iter::once("mean")) {
+        let _ = write!(s, "| {cfg} |");
+        for (name, variant) in controllers {
+            let c = &cells[&(name.clone(), cfg.to_string())];
+            let _ = write!(s, " {:.1} [{:.1}, {:.1}] |", c.success_pct, c.ci_pct.0, c.ci_pct.1);
+            if let Some(v) = variant {
+                match paper_success_pct(*v, cfg) {
+                    Some(p) => {
+                        let _ = write!(s, " {p:.1} |");
+                    }
+                    None => s += " |",
+                }
+            }
+        }
+        s += "\n";
+    }
+    s
+}
+
+pub fn csv(results: &[TrialResult], controllers: &[(String, Option<Variant>)], configs: &[String]) -> String {
+    let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
+    let cells = table(results, &names, configs);
+    let mut s = String::from("config,controller,trials,successes,success_pct,ci95_low_pct,ci95_high_pct,paper_pct\n");
+    for cfg in configs.iter().map(String::as_str).chain(std::iter::once("mean")) {
+        for (name, variant) in controllers {
+            let c = &cells[&(name.clone(), cfg.to_string())];
+            let paper = variant.and_then(|v| paper_success_pct(v, cfg)).map(|p| format!("{p:.2}")).unwrap_or_default();
+            let _ = writeln!(
+                s,
+                "{cfg},{name},{},{},{:.2},{:.2},{:.2},{paper}",
+                c.trials, c.successes, c.success_pct, c.ci_pct.0, c.ci_pct.1
+            );
+        }
+    }
+    s
+}
