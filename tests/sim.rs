@@ -222,7 +222,10 @@ fn randomization_draws_within_ranges_and_acts() {
         assert!((-3.0..=5.0).contains(&r.payload_kg));
         assert!(r.body_displacement_m.iter().all(|d| d.abs() <= 0.1));
         assert!(r.kp_scale.iter().chain(&r.kd_scale).all(|s| (0.9..=1.1).contains(s)));
-        assert!(r.actuation_offset_rad.iter().all(|o| o.abs() <= 0.05));
+        // a <- a + delta, delta in +-0.05, on the 12 action joints: a target offset of 0.25 delta.
+        assert!(r.actuation_offset_rad[..12].iter().all(|o| o.abs() <= 0.0125));
+        assert!(r.actuation_offset_rad[12..].iter().all(|o| *o == 0.0));
+        assert_eq!(r.joint_injection_rad, 0.05);
         assert!(r.control_delay_steps <= 4);
         let push = Randomization::push(&ranges, &mut rng);
         assert!(push.z == 0.0 && push.norm() <= 0.5);

@@ -362,11 +362,14 @@ impl Simulator {
             // Randomized motors: gains scaled, an offset on the actuated position.
             let kp = c.kp[j] * r.kp_scale[j];
             let kd = c.kd[j] * r.kd_scale[j];
-            let error = c.q_target_rad[j] + r.actuation_offset_rad[j] - q[j];
-            let mut tau = kp * error + kd * (c.dq_target_radps[j] - dq[j]) + c.tau_ff_nm[j];
-            if r.joint_injection_nm > 0.0 {
-                tau += self.rng.random_range(-r.joint_injection_nm..r.joint_injection_nm);
-            }
+            // Joint injection noise (the paper's q <- q + eps): the PD sees a perturbed angle.
+            let injected = if r.joint_injection_rad > 0.0 {
+                self.rng.random_range(-r.joint_injection_rad..r.joint_injection_rad)
+            } else {
+                0.0
+            };
+            let error = c.q_target_rad[j] + r.actuation_offset_rad[j] - (q[j] + injected);
+            let tau = kp * error + kd * (c.dq_target_radps[j] - dq[j]) + c.tau_ff_nm[j];
             let limits = &self.model.joints[j].limits;
             let mut limit = limits.effort_nm;
             // A motor's torque-speed line: driving along its motion, the torque available falls

@@ -23,10 +23,14 @@ pub struct RandomizationRanges {
     pub body_displacement_m: [f64; 2],
     pub kp_scale: [f64; 2],
     pub kd_scale: [f64; 2],
-    /// Joint torque injection noise, N m, drawn uniformly every physics step.
-    pub joint_injection_nm: [f64; 2],
-    /// Offset added to every actuated target, rad.
-    pub actuation_offset_rad: [f64; 2],
+    /// Joint injection noise (the paper's q <- q + eps), rad, drawn uniformly per joint every
+    /// physics step and seen by the PD.
+    pub joint_injection_rad: [f64; 2],
+    /// Actuation offset on the policy's actions (the paper's a <- a + delta), drawn per joint per
+    /// episode; it acts as a target offset of `action_scale * delta` on the action joints.
+    pub actuation_offset: [f64; 2],
+    pub action_scale: f64,
+    pub action_joints: Vec<usize>,
     /// Control delay, physics steps (0 = none); "control delay on" in the paper: 0-1 control ticks.
     pub control_delay_steps: [usize; 2],
     /// Push every `push_interval_s` with a horizontal velocity change up to this, m/s.
@@ -47,8 +51,10 @@ impl Default for RandomizationRanges {
             body_displacement_m: [-0.1, 0.1],
             kp_scale: [0.9, 1.1],
             kd_scale: [0.9, 1.1],
-            joint_injection_nm: [-0.05, 0.05],
-            actuation_offset_rad: [-0.05, 0.05],
+            joint_injection_rad: [-0.05, 0.05],
+            actuation_offset: [-0.05, 0.05],
+            action_scale: 0.25,
+            action_joints: (0..12).collect(),
             control_delay_steps: [0, 4],
             push_velocity_mps: [0.0, 0.5],
             push_interval_s: 4.0,
@@ -70,9 +76,10 @@ pub struct Randomization {
     /// Per joint.
     pub kp_scale: Vec<f64>,
     pub kd_scale: Vec<f64>,
+    /// Target offset per joint, rad.
     pub actuation_offset_rad: Vec<f64>,
-    /// Half-width of the uniform torque noise injected each step, N m.
-    pub joint_injection_nm: f64,
+    /// Half-width of the uniform noise on the PD's joint angles, rad.
+    pub joint_injection_rad: f64,
     pub control_delay_steps: usize,
 }
 
@@ -92,14 +99,17 @@ impl Randomization {
             kp_scale: vec![1.0; nq],
             kd_scale: vec![1.0; nq],
             actuation_offset_rad: vec![0.0; nq],
-            joint_injection_nm: 0.0,
+            joint_injection_rad: 0.0,
             control_delay_steps: 0,
         }
     }
 
     pub fn sample(ranges: &RandomizationRanges, model: &RobotModel, rng: &mut impl Rng) -> Randomization {
         let nq = model.nq();
-        let offset = uniform(rng, ranges.actuation_offset_rad);
+        let mut actuation_offset_rad = vec![0.0; nq];
+        for &j in &ranges.action_joints {
+            actuation_offset_rad[j] = ranges.action_scale * uniform(rng, ranges.actuation_offset);
+        }
         Randomization {
             friction: Some(uniform(rng, ranges.friction)),
             restitution: Some(uniform(rng, ranges.restitution)),
@@ -108,8 +118,8 @@ impl Randomization {
             body_displacement_m: Vector3::from_fn(|_, _| uniform(rng, ranges.body_displacement_m)),
             kp_scale: (0..nq).map(|_| uniform(rng, ranges.kp_scale)).collect(),
             kd_scale: (0..nq).map(|_| uniform(rng, ranges.kd_scale)).collect(),
-            actuation_offset_rad: vec![offset; nq],
-            joint_injection_nm: ranges.joint_injection_nm[1].abs().max(ranges.joint_injection_nm[0].abs()),
+            actuation_offset_rad,
+            joint_injection_rad: ranges.joint_injection_rad[1].abs().max(ranges.joint_injection_rad[0].abs()),
             control_delay_steps: if ranges.control_delay_steps[1] > ranges.control_delay_steps[0] {
                 rng.random_range(ranges.control_delay_steps[0]..=ranges.control_delay_steps[1])
             } else {
