@@ -13,3 +13,4 @@ pub mod ik;
 pub mod model;
 pub mod policy;
 pub mod sim;
+pub mod train;
