@@ -475,6 +475,12 @@ impl Simulator {
         self.links.body_pose(&self.world, body)
     }
 
+    /// World velocity of a point fixed to a model body (given in the body frame) and the body's
+    /// angular velocity.
+    pub fn body_velocity(&self, body: usize, point_in_body: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        self.links.body_velocity(&self.world, body, point_in_body)
+    }
+
     pub fn steps(&self) -> u64 {
         self.steps
     }

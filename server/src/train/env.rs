@@ -1,0 +1,371 @@
+//! The standing task on the simulated H12: resets with domain randomization, the policy's
+//! observation (the runtime's own builder, with training noise), the asymmetric critic's
+//! observation, the paper's reward, terminations, pushes. [`VecEnv`] steps many on all cores.
+
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::rewards::{RewardConfig, RewardState, evaluate};
+use crate::model::tables::GainSet;
+use crate::model::{JointTables, RobotModel};
+use crate::policy::Manifest;
+use crate::policy::observation::{ObservationBuilder, ObservationInput};
+use crate::sim::randomization::{Randomization, RandomizationRanges};
+use crate::sim::{JointCommand, SimConfig, Simulator, standing_base};
+
+/// Uniform noise on the actor's inputs (SPEC 3), before scaling, at noise level 1.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NoiseConfig {
+    pub level: f64,
+    pub joint_position_rad: f64,
+    pub joint_velocity_radps: f64,
+    pub angular_velocity_radps: f64,
+    pub gravity: f64,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        NoiseConfig {
+            level: 1.0,
+            joint_position_rad: 0.02,
+            joint_velocity_radps: 2.0,
+            angular_velocity_radps: 0.5,
+            gravity: 0.05,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvConfig {
+    /// Episode length before a time-out, s. Not in the paper: 20 s, twice the evaluation's horizon.
+    pub episode_s: f64,
+    /// h_cmd drawn per episode from this range, m (covers the evaluation's U(0.7, 1.0)).
+    pub base_height_range_m: [f64; 2],
+    /// Scale of the base linear velocity in the critic's observation (SPEC 3: 2.0).
+    pub critic_linvel_scale: f64,
+    pub noise: NoiseConfig,
+    pub rewards: RewardConfig,
+    /// Domain randomization on (the paper's ranges, `sim::randomization`).
+    pub randomize: bool,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            episode_s: 20.0,
+            base_height_range_m: [0.7, 1.0],
+            critic_linvel_scale: 2.0,
+            noise: NoiseConfig::default(),
+            rewards: RewardConfig::default(),
+            randomize: true,
+        }
+    }
+}
+
+/// One transition's outcome.
+#[derive(Clone, Debug)]
+pub struct Step {
+    pub reward: f64,
+    /// Unweighted reward terms (for the metrics log).
+    pub terms: Vec<(&'static str, f64)>,
+    /// The episode ended (fall or time-out); the observations are then the new episode's.
+    pub done: bool,
+    /// It ended by time-out (bootstrap the value instead of zero).
+    pub timeout: bool,
+    pub episode_length: usize,
+}
+
+pub struct StandEnv {
+    sim: Simulator,
+    model: RobotModel,
+    tables: JointTables,
+    config: EnvConfig,
+    ranges: RandomizationRanges,
+    observation: ObservationBuilder,
+    manifest: Manifest,
+    rng: SmallRng,
+    command: JointCommand,
+    base_height_command_m: f64,
+    action: Vec<f64>,
+    action_previous: Vec<f64>,
+    action_previous2: Vec<f64>,
+    dq_previous: Vec<f64>,
+    steps: usize,
+    next_push_s: f64,
+    pub actor_obs: Vec<f32>,
+    pub critic_obs: Vec<f32>,
+    /// The base linear velocity in the pelvis frame (the HIM estimator's target), m/s.
+    pub base_linvel: [f32; 3],
+    knees: [usize; 2],
+    feet: [usize; 2],
+}
+
+/// Toe and heel of the sole outline in the ankle-roll frame (SPEC 1), m.
+const TOE_M: [f64; 3] = [0.17, 0.0, -0.045];
+const HEEL_M: [f64; 3] = [-0.08, 0.0, -0.045];
+
+impl StandEnv {
+    pub fn new(manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
+        let model = crate::model::urdf::h12().clone();
+        let tables = JointTables::h12().clone();
+        let body = |n: &str| model.body_index(n).expect("H12 body");
+        let mut env = StandEnv {
+            sim: Simulator::h12(SimConfig { seed, ..Default::default() }).expect("H12 simulator"),
+            knees: [body("left_knee_link"), body("right_knee_link")],
+            feet: [body("left_ankle_roll_link"), body("right_ankle_roll_link")],
+            command: JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training)),
+            observation: ObservationBuilder::new(manifest),
+            manifest: manifest.clone(),
+            ranges: RandomizationRanges::default(),
+            rng: SmallRng::seed_from_u64(seed),
+            base_height_command_m: 1.0,
+            action: vec![0.0; 12],
+            action_previous: vec![0.0; 12],
+            action_previous2: vec![0.0; 12],
+            dq_previous: vec![0.0; model.nq()],
+            steps: 0,
+            next_push_s: 0.0,
+            actor_obs: Vec::new(),
+            critic_obs: Vec::new(),
+            base_linvel: [0.0; 3],
+            model,
+            tables,
+            config,
+        };
+        env.reset();
+        env
+    }
+
+    pub fn actor_size(&self) -> usize {
+        self.manifest.actor_input_size()
+    }
+
+    pub fn critic_size(&self) -> usize {
+        self.manifest.step_size() + 3
+    }
+
+    /// A new episode: randomization, initial pose, h_cmd; fills the observations.
+    pub fn reset(&mut self) {
+        let q0 = self.tables.default_pose();
+        let q = if self.config.randomize {
+            let r = Randomization::sample(&self.ranges, &self.model, &mut self.rng);
+            self.sim.reset(None);
+            self.sim.set_randomization(r);
+            Randomization::initial_pose(&self.ranges, &self.model, &q0, &mut self.rng)
+        } else {
+            self.sim.reset(None);
+            q0.clone()
+        };
+        let yaw = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        self.sim.set_configuration(&standing_base(&self.model, &q, yaw), &q);
+        let [lo, hi] = self.config.base_height_range_m;
+        self.base_height_command_m = if hi > lo { self.rng.random_range(lo..hi) } else { lo };
+        self.action.fill(0.0);
+        self.action_previous.fill(0.0);
+        self.action_previous2.fill(0.0);
+        self.dq_previous.fill(0.0);
+        self.steps = 0;
+        self.next_push_s = self.ranges.push_interval_s;
+        self.observation.reset();
+        self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
+        self.sim.set_command(self.command.clone());
+        self.observe();
+    }
+
+    fn noise(&mut self, half_width: f64) -> f64 {
+        let w = half_width * self.config.noise.level;
+        if w > 0.0 { self.rng.random_range(-w..w) } else { 0.0 }
+    }
+
+    /// Builds the actor's (noisy) and the critic's (clean, privileged) observations.
+    fn observe(&mut self) {
+        let s = self.sim.state();
+        let n = &self.config.noise.clone();
+        let q: Vec<f64> = s.q_rad.iter().map(|v| v + self.noise(n.joint_position_rad)).collect();
+        let dq: Vec<f64> = s.dq_radps.iter().map(|v| v + self.noise(n.joint_velocity_radps)).collect();
+        let gyro = s.imu.gyroscope_radps.map(|v| v + self.noise(n.angular_velocity_radps));
+        let gravity = (s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0)).map(|v| v + self.noise(n.gravity));
+        let last_action: Vec<f32> = self.action.iter().map(|a| *a as f32).collect();
+        let input = ObservationInput {
+            command: [0.0; 3],
+            base_height_command_m: self.base_height_command_m,
+            gyroscope_radps: gyro,
+            projected_gravity: gravity,
+            q_rad: &q,
+            dq_radps: &dq,
+            last_action: &last_action,
+        };
+        self.actor_obs = self.observation.push(&input, None).to_vec();
+        let clean = ObservationInput {
+            gyroscope_radps: s.imu.gyroscope_radps,
+            projected_gravity: s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
+            q_rad: &s.q_rad,
+            dq_radps: &s.dq_radps,
+            ..input
+        };
+        let pelvis = s.base_pose.rotation;
+        let v = pelvis.inverse() * s.base_linvel_world_mps;
+        self.base_linvel = [v.x as f32, v.y as f32, v.z as f32];
+        self.critic_obs = self.observation.step(&clean);
+        self.critic_obs.extend(v.iter().map(|x| (x * self.config.critic_linvel_scale) as f32));
+    }
+
+    fn reward_state(&mut self) -> RewardState {
+        let s_q = self.sim.state();
+        let base = s_q.base_pose;
+        let pelvis = base.rotation;
+        let (_, _, yaw) = pelvis.euler_angles();
+        let heading = Isometry3::from_parts(
+            nalgebra::Translation3::new(base.translation.x, base.translation.y, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+        .inverse();
+        let point = |body: usize, p: [f64; 3]| heading * (self.sim.body_pose(body) * Point3::from(Vector3::from(p)));
+        let feet = self.feet;
+        let q_target = &self.command.q_target_rad;
+        let unclamped: Vec<f64> =
+            (0..12).map(|j| self.tables.joints[j].default + self.manifest.action.scale * self.action[j]).collect();
+        let clamped: Vec<f64> = unclamped.iter().zip(&self.model.joints).map(|(t, j)| j.limits.clamp(*t)).collect();
+        RewardState {
+            base_height_m: base.translation.z,
+            base_height_command_m: self.base_height_command_m,
+            base_linvel_mps: pelvis.inverse() * s_q.base_linvel_world_mps,
+            base_angvel_radps: pelvis.inverse() * s_q.base_angvel_world_radps,
+            projected_gravity: pelvis.inverse() * Vector3::new(0.0, 0.0, -1.0),
+            command: [0.0; 3],
+            q_default_rad: self.tables.default_pose(),
+            q_target_rad: q_target.clone(),
+            dq_previous_radps: self.dq_previous.clone(),
+            tau_nm: s_q.tau_applied_nm.clone(),
+            dt_s: crate::control::CONTROL_DT_S,
+            action: self.action.clone(),
+            action_previous: self.action_previous.clone(),
+            action_previous2: self.action_previous2.clone(),
+            leg_target_unclamped_rad: unclamped,
+            leg_target_clamped_rad: clamped,
+            lower_rad: self.model.lower_limits(),
+            upper_rad: self.model.upper_limits(),
+            velocity_limit_radps: self.model.joints.iter().map(|j| j.limits.velocity_radps).collect(),
+            torque_limit_nm: self.model.joints.iter().map(|j| j.limits.effort_nm).collect(),
+            hip_joints: vec![0, 2, 6, 8],
+            ankle_joints: vec![5, 11],
+            knee_joints: vec![3, 9],
+            foot_toe_m: feet.map(|f| point(f, TOE_M).coords),
+            foot_heel_m: feet.map(|f| point(f, HEEL_M).coords),
+            foot_velocity_mps: feet.map(|f| self.sim.body_velocity(f, &Vector3::new(0.045, 0.0, -0.045)).0),
+            foot_force_n: s_q.foot_forces_world_n,
+            knee_m: self.knees.map(|k| point(k, [0.0; 3]).coords),
+            q_rad: s_q.q_rad,
+            dq_radps: s_q.dq_radps,
+        }
+    }
+
+    /// One control step with `action` (12, the policy's raw output).
+    pub fn step(&mut self, action: &[f32]) -> Step {
+        let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
+        self.action_previous2.copy_from_slice(&self.action_previous);
+        self.action_previous.copy_from_slice(&self.action);
+        for (a, v) in self.action.iter_mut().zip(action) {
+            *a = (*v as f64).clamp(-clip, clip);
+        }
+        self.dq_previous = self.sim.state().dq_radps;
+        for j in 0..12 {
+            self.command.q_target_rad[j] = self.tables.joints[j].default + self.manifest.action.scale * self.action[j];
+        }
+        self.sim.set_command(self.command.clone());
+        self.sim.step_control();
+        self.steps += 1;
+        if self.config.randomize && self.sim.time_s() >= self.next_push_s {
+            let push = Randomization::push(&self.ranges, &mut self.rng);
+            self.sim.push_base(push);
+            self.next_push_s += self.ranges.push_interval_s;
+        }
+        let breakdown = evaluate(&self.reward_state(), &self.config.rewards);
+        let fallen = self.sim.fall_status().fallen;
+        let timeout = !fallen && self.sim.time_s() >= self.config.episode_s - 1e-9;
+        let episode_length = self.steps;
+        let done = fallen || timeout;
+        if done {
+            self.reset();
+        } else {
+            self.observe();
+        }
+        Step { reward: breakdown.total, terms: breakdown.terms, done, timeout, episode_length }
+    }
+}
+
+/// Many environments stepped on all cores.
+pub struct VecEnv {
+    pub envs: Vec<StandEnv>,
+    threads: usize,
+}
+
+impl VecEnv {
+    pub fn new(manifest: &Manifest, config: &EnvConfig, count: usize, seed: u64, threads: usize) -> VecEnv {
+        let envs = (0..count)
+            .map(|i| StandEnv::new(manifest, config.clone(), seed.wrapping_mul(1000).wrapping_add(i as u64)))
+            .collect();
+        VecEnv { envs, threads: threads.max(1) }
+    }
+
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Steps every environment with its row of `actions` (count x 12).
+    pub fn step(&mut self, actions: &[Vec<f32>]) -> Vec<Step> {
+        let chunk = self.envs.len().div_ceil(self.threads);
+        let mut results: Vec<Vec<Step>> = Vec::new();
+        std::thread::scope(|s| {
+            let handles: Vec<_> = self
+                .envs
+                .chunks_mut(chunk)
+                .zip(actions.chunks(chunk))
+                .map(|(envs, acts)| {
+                    s.spawn(move || envs.iter_mut().zip(acts).map(|(e, a)| e.step(a)).collect::<Vec<_>>())
+                })
+                .collect();
+            results = handles.into_iter().map(|h| h.join().expect("env thread")).collect();
+        });
+        results.into_iter().flatten().collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::Variant;
+    use crate::policy::onnx_writer::HistoryOrder;
+
+    #[test]
+    fn zero_actions_give_sized_observations_and_rewards_until_a_fall() {
+        let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
+        let mut env = StandEnv::new(&manifest, EnvConfig { randomize: false, ..Default::default() }, 1);
+        assert_eq!(env.actor_obs.len(), 228);
+        assert_eq!(env.critic_obs.len(), 79);
+        let mut fell_at = None;
+        for k in 0..200 {
+            let step = env.step(&[0.0; 12]);
+            assert_eq!(step.terms.len(), 28);
+            assert!(step.reward.is_finite());
+            if step.done {
+                fell_at = Some(k);
+                assert!(!step.timeout);
+                break;
+            }
+        }
+        // With the default pose held (zero actions) the robot tips over in about 1.7 s (85 steps).
+        let k = fell_at.expect("zero actions cannot stand");
+        assert!((60..130).contains(&k), "{k}");
+        // After the automatic reset the episode starts afresh.
+        assert_eq!(env.steps, 0);
+    }
+}
