@@ -65,6 +65,21 @@ enum Command {
         #[arg(long)]
         no_figures: bool,
     },
+    /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
+    Train {
+        /// base (Base+Curr and FAME come with Training II).
+        #[arg(long, default_value = "base")]
+        variant: String,
+        /// A TOML config (see assets/train.toml); values it omits take the defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run folder (checkpoint, metrics.jsonl, curve.png, bundle/); default runs/<variant>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override the config's iteration count.
+        #[arg(long)]
+        iterations: Option<usize>,
+    },
     /// Probes beyond the paper: the directional force envelope and step loads.
     Probe {
         #[command(subcommand)]
@@ -413,6 +428,15 @@ fn main() -> Result<()> {
             no_figures,
         } => eval_command(controllers, configs, trials, seed, jobs, out, oracle_forces, horizon, policies, no_figures),
         Command::Probe { probe } => probe_command(probe),
+        Command::Train { variant, config, out, iterations } => {
+            let variant = parse_variant(&variant)?;
+            let mut config = fame::train::run::load_config(config.as_deref())?;
+            if let Some(i) = iterations {
+                config.iterations = i;
+            }
+            let out = out.unwrap_or_else(|| fame::train::run::default_out(variant));
+            fame::train::run::train(variant, &config, &out, true)
+        }
         Command::Bench { which, seconds, no_reference, python, json } => {
             run_bench(&which, seconds, !no_reference, python, json)
         }

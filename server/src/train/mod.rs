@@ -1,6 +1,9 @@
-//! Training (work in progress): the paper's standing reward, the left-right mirror, the standing
-//! environment; PPO with the HIM actor and the asymmetric critic, curriculum and export follow.
+//! Training: the standing environment on the simulated H12, the paper's reward, PPO with the
+//! HIM actor and the asymmetric critic (candle), symmetry, checkpoints, metrics and export.
 
 pub mod env;
 pub mod mirror;
+pub mod nets;
+pub mod ppo;
 pub mod rewards;
+pub mod run;

@@ -1,0 +1,164 @@
+//! The paper's actor-critic (SPEC 4) in candle: the HIM actor (estimator E + policy head N) with a
+//! state-independent Gaussian action noise, and the asymmetric critic C. Weights export to the
+//! ONNX writer's [`Mlp`], so the bundle runs exactly the trained networks.
+//!
+//! Why candle: measured on this machine against burn (ndarray backend) on these networks, one
+//! forward + backward + Adam step costs the same (batch 512: candle 68 ms, burn 64 ms; batch
+//! 2048: 295 vs 298 ms), while candle builds in half the time and its tensors keep custom losses
+//! (symmetry, estimator) short.
+
+use candle_core::{D, DType, Device, Result, Tensor, Var};
+use candle_nn::{Linear, Module, VarBuilder, VarMap};
+
+use crate::policy::Manifest;
+use crate::policy::onnx_writer::{Dense, HistoryOrder, Mlp};
+
+/// An MLP with ELU between layers.
+pub struct MlpModule {
+    layers: Vec<Linear>,
+}
+
+impl MlpModule {
+    /// Layers initialised as PyTorch's `nn.Linear` (weights and biases uniform in +-1/sqrt(in)),
+    /// as RSL-RL's networks start; candle's default (Kaiming normal) starts 2.4 times larger,
+    /// which made the first PPO steps' KL divergence explode (measured: KL 8-12 at lr 1e-3).
+    pub fn new(vb: VarBuilder, sizes: &[usize]) -> Result<MlpModule> {
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let vb = vb.pp(format!("layer{i}"));
+                let bound = 1.0 / (w[0] as f64).sqrt();
+                let init = candle_nn::Init::Uniform { lo: -bound, up: bound };
+                let weight = vb.get_with_hints((w[1], w[0]), "weight", init)?;
+                let bias = vb.get_with_hints(w[1], "bias", init)?;
+                Ok(Linear::new(weight, Some(bias)))
+            })
+            .collect::<Result<_>>()?;
+        Ok(MlpModule { layers })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(&h)?;
+            if i + 1 < self.layers.len() {
+                h = h.elu(1.0)?;
+            }
+        }
+        Ok(h)
+    }
+
+    /// The weights as the ONNX writer's MLP (same `[out, in]` layout as `nn.Linear`).
+    pub fn to_mlp(&self) -> Result<Mlp> {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| {
+                let w = l.weight();
+                let (outputs, inputs) = w.dims2()?;
+                Ok(Dense {
+                    inputs,
+                    outputs,
+                    weight: w.flatten_all()?.to_vec1::<f32>()?,
+                    bias: l.bias().expect("layers have biases").to_vec1::<f32>()?,
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(Mlp { layers })
+    }
+}
+
+/// Actor (HIM estimator + head) and critic, with their variables in one map.
+pub struct ActorCritic {
+    pub vars: VarMap,
+    pub estimator: MlpModule,
+    pub head: MlpModule,
+    pub critic: MlpModule,
+    /// log of the action noise's standard deviation, per action.
+    pub log_std: Var,
+    pub step_size: usize,
+    pub history: usize,
+    pub order: HistoryOrder,
+    pub device: Device,
+}
+
+/// Size of Î: base velocity (3) + HIM latent (32).
+pub const HIM: usize = crate::policy::HIM_SIZE;
+
+impl ActorCritic {
+    /// The paper's sizes for `manifest` and a critic input of `critic_size`; initial noise std 1.
+    pub fn new(manifest: &Manifest, critic_size: usize, init_std: f64) -> Result<ActorCritic> {
+        let device = Device::Cpu;
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
+        let actions = manifest.action.joints.len();
+        let estimator = MlpModule::new(vb.pp("estimator"), &[manifest.actor_input_size(), 256, 256, HIM])?;
+        let head = MlpModule::new(vb.pp("head"), &[manifest.step_size() + HIM, 512, 256, 256, actions])?;
+        let critic = MlpModule::new(vb.pp("critic"), &[critic_size, 512, 256, 256, 1])?;
+        // Registered in the map (so it is optimised and checkpointed), then kept as a Var.
+        vb.get_with_hints(actions, "log_std", candle_nn::Init::Const(init_std.ln()))?;
+        let log_std = vars.data().lock().expect("var map").get("log_std").cloned().expect("log_std is registered");
+        Ok(ActorCritic {
+            vars,
+            estimator,
+            head,
+            critic,
+            log_std,
+            step_size: manifest.step_size(),
+            history: manifest.observation.history_length,
+            order: manifest.observation.history_order,
+            device,
+        })
+    }
+
+    /// Î = [velocity (3), L2-normalised latent (32)] from the flattened history.
+    pub fn him(&self, obs: &Tensor) -> Result<Tensor> {
+        let raw = self.estimator.forward(obs)?;
+        let velocity = raw.narrow(1, 0, 3)?;
+        let latent = raw.narrow(1, 3, HIM - 3)?;
+        let norm = latent.sqr()?.sum_keepdim(1)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
+        Tensor::cat(&[velocity, latent.broadcast_div(&norm)?], 1)
+    }
+
+    /// The action mean and Î. The head sees Î detached: the estimator learns from its own loss,
+    /// as in HIMLoco, not from the policy gradient.
+    pub fn actor(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
+        let him = self.him(obs)?;
+        let newest = match self.order {
+            HistoryOrder::NewestFirst => obs.narrow(1, 0, self.step_size)?,
+            HistoryOrder::NewestLast => obs.narrow(1, self.step_size * (self.history - 1), self.step_size)?,
+        };
+        let mean = self.head.forward(&Tensor::cat(&[newest, him.detach()], 1)?)?;
+        Ok((mean, him))
+    }
+
+    pub fn value(&self, critic_obs: &Tensor) -> Result<Tensor> {
+        self.critic.forward(critic_obs)?.squeeze(D::Minus1)
+    }
+
+    pub fn std(&self) -> Result<Tensor> {
+        self.log_std.as_tensor().exp()
+    }
+
+    /// Log-density of `actions` under N(mean, std^2), summed over actions (batch).
+    pub fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Result<Tensor> {
+        let log_std = self.log_std.as_tensor();
+        let z = actions.broadcast_sub(mean)?.broadcast_div(&log_std.exp()?)?;
+        let k = mean.dim(1)? as f64;
+        let per = (z.sqr()? * -0.5)?.sum(1)?;
+        per.broadcast_sub(&log_std.sum_all()?)? - 0.5 * k * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    /// Entropy of the Gaussian (the same for every sample).
+    pub fn entropy(&self) -> Result<Tensor> {
+        let k = self.log_std.as_tensor().dim(0)? as f64;
+        self.log_std.as_tensor().sum_all()? + 0.5 * k * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()
+    }
+
+    pub fn tensor(&self, rows: &[Vec<f32>]) -> Result<Tensor> {
+        let n = rows.len();
+        let d = rows.first().map_or(0, |r| r.len());
+        Tensor::from_vec(rows.iter().flatten().copied().collect::<Vec<f32>>(), (n, d), &self.device)
+    }
+}

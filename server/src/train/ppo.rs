@@ -1,0 +1,281 @@
+//! PPO as RSL-RL does it (SPEC 5): GAE, clipped surrogate, clipped value loss, entropy bonus,
+//! an adaptive learning rate from the KL divergence, gradient-norm clipping, and a symmetry
+//! (mirror) loss; plus the HIM estimator's velocity regression.
+
+use candle_core::{Result, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use super::mirror::VectorMirror;
+use super::nets::ActorCritic;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PpoConfig {
+    pub learning_rate: f64,
+    /// RSL-RL's "adaptive" schedule: keep the KL near `desired_kl`.
+    pub adaptive_lr: bool,
+    pub desired_kl: f64,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub clip: f64,
+    pub value_loss_coef: f64,
+    pub clipped_value_loss: bool,
+    pub entropy_coef: f64,
+    pub max_grad_norm: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub init_noise_std: f64,
+    pub symmetry_coef: f64,
+    /// Not in the paper: the weight of the estimator's velocity regression.
+    pub estimator_coef: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            learning_rate: 1e-3,
+            adaptive_lr: true,
+            desired_kl: 0.01,
+            gamma: 0.99,
+            lambda: 0.95,
+            clip: 0.2,
+            value_loss_coef: 1.0,
+            clipped_value_loss: true,
+            entropy_coef: 0.01,
+            max_grad_norm: 1.0,
+            epochs: 5,
+            minibatches: 4,
+            init_noise_std: 1.0,
+            symmetry_coef: 1.0,
+            estimator_coef: 1.0,
+        }
+    }
+}
+
+/// One rollout, flattened as step-major (t * envs + e).
+#[derive(Default)]
+pub struct Rollout {
+    pub actor_obs: Vec<Vec<f32>>,
+    pub critic_obs: Vec<Vec<f32>>,
+    pub actions: Vec<Vec<f32>>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    pub means: Vec<Vec<f32>>,
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+    pub velocity_targets: Vec<[f32; 3]>,
+    /// The action noise's std while the rollout was collected.
+    pub noise_std: Vec<f32>,
+    pub envs: usize,
+}
+
+impl Rollout {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Generalised advantage estimation; `last_values` are the critic's values after the last
+    /// step. Returns (advantages, returns).
+    pub fn gae(&self, last_values: &[f32], gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+        let n = self.len();
+        let e = self.envs;
+        let steps = n / e;
+        let mut adv = vec![0.0f32; n];
+        let mut next_adv = vec![0.0f64; e];
+        for t in (0..steps).rev() {
+            for k in 0..e {
+                let i = t * e + k;
+                let next_value = if t + 1 < steps { self.values[i + e] as f64 } else { last_values[k] as f64 };
+                let not_done = if self.dones[i] { 0.0 } else { 1.0 };
+                let delta = self.rewards[i] as f64 + gamma * next_value * not_done - self.values[i] as f64;
+                next_adv[k] = delta + gamma * lambda * not_done * next_adv[k];
+                adv[i] = next_adv[k] as f32;
+            }
+        }
+        let returns = adv.iter().zip(&self.values).map(|(a, v)| a + v).collect();
+        (adv, returns)
+    }
+}
+
+/// What an update did (for the metrics log).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct UpdateStats {
+    pub surrogate_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub symmetry_loss: f64,
+    pub estimator_loss: f64,
+    pub kl: f64,
+    pub learning_rate: f64,
+    pub noise_std: f64,
+}
+
+pub struct Ppo {
+    pub config: PpoConfig,
+    pub optimizer: AdamW,
+    pub learning_rate: f64,
+    actor_mirror: VectorMirror,
+    action_mirror: VectorMirror,
+}
+
+impl Ppo {
+    /// `actor_mirror` mirrors the actor's input (its history layout).
+    pub fn new(config: PpoConfig, nets: &ActorCritic, actor_mirror: VectorMirror) -> Result<Ppo> {
+        let params = ParamsAdamW { lr: config.learning_rate, weight_decay: 0.0, ..Default::default() };
+        Ok(Ppo {
+            optimizer: AdamW::new(nets.vars.all_vars(), params)?,
+            learning_rate: config.learning_rate,
+            config,
+            actor_mirror,
+            action_mirror: VectorMirror::actions(),
+        })
+    }
+
+    /// Several epochs of minibatch updates over the rollout.
+    pub fn update(
+        &mut self,
+        nets: &ActorCritic,
+        rollout: &Rollout,
+        last_values: &[f32],
+        rng: &mut impl rand::Rng,
+    ) -> Result<UpdateStats> {
+        let c = self.config.clone();
+        let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);
+        // Normalise advantages over the whole rollout.
+        let n = advantages.len();
+        let mean = advantages.iter().map(|a| *a as f64).sum::<f64>() / n as f64;
+        let std = (advantages.iter().map(|a| (*a as f64 - mean).powi(2)).sum::<f64>() / n as f64).sqrt().max(1e-8);
+        let advantages: Vec<f32> = advantages.iter().map(|a| ((*a as f64 - mean) / std) as f32).collect();
+        let mut stats = UpdateStats::default();
+        let mut count = 0.0;
+        let mut order: Vec<usize> = (0..n).collect();
+        let batch = n.div_ceil(c.minibatches.max(1));
+        for _ in 0..c.epochs {
+            order.shuffle(rng);
+            for chunk in order.chunks(batch) {
+                let pick = |v: &Vec<Vec<f32>>| chunk.iter().map(|&i| v[i].clone()).collect::<Vec<_>>();
+                let obs = nets.tensor(&pick(&rollout.actor_obs))?;
+                let critic_obs = nets.tensor(&pick(&rollout.critic_obs))?;
+                let actions = nets.tensor(&pick(&rollout.actions))?;
+                let old_means = nets.tensor(&pick(&rollout.means))?;
+                let scalar = |v: &[f32]| {
+                    Tensor::from_vec(chunk.iter().map(|&i| v[i]).collect::<Vec<f32>>(), chunk.len(), &nets.device)
+                };
+                let old_log_probs = scalar(&rollout.log_probs)?;
+                let old_values = scalar(&rollout.values)?;
+                let adv = scalar(&advantages)?;
+                let ret = scalar(&returns)?;
+                let targets: Vec<Vec<f32>> = chunk.iter().map(|&i| rollout.velocity_targets[i].to_vec()).collect();
+                let velocity_targets = nets.tensor(&targets)?;
+
+                let (means, him) = nets.actor(&obs)?;
+                let log_probs = nets.log_prob(&means, &actions)?;
+                let ratio = (log_probs - &old_log_probs)?.exp()?;
+                let surrogate = (&ratio * &adv)?;
+                let clipped = (ratio.clamp(1.0 - c.clip, 1.0 + c.clip)? * &adv)?;
+                let surrogate_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
+                let values = nets.value(&critic_obs)?;
+                let value_loss = if c.clipped_value_loss {
+                    let clipped_values = (&old_values + (&values - &old_values)?.clamp(-c.clip, c.clip)?)?;
+                    let a = (&values - &ret)?.sqr()?;
+                    let b = (clipped_values - &ret)?.sqr()?;
+                    a.maximum(&b)?.mean_all()?
+                } else {
+                    (&values - &ret)?.sqr()?.mean_all()?
+                };
+                let entropy = nets.entropy()?;
+                // Symmetry: the policy of the mirrored observation is the mirror of the policy.
+                let mirrored_obs: Vec<Vec<f32>> =
+                    pick(&rollout.actor_obs).iter().map(|o| self.actor_mirror.apply(o)).collect();
+                let (mirrored_means, _) = nets.actor(&nets.tensor(&mirrored_obs)?)?;
+                let means_rows: Vec<Vec<f32>> = means.to_vec2::<f32>()?;
+                let mirrored_targets: Vec<Vec<f32>> = means_rows.iter().map(|m| self.action_mirror.apply(m)).collect();
+                let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;
+                let estimator_loss = (him.narrow(1, 0, 3)? - velocity_targets)?.sqr()?.mean_all()?;
+                let loss = (&surrogate_loss
+                    + (&value_loss * c.value_loss_coef)?
+                    + (&entropy * -c.entropy_coef)?
+                    + (&symmetry_loss * c.symmetry_coef)?
+                    + (&estimator_loss * c.estimator_coef)?)?;
+
+                let mut grads = loss.backward()?;
+                clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
+                self.optimizer.step(&grads)?;
+
+                // KL(old || new) for the adaptive learning rate.
+                let std_new = nets.std()?;
+                let std_old = Tensor::from_vec(rollout.noise_std.clone(), rollout.noise_std.len(), &nets.device)?;
+                let kl = kl_divergence(&old_means, &std_old, &means.detach(), &std_new.detach())?;
+                if c.adaptive_lr {
+                    if kl > 2.0 * c.desired_kl {
+                        self.learning_rate = (self.learning_rate / 1.5).max(1e-5);
+                    } else if kl < c.desired_kl / 2.0 && kl > 0.0 {
+                        self.learning_rate = (self.learning_rate * 1.5).min(1e-2);
+                    }
+                    self.optimizer.set_learning_rate(self.learning_rate);
+                }
+                stats.surrogate_loss += surrogate_loss.to_scalar::<f32>()? as f64;
+                stats.value_loss += value_loss.to_scalar::<f32>()? as f64;
+                stats.entropy += entropy.to_scalar::<f32>()? as f64;
+                stats.symmetry_loss += symmetry_loss.to_scalar::<f32>()? as f64;
+                stats.estimator_loss += estimator_loss.to_scalar::<f32>()? as f64;
+                stats.kl += kl;
+                count += 1.0;
+            }
+        }
+        for v in [
+            &mut stats.surrogate_loss,
+            &mut stats.value_loss,
+            &mut stats.entropy,
+            &mut stats.symmetry_loss,
+            &mut stats.estimator_loss,
+            &mut stats.kl,
+        ] {
+            *v /= count;
+        }
+        stats.learning_rate = self.learning_rate;
+        stats.noise_std = nets.std()?.mean_all()?.to_scalar::<f32>()? as f64;
+        Ok(stats)
+    }
+}
+
+/// Scales all gradients so their global norm is at most `max_norm`.
+fn clip_gradients(
+    grads: &mut candle_core::backprop::GradStore,
+    vars: &[candle_core::Var],
+    max_norm: f64,
+) -> Result<()> {
+    let mut total = 0.0f64;
+    for v in vars {
+        if let Some(g) = grads.get(v.as_tensor()) {
+            total += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+        }
+    }
+    let norm = total.sqrt();
+    if norm > max_norm {
+        let scale = max_norm / (norm + 1e-6);
+        for v in vars {
+            if let Some(g) = grads.remove(v.as_tensor()) {
+                grads.insert(v.as_tensor(), (g * scale)?);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Mean KL(N(mu_old, s_old) || N(mu_new, s_new)) over the batch, diagonal Gaussians.
+fn kl_divergence(mu_old: &Tensor, std_old: &Tensor, mu_new: &Tensor, std_new: &Tensor) -> Result<f64> {
+    let var_old = std_old.sqr()?;
+    let var_new = std_new.sqr()?;
+    let log_ratio = std_new.log()?.broadcast_sub(&std_old.log()?)?;
+    let diff = (mu_old - mu_new)?.sqr()?;
+    let term = diff.broadcast_add(&var_old)?.broadcast_div(&(var_new * 2.0)?)?;
+    let kl = (term.broadcast_add(&log_ratio)? - 0.5)?.sum(1)?.mean_all()?;
+    Ok(kl.to_scalar::<f32>()? as f64)
+}

@@ -1,0 +1,332 @@
+//! `fame train`: the training loop with checkpoints and resume, the metrics log, the training
+//! curve, and the export of the policy bundle.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::env::{EnvConfig, VecEnv};
+use super::mirror::VectorMirror;
+use super::nets::ActorCritic;
+use super::ppo::{Ppo, PpoConfig, Rollout};
+use crate::policy::onnx_writer::{HistoryOrder, him_actor_graph};
+use crate::policy::{Manifest, Variant, write_bundle};
+
+/// Everything a run is made of; every default is the paper's value or, where the paper gives
+/// none, the choice documented in `assets/train.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    pub num_envs: usize,
+    pub steps_per_env: usize,
+    pub iterations: usize,
+    pub seed: u64,
+    /// Environment threads; 0 = all cores.
+    pub threads: usize,
+    pub checkpoint_every: usize,
+    pub history_order: HistoryOrder,
+    pub env: EnvConfig,
+    pub ppo: PpoConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            num_envs: 64,
+            steps_per_env: 24,
+            iterations: 3000,
+            seed: 1,
+            threads: 0,
+            checkpoint_every: 25,
+            history_order: HistoryOrder::NewestFirst,
+            env: EnvConfig::default(),
+            ppo: PpoConfig::default(),
+        }
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub wall_s: f64,
+    pub env_steps_per_s: f64,
+    pub mean_reward: f64,
+    /// Over the episodes that ended in this iteration (none may have).
+    pub mean_episode_length: Option<f64>,
+    pub mean_episode_return: Option<f64>,
+    pub episodes: usize,
+    pub reward_terms: Vec<(String, f64)>,
+    pub surrogate_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub symmetry_loss: f64,
+    pub estimator_loss: f64,
+    pub kl: f64,
+    pub learning_rate: f64,
+    pub noise_std: f64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct RunState {
+    iteration: usize,
+    env_steps: u64,
+    wall_s: f64,
+    learning_rate: f64,
+}
+
+/// The actor's input layout for the symmetry loss.
+fn actor_mirror(manifest: &Manifest) -> anyhow::Result<VectorMirror> {
+    anyhow::ensure!(manifest.encoder.is_none(), "symmetry for the encoder's latent comes with Training II");
+    Ok(VectorMirror::paper_step().repeated(manifest.observation.history_length))
+}
+
+/// Writes the bundle of the current networks to `dir`.
+pub fn export_bundle(
+    nets: &ActorCritic,
+    manifest: &Manifest,
+    dir: &Path,
+    notes: serde_json::Value,
+) -> anyhow::Result<()> {
+    let estimator = nets.estimator.to_mlp()?;
+    let head = nets.head.to_mlp()?;
+    let actor = him_actor_graph(
+        &estimator,
+        &head,
+        manifest.step_size(),
+        manifest.observation.history_length,
+        manifest.observation.history_order,
+        "HIM actor trained by fame train",
+    );
+    let mut manifest = manifest.clone();
+    manifest.notes = notes;
+    write_bundle(dir, &manifest, &[("actor.onnx", actor)])?;
+    Ok(())
+}
+
+/// Runs (or resumes) training into `out`; exports the bundle to `out/bundle` at every checkpoint.
+pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool) -> anyhow::Result<()> {
+    anyhow::ensure!(variant == Variant::Base, "this release trains Base; Base+Curr and FAME come with Training II");
+    std::fs::create_dir_all(out)?;
+    let manifest = Manifest::paper(variant, variant.label(), config.history_order);
+    let threads = if config.threads == 0 {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    } else {
+        config.threads
+    };
+    let mut venv = VecEnv::new(&manifest, &config.env, config.num_envs, config.seed, threads);
+    let nets = ActorCritic::new(&manifest, venv.envs[0].critic_size(), config.ppo.init_noise_std)?;
+    let mut ppo = Ppo::new(config.ppo.clone(), &nets, actor_mirror(&manifest)?)?;
+    let checkpoint = out.join("checkpoint.safetensors");
+    let state_path = out.join("state.json");
+    let mut state = RunState { learning_rate: config.ppo.learning_rate, ..Default::default() };
+    if checkpoint.is_file() && state_path.is_file() {
+        let mut vars = nets.vars.clone();
+        vars.load(&checkpoint).with_context(|| format!("loading {}", checkpoint.display()))?;
+        state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)?;
+        ppo.learning_rate = state.learning_rate;
+        eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
+    }
+    std::fs::write(out.join("config.json"), serde_json::to_string_pretty(config)?)?;
+    let mut metrics_file = std::fs::OpenOptions::new().create(true).append(true).open(out.join("metrics.jsonl"))?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ state.iteration as u64);
+    let bar = progress.then(|| {
+        let bar = indicatif::ProgressBar::new(config.iterations as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} iterations  ETA {eta}  {msg}")
+                .expect("template"),
+        );
+        bar.set_position(state.iteration as u64);
+        bar
+    });
+    let n = venv.len();
+    let mut episode_returns = vec![0.0f64; n];
+    let gamma = config.ppo.gamma;
+    while state.iteration < config.iterations {
+        let start = Instant::now();
+        let std: Vec<f32> = nets.std()?.to_vec1::<f32>()?;
+        let mut rollout = Rollout { envs: n, noise_std: std.clone(), ..Default::default() };
+        let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
+        let mut term_sums: Vec<(String, f64)> = Vec::new();
+        for _ in 0..config.steps_per_env {
+            let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
+            let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
+            let obs_t = nets.tensor(&obs)?;
+            let (means, _) = nets.actor(&obs_t)?;
+            let means = means.detach();
+            let values = nets.value(&nets.tensor(&critic_obs)?)?.detach().to_vec1::<f32>()?;
+            let mean_rows = means.to_vec2::<f32>()?;
+            let actions: Vec<Vec<f32>> = mean_rows
+                .iter()
+                .map(|m| {
+                    m.iter()
+                        .zip(&std)
+                        .map(|(mu, s)| {
+                            let e: f32 = StandardNormal.sample(&mut rng);
+                            mu + s * e
+                        })
+                        .collect()
+                })
+                .collect();
+            let log_probs = nets.log_prob(&means, &nets.tensor(&actions)?)?.to_vec1::<f32>()?;
+            let velocities: Vec<[f32; 3]> = venv.envs.iter().map(|e| e.base_linvel).collect();
+            let steps = venv.step(&actions);
+            for (k, s) in steps.iter().enumerate() {
+                // Time-outs are not failures: bootstrap with the value of the state.
+                let reward = s.reward + if s.timeout { gamma * values[k] as f64 } else { 0.0 };
+                episode_returns[k] += s.reward;
+                if s.done {
+                    finished_lengths.push(s.episode_length as f64);
+                    finished_returns.push(episode_returns[k]);
+                    episode_returns[k] = 0.0;
+                }
+                rollout.rewards.push(reward as f32);
+                rollout.dones.push(s.done);
+                if term_sums.is_empty() {
+                    term_sums = s.terms.iter().map(|(t, _)| (t.to_string(), 0.0)).collect();
+                }
+                for (sum, (_, v)) in term_sums.iter_mut().zip(&s.terms) {
+                    sum.1 += v;
+                }
+            }
+            rollout.actor_obs.extend(obs);
+            rollout.critic_obs.extend(critic_obs);
+            rollout.actions.extend(actions);
+            rollout.log_probs.extend(log_probs);
+            rollout.values.extend(values);
+            rollout.means.extend(mean_rows);
+            rollout.velocity_targets.extend(velocities);
+        }
+        let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
+        let last_values = nets.value(&nets.tensor(&critic_obs)?)?.detach().to_vec1::<f32>()?;
+        let stats = ppo.update(&nets, &rollout, &last_values, &mut rng)?;
+        let samples = rollout.len();
+        state.iteration += 1;
+        state.env_steps += samples as u64;
+        let wall = start.elapsed().as_secs_f64();
+        state.wall_s += wall;
+        state.learning_rate = ppo.learning_rate;
+        let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
+        let metrics = IterationMetrics {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            wall_s: state.wall_s,
+            env_steps_per_s: samples as f64 / wall,
+            mean_reward: rollout.rewards.iter().map(|r| *r as f64).sum::<f64>() / samples as f64,
+            mean_episode_length: mean(&finished_lengths),
+            mean_episode_return: mean(&finished_returns),
+            episodes: finished_lengths.len(),
+            reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
+            surrogate_loss: stats.surrogate_loss,
+            value_loss: stats.value_loss,
+            entropy: stats.entropy,
+            symmetry_loss: stats.symmetry_loss,
+            estimator_loss: stats.estimator_loss,
+            kl: stats.kl,
+            learning_rate: stats.learning_rate,
+            noise_std: stats.noise_std,
+        };
+        writeln!(metrics_file, "{}", serde_json::to_string(&metrics)?)?;
+        metrics_file.flush()?;
+        if let Some(bar) = &bar {
+            bar.set_position(state.iteration as u64);
+            bar.set_message(format!(
+                "reward {:.3}  episode {:.0} steps  {:.0} steps/s",
+                metrics.mean_reward,
+                metrics.mean_episode_length.unwrap_or(f64::NAN),
+                metrics.env_steps_per_s
+            ));
+        }
+        if state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations {
+            save(&nets, &state, out)?;
+            let notes = serde_json::json!({
+                "trained_by": "fame train",
+                "iterations": state.iteration,
+                "env_steps": state.env_steps,
+                "wall_s": state.wall_s,
+                "machine": format!("{} cores", threads),
+            });
+            export_bundle(&nets, &manifest, &out.join("bundle"), notes)?;
+            if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
+                eprintln!("curve skipped: {e}");
+            }
+        }
+    }
+    if let Some(bar) = bar {
+        bar.finish();
+    }
+    Ok(())
+}
+
+fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> {
+    // Write then rename, so an interruption never leaves a half-written checkpoint.
+    let tmp = out.join("checkpoint.safetensors.tmp");
+    nets.vars.save(&tmp)?;
+    std::fs::rename(&tmp, out.join("checkpoint.safetensors"))?;
+    std::fs::write(out.join("state.json"), serde_json::to_string_pretty(state)?)?;
+    Ok(())
+}
+
+/// Mean reward and episode length per iteration, as a PNG.
+pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
+    use plotters::prelude::*;
+    crate::eval::plots::ensure_font()?;
+    let text = std::fs::read_to_string(metrics).map_err(|e| e.to_string())?;
+    let rows: Vec<IterationMetrics> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    if rows.is_empty() {
+        return Err("no metrics yet".into());
+    }
+    let root = BitMapBackend::new(png, (1200, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let panels = root.split_evenly((1, 2));
+    let last = rows.last().map_or(1, |r| r.iteration) as f64;
+    type Series = Box<dyn Fn(&IterationMetrics) -> f64>;
+    let series: [(&str, Series); 2] = [
+        ("mean reward per step", Box::new(|r| r.mean_reward)),
+        ("mean episode length (steps)", Box::new(|r| r.mean_episode_length.unwrap_or(f64::NAN))),
+    ];
+    for (panel, (label, pick)) in panels.iter().zip(series) {
+        let values: Vec<(f64, f64)> =
+            rows.iter().map(|r| (r.iteration as f64, pick(r))).filter(|(_, v)| v.is_finite()).collect();
+        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, v)| (a.min(*v), b.max(*v)));
+        let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (0.0, 1.0) };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(label, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..last.max(1.0), lo..hi + 1e-9)
+            .map_err(|e| e.to_string())?;
+        chart.configure_mesh().x_desc("iteration").label_style(("sans-serif", 13)).draw().map_err(|e| e.to_string())?;
+        chart.draw_series(LineSeries::new(values, BLUE.stroke_width(2))).map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Where a run writes by default.
+pub fn default_out(variant: Variant) -> PathBuf {
+    PathBuf::from(format!("runs/{}", variant.label()))
+}
+
+/// Loads a TOML config; a missing field takes its default.
+pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrainConfig> {
+    match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+        }
+        None => Ok(TrainConfig::default()),
+    }
+}
+
+/// The networks' actions for `obs` (for the export test).
+pub fn actions_of(nets: &ActorCritic, obs: &[Vec<f32>]) -> anyhow::Result<Vec<Vec<f32>>> {
+    let (means, _) = nets.actor(&nets.tensor(obs)?)?;
+    Ok(means.to_vec2::<f32>()?)
+}
