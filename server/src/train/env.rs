@@ -51,6 +51,8 @@ pub struct EnvConfig {
     pub rewards: RewardConfig,
     /// Domain randomization on (the paper's ranges, `sim::randomization`).
     pub randomize: bool,
+    /// Clip the per-step reward at zero (legged_gym's `only_positive_rewards`).
+    pub only_positive_rewards: bool,
 }
 
 impl Default for EnvConfig {
@@ -62,6 +64,7 @@ impl Default for EnvConfig {
             noise: NoiseConfig::default(),
             rewards: RewardConfig::default(),
             randomize: true,
+            only_positive_rewards: true,
         }
     }
 }
@@ -285,6 +288,16 @@ impl StandEnv {
             self.next_push_s += self.ranges.push_interval_s;
         }
         let breakdown = evaluate(&self.reward_state(), &self.config.rewards);
+        // legged_gym (and so the paper's weights) scales every weight by the control period:
+        // the reward is a rate, per second. Without it the returns are 50 times larger and the
+        // critic's gradient swamps the actor's under the global gradient-norm clip.
+        let mut reward = breakdown.total * crate::control::CONTROL_DT_S;
+        // legged_gym's `only_positive_rewards`: with the penalties outweighing the rewards early
+        // on, a negative per-step reward teaches the policy to end episodes by falling (measured:
+        // episode length fell from 60 to 10 steps in 130 iterations without it).
+        if self.config.only_positive_rewards {
+            reward = reward.max(0.0);
+        }
         let fallen = self.sim.fall_status().fallen;
         let timeout = !fallen && self.sim.time_s() >= self.config.episode_s - 1e-9;
         let episode_length = self.steps;
@@ -294,7 +307,7 @@ impl StandEnv {
         } else {
             self.observe();
         }
-        Step { reward: breakdown.total, terms: breakdown.terms, done, timeout, episode_length }
+        Step { reward, terms: breakdown.terms, done, timeout, episode_length }
     }
 }
 
