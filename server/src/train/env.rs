@@ -53,6 +53,8 @@ pub struct EnvConfig {
     pub randomize: bool,
     /// Clip the per-step reward at zero (legged_gym's `only_positive_rewards`).
     pub only_positive_rewards: bool,
+    /// Added to the reward of the step that falls (legged_gym's `termination`), already per step.
+    pub termination_penalty: f64,
 }
 
 impl Default for EnvConfig {
@@ -64,7 +66,8 @@ impl Default for EnvConfig {
             noise: NoiseConfig::default(),
             rewards: RewardConfig::default(),
             randomize: true,
-            only_positive_rewards: true,
+            only_positive_rewards: false,
+            termination_penalty: -50.0,
         }
     }
 }
@@ -292,14 +295,22 @@ impl StandEnv {
         // the reward is a rate, per second. Without it the returns are 50 times larger and the
         // critic's gradient swamps the actor's under the global gradient-norm clip.
         let mut reward = breakdown.total * crate::control::CONTROL_DT_S;
-        // legged_gym's `only_positive_rewards`: with the penalties outweighing the rewards early
-        // on, a negative per-step reward teaches the policy to end episodes by falling (measured:
-        // episode length fell from 60 to 10 steps in 130 iterations without it).
+        // legged_gym's `only_positive_rewards`. Off by default: with the paper's weights and its
+        // exploration noise (std 1) every step's reward is negative (action smoothness and DoF
+        // acceleration alone outweigh the positive terms ten times), so clipping left no signal
+        // at all (measured: mean reward exactly 0 for 75 iterations).
         if self.config.only_positive_rewards {
             reward = reward.max(0.0);
         }
         let fallen = self.sim.fall_status().fallen;
         let timeout = !fallen && self.sim.time_s() >= self.config.episode_s - 1e-9;
+        // legged_gym's termination term: without it a negative per-step reward teaches the policy
+        // to end episodes by falling (measured: episode length fell from 60 to 10 steps in 130
+        // iterations). It must outweigh the discounted penalties of staying up (~ -0.6 per step
+        // early on, about -60 over the horizon).
+        if fallen {
+            reward += self.config.termination_penalty;
+        }
         let episode_length = self.steps;
         let done = fallen || timeout;
         if done {
