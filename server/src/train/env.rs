@@ -67,7 +67,7 @@ impl Default for EnvConfig {
             rewards: RewardConfig::default(),
             randomize: true,
             only_positive_rewards: false,
-            termination_penalty: -50.0,
+            termination_penalty: -200.0,
         }
     }
 }
@@ -306,8 +306,8 @@ impl StandEnv {
         let timeout = !fallen && self.sim.time_s() >= self.config.episode_s - 1e-9;
         // legged_gym's termination term: without it a negative per-step reward teaches the policy
         // to end episodes by falling (measured: episode length fell from 60 to 10 steps in 130
-        // iterations). It must outweigh the discounted penalties of staying up (~ -0.6 per step
-        // early on, about -60 over the horizon).
+        // iterations). It must clearly outweigh the discounted penalties of staying up (about
+        // -0.6 per step early on, -60 over the horizon): -50 still let episodes shorten, -200 not.
         if fallen {
             reward += self.config.termination_penalty;
         }
