@@ -14,13 +14,7 @@ use rand::SeedableRng;
 
 fn tick(control: &mut ControlLoop, sim: &mut Simulator, targets: &Targets) -> (SimState, TickReport) {
     let state = sim.state();
-    let sensors = Sensors {
-        q_rad: &state.q_rad,
-        dq_radps: &state.dq_radps,
-        tau_nm: &state.tau_measured_nm,
-        imu: &state.imu,
-        true_hand_forces_world_n: Some(state.hand_forces_world_n),
-    };
+    let sensors = Sensors::from_sim(&state);
     let report = control.tick(&sensors, targets);
     sim.set_command(report.command.clone());
     sim.step_control();
@@ -155,13 +149,7 @@ fn switching_blends_without_a_jump() {
     // What the fixture alone would command at the switch, from the same state.
     let mut solo = PolicyController::new("solo", PolicyBundle::load(&dir).unwrap(), tables);
     let state = sim.state();
-    let sensors = Sensors {
-        q_rad: &state.q_rad,
-        dq_radps: &state.dq_radps,
-        tau_nm: &state.tau_measured_nm,
-        imu: &state.imu,
-        true_hand_forces_world_n: None,
-    };
+    let sensors = Sensors { true_hand_forces_world_n: None, ..Sensors::from_sim(&state) };
     let input = fame::control::TickInput { sensors, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     let alone = solo.tick(&input).unwrap().command;
     control.switch_to("fixture").unwrap();

@@ -284,8 +284,14 @@ fn parse_hands(h: &str) -> Result<fame::eval::probes::Hands> {
         .map_err(|_| anyhow::anyhow!("unknown hands `{h}` (left, right, both)"))
 }
 
+/// The bundle folder behind `controller` (none for `com_balance`), checked by loading it once.
+fn bundle_dirs(controller: &str, policies: &std::path::Path) -> Result<Vec<(String, PathBuf)>> {
+    let loaded = fame::eval::runner::load_bundles(&[controller.to_string()], policies)?;
+    Ok(loaded.into_iter().map(|(n, b)| (n, b.dir)).collect())
+}
+
 fn probe_command(probe: ProbeKind) -> Result<()> {
-    use fame::eval::{Protocol, plots, probes, runner};
+    use fame::eval::{Protocol, plots, probes};
     match probe {
         ProbeKind::Envelope {
             controller,
@@ -300,10 +306,7 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
             policies,
         } => {
             let hands = parse_hands(&hands)?;
-            let bundles: Vec<(String, PathBuf)> = runner::load_bundles(std::slice::from_ref(&controller), &policies)?
-                .into_iter()
-                .map(|(n, b)| (n, b.dir))
-                .collect();
+            let bundles = bundle_dirs(&controller, &policies)?;
             let protocol = Protocol { horizon_s: horizon, ..Default::default() };
             let bar = indicatif::ProgressBar::new(directions as u64);
             let points = probes::directional_envelope(
@@ -343,10 +346,7 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
         }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
             let hands = parse_hands(&hands)?;
-            let bundles: Vec<(String, PathBuf)> = runner::load_bundles(std::slice::from_ref(&controller), &policies)?
-                .into_iter()
-                .map(|(n, b)| (n, b.dir))
-                .collect();
+            let bundles = bundle_dirs(&controller, &policies)?;
             let protocol = Protocol { horizon_s: horizon, ..Default::default() };
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let kg =

@@ -52,6 +52,19 @@ pub struct Sensors<'a> {
     pub true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
 
+impl<'a> Sensors<'a> {
+    /// The simulated robot's sensors, with its ground-truth hand forces.
+    pub fn from_sim(state: &'a crate::sim::SimState) -> Sensors<'a> {
+        Sensors {
+            q_rad: &state.q_rad,
+            dq_radps: &state.dq_radps,
+            tau_nm: &state.tau_measured_nm,
+            imu: &state.imu,
+            true_hand_forces_world_n: Some(state.hand_forces_world_n),
+        }
+    }
+}
+
 /// What a controller sees each tick.
 #[derive(Clone, Copy, Debug)]
 pub struct TickInput<'a> {

@@ -133,13 +133,7 @@ pub fn run_trial(
             forces_on = true;
         }
         let state = sim.state();
-        let sensors = Sensors {
-            q_rad: &state.q_rad,
-            dq_radps: &state.dq_radps,
-            tau_nm: &state.tau_measured_nm,
-            imu: &state.imu,
-            true_hand_forces_world_n: Some(state.hand_forces_world_n),
-        };
+        let sensors = Sensors::from_sim(&state);
         let report = control.tick(&sensors, &targets);
         fell_back |= report.fallback.is_some();
         sim.set_command(report.command);
