@@ -100,7 +100,7 @@ enum Command {
     Bench {
         /// Which benchmarks: `dynamics` (kinematics, Jacobians, gravity, RNEA, estimator, IK)
         /// `sim` (the simulator's real-time factor, against MuJoCo) or `control` (one control
-        /// tick of a FAME bundle, against onnxruntime).
+        /// tick of a FAME bundle, against onnxruntime) or `train` (training env-steps/s).
         #[arg(default_value = "dynamics")]
         which: String,
         /// Seconds spent on each benchmark.
@@ -512,7 +512,8 @@ fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>,
         "dynamics" => {}
         "sim" => return sim_bench(budget, reference, python, json),
         "control" => return control_bench(budget, reference, python, json),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control)"),
+        "train" => return train_bench(json),
+        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control, train)"),
     }
     let rows = bench::dynamics_benchmarks(budget);
     let reference = if reference { pinocchio_reference(python, seconds) } else { Err(anyhow::anyhow!("skipped")) };
@@ -543,6 +544,37 @@ fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>,
             }
         }
         Err(e) => println!("\n(reference not run: {e})"),
+    }
+    Ok(())
+}
+
+/// Three iterations of the default training configuration; prints env-steps/s and where the time goes.
+fn train_bench(json: bool) -> Result<()> {
+    use fame::train::run::{IterationMetrics, TrainConfig, train};
+    let dir = std::env::temp_dir().join(format!("fame-bench-train-{}", std::process::id()));
+    let config = TrainConfig { iterations: 3, checkpoint_every: 1000, ..Default::default() };
+    train(fame::policy::Variant::Base, &config, &dir, false)?;
+    let rows: Vec<IterationMetrics> = std::fs::read_to_string(dir.join("metrics.jsonl"))?
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let _ = std::fs::remove_dir_all(&dir);
+    // The first iteration warms caches and allocators; report the others.
+    let steady: Vec<&IterationMetrics> = rows.iter().skip(1).collect();
+    let n = steady.len().max(1) as f64;
+    let steps_per_s = steady.iter().map(|r| r.env_steps_per_s).sum::<f64>() / n;
+    let rollout = steady.iter().map(|r| r.rollout_s).sum::<f64>() / n;
+    let update = steady.iter().map(|r| r.update_s).sum::<f64>() / n;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"env_steps_per_s": steps_per_s, "rollout_s": rollout, "update_s": update, "samples_per_iteration": config.num_envs * config.steps_per_env})
+        );
+    } else {
+        println!(
+            "training, {} envs x {} steps per iteration: {steps_per_s:.0} env-steps/s (rollout {rollout:.2} s, PPO update {update:.2} s per iteration)",
+            config.num_envs, config.steps_per_env
+        );
     }
     Ok(())
 }

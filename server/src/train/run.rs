@@ -57,6 +57,11 @@ pub struct IterationMetrics {
     pub env_steps: u64,
     pub wall_s: f64,
     pub env_steps_per_s: f64,
+    /// Time spent collecting the rollout and in the PPO update, s.
+    #[serde(default)]
+    pub rollout_s: f64,
+    #[serde(default)]
+    pub update_s: f64,
     pub mean_reward: f64,
     /// Over the episodes that ended in this iteration (none may have).
     pub mean_episode_length: Option<f64>,
@@ -203,6 +208,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             rollout.means.extend(mean_rows);
             rollout.velocity_targets.extend(velocities);
         }
+        let rollout_s = start.elapsed().as_secs_f64();
         let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
         let last_values = nets.value(&nets.tensor(&critic_obs)?)?.detach().to_vec1::<f32>()?;
         let stats = ppo.update(&nets, &rollout, &last_values, &mut rng)?;
@@ -218,6 +224,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             env_steps: state.env_steps,
             wall_s: state.wall_s,
             env_steps_per_s: samples as f64 / wall,
+            rollout_s,
+            update_s: wall - rollout_s,
             mean_reward: rollout.rewards.iter().map(|r| *r as f64).sum::<f64>() / samples as f64,
             mean_episode_length: mean(&finished_lengths),
             mean_episode_return: mean(&finished_returns),
