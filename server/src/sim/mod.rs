@@ -212,7 +212,7 @@ impl Simulator {
         let imu = model.frame(&tables.frames.imu)?.clone();
         let nq = model.nq();
         let mut sim = Simulator {
-            sensors: sensors::SensorMemory::new(imu, nq),
+            sensors: sensors::SensorMemory::new(imu),
             model,
             world,
             links,
@@ -423,7 +423,7 @@ impl Simulator {
     }
 
     fn refresh_sensors(&mut self) {
-        self.sensors.update(&self.model, &self.world, &self.links, self.config.physics_dt_s, &self.gravity);
+        self.sensors.update(&self.world, &self.links, self.config.physics_dt_s, &self.gravity);
     }
 
     /// The sensors and ground truth after the last step. Joint torques carry the configured

@@ -3,7 +3,7 @@
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 use super::build::{Links, World};
-use crate::model::{Frame, RobotModel};
+use crate::model::Frame;
 
 /// The torso IMU (`imu_link`), as Unitree's LowState reports it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,7 +82,7 @@ pub struct SensorMemory {
 }
 
 impl SensorMemory {
-    pub fn new(imu_frame: Frame, _nq: usize) -> SensorMemory {
+    pub fn new(imu_frame: Frame) -> SensorMemory {
         SensorMemory {
             imu_frame,
             previous_velocity: None,
@@ -98,7 +98,7 @@ impl SensorMemory {
         self.previous_velocity = None;
     }
 
-    pub fn update(&mut self, _model: &RobotModel, world: &World, links: &Links, dt_s: f64, gravity: &Vector3<f64>) {
+    pub fn update(&mut self, world: &World, links: &Links, dt_s: f64, gravity: &Vector3<f64>) {
         let body = self.imu_frame.body;
         let pose = links.body_pose(world, body) * self.imu_frame.placement;
         let (velocity, angular) = links.body_velocity(world, body, &self.imu_frame.placement.translation.vector);
