@@ -162,3 +162,29 @@ impl ActorCritic {
         Tensor::from_vec(rows.iter().flatten().copied().collect::<Vec<f32>>(), (n, d), &self.device)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::Variant;
+
+    #[test]
+    fn log_density_and_entropy_are_the_gaussians() {
+        let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
+        let nets = ActorCritic::new(&manifest, 79, 0.5).unwrap();
+        let mean = nets.tensor(&[vec![0.0; 12]]).unwrap();
+        let actions = nets.tensor(&[vec![0.5; 12]]).unwrap();
+        let lp = nets.log_prob(&mean, &actions).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
+        // 12 dims of N(0, 0.5^2) at 0.5: each -0.5 - ln 0.5 - 0.5 ln 2 pi.
+        let per = -0.5 - 0.5f64.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        assert!((lp - 12.0 * per).abs() < 1e-4, "{lp}");
+        let h = nets.entropy().unwrap().to_scalar::<f32>().unwrap() as f64;
+        let per = 0.5f64.ln() + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
+        assert!((h - 12.0 * per).abs() < 1e-4, "{h}");
+        // Î's latent is unit length.
+        let obs = nets.tensor(&[vec![0.3; 228]]).unwrap();
+        let him = nets.him(&obs).unwrap().to_vec2::<f32>().unwrap();
+        let norm: f32 = him[0][3..].iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-5);
+    }
+}

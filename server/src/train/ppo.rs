@@ -279,3 +279,51 @@ fn kl_divergence(mu_old: &Tensor, std_old: &Tensor, mu_new: &Tensor, std_new: &T
     let kl = (term.broadcast_add(&log_ratio)? - 0.5)?.sum(1)?.mean_all()?;
     Ok(kl.to_scalar::<f32>()? as f64)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_a_hand_computation() {
+        // Two envs, three steps; env 1 falls at step 1 (its next value must not be used there).
+        let r = Rollout {
+            rewards: vec![1.0, 2.0, 0.5, -1.0, 1.0, 0.0],
+            values: vec![0.2, 0.4, 0.3, 0.1, 0.6, 0.5],
+            dones: vec![false, false, false, true, false, false],
+            envs: 2,
+            ..Default::default()
+        };
+        let (g, l) = (0.9, 0.8);
+        let (adv, ret) = r.gae(&[0.7, 0.9], g, l);
+        // Env 0: steps 0, 2, 4 with values 0.2, 0.3, 0.6, bootstrap 0.7.
+        let d4 = 1.0 + g * 0.7 - 0.6;
+        let d2 = 0.5 + g * 0.6 - 0.3;
+        let d0 = 1.0 + g * 0.3 - 0.2;
+        let a4 = d4;
+        let a2 = d2 + g * l * a4;
+        let a0 = d0 + g * l * a2;
+        // Env 1: steps 1 (done), 3, 5 with values 0.4, 0.1, 0.5, bootstrap 0.9.
+        let a5 = 0.0 + g * 0.9 - 0.5;
+        let a3 = -1.0 - 0.1; // done: no bootstrap, no carry
+        let a1 = 2.0 + g * 0.1 - 0.4 + g * l * a3;
+        let expected = [a0, a1, a2, a3, a4, a5];
+        for (k, (a, e)) in adv.iter().zip(expected).enumerate() {
+            assert!((*a as f64 - e).abs() < 1e-6, "step {k}: {a} vs {e}");
+            assert!((ret[k] - (adv[k] + r.values[k])).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn kl_of_gaussians_matches_the_closed_form() {
+        let d = candle_core::Device::Cpu;
+        let mu_old = Tensor::from_vec(vec![0.0f32, 1.0], (1, 2), &d).unwrap();
+        let mu_new = Tensor::from_vec(vec![0.5f32, 1.0], (1, 2), &d).unwrap();
+        let s_old = Tensor::from_vec(vec![1.0f32, 2.0], 2, &d).unwrap();
+        let s_new = Tensor::from_vec(vec![2.0f32, 2.0], 2, &d).unwrap();
+        let kl = kl_divergence(&mu_old, &s_old, &mu_new, &s_new).unwrap();
+        // Dim 0: ln 2 + (1 + 0.25) / 8 - 0.5; dim 1: 0.
+        let expected = 2f64.ln() + 1.25 / 8.0 - 0.5;
+        assert!((kl - expected).abs() < 1e-6, "{kl} vs {expected}");
+    }
+}
