@@ -136,6 +136,16 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         vars.load(&checkpoint).with_context(|| format!("loading {}", checkpoint.display()))?;
         state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)?;
         ppo.learning_rate = state.learning_rate;
+        // Iterations logged after the last checkpoint are run again: drop their lines.
+        let metrics_path = out.join("metrics.jsonl");
+        if let Ok(text) = std::fs::read_to_string(&metrics_path) {
+            let kept: String = text
+                .lines()
+                .filter(|l| serde_json::from_str::<IterationMetrics>(l).is_ok_and(|m| m.iteration <= state.iteration))
+                .map(|l| format!("{l}\n"))
+                .collect();
+            std::fs::write(&metrics_path, kept)?;
+        }
         eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
     }
     std::fs::write(out.join("config.json"), serde_json::to_string_pretty(config)?)?;
