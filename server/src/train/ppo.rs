@@ -104,7 +104,7 @@ impl Rollout {
 }
 
 /// What an update did (for the metrics log).
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct UpdateStats {
     pub surrogate_loss: f64,
     pub value_loss: f64,

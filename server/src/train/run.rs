@@ -68,14 +68,9 @@ pub struct IterationMetrics {
     pub mean_episode_return: Option<f64>,
     pub episodes: usize,
     pub reward_terms: Vec<(String, f64)>,
-    pub surrogate_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    pub symmetry_loss: f64,
-    pub estimator_loss: f64,
-    pub kl: f64,
-    pub learning_rate: f64,
-    pub noise_std: f64,
+    /// Losses, KL, learning rate and noise of the PPO update (flattened into the same line).
+    #[serde(flatten)]
+    pub update: super::ppo::UpdateStats,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -241,14 +236,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             mean_episode_return: mean(&finished_returns),
             episodes: finished_lengths.len(),
             reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
-            surrogate_loss: stats.surrogate_loss,
-            value_loss: stats.value_loss,
-            entropy: stats.entropy,
-            symmetry_loss: stats.symmetry_loss,
-            estimator_loss: stats.estimator_loss,
-            kl: stats.kl,
-            learning_rate: stats.learning_rate,
-            noise_std: stats.noise_std,
+            update: stats,
         };
         writeln!(metrics_file, "{}", serde_json::to_string(&metrics)?)?;
         metrics_file.flush()?;
