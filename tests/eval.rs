@@ -60,8 +60,14 @@ fn success_means_standing_the_whole_horizon() {
     let mut sim = Simulator::h12(SimConfig::default()).unwrap();
     let mut control = ControlLoop::new(urdf::h12(), tables, vec![]);
     let protocol = Protocol { horizon_s: 3.0, ..Default::default() };
-    let calm =
-        TrialSpec { config: "C4".into(), trial: 0, forces_n: [[0.0; 3]; 2], base_height_m: 1.0, force_onset_s: 0.0 };
+    let calm = TrialSpec {
+        config: "C4".into(),
+        trial: 0,
+        forces_n: [[0.0; 3]; 2],
+        base_height_m: 1.0,
+        force_onset_s: 0.0,
+        upper_body_rad: None,
+    };
     let r = run_trial(&mut sim, &mut control, "com_balance", &calm, &protocol).unwrap();
     assert!(r.success && r.time_of_fall_s.is_none());
     assert!((r.sim_time_s - 3.0).abs() < 1e-6);

@@ -12,5 +12,6 @@ pub mod eval;
 pub mod ik;
 pub mod model;
 pub mod policy;
+pub mod serve;
 pub mod sim;
 pub mod train;

@@ -12,13 +12,30 @@ use fame::model::{Geometry, JointTables, urdf};
 #[derive(Parser)]
 #[command(name = "fame", version, about = "Force-adaptive humanoid balance (FAME) on the Unitree H1_2")]
 struct Cli {
-    /// With no subcommand: the main job (today the model summary; the server once it exists).
+    /// With no subcommand: `serve` with its defaults (the main job).
     #[command(subcommand)]
     command: Option<Command>,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// The simulated H12 under a controller, with the browser UI (http://127.0.0.1:8080).
+    Serve {
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+        /// A folder of Unitree's STL meshes (e.g. ../shared/h1_2/meshes) to draw the links with.
+        #[arg(long)]
+        meshes: Option<PathBuf>,
+        /// Folder of policy bundles to offer.
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+        /// Controller at start (default: fame, else the best bundle present, else com_balance).
+        #[arg(long)]
+        controller: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
         /// A URDF of the H1_2 (Unitree's official one, or the FAME authors'); default: the project's.
@@ -313,6 +330,7 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
                 &bundles,
                 &controller,
                 &config,
+                None,
                 hands,
                 directions,
                 max_force,
@@ -410,8 +428,20 @@ fn bundle_command(action: BundleAction) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    let command = Cli::parse().command.unwrap_or(Command::Model { urdf: None, meshes: None, json: false });
+    let command = Cli::parse().command.unwrap_or(Command::Serve {
+        addr: ([127, 0, 0, 1], 8080).into(),
+        meshes: None,
+        policies: PathBuf::from("policies"),
+        controller: None,
+        seed: 1,
+    });
     match command {
+        Command::Serve { addr, meshes, policies, controller, seed } => {
+            if let Some(dir) = &meshes {
+                anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
+            }
+            fame::serve::run(fame::serve::ServeOptions { addr, meshes, policies, controller, seed })
+        }
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
         Command::Bundle { action } => bundle_command(action),

@@ -57,6 +57,10 @@ pub struct TrialSpec {
     /// When the forces start, s (0 in the paper's protocol; the step-load probe starts later).
     #[serde(default)]
     pub force_onset_s: f64,
+    /// An upper-body pose q_ub (15, rad) that replaces the configuration's preset (the UI's
+    /// probe of the pose on screen); `config` then only names the trial.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upper_body_rad: Option<Vec<f64>>,
 }
 
 /// A trial's seed from the protocol's seed, the configuration and the index (SplitMix64 mixing,
@@ -86,6 +90,7 @@ impl Protocol {
             forces_n,
             base_height_m: rng.random_range(lo..=hi),
             force_onset_s: 0.0,
+            upper_body_rad: None,
         }
     }
 }
@@ -115,16 +120,23 @@ pub fn run_trial(
     protocol: &Protocol,
 ) -> Result<TrialResult, String> {
     let tables = JointTables::h12();
-    let preset = tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?;
-    let q = tables.pose_with_upper_body(&preset.q_ub);
+    let q_ub = match &spec.upper_body_rad {
+        Some(q_ub) if q_ub.len() == tables.groups.upper_body.len() => q_ub.clone(),
+        Some(q_ub) => {
+            return Err(format!("an upper-body pose has {} angles, not {}", tables.groups.upper_body.len(), q_ub.len()));
+        }
+        None => {
+            tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?.q_ub.clone()
+        }
+    };
+    let q = tables.pose_with_upper_body(&q_ub);
     sim.reset(Some((&crate::sim::standing_base(sim.model(), &q, 0.0), &q)));
     control.reset();
     control.switch_to(controller)?;
     control.oracle_forces = protocol.oracle_forces;
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
-    let targets =
-        Targets { upper_body_rad: preset.q_ub.clone(), base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
+    let targets = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
     let mut fell_back = false;
     let mut fall = None;
     while sim.time_s() < protocol.horizon_s - 1e-9 {

@@ -47,6 +47,8 @@ pub fn sphere_directions(n: usize) -> Vec<[f64; 3]> {
 pub struct ProbeRig {
     sim: Simulator,
     control: ControlLoop,
+    /// An upper-body pose that replaces the configuration's preset.
+    pose_override: Option<Vec<f64>>,
 }
 
 impl ProbeRig {
@@ -61,7 +63,13 @@ impl ProbeRig {
         Ok(ProbeRig {
             sim: Simulator::h12(SimConfig::default()).map_err(|e| e.to_string())?,
             control: ControlLoop::new(urdf::h12(), tables, controllers),
+            pose_override: None,
         })
+    }
+
+    /// Probe this upper-body pose q_ub (15, rad) instead of the configurations' presets.
+    pub fn set_pose(&mut self, upper_body_rad: Option<Vec<f64>>) {
+        self.pose_override = upper_body_rad;
     }
 
     /// Whether the robot stands the horizon with these forces.
@@ -73,7 +81,14 @@ impl ProbeRig {
         onset_s: f64,
         protocol: &Protocol,
     ) -> Result<bool, String> {
-        let spec = TrialSpec { config: config.into(), trial: 0, forces_n, base_height_m: 1.0, force_onset_s: onset_s };
+        let spec = TrialSpec {
+            config: config.into(),
+            trial: 0,
+            forces_n,
+            base_height_m: 1.0,
+            force_onset_s: onset_s,
+            upper_body_rad: self.pose_override.clone(),
+        };
         Ok(run_trial(&mut self.sim, &mut self.control, controller, &spec, protocol)?.success)
     }
 }
@@ -92,6 +107,7 @@ pub fn directional_envelope(
     bundles: &[(String, std::path::PathBuf)],
     controller: &str,
     config: &str,
+    upper_body_rad: Option<&[f64]>,
     hands: Hands,
     directions: usize,
     max_n: f64,
@@ -110,7 +126,10 @@ pub fn directional_envelope(
                 s.spawn(move || {
                     let mut out = Vec::new();
                     let mut rig = match ProbeRig::new(bundles) {
-                        Ok(rig) => rig,
+                        Ok(mut rig) => {
+                            rig.set_pose(upper_body_rad.map(<[f64]>::to_vec));
+                            rig
+                        }
                         Err(e) => {
                             out.push(Err(e));
                             return out;

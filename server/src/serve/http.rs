@@ -1,0 +1,144 @@
+//! HTTP side: the embedded UI, the WebSocket, the model description, timing stats and (with
+//! `--meshes`) Unitree's mesh files.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use axum::Router;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use futures_util::{SinkExt, StreamExt};
+use tokio::sync::{mpsc, oneshot};
+
+use super::protocol::{self, MAX_CLIENT_MESSAGE_BYTES};
+use super::robot_thread::{Envelope, RobotHandle};
+
+#[derive(Clone)]
+pub struct AppState {
+    pub robot: RobotHandle,
+    /// The `hello` message: model, joints, presets, controllers, limits.
+    pub hello: Arc<str>,
+    pub mesh_dir: Option<PathBuf>,
+}
+
+pub fn router(state: AppState) -> Router {
+    Router::new()
+        .route("/ws", get(websocket))
+        .route("/api/hello", get(|State(s): State<AppState>| async move { json(s.hello.to_string()) }))
+        .route(
+            "/api/stats",
+            get(|State(s): State<AppState>| async move { json(serde_json::to_string(&s.robot.timing()).unwrap()) }),
+        )
+        .route("/meshes/{file}", get(mesh))
+        .fallback(get(static_file))
+        .with_state(state)
+}
+
+fn json(body: String) -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], body).into_response()
+}
+
+async fn static_file(uri: axum::http::Uri) -> Response {
+    let path = match uri.path() {
+        "/" => "/index.html",
+        p => p,
+    };
+    match super::assets::find(path) {
+        Some((mime, bytes)) => ([(header::CONTENT_TYPE, mime)], bytes).into_response(),
+        None => (StatusCode::NOT_FOUND, format!("no such file: {path}")).into_response(),
+    }
+}
+
+async fn mesh(State(s): State<AppState>, Path(file): Path<String>) -> Response {
+    let Some(dir) = s.mesh_dir else {
+        return (StatusCode::NOT_FOUND, "the server was started without --meshes").into_response();
+    };
+    // Plain file names only: nothing outside the mesh folder can be read.
+    let plain = !file.is_empty() && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
+    if !plain || file.starts_with('.') {
+        return (StatusCode::BAD_REQUEST, "bad mesh name").into_response();
+    }
+    match tokio::fs::read(dir.join(&file)).await {
+        Ok(bytes) => ([(header::CONTENT_TYPE, "model/stl")], bytes).into_response(),
+        Err(_) => (StatusCode::NOT_FOUND, format!("no mesh {file}")).into_response(),
+    }
+}
+
+async fn websocket(State(s): State<AppState>, upgrade: WebSocketUpgrade) -> Response {
+    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| viewer(socket, s))
+}
+
+/// One browser: a writer that forwards frames, events and replies, and a reader that turns
+/// messages into commands. Either ending ends both.
+async fn viewer(socket: WebSocket, state: AppState) {
+    let (mut sink, mut stream) = socket.split();
+    let (reply_tx, mut reply_rx) = mpsc::unbounded_channel::<String>();
+    let mut frames = state.robot.frames.clone();
+    let mut events = state.robot.events.subscribe();
+    let hello = state.hello.clone();
+    let writer = async move {
+        if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
+            return;
+        }
+        loop {
+            let text: String = tokio::select! {
+                changed = frames.changed() => {
+                    if changed.is_err() { return; }
+                    frames.borrow_and_update().to_string()
+                }
+                event = events.recv() => match event {
+                    Ok(text) => text.to_string(),
+                    // A viewer too slow for the event stream misses events, not the connection.
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(_) => return,
+                },
+                reply = reply_rx.recv() => match reply {
+                    Some(text) => text,
+                    None => return,
+                },
+            };
+            if sink.send(Message::Text(text.into())).await.is_err() {
+                return;
+            }
+        }
+    };
+    let commands = state.robot.commands.clone();
+    let reader = async move {
+        while let Some(Ok(message)) = stream.next().await {
+            let text = match message {
+                Message::Text(text) => text,
+                Message::Binary(_) => {
+                    let _ = reply_tx
+                        .send(protocol::error_message(&None, "binary messages are not understood; send JSON text"));
+                    continue;
+                }
+                Message::Close(_) => break,
+                _ => continue,
+            };
+            let reply = match protocol::parse(text.as_str()) {
+                Err((id, why)) => protocol::error_message(&id, &why),
+                Ok(request) => {
+                    let (tx, rx) = oneshot::channel();
+                    if commands.send(Envelope { message: request.message, reply: tx }).is_err() {
+                        break;
+                    }
+                    match rx.await {
+                        Ok(Ok(ack)) => protocol::ack_message(&request.id, &ack),
+                        Ok(Err(why)) => protocol::error_message(&request.id, &why),
+                        Err(_) => break,
+                    }
+                }
+            };
+            if reply_tx.send(reply).is_err() {
+                break;
+            }
+        }
+    };
+    tokio::select! {
+        _ = writer => {}
+        _ = reader => {}
+    }
+}

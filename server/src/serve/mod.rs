@@ -1,0 +1,192 @@
+//! `fame serve`: the simulated H12 under a controller, streamed to browsers.
+//!
+//! Data flow: browsers → WebSocket ([`http`]) → parsed [`protocol`] messages → command channel →
+//! the robot thread ([`robot_thread`]) applies them to the [`session::Session`] between ticks and
+//! publishes a state frame every 20 ms → every browser's WebSocket.
+//!
+//! Who may control: every connected browser. Commands from all of them are applied in arrival
+//! order and every browser sees the result in the next frame (one robot, one shared state, as in
+//! a lab: whoever holds the mouse drives).
+
+pub mod assets;
+pub mod http;
+pub mod protocol;
+pub mod robot_thread;
+pub mod session;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde_json::json;
+
+use crate::model::{Geometry, JointTables, RobotModel, urdf};
+use session::{Session, SessionOptions, limits};
+
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    pub addr: SocketAddr,
+    /// Unitree's STL folder: the browser draws the links with those meshes.
+    pub meshes: Option<PathBuf>,
+    pub policies: PathBuf,
+    /// The controller at start; default: [`default_controller`].
+    pub controller: Option<String>,
+    pub seed: u64,
+}
+
+/// The paper's FAME when present, else the next best bundle, else `com_balance`.
+pub fn default_controller(available: &[String]) -> String {
+    for preferred in ["fame", "base_curr", "base"] {
+        if available.iter().any(|a| a == preferred) {
+            return preferred.to_string();
+        }
+    }
+    available.iter().find(|a| a.as_str() != "com_balance").cloned().unwrap_or_else(|| "com_balance".to_string())
+}
+
+/// A running server (for tests and benchmarks; `fame serve` waits on it forever).
+pub struct Server {
+    pub addr: SocketAddr,
+    pub controller: String,
+    pub controllers: Vec<String>,
+    pub robot: robot_thread::RobotHandle,
+    task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+impl Server {
+    /// Serves until the process ends (or the server task fails).
+    pub async fn wait(self) -> anyhow::Result<()> {
+        self.task.await??;
+        Ok(())
+    }
+}
+
+/// Loads the bundles, starts the robot thread and binds the HTTP server (inside a Tokio runtime).
+pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
+    let available = crate::eval::runner::available_controllers(&options.policies);
+    let mut bundles = Vec::new();
+    let mut skipped = Vec::new();
+    for name in available.iter().filter(|n| n.as_str() != "com_balance") {
+        let dir = options.policies.join(name);
+        // A broken bundle is reported and left out; the others (and com_balance) still serve.
+        match crate::policy::PolicyBundle::load(&dir) {
+            Ok(_) => bundles.push((name.clone(), dir)),
+            Err(e) => skipped.push(format!("{name}: {e}")),
+        }
+    }
+    for s in &skipped {
+        eprintln!("fame serve: skipping bundle {s}");
+    }
+    let names: Vec<String> =
+        std::iter::once("com_balance".to_string()).chain(bundles.iter().map(|(n, _)| n.clone())).collect();
+    let controller = match &options.controller {
+        Some(c) if names.contains(c) => c.clone(),
+        Some(c) => anyhow::bail!("no controller `{c}` (available: {})", names.join(", ")),
+        None => default_controller(&names),
+    };
+    let session = Session::new(&SessionOptions { bundles, controller: controller.clone(), seed: options.seed })?;
+    let controllers = session.controller_names();
+    let model = urdf::h12_with(&urdf::LoadOptions { base_dir: None, mesh_dir: options.meshes.clone() })?;
+    let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped);
+    let (robot, _thread) = robot_thread::spawn(session);
+    let state = http::AppState { robot: robot.clone(), hello: hello.into(), mesh_dir: options.meshes.clone() };
+    let listener = tokio::net::TcpListener::bind(options.addr).await?;
+    let addr = listener.local_addr()?;
+    let app = http::router(state);
+    let task = tokio::spawn(async move { axum::serve(listener, app).await });
+    Ok(Server { addr, controller, controllers, robot, task })
+}
+
+/// The description a browser needs to draw and drive the robot.
+pub fn hello(
+    model: &RobotModel,
+    tables: &JointTables,
+    controllers: &[String],
+    active: &str,
+    skipped_bundles: &[String],
+) -> String {
+    let pose = |p: &nalgebra::Isometry3<f64>| {
+        let (t, r) = (p.translation.vector, p.rotation);
+        [t.x, t.y, t.z, r.i, r.j, r.k, r.w]
+    };
+    let bodies: Vec<_> = model
+        .bodies
+        .iter()
+        .map(|b| {
+            let visuals: Vec<_> = b
+                .visuals
+                .iter()
+                .map(|s| {
+                    let mut v = match &s.geometry {
+                        Geometry::Box { size_m } => json!({ "shape": "box", "size": [size_m.x, size_m.y, size_m.z] }),
+                        Geometry::Cylinder { radius_m, length_m } => {
+                            json!({ "shape": "cylinder", "radius": radius_m, "length": length_m })
+                        }
+                        Geometry::Capsule { radius_m, length_m } => {
+                            json!({ "shape": "capsule", "radius": radius_m, "length": length_m })
+                        }
+                        Geometry::Sphere { radius_m } => json!({ "shape": "sphere", "radius": radius_m }),
+                        Geometry::Mesh { path, scale } => {
+                            let file = std::path::Path::new(path).file_name().and_then(|f| f.to_str()).unwrap_or("");
+                            json!({ "shape": "mesh", "url": format!("/meshes/{file}"), "scale": [scale.x, scale.y, scale.z] })
+                        }
+                    };
+                    v["origin"] = json!(pose(&s.origin));
+                    v["rgba"] = json!(s.rgba.unwrap_or([0.7, 0.7, 0.72, 1.0]));
+                    v
+                })
+                .collect();
+            json!({ "name": b.name, "visuals": visuals })
+        })
+        .collect();
+    let upper_body: Vec<_> = tables
+        .groups
+        .upper_body
+        .iter()
+        .map(|&j| {
+            let joint = &model.joints[j];
+            json!({ "name": joint.name, "index": j, "lower": joint.limits.lower_rad, "upper": joint.limits.upper_rad })
+        })
+        .collect();
+    let presets: Vec<_> = tables.presets.iter().map(|p| json!({ "id": p.id, "name": p.name, "q": p.q_ub })).collect();
+    json!({
+        "type": "hello",
+        "robot": model.name,
+        "bodies": bodies,
+        "joints": model.joints.iter().map(|j| &j.name).collect::<Vec<_>>(),
+        "upper_body": upper_body,
+        "presets": presets,
+        "controllers": controllers,
+        "controller": active,
+        "skipped_bundles": skipped_bundles,
+        "period_s": robot_thread::PERIOD.as_secs_f64(),
+        "limits": {
+            "force_n": limits::FORCE_N,
+            "mass_kg": limits::MASS_KG,
+            "base_height_m": limits::BASE_HEIGHT_M,
+            "speed": limits::SPEED,
+            "push_mps": limits::PUSH_MPS,
+            "probe_directions": limits::PROBE_DIRECTIONS,
+            "probe_force_n": limits::PROBE_FORCE_N,
+        },
+        "protocol_force_range_n": crate::eval::Protocol::default().force_range_n,
+    })
+    .to_string()
+}
+
+/// `fame serve`: blocks serving until interrupted.
+pub fn run(options: ServeOptions) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    runtime.block_on(async move {
+        let server = start(&options).await?;
+        println!(
+            "fame serve: http://{} — controller {} (available: {})",
+            server.addr,
+            server.controller,
+            server.controllers.join(", ")
+        );
+        tokio::select! {
+            r = server.wait() => r,
+            _ = tokio::signal::ctrl_c() => Ok(()),
+        }
+    })
+}

@@ -1,0 +1,214 @@
+//! The physics and control thread: owns the [`Session`], wakes every 20 ms of wall time, applies
+//! the commands that arrived, advances the simulation by the speed's worth of control ticks and
+//! publishes one serialised state frame. Clients never block it: commands arrive on an unbounded
+//! channel it drains without waiting, frames leave through a `watch` (each viewer reads the
+//! latest; a slow viewer skips frames instead of holding the loop), events through a `broadcast`.
+
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{broadcast, oneshot, watch};
+
+use super::protocol::{Ack, ClientMessage};
+use super::session::{Effect, LoopStats, ProbeRequest, Session};
+use crate::eval::probes::{self, Hands as ProbeHands};
+
+/// Wall-clock period of the loop and of the state stream (50 Hz).
+pub const PERIOD: Duration = Duration::from_millis(20);
+
+/// A command with the channel its reply goes back on.
+pub struct Envelope {
+    pub message: ClientMessage,
+    pub reply: oneshot::Sender<Result<Ack, String>>,
+}
+
+/// Loop timing kept for `/api/stats` and the load benchmark.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct TimingStats {
+    pub periods: u64,
+    /// Periods that started more than 5 ms late.
+    pub late_periods: u64,
+    pub period_p50_us: f64,
+    pub period_p99_us: f64,
+    pub period_max_us: f64,
+    pub compute_p50_us: f64,
+    pub compute_p99_us: f64,
+}
+
+/// Recent wall periods and compute times, for percentiles.
+#[derive(Default)]
+struct Recent {
+    periods_us: Vec<f64>,
+    compute_us: Vec<f64>,
+    next: usize,
+    count: u64,
+    late: u64,
+}
+
+const RECENT: usize = 3000;
+
+impl Recent {
+    fn push(&mut self, period_us: f64, compute_us: f64) {
+        if self.periods_us.len() < RECENT {
+            self.periods_us.push(period_us);
+            self.compute_us.push(compute_us);
+        } else {
+            self.periods_us[self.next] = period_us;
+            self.compute_us[self.next] = compute_us;
+        }
+        self.next = (self.next + 1) % RECENT;
+        self.count += 1;
+        if period_us > PERIOD.as_secs_f64() * 1e6 + 5000.0 {
+            self.late += 1;
+        }
+    }
+
+    fn stats(&self) -> TimingStats {
+        let pct = |v: &[f64], p: f64| {
+            let mut s = v.to_vec();
+            s.sort_by(f64::total_cmp);
+            s.get(((s.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(0.0)
+        };
+        TimingStats {
+            periods: self.count,
+            late_periods: self.late,
+            period_p50_us: pct(&self.periods_us, 0.5),
+            period_p99_us: pct(&self.periods_us, 0.99),
+            period_max_us: pct(&self.periods_us, 1.0),
+            compute_p50_us: pct(&self.compute_us, 0.5),
+            compute_p99_us: pct(&self.compute_us, 0.99),
+        }
+    }
+}
+
+/// What the network side holds to talk to the robot thread.
+#[derive(Clone)]
+pub struct RobotHandle {
+    pub commands: mpsc::Sender<Envelope>,
+    pub frames: watch::Receiver<Arc<str>>,
+    pub events: broadcast::Sender<Arc<str>>,
+    stats: Arc<Mutex<Recent>>,
+}
+
+impl RobotHandle {
+    pub fn timing(&self) -> TimingStats {
+        self.stats.lock().expect("stats lock").stats()
+    }
+}
+
+/// Starts the thread; it ends when every [`RobotHandle`] (and so every command sender) is gone.
+pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>) {
+    let (command_tx, command_rx) = mpsc::channel::<Envelope>();
+    let first = serde_json::to_string(&session.frame(LoopStats::default())).expect("frames serialise");
+    let (frame_tx, frame_rx) = watch::channel::<Arc<str>>(first.into());
+    let (event_tx, _) = broadcast::channel::<Arc<str>>(64);
+    let stats = Arc::new(Mutex::new(Recent::default()));
+    let handle = RobotHandle { commands: command_tx, frames: frame_rx, events: event_tx.clone(), stats: stats.clone() };
+    let thread = std::thread::Builder::new()
+        .name("fame-robot".into())
+        .spawn(move || {
+            let mut next = Instant::now();
+            let mut last_wake = Instant::now();
+            loop {
+                let wake = Instant::now();
+                let period_us = (wake - last_wake).as_secs_f64() * 1e6;
+                last_wake = wake;
+                // Commands first, so a frame reflects everything that arrived before it.
+                loop {
+                    match command_rx.try_recv() {
+                        Ok(envelope) => {
+                            let reply = session.apply(&envelope.message).map(|(ack, effect)| {
+                                if let Effect::StartProbe(request) = effect {
+                                    start_probe(request, session.probe_running.clone(), event_tx.clone());
+                                }
+                                ack
+                            });
+                            // The client may have gone: nothing to do about it.
+                            let _ = envelope.reply.send(reply);
+                        }
+                        Err(mpsc::TryRecvError::Empty) => break,
+                        Err(mpsc::TryRecvError::Disconnected) => return,
+                    }
+                }
+                let compute = Instant::now();
+                session.advance_wall_period();
+                for notice in session.notices.drain(..) {
+                    let _ = event_tx.send(event("notice", serde_json::json!({ "message": notice })));
+                }
+                let frame = session.frame(LoopStats { last_period_us: period_us as f32 });
+                let text = serde_json::to_string(&frame).expect("frames serialise");
+                frame_tx.send_replace(text.into());
+                stats.lock().expect("stats lock").push(period_us, compute.elapsed().as_secs_f64() * 1e6);
+                next += PERIOD;
+                let now = Instant::now();
+                if now > next + PERIOD * 5 {
+                    // Far behind (the machine stalled): start afresh rather than racing to catch up.
+                    next = now;
+                } else if next > now {
+                    std::thread::sleep(next - now);
+                }
+            }
+        })
+        .expect("spawn the robot thread");
+    (handle, thread)
+}
+
+/// An `event` message.
+pub fn event(kind: &str, body: serde_json::Value) -> Arc<str> {
+    let mut object = serde_json::json!({ "type": "event", "event": kind });
+    if let (Some(o), serde_json::Value::Object(b)) = (object.as_object_mut(), body) {
+        o.extend(b);
+    }
+    object.to_string().into()
+}
+
+/// Runs the directional probe on one worker thread (the other core keeps the live robot in real
+/// time), broadcasting progress and the result.
+fn start_probe(
+    request: ProbeRequest,
+    running: Arc<std::sync::atomic::AtomicBool>,
+    events: broadcast::Sender<Arc<str>>,
+) {
+    running.store(true, Ordering::SeqCst);
+    let _ = std::thread::Builder::new().name("fame-probe".into()).spawn(move || {
+        let hands = match request.hands {
+            super::protocol::Hands::Left => ProbeHands::Left,
+            super::protocol::Hands::Right => ProbeHands::Right,
+            super::protocol::Hands::Both => ProbeHands::Both,
+        };
+        let total = request.directions;
+        let _ = events.send(event("probe_progress", serde_json::json!({ "done": 0, "total": total })));
+        let protocol = crate::eval::Protocol::default();
+        let result = probes::directional_envelope(
+            &request.bundles,
+            &request.controller,
+            "live",
+            Some(&request.upper_body_rad),
+            hands,
+            request.directions,
+            request.max_force_n,
+            request.max_force_n / 40.0,
+            &protocol,
+            1,
+            &|done, total| {
+                let _ = events.send(event("probe_progress", serde_json::json!({ "done": done, "total": total })));
+            },
+        );
+        let message = match result {
+            Ok(points) => event(
+                "probe_result",
+                serde_json::json!({
+                    "controller": request.controller,
+                    "hands": request.hands,
+                    "hand_points_m": request.hand_points_m,
+                    "max_force_n": request.max_force_n,
+                    "points": points,
+                }),
+            ),
+            Err(e) => event("probe_failed", serde_json::json!({ "message": e })),
+        };
+        running.store(false, Ordering::SeqCst);
+        let _ = events.send(message);
+    });
+}

@@ -1,0 +1,531 @@
+//! One simulated robot under the control loop, driven by operator commands: what the server's
+//! physics thread owns. Nothing here is asynchronous or knows about the network, so it is tested
+//! (and benchmarked) directly.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+use super::protocol::{Ack, ClientMessage, Hands};
+use crate::control::{ControlLoop, Controller, PolicyController, Sensors, Targets, TickReport};
+use crate::dynamics::{ChainData, KinematicChain};
+use crate::eval::Protocol;
+use crate::ik::{self, HandTarget, IkConfig};
+use crate::model::{JointTables, STANDARD_GRAVITY_MPS2, urdf};
+use crate::policy::PolicyBundle;
+use crate::sim::{SimConfig, SimState, Simulator};
+
+/// Operator limits: values beyond them are clamped, with a warning.
+pub mod limits {
+    /// Largest hand force magnitude, N: three times the largest the paper's protocol draws
+    /// (|(20, 20, 30)| = 41 N), enough to topple every controller.
+    pub const FORCE_N: f64 = 150.0;
+    /// Largest "hold m kg" mass per hand, kg (15 kg x g = 147 N, within [`FORCE_N`]).
+    pub const MASS_KG: f64 = 15.0;
+    /// h_cmd range, m (the paper's evaluation range).
+    pub const BASE_HEIGHT_M: [f64; 2] = [0.7, 1.0];
+    /// Simulation speed range (simulated s per wall s).
+    pub const SPEED: [f64; 2] = [0.25, 4.0];
+    /// Largest pelvis velocity change of one push, m/s.
+    pub const PUSH_MPS: f64 = 2.0;
+    /// Most control ticks of one `step`.
+    pub const STEP_TICKS: u32 = 500;
+    /// Envelope probe: most directions, largest probe force, N.
+    pub const PROBE_DIRECTIONS: usize = 64;
+    pub const PROBE_FORCE_N: f64 = 200.0;
+}
+
+/// How the session was asked to start.
+#[derive(Clone, Debug)]
+pub struct SessionOptions {
+    /// Bundles to offer: (name, folder).
+    pub bundles: Vec<(String, std::path::PathBuf)>,
+    /// The controller active at start (`com_balance` or a bundle's name).
+    pub controller: String,
+    pub seed: u64,
+}
+
+/// Per hand: IK chain and workspace.
+struct Arm {
+    chain: KinematicChain,
+    data: ChainData,
+    /// Positions of the chain's joints in the 15-long upper-body vector.
+    upper_body_slots: Vec<usize>,
+}
+
+/// A background envelope probe's shared flag and what the session needs to start one.
+pub struct ProbeRequest {
+    pub bundles: Vec<(String, std::path::PathBuf)>,
+    pub controller: String,
+    pub upper_body_rad: Vec<f64>,
+    pub hands: Hands,
+    pub directions: usize,
+    pub max_force_n: f64,
+    /// The hand point(s) where the result is drawn, world frame, m.
+    pub hand_points_m: [[f64; 3]; 2],
+}
+
+pub struct Session {
+    tables: &'static JointTables,
+    sim: Simulator,
+    control: ControlLoop,
+    targets: Targets,
+    forces_world_n: [Vector3<f64>; 2],
+    arms: [Arm; 2],
+    torso_body: usize,
+    pelvis_body: usize,
+    bundles: Vec<(String, std::path::PathBuf)>,
+    /// Upper-body joint names in q_ub order, with their limits.
+    upper_body_names: Vec<String>,
+    lower_rad: Vec<f64>,
+    upper_rad: Vec<f64>,
+    pub paused: bool,
+    pub speed: f64,
+    /// Ticks still to run while paused (from `step`).
+    pending_steps: u32,
+    /// Fractional ticks owed at speeds below 1.
+    tick_credit: f64,
+    /// Highest command sequence number applied.
+    pub command_seq: u64,
+    /// When the current standing stretch started (sim time), and when the robot fell.
+    standing_since_s: f64,
+    fallen_at_s: Option<f64>,
+    fall_reason: Option<String>,
+    random_draws: usize,
+    last: Option<(SimState, TickReport)>,
+    /// Compute time of the last control tick (control + physics), s.
+    pub last_tick_compute_s: f64,
+    pub probe_running: Arc<AtomicBool>,
+    /// The latest notice for every viewer (controller fallbacks), taken by the thread.
+    pub notices: Vec<String>,
+}
+
+/// What a command asks beyond the session's state change.
+pub enum Effect {
+    None,
+    StartProbe(ProbeRequest),
+}
+
+impl Session {
+    pub fn new(options: &SessionOptions) -> anyhow::Result<Session> {
+        let model = urdf::h12();
+        let tables = JointTables::h12();
+        let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
+        for (name, dir) in &options.bundles {
+            let bundle = PolicyBundle::load(dir).map_err(|e| anyhow::anyhow!("bundle `{name}`: {e}"))?;
+            controllers.push(Box::new(PolicyController::new(name, bundle, tables)));
+        }
+        let mut control = ControlLoop::new(model, tables, controllers);
+        control.switch_to(&options.controller).map_err(|e| anyhow::anyhow!(e))?;
+        let sim = Simulator::h12(SimConfig { seed: options.seed, ..SimConfig::default() })?;
+        let arm = |hand_frame: &str| -> anyhow::Result<Arm> {
+            let chain = KinematicChain::new(model, &tables.frames.torso, hand_frame)?;
+            let slots = chain
+                .joints
+                .iter()
+                .map(|j| {
+                    tables.groups.upper_body.iter().position(|u| u == j).expect("arm joints are upper-body joints")
+                })
+                .collect();
+            Ok(Arm { data: chain.data(), chain, upper_body_slots: slots })
+        };
+        let body = |name: &str| model.body_index(name).ok_or_else(|| anyhow::anyhow!("the model has no body `{name}`"));
+        let mut session = Session {
+            tables,
+            targets: Targets::nominal(tables),
+            forces_world_n: [Vector3::zeros(); 2],
+            arms: [arm(&tables.frames.left_hand)?, arm(&tables.frames.right_hand)?],
+            torso_body: body(&tables.frames.torso)?,
+            pelvis_body: 0,
+            bundles: options.bundles.clone(),
+            upper_body_names: tables.groups.upper_body.iter().map(|&j| model.joints[j].name.clone()).collect(),
+            lower_rad: tables.groups.upper_body.iter().map(|&j| model.joints[j].limits.lower_rad).collect(),
+            upper_rad: tables.groups.upper_body.iter().map(|&j| model.joints[j].limits.upper_rad).collect(),
+            sim,
+            control,
+            paused: false,
+            speed: 1.0,
+            pending_steps: 0,
+            tick_credit: 0.0,
+            command_seq: 0,
+            standing_since_s: 0.0,
+            fallen_at_s: None,
+            fall_reason: None,
+            random_draws: 0,
+            last: None,
+            last_tick_compute_s: 0.0,
+            probe_running: Arc::new(AtomicBool::new(false)),
+            notices: Vec::new(),
+        };
+        session.reset_to(&session.targets.upper_body_rad.clone());
+        Ok(session)
+    }
+
+    pub fn controller_names(&self) -> Vec<String> {
+        self.control.controller_names()
+    }
+
+    pub fn active_controller(&self) -> &str {
+        self.control.active_name()
+    }
+
+    pub fn targets(&self) -> &Targets {
+        &self.targets
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.sim.time_s()
+    }
+
+    /// One wall-clock period (20 ms) of the server: runs as many control ticks as the speed,
+    /// pause and pending single steps call for. Returns the ticks run.
+    pub fn advance_wall_period(&mut self) -> u32 {
+        let ticks = if self.paused {
+            let n = self.pending_steps.min(limits::STEP_TICKS);
+            self.pending_steps -= n.min(self.pending_steps);
+            // Single steps go one per period so the browser sees each.
+            if n > 0 {
+                self.pending_steps += n - 1;
+                1
+            } else {
+                0
+            }
+        } else {
+            self.tick_credit += self.speed;
+            let n = self.tick_credit.floor();
+            self.tick_credit -= n;
+            n as u32
+        };
+        for _ in 0..ticks {
+            self.tick();
+        }
+        ticks
+    }
+
+    /// One control tick: sensors, control loop, 4 physics steps.
+    pub fn tick(&mut self) {
+        let start = std::time::Instant::now();
+        self.sim.set_hand_forces(self.forces_world_n[0], self.forces_world_n[1]);
+        let state = self.sim.state();
+        let report = self.control.tick(&Sensors::from_sim(&state), &self.targets);
+        if let Some(why) = &report.fallback {
+            self.notices.push(why.clone());
+        }
+        self.sim.set_command(report.command.clone());
+        self.sim.step_control();
+        let status = self.sim.fall_status();
+        if status.fallen && self.fallen_at_s.is_none() {
+            self.fallen_at_s = Some(self.sim.time_s());
+            self.fall_reason = status.reason.map(|r| format!("{r:?}"));
+        }
+        self.last = Some((state, report));
+        self.last_tick_compute_s = start.elapsed().as_secs_f64();
+    }
+
+    /// Applies one operator command; the error is for the client, the state is unchanged then.
+    pub fn apply(&mut self, message: &ClientMessage) -> Result<(Ack, Effect), String> {
+        let mut warnings = Vec::new();
+        let mut effect = Effect::None;
+        match message {
+            ClientMessage::HandTarget { hand, position } => {
+                let torso = self.sim.body_pose(self.torso_body);
+                let in_torso = torso.inverse() * Point3::from(*position);
+                let arm = &mut self.arms[hand.index()];
+                let start: Vec<f64> = arm.upper_body_slots.iter().map(|&s| self.targets.upper_body_rad[s]).collect();
+                let target = HandTarget { position_m: in_torso.coords, orientation: None };
+                let result = ik::solve(&arm.chain, &mut arm.data, &start, &target, &IkConfig::default());
+                for (&slot, q) in arm.upper_body_slots.iter().zip(&result.q) {
+                    self.targets.upper_body_rad[slot] = *q;
+                }
+                if !result.reached {
+                    warnings.push(format!(
+                        "{hand:?} hand target out of reach: the closest pose is {:.0} mm away",
+                        result.position_error_m * 1e3
+                    ));
+                }
+            }
+            ClientMessage::Joint { name, value } => {
+                let k = self.upper_body_names.iter().position(|n| n == name).ok_or_else(|| {
+                    format!("`{name}` is not an upper-body joint ({})", self.upper_body_names.join(", "))
+                })?;
+                self.targets.upper_body_rad[k] = self.clamp_joint(k, *value, &mut warnings);
+            }
+            ClientMessage::UpperBody { q } => {
+                if q.len() != self.upper_body_names.len() {
+                    return Err(format!("`upper_body` needs {} angles, got {}", self.upper_body_names.len(), q.len()));
+                }
+                let clamped: Vec<f64> =
+                    q.iter().enumerate().map(|(k, v)| self.clamp_joint(k, *v, &mut warnings)).collect();
+                self.targets.upper_body_rad = clamped;
+            }
+            ClientMessage::Preset { name } => self.targets.upper_body_rad = self.preset(name)?,
+            ClientMessage::Force { hand, force } => {
+                self.forces_world_n[hand.index()] = clamp_force(Vector3::from(*force), &mut warnings);
+            }
+            ClientMessage::Load { hands, mass_kg } => {
+                let mass = clamp(*mass_kg, 0.0, limits::MASS_KG, "mass (kg)", &mut warnings);
+                let down = Vector3::new(0.0, 0.0, -mass * STANDARD_GRAVITY_MPS2);
+                for (i, on) in hand_mask(*hands).into_iter().enumerate() {
+                    if on {
+                        self.forces_world_n[i] = down;
+                    }
+                }
+            }
+            ClientMessage::RandomForces => {
+                // The evaluation's draw for trial k of a "live" configuration: each press the next.
+                let spec = Protocol::default().trial("live", self.random_draws);
+                self.random_draws += 1;
+                self.forces_world_n = spec.forces_n.map(Vector3::from);
+            }
+            ClientMessage::ClearForces => self.forces_world_n = [Vector3::zeros(); 2],
+            ClientMessage::Push { velocity } => {
+                let v = Vector3::from(*velocity);
+                let v = if v.norm() > limits::PUSH_MPS {
+                    warnings.push(format!("push of {:.2} m/s clamped to {} m/s", v.norm(), limits::PUSH_MPS));
+                    v * (limits::PUSH_MPS / v.norm())
+                } else {
+                    v
+                };
+                self.sim.push_base(v);
+            }
+            ClientMessage::Controller { name } => self.control.switch_to(name)?,
+            ClientMessage::BaseHeight { value } => {
+                let [lo, hi] = limits::BASE_HEIGHT_M;
+                self.targets.base_height_m = clamp(*value, lo, hi, "h_cmd (m)", &mut warnings);
+            }
+            ClientMessage::Pause => self.paused = true,
+            ClientMessage::Resume => {
+                self.paused = false;
+                self.pending_steps = 0;
+            }
+            ClientMessage::Step { ticks } => {
+                if !self.paused {
+                    return Err("`step` works while paused; send `pause` first".into());
+                }
+                let n = ticks.unwrap_or(1).max(1);
+                if n > limits::STEP_TICKS {
+                    warnings.push(format!("{n} ticks clamped to {}", limits::STEP_TICKS));
+                }
+                self.pending_steps = (self.pending_steps + n.min(limits::STEP_TICKS)).min(limits::STEP_TICKS);
+            }
+            ClientMessage::Speed { value } => {
+                let [lo, hi] = limits::SPEED;
+                self.speed = clamp(*value, lo, hi, "speed", &mut warnings);
+            }
+            ClientMessage::Reset { preset, clear_forces } => {
+                let q_ub = match preset {
+                    Some(name) => self.preset(name)?,
+                    None => self.targets.upper_body_rad.clone(),
+                };
+                if clear_forces.unwrap_or(false) {
+                    self.forces_world_n = [Vector3::zeros(); 2];
+                }
+                self.reset_to(&q_ub);
+            }
+            ClientMessage::OracleForces { enabled } => self.control.oracle_forces = *enabled,
+            ClientMessage::Probe { hands, directions, max_force } => {
+                if self.probe_running.load(Ordering::SeqCst) {
+                    return Err("an envelope probe is already running; wait for its result".into());
+                }
+                let directions = directions.unwrap_or(26);
+                if directions == 0 || directions > limits::PROBE_DIRECTIONS {
+                    return Err(format!("`directions` must be 1..={}", limits::PROBE_DIRECTIONS));
+                }
+                let max_force_n =
+                    clamp(max_force.unwrap_or(120.0), 5.0, limits::PROBE_FORCE_N, "probe force (N)", &mut warnings);
+                let points = self.last.as_ref().map_or([[0.0; 3]; 2], |(s, _)| s.hand_points_world_m.map(|p| p.into()));
+                effect = Effect::StartProbe(ProbeRequest {
+                    bundles: self.bundles.clone(),
+                    controller: self.active_controller().to_string(),
+                    upper_body_rad: self.targets.upper_body_rad.clone(),
+                    hands: hands.unwrap_or(Hands::Left),
+                    directions,
+                    max_force_n,
+                    hand_points_m: points,
+                });
+            }
+        }
+        self.command_seq += 1;
+        Ok((Ack { warnings, seq: self.command_seq }, effect))
+    }
+
+    fn preset(&self, name: &str) -> Result<Vec<f64>, String> {
+        let ids: Vec<&str> = self.tables.presets.iter().map(|p| p.id.as_str()).collect();
+        self.tables
+            .preset(name)
+            .map(|p| p.q_ub.clone())
+            .ok_or_else(|| format!("unknown preset `{name}` ({})", ids.join(", ")))
+    }
+
+    fn clamp_joint(&self, k: usize, value: f64, warnings: &mut Vec<String>) -> f64 {
+        clamp(value, self.lower_rad[k], self.upper_rad[k], &format!("{} (rad)", self.upper_body_names[k]), warnings)
+    }
+
+    /// Restarts standing at the given upper-body pose, at rest; forces stay as they are.
+    fn reset_to(&mut self, q_ub: &[f64]) {
+        let q = self.tables.pose_with_upper_body(q_ub);
+        let base = crate::sim::standing_base(self.sim.model(), &q, 0.0);
+        self.sim.reset(Some((&base, &q)));
+        self.control.reset();
+        self.targets.upper_body_rad = q_ub.to_vec();
+        self.standing_since_s = self.sim.time_s();
+        self.fallen_at_s = None;
+        self.fall_reason = None;
+        self.tick_credit = 0.0;
+        self.last = None;
+        // One tick so that a frame exists right away (also while paused).
+        self.tick();
+    }
+
+    /// The state frame the browsers draw (world frame unless said otherwise).
+    pub fn frame(&self, loop_stats: LoopStats) -> StateFrame {
+        let (state, report) = self.last.as_ref().expect("a tick ran at construction");
+        let model = self.sim.model();
+        let bodies = (0..model.bodies.len())
+            .map(|b| {
+                let p = self.sim.body_pose(b);
+                let (t, r) = (p.translation.vector, p.rotation);
+                [t.x, t.y, t.z, r.i, r.j, r.k, r.w].map(|v| v as f32)
+            })
+            .collect();
+        let hands = [0, 1].map(|i| {
+            let truth = state.hand_forces_world_n[i];
+            let est = report.estimated_forces_world_n[i];
+            HandFrame {
+                point_m: v3(&state.hand_points_world_m[i]),
+                force_true_n: v3(&truth),
+                force_estimated_n: v3(&est),
+                error_n: (est - truth).norm() as f32,
+                sigma_min_m: report.estimates[i].sigma_min_m as f32,
+                near_singular: report.estimates[i].near_singular,
+            }
+        });
+        let pelvis = self.sim.body_pose(self.pelvis_body);
+        let base_velocity_true = pelvis.rotation.inverse() * state.base_linvel_world_mps;
+        let torso_up = self.sim.torso_orientation() * Vector3::z();
+        let feet = [0, 1].map(|i| {
+            let f = state.foot_forces_world_n[i];
+            FootFrame { force_n: v3(&f), contact: f.z > 5.0 }
+        });
+        let fallen = self.fallen_at_s.is_some();
+        StateFrame {
+            kind: "state",
+            time_s: state.time_s as f32,
+            command_seq: self.command_seq,
+            paused: self.paused,
+            speed: self.speed as f32,
+            controller: report.controller.clone(),
+            oracle_forces: self.control.oracle_forces,
+            fallen,
+            fall_reason: self.fall_reason.clone(),
+            standing_s: (self.fallen_at_s.unwrap_or(self.sim.time_s()) - self.standing_since_s) as f32,
+            bodies,
+            q_rad: state.q_rad.iter().map(|v| *v as f32).collect(),
+            upper_body_target_rad: self.targets.upper_body_rad.iter().map(|v| *v as f32).collect(),
+            hands,
+            latent: (!report.output.latent.is_empty()).then(|| report.output.latent.clone()),
+            base_velocity_estimated_mps: (report.output.him.len() >= 3)
+                .then(|| [0, 1, 2].map(|i| report.output.him[i])),
+            base_velocity_true_mps: v3(&base_velocity_true),
+            base_height_m: pelvis.translation.vector.z as f32,
+            base_height_command_m: self.targets.base_height_m as f32,
+            torso_tilt_deg: torso_up.z.clamp(-1.0, 1.0).acos().to_degrees() as f32,
+            feet,
+            blend_remaining_s: report.blend_remaining_s as f32,
+            tick_compute_us: (self.last_tick_compute_s * 1e6) as f32,
+            loop_period_us: loop_stats.last_period_us,
+            probe_running: self.probe_running.load(Ordering::Relaxed),
+        }
+    }
+}
+
+fn v3(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn hand_mask(hands: Hands) -> [bool; 2] {
+    match hands {
+        Hands::Left => [true, false],
+        Hands::Right => [false, true],
+        Hands::Both => [true, true],
+    }
+}
+
+fn clamp(value: f64, lo: f64, hi: f64, what: &str, warnings: &mut Vec<String>) -> f64 {
+    let c = value.clamp(lo, hi);
+    if c != value {
+        warnings.push(format!("{what} {value} clamped to {c} (range {lo}..{hi})"));
+    }
+    c
+}
+
+fn clamp_force(f: Vector3<f64>, warnings: &mut Vec<String>) -> Vector3<f64> {
+    let n = f.norm();
+    if n > limits::FORCE_N {
+        warnings.push(format!("force of {n:.1} N clamped to {} N", limits::FORCE_N));
+        f * (limits::FORCE_N / n)
+    } else {
+        f
+    }
+}
+
+/// Timing of the server's loop, reported in each frame.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LoopStats {
+    /// Wall time between the last two loop wake-ups, µs (20,000 when on pace).
+    pub last_period_us: f32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct HandFrame {
+    pub point_m: [f32; 3],
+    pub force_true_n: [f32; 3],
+    pub force_estimated_n: [f32; 3],
+    pub error_n: f32,
+    pub sigma_min_m: f32,
+    pub near_singular: bool,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct FootFrame {
+    pub force_n: [f32; 3],
+    pub contact: bool,
+}
+
+/// One `state` message.
+#[derive(Clone, Debug, Serialize)]
+pub struct StateFrame {
+    #[serde(rename = "type")]
+    pub kind: &'static str,
+    pub time_s: f32,
+    pub command_seq: u64,
+    pub paused: bool,
+    pub speed: f32,
+    pub controller: String,
+    pub oracle_forces: bool,
+    pub fallen: bool,
+    pub fall_reason: Option<String>,
+    /// Time standing since the last reset (until the fall), s.
+    pub standing_s: f32,
+    /// World pose of every body in model order: [x, y, z, qx, qy, qz, qw].
+    pub bodies: Vec<[f32; 7]>,
+    /// Joint angles, motor order.
+    pub q_rad: Vec<f32>,
+    pub upper_body_target_rad: Vec<f32>,
+    pub hands: [HandFrame; 2],
+    /// z_t (8) for FAME controllers.
+    pub latent: Option<Vec<f32>>,
+    /// The HIM estimate of the pelvis velocity, pelvis frame (policies with an estimator).
+    pub base_velocity_estimated_mps: Option<[f32; 3]>,
+    pub base_velocity_true_mps: [f32; 3],
+    pub base_height_m: f32,
+    pub base_height_command_m: f32,
+    pub torso_tilt_deg: f32,
+    pub feet: [FootFrame; 2],
+    pub blend_remaining_s: f32,
+    pub tick_compute_us: f32,
+    pub loop_period_us: f32,
+    pub probe_running: bool,
+}

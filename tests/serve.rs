@@ -1,0 +1,361 @@
+//! `fame serve` over a real WebSocket: the server runs in this process on a free loopback port
+//! and the tests talk to it as a browser does (tokio-tungstenite), checking the state stream,
+//! replies to bad input, and that commands change the robot (arms move, estimates converge).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use fame::policy::onnx_writer::HistoryOrder;
+use fame::policy::{Manifest, PaperNetworks, Variant, write_bundle};
+use fame::serve::{ServeOptions, start};
+use futures_util::{SinkExt, StreamExt};
+use rand::SeedableRng;
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+
+type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A browser stand-in: sends commands, reads replies and frames.
+struct Client {
+    socket: Socket,
+    hello: Value,
+    next_id: u64,
+    latest: Option<Value>,
+}
+
+impl Client {
+    async fn connect(addr: std::net::SocketAddr) -> Client {
+        let (mut socket, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await.expect("connect");
+        let hello = match socket.next().await {
+            Some(Ok(Message::Text(t))) => serde_json::from_str::<Value>(&t).unwrap(),
+            other => panic!("expected hello, got {other:?}"),
+        };
+        assert_eq!(hello["type"], "hello");
+        Client { socket, hello, next_id: 1, latest: None }
+    }
+
+    async fn next_message(&mut self) -> Value {
+        loop {
+            let m = tokio::time::timeout(Duration::from_secs(5), self.socket.next())
+                .await
+                .expect("a message within 5 s")
+                .expect("open")
+                .expect("no error");
+            if let Message::Text(t) = m {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["type"] == "state" {
+                    self.latest = Some(v.clone());
+                }
+                return v;
+            }
+        }
+    }
+
+    async fn send_raw(&mut self, text: &str) {
+        self.socket.send(Message::Text(text.into())).await.unwrap();
+    }
+
+    /// Sends `message` with a fresh id; returns the reply (ack or error).
+    async fn request(&mut self, mut message: Value) -> Value {
+        let id = self.next_id;
+        self.next_id += 1;
+        message["id"] = json!(id);
+        self.send_raw(&message.to_string()).await;
+        loop {
+            let v = self.next_message().await;
+            if (v["type"] == "ack" || v["type"] == "error") && v["id"] == json!(id) {
+                return v;
+            }
+        }
+    }
+
+    async fn ok(&mut self, message: Value) -> Value {
+        let reply = self.request(message.clone()).await;
+        assert_eq!(reply["type"], "ack", "{message} -> {reply}");
+        reply
+    }
+
+    /// The next reply to a raw (possibly malformed) text.
+    async fn raw_reply(&mut self, text: &str) -> Value {
+        self.send_raw(text).await;
+        loop {
+            let v = self.next_message().await;
+            if v["type"] == "ack" || v["type"] == "error" {
+                return v;
+            }
+        }
+    }
+
+    /// The first state frame that satisfies `until`, within `timeout`.
+    async fn frame_where(&mut self, timeout: Duration, until: impl Fn(&Value) -> bool) -> Value {
+        let end = Instant::now() + timeout;
+        loop {
+            assert!(Instant::now() < end, "no frame satisfied the condition in {timeout:?}; last: {:?}", self.latest);
+            let v = self.next_message().await;
+            if v["type"] == "state" && until(&v) {
+                return v;
+            }
+        }
+    }
+
+    /// Sends `message`, expects an ack, and returns the first frame that reflects it.
+    async fn apply(&mut self, message: Value) -> Value {
+        let seq = self.ok(message).await["seq"].as_u64().unwrap();
+        self.frame_where(Duration::from_secs(2), |s| s["command_seq"].as_u64().unwrap() >= seq).await
+    }
+
+    /// Reads the stream for `wall` and returns the last frame (the freshest, not a queued one).
+    async fn frame_after(&mut self, wall: Duration) -> Value {
+        let end = Instant::now() + wall;
+        while Instant::now() < end {
+            self.next_message().await;
+        }
+        self.latest.clone().expect("frames arrived")
+    }
+
+    async fn frame(&mut self) -> Value {
+        self.frame_where(Duration::from_secs(2), |_| true).await
+    }
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+fn vec3(v: &Value) -> [f64; 3] {
+    [f(&v[0]), f(&v[1]), f(&v[2])]
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// A policies folder with one random-weight FAME bundle (it need not balance: it is for switching
+/// and for the latent display).
+fn policies_with_fixture(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    let manifest = Manifest::paper(Variant::Fame, "fame_fixture", HistoryOrder::NewestFirst);
+    let nets = PaperNetworks::random(&manifest, &mut rand::rngs::StdRng::seed_from_u64(3));
+    write_bundle(&dir.join("fame_fixture"), &manifest, &nets.graphs(&manifest)).unwrap();
+    // A corrupt bundle beside it: the server must skip it and still start.
+    std::fs::create_dir_all(dir.join("broken")).unwrap();
+    std::fs::write(dir.join("broken/manifest.json"), "{ not json").unwrap();
+    dir
+}
+
+async fn server(policies: PathBuf, controller: Option<&str>) -> fame::serve::Server {
+    start(&ServeOptions {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        meshes: None,
+        policies,
+        controller: controller.map(String::from),
+        seed: 1,
+    })
+    .await
+    .expect("server starts")
+}
+
+/// Frames arrive at 50 Hz with the robot's full state; the robot stands under com_balance.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_state_at_50_hz() {
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    assert_eq!(srv.controller, "com_balance");
+    let mut c = Client::connect(srv.addr).await;
+    let bodies = c.hello["bodies"].as_array().unwrap().len();
+    assert_eq!(c.hello["upper_body"].as_array().unwrap().len(), 15);
+    assert_eq!(c.hello["presets"].as_array().unwrap().len(), 6);
+    let first = c.frame().await;
+    let start = Instant::now();
+    let mut frames = 0;
+    while start.elapsed() < Duration::from_secs(2) {
+        if c.next_message().await["type"] == "state" {
+            frames += 1;
+        }
+    }
+    let rate = frames as f64 / start.elapsed().as_secs_f64();
+    let last = c.latest.clone().unwrap();
+    println!("frames/s {rate:.1}; sim time advanced {:.2} s", f(&last["time_s"]) - f(&first["time_s"]));
+    assert!(rate > 45.0 && rate < 55.0, "{rate} frames/s");
+    let advanced = f(&last["time_s"]) - f(&first["time_s"]);
+    assert!((advanced - 2.0).abs() < 0.25, "real-time pace: {advanced} sim-s in 2 wall-s");
+    assert_eq!(last["bodies"].as_array().unwrap().len(), bodies);
+    assert_eq!(last["q_rad"].as_array().unwrap().len(), 27);
+    assert_eq!(last["fallen"], false);
+    assert!((f(&last["base_height_m"]) - 1.0).abs() < 0.1);
+    assert!(last["feet"][0]["contact"].as_bool().unwrap() && last["feet"][1]["contact"].as_bool().unwrap());
+    assert!(last["latent"].is_null(), "com_balance has no latent");
+}
+
+/// Malformed, unknown, non-finite and out-of-range input gets a clear reply; the loop goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    let mut c = Client::connect(srv.addr).await;
+    let t0 = f(&c.frame().await["time_s"]);
+    let cases = [
+        ("{oops", "malformed JSON"),
+        ("42", "JSON object"),
+        (r#"{"type":"teleport"}"#, "unknown message type `teleport`"),
+        (r#"{"type":"speed","value":1e999}"#, "not a finite number"),
+        (r#"{"type":"force","hand":"left","force":[0,null,0]}"#, "force[1] is not a finite number"),
+        (r#"{"type":"force","hand":"left"}"#, "missing field `force`"),
+        (r#"{"type":"joint","name":"left_knee_joint","value":0.1}"#, "not an upper-body joint"),
+        (r#"{"type":"controller","name":"nope"}"#, "no controller `nope`"),
+        (r#"{"type":"preset","name":"C9"}"#, "unknown preset `C9`"),
+        (r#"{"type":"upper_body","q":[0,0]}"#, "needs 15 angles"),
+        (r#"{"type":"step"}"#, "while paused"),
+    ];
+    for (text, expected) in cases {
+        let reply = c.raw_reply(text).await;
+        assert_eq!(reply["type"], "error", "{text} -> {reply}");
+        let message = reply["message"].as_str().unwrap();
+        assert!(message.contains(expected), "{text}: `{message}` lacks `{expected}`");
+    }
+    c.socket.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
+    let reply = c.raw_reply(r#"{"type":"clear_forces"}"#).await;
+    assert!(reply["message"].as_str().is_some_and(|m| m.contains("binary")) || reply["type"] == "ack");
+
+    // Out of range: clamped, with a warning, and the clamped value is what the robot gets.
+    let reply = c.ok(json!({"type": "speed", "value": 10.0})).await;
+    assert!(reply["warnings"][0].as_str().unwrap().contains("clamped to 4"), "{reply}");
+    let reply = c.ok(json!({"type": "force", "hand": "right", "force": [0.0, 0.0, -1000.0]})).await;
+    assert!(reply["warnings"][0].as_str().unwrap().contains("150"), "{reply}");
+    let frame = c.frame_where(Duration::from_secs(2), |s| f(&s["speed"]) == 4.0).await;
+    assert!((f(&frame["hands"][1]["force_true_n"][2]) + 150.0).abs() < 1e-3);
+    let reply = c.ok(json!({"type": "joint", "name": "left_elbow_joint", "value": 99.0})).await;
+    assert!(reply["warnings"][0].as_str().unwrap().contains("clamped"), "{reply}");
+    // The loop never stopped: time kept going.
+    let t1 = f(&c.frame().await["time_s"]);
+    assert!(t1 > t0 + 0.2, "time went {t0} -> {t1}");
+}
+
+/// Dragging a hand (IK on the server) moves that arm's joints and hand; the estimate converges to
+/// a set force; pause, step, speed and reset act; a second viewer sees the first one's commands.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_move_the_robot_and_every_viewer_sees_it() {
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    let mut c = Client::connect(srv.addr).await;
+    let mut watcher = Client::connect(srv.addr).await;
+    let before = c.frame().await;
+    let hand0 = vec3(&before["hands"][0]["point_m"]);
+    let q_left0: Vec<f64> = (13..20).map(|j| f(&before["q_rad"][j])).collect();
+    let target = [hand0[0] + 0.12, hand0[1] + 0.05, hand0[2] + 0.15];
+    let ack = c.ok(json!({"type": "hand_target", "hand": "left", "position": target})).await;
+    let seq = ack["seq"].as_u64().unwrap();
+    let sent = Instant::now();
+    c.frame_where(Duration::from_secs(1), |s| s["command_seq"].as_u64().unwrap() >= seq).await;
+    println!("command -> first frame reflecting it: {:.1} ms", sent.elapsed().as_secs_f64() * 1e3);
+    let after = c.frame_where(Duration::from_secs(3), |s| dist(vec3(&s["hands"][0]["point_m"]), target) < 0.03).await;
+    let q_left1: Vec<f64> = (13..20).map(|j| f(&after["q_rad"][j])).collect();
+    let moved = q_left0.iter().zip(&q_left1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(moved > 0.1, "left arm joints moved {moved} rad");
+    // Only the left arm's targets changed (q_ub slots 1..8); torso and right arm kept theirs.
+    for k in (0..1).chain(8..15) {
+        assert_eq!(after["upper_body_target_rad"][k], before["upper_body_target_rad"][k], "slot {k}");
+    }
+    // The other viewer sees the moved arm too.
+    watcher.frame_where(Duration::from_secs(1), |s| dist(vec3(&s["hands"][0]["point_m"]), target) < 0.03).await;
+
+    // A force: the torque-based estimate converges to it (within 2 N).
+    c.ok(json!({"type": "force", "hand": "left", "force": [5.0, 0.0, -20.0]})).await;
+    let converged = c
+        .frame_where(Duration::from_secs(3), |s| {
+            let h = &s["hands"][0];
+            dist(vec3(&h["force_true_n"]), [5.0, 0.0, -20.0]) < 1e-3 && f(&h["error_n"]) < 2.0
+        })
+        .await;
+    println!("estimate {:?} for [5, 0, -20] N", converged["hands"][0]["force_estimated_n"]);
+    // "Hold 3 kg in both hands".
+    let held = c.apply(json!({"type": "load", "hands": "both", "mass_kg": 3.0})).await;
+    for h in 0..2 {
+        assert!(
+            (f(&held["hands"][h]["force_true_n"][2]) + 3.0 * fame::model::STANDARD_GRAVITY_MPS2).abs() < 1e-3,
+            "{}",
+            held["hands"]
+        );
+    }
+    let drawn = c.apply(json!({"type": "random_forces"})).await;
+    let fl = vec3(&drawn["hands"][0]["force_true_n"]);
+    assert!(fl[0].abs() <= 20.0 && fl[1].abs() <= 20.0 && fl[2].abs() <= 30.0 && dist(fl, [0.0; 3]) > 0.0);
+    c.ok(json!({"type": "clear_forces"})).await;
+
+    // Pause freezes time; a step advances one 20 ms tick; resume continues.
+    let paused = c.apply(json!({"type": "pause"})).await;
+    let still = c.frame_after(Duration::from_millis(200)).await;
+    assert_eq!(f(&paused["time_s"]), f(&still["time_s"]));
+    c.ok(json!({"type": "step", "ticks": 1})).await;
+    let stepped = c.frame_where(Duration::from_secs(1), |s| f(&s["time_s"]) > f(&still["time_s"])).await;
+    assert!((f(&stepped["time_s"]) - f(&still["time_s"]) - 0.02).abs() < 1e-4);
+    c.ok(json!({"type": "resume"})).await;
+    c.ok(json!({"type": "speed", "value": 2.0})).await;
+    let a = c.frame_where(Duration::from_secs(1), |s| f(&s["speed"]) == 2.0).await;
+    let wall = Instant::now();
+    let b = c.frame_after(Duration::from_millis(1000)).await;
+    let ratio = (f(&b["time_s"]) - f(&a["time_s"])) / wall.elapsed().as_secs_f64();
+    assert!(ratio > 1.6 && ratio < 2.5, "speed 2: {ratio} sim-s per wall-s");
+
+    // Reset to C2 at rest: time restarts, the arms go to the preset.
+    c.ok(json!({"type": "reset", "preset": "C2"})).await;
+    let reset = c.frame_where(Duration::from_secs(1), |s| f(&s["time_s"]) < 0.2).await;
+    let c2 = srv_preset(&c.hello, "C2");
+    for (k, q) in c2.iter().enumerate() {
+        assert!((f(&reset["upper_body_target_rad"][k]) - q).abs() < 1e-5);
+    }
+    assert_eq!(reset["fallen"], false);
+}
+
+fn srv_preset(hello: &Value, id: &str) -> Vec<f64> {
+    let p = hello["presets"].as_array().unwrap().iter().find(|p| p["id"] == id).unwrap();
+    p["q"].as_array().unwrap().iter().map(f).collect()
+}
+
+/// Bundles in the policies folder become controllers (a corrupt one is skipped and reported);
+/// switching blends, a FAME bundle streams its latent z_t; the probe runs in the background and
+/// reports progress and a result.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn controllers_switch_and_the_probe_reports() {
+    let srv = server(policies_with_fixture("serve-policies"), Some("com_balance")).await;
+    let mut c = Client::connect(srv.addr).await;
+    assert_eq!(c.hello["controllers"], json!(["com_balance", "fame_fixture"]));
+    assert!(c.hello["skipped_bundles"][0].as_str().unwrap().starts_with("broken"));
+    c.ok(json!({"type": "controller", "name": "fame_fixture"})).await;
+    let s = c.frame_where(Duration::from_secs(1), |s| s["controller"] == "fame_fixture").await;
+    assert!(f(&s["blend_remaining_s"]) > 0.0, "the switch blends");
+    let s = c.frame_where(Duration::from_secs(1), |s| s["latent"].is_array()).await;
+    assert_eq!(s["latent"].as_array().unwrap().len(), 8);
+    assert!(s["base_velocity_estimated_mps"].is_array());
+    c.ok(json!({"type": "oracle_forces", "enabled": true})).await;
+    c.frame_where(Duration::from_secs(1), |s| s["oracle_forces"] == true).await;
+    c.ok(json!({"type": "controller", "name": "com_balance"})).await;
+    c.ok(json!({"type": "reset", "preset": "nominal", "clear_forces": true})).await;
+
+    // A tiny probe (4 directions, 2 s horizon is not configurable here: 10 s trials, coarse force).
+    c.ok(json!({"type": "probe", "hands": "left", "directions": 2, "max_force": 40.0})).await;
+    let busy = c.request(json!({"type": "probe", "directions": 2})).await;
+    assert!(busy["message"].as_str().unwrap().contains("already running"), "{busy}");
+    let end = Instant::now() + Duration::from_secs(240);
+    let mut progress = 0;
+    let result = loop {
+        assert!(Instant::now() < end, "probe did not finish");
+        let m = c.next_message().await;
+        if m["type"] == "event" {
+            match m["event"].as_str().unwrap() {
+                "probe_progress" => progress += 1,
+                "probe_result" => break m,
+                other => panic!("unexpected event {other}: {m}"),
+            }
+        }
+    };
+    assert!(progress >= 2, "progress was reported ({progress})");
+    let points = result["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2);
+    for p in points {
+        let n = f(&p["critical_n"]);
+        assert!(n > 0.0 && n <= 40.0, "{p}");
+    }
+    // The live robot kept real time while the probe ran.
+    let timing: Value = serde_json::from_str(&serde_json::to_string(&srv.robot.timing()).unwrap()).unwrap();
+    println!("loop timing during the probe: {timing}");
+    assert!(f(&timing["period_p50_us"]) < 21_000.0, "{timing}");
+}

@@ -1,0 +1,149 @@
+// End-to-end test of the UI in a real headless Chromium (Debian's, driven by playwright-core).
+// Run by tests/ui_e2e.rs against a live `fame serve`; standalone:
+//   FAME_URL=http://127.0.0.1:8080 node web/e2e/ui.e2e.mjs
+// It loads the page, checks the robot is drawn (and keeps a screenshot), drags the left hand's
+// gizmo and sees the arm's joints move in the streamed state, sets a force and sees the estimate
+// converge to it, switches controller, resets to a preset, and sees a clamped value's warning.
+
+import { chromium } from 'playwright-core';
+import { mkdirSync, writeFileSync } from 'node:fs';
+import { join } from 'node:path';
+
+const url = process.env.FAME_URL ?? 'http://127.0.0.1:8080';
+const artifacts = process.env.FAME_ARTIFACTS ?? 'e2e-artifacts';
+const switchTo = process.env.FAME_SWITCH_TO; // a second controller to switch to, if any
+mkdirSync(artifacts, { recursive: true });
+
+const results = [];
+const check = (name, ok, detail) => {
+  results.push({ name, ok, detail });
+  console.log(`${ok ? 'ok  ' : 'FAIL'} ${name}: ${JSON.stringify(detail)}`);
+};
+
+const browser = await chromium.launch({
+  executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
+  headless: true,
+  // This machine has no network beyond loopback: keep Chromium from trying (and from sandboxing as root).
+  args: ['--no-sandbox', '--disable-gpu', '--use-gl=angle', '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
+    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic'],
+});
+let failed = false;
+try {
+  const page = await browser.newPage({ viewport: { width: 1400, height: 900 } });
+  const consoleErrors = [];
+  page.on('console', (m) => m.type() === 'error' && consoleErrors.push(m.text()));
+  page.on('pageerror', (e) => consoleErrors.push(String(e)));
+  await page.goto(url);
+  await page.waitForFunction(() => window.fame?.view && window.fame.state && window.fame.frames > 10, null, { timeout: 20000 });
+  const state = () => page.evaluate(() => window.fame.state);
+  const waitState = async (predicate, arg, timeout = 8000) => {
+    try {
+      await page.waitForFunction(predicate, arg, { timeout, polling: 50 });
+      return true;
+    } catch {
+      return false;
+    }
+  };
+  await page.waitForTimeout(500);
+
+  // 1. The robot is drawn: the canvas has many pixels that are neither sky nor floor.
+  const drawn = await page.evaluate(() => {
+    const src = document.getElementById('scene');
+    const c = document.createElement('canvas');
+    c.width = src.width;
+    c.height = src.height;
+    const ctx = c.getContext('2d');
+    ctx.drawImage(src, 0, 0);
+    const { data } = ctx.getImageData(0, 0, c.width, c.height);
+    let robot = 0;
+    let lit = 0;
+    for (let i = 0; i < data.length; i += 4) {
+      const [r, g, b] = [data[i], data[i + 1], data[i + 2]];
+      if (r + g + b > 0) lit++;
+      // The robot's greys are darker than the sky (#eef1f5) and the floor (#d9dde3 and its grid).
+      if (r < 150 && g < 150 && b < 160) robot++;
+    }
+    return { pixels: data.length / 4, lit, robot };
+  });
+  await page.screenshot({ path: join(artifacts, 'ui.png') });
+  check('robot drawn', drawn.lit > 0.9 * drawn.pixels && drawn.robot > 0.01 * drawn.pixels, drawn);
+
+  // 2. Drag the left hand's gizmo up and forward: the left arm's joints move in the stream.
+  const before = await state();
+  const leftArm = (s) => s.q_rad.slice(13, 20);
+  const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
+  await page.mouse.move(hand.x, hand.y);
+  await page.mouse.down();
+  for (let k = 1; k <= 10; k++) {
+    await page.mouse.move(hand.x - 4 * k, hand.y - 9 * k);
+    await page.waitForTimeout(40);
+  }
+  await page.mouse.up();
+  const moved = await waitState(
+    (q0) => window.fame.state.q_rad.slice(13, 20).some((q, i) => Math.abs(q - q0[i]) > 0.1),
+    leftArm(before),
+  );
+  const after = await state();
+  const change = Math.max(...leftArm(after).map((q, i) => Math.abs(q - leftArm(before)[i])));
+  check('drag moves the left arm', moved, { max_joint_change_rad: change, hand_from: before.hands[0].point_m, hand_to: after.hands[0].point_m });
+  await page.screenshot({ path: join(artifacts, 'ui-dragged.png') });
+
+  // 3. A force typed in: the true force is applied and the estimate converges to it.
+  const inputs = page.locator('#force-inputs .force').first().locator('input');
+  for (const [i, v] of [[0, '10'], [1, '0'], [2, '-20']]) {
+    await inputs.nth(i).fill(v);
+  }
+  await page.click('#apply-force-left');
+  const converged = await waitState(() => {
+    const h = window.fame.state.hands[0];
+    return Math.abs(h.force_true_n[2] + 20) < 1e-3 && Math.abs(h.force_true_n[0] - 10) < 1e-3 && h.error_n < 2.0;
+  });
+  const h = (await state()).hands[0];
+  check('estimate converges to the set force', converged, { truth: h.force_true_n, estimate: h.force_estimated_n, error_n: h.error_n });
+  await page.screenshot({ path: join(artifacts, 'ui-force.png') });
+
+  // 4. Switch controller (to the second one offered, if any) and back.
+  const options = await page.$$eval('#controller option', (o) => o.map((x) => x.value));
+  const target = switchTo ?? options.find((o) => o !== 'com_balance');
+  if (target) {
+    await page.selectOption('#controller', target);
+    const switched = await waitState((name) => window.fame.state.controller === name, target);
+    await page.waitForTimeout(300);
+    const latent = (await state()).latent;
+    check('switch controller', switched, { to: target, latent });
+    await page.selectOption('#controller', 'com_balance');
+    check('switch back', await waitState(() => window.fame.state.controller === 'com_balance'), {});
+  } else {
+    check('switch controller', false, { options, why: 'only one controller offered' });
+  }
+
+  // 5. Reset to C3: time restarts near 0 and the arm targets are C3's.
+  const c3 = await page.evaluate(() => window.fame.hello.presets.find((p) => p.id === 'C3').q);
+  await page.selectOption('#reset-preset', 'C3');
+  await page.check('#reset-clear');
+  await page.click('#reset');
+  const reset = await waitState(
+    (q) => window.fame.state.time_s < 1.0 && window.fame.state.upper_body_target_rad.every((v, i) => Math.abs(v - q[i]) < 1e-4)
+      && window.fame.state.hands.every((x) => x.force_true_n.every((f) => f === 0)),
+    c3,
+  );
+  const s5 = await state();
+  check('reset to C3', reset, { time_s: s5.time_s, fallen: s5.fallen });
+
+  // 6. An out-of-range value is clamped and the warning is shown.
+  await page.fill('#mass', '50');
+  await page.click('[data-load="left"]');
+  const warned = await waitState(() => [...document.querySelectorAll('.toast')].some((t) => t.textContent.includes('clamped')));
+  check('clamped value warns', warned, { toasts: await page.$$eval('.toast', (t) => t.map((x) => x.textContent)) });
+  await page.click('#clear-forces');
+
+  check('no page errors', consoleErrors.length === 0, consoleErrors);
+  await page.screenshot({ path: join(artifacts, 'ui-final.png') });
+} catch (e) {
+  check('ran to the end', false, String(e?.stack ?? e));
+} finally {
+  await browser.close();
+  failed = results.some((r) => !r.ok);
+  writeFileSync(join(artifacts, 'results.json'), JSON.stringify(results, null, 2));
+}
+process.exit(failed ? 1 : 0);

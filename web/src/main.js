@@ -1,0 +1,297 @@
+// The FAME UI: connects to the server's WebSocket, builds the 3D view and the panels from the
+// `hello` message, sends the operator's commands and draws every `state` frame.
+
+import './style.css';
+import { RobotView } from './scene.js';
+import { TimePlot, LatentView } from './charts.js';
+
+const $ = (id) => document.getElementById(id);
+
+/** What tests and the console can look at: `window.fame`. */
+const fame = { hello: null, state: null, connected: false, frames: 0, replies: [], events: [], view: null };
+window.fame = fame;
+
+let socket = null;
+let nextId = 1;
+const pending = new Map();
+
+function connect() {
+  const url = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws`;
+  socket = new WebSocket(url);
+  socket.onopen = () => setConnected(true);
+  socket.onclose = () => {
+    setConnected(false);
+    setTimeout(connect, 1000); // the server restarted or the network blinked: try again
+  };
+  socket.onmessage = (m) => {
+    const msg = JSON.parse(m.data);
+    if (msg.type === 'state') onState(msg);
+    else if (msg.type === 'hello') onHello(msg);
+    else if (msg.type === 'ack' || msg.type === 'error') onReply(msg);
+    else if (msg.type === 'event') onEvent(msg);
+  };
+}
+
+function setConnected(on) {
+  fame.connected = on;
+  $('conn').textContent = on ? 'live' : 'offline';
+  $('conn').className = on ? 'conn live' : 'conn';
+}
+
+/** Sends a command; resolves with the server's reply (ack or error). */
+function send(message) {
+  if (!socket || socket.readyState !== WebSocket.OPEN) {
+    toast('not connected', 'error');
+    return Promise.resolve({ type: 'error', message: 'not connected' });
+  }
+  const id = nextId++;
+  socket.send(JSON.stringify({ ...message, id }));
+  return new Promise((resolve) => pending.set(id, resolve));
+}
+
+function onReply(msg) {
+  fame.replies.push(msg);
+  if (fame.replies.length > 100) fame.replies.shift();
+  if (msg.type === 'error') toast(msg.message, 'error');
+  for (const w of msg.warnings ?? []) toast(w, 'warning');
+  const resolve = pending.get(msg.id);
+  if (resolve) {
+    pending.delete(msg.id);
+    resolve(msg);
+  }
+}
+
+function toast(text, kind) {
+  const el = document.createElement('div');
+  el.className = `toast ${kind}`;
+  el.textContent = text;
+  $('toasts').appendChild(el);
+  setTimeout(() => el.remove(), kind === 'error' ? 6000 : 4000);
+}
+
+// ---------------------------------------------------------------- hello: build the UI
+
+let view = null;
+let plots = null;
+let latent = null;
+let built = false;
+
+function onHello(hello) {
+  fame.hello = hello;
+  if (built) return refreshControllers(hello); // a reconnect: keep the page, refresh the lists
+  built = true;
+  view = new RobotView($('scene'), hello, {
+    handTarget: (hand, position) => send({ type: 'hand_target', hand: handName(hand), position }),
+    force: (hand, force) => send({ type: 'force', hand: handName(hand), force }),
+  });
+  fame.view = view;
+  refreshControllers(hello);
+  buildSimulationControls(hello);
+  buildPoseControls(hello);
+  buildForceControls(hello);
+  buildProbe();
+  const axes = (prefix) => [
+    { label: `${prefix}x`, color: '#dc2626' }, { label: `${prefix}y`, color: '#16a34a' }, { label: `${prefix}z`, color: '#2563eb' },
+  ];
+  const withEstimates = (hand) => [
+    ...axes(`${hand} `),
+    ...axes('est ').map((s) => ({ ...s, dash: [4, 3] })),
+  ];
+  plots = {
+    left: new TimePlot($('plot-left'), 'Left hand (N): x red, y green, z blue; dashed = estimate', withEstimates('F'), 'N'),
+    right: new TimePlot($('plot-right'), 'Right hand (N)', withEstimates('F'), 'N'),
+    velocity: new TimePlot($('plot-velocity'), 'Pelvis velocity (m/s), pelvis frame; dashed = HIM estimate', [
+      ...axes('v'), ...axes('v̂').map((s) => ({ ...s, dash: [4, 3] })),
+    ], 'm/s'),
+    height: new TimePlot($('plot-height'), 'Base height (m); dashed = h_cmd', [
+      { label: 'height', color: '#111827' }, { label: 'h_cmd', color: '#9333ea', dash: [5, 4] },
+    ], 'm'),
+  };
+  latent = new LatentView($('latent-bars'), $('latent-heat'));
+  requestAnimationFrame(drawPanels);
+}
+
+function handName(i) {
+  return i === 0 ? 'left' : 'right';
+}
+
+function refreshControllers(hello) {
+  const select = $('controller');
+  select.innerHTML = '';
+  for (const c of hello.controllers) select.add(new Option(c, c, false, c === hello.controller));
+  for (const s of hello.skipped_bundles ?? []) toast(`bundle skipped: ${s}`, 'warning');
+}
+
+function buildSimulationControls(hello) {
+  $('controller').onchange = (e) => send({ type: 'controller', name: e.target.value });
+  $('pause').onclick = () => send({ type: fame.state?.paused ? 'resume' : 'pause' });
+  $('step').onclick = () => send({ type: 'step', ticks: 1 });
+  $('speed').onchange = (e) => send({ type: 'speed', value: Number(e.target.value) });
+  const presetSelect = $('reset-preset');
+  for (const p of hello.presets) presetSelect.add(new Option(`${p.id}`, p.id));
+  presetSelect.add(new Option('current pose', ''), 0);
+  presetSelect.value = '';
+  $('reset').onclick = () => send({
+    type: 'reset', preset: presetSelect.value || null, clear_forces: $('reset-clear').checked,
+  });
+  const [hmin, hmax] = hello.limits.base_height_m;
+  Object.assign($('height'), { min: hmin, max: hmax });
+  $('height').oninput = (e) => {
+    $('height-value').textContent = `${Number(e.target.value).toFixed(2)} m`;
+    send({ type: 'base_height', value: Number(e.target.value) });
+  };
+  $('oracle').onchange = (e) => send({ type: 'oracle_forces', enabled: e.target.checked });
+  $('push').onclick = () => send({ type: 'push', velocity: [0.5, 0, 0] });
+  $('drag-mode').onchange = (e) => (view.dragMode = e.target.value);
+  $('follow').onchange = (e) => (view.follow = e.target.checked);
+  $('show-envelope').onchange = (e) => (view.envelope.visible = e.target.checked);
+}
+
+const jointSliders = [];
+
+function buildPoseControls(hello) {
+  for (const p of hello.presets) {
+    const b = document.createElement('button');
+    b.textContent = p.id;
+    b.title = p.name;
+    b.onclick = () => send({ type: 'preset', name: p.id });
+    $('presets').appendChild(b);
+  }
+  for (const j of hello.upper_body) {
+    const row = document.createElement('label');
+    row.className = 'joint';
+    const name = document.createElement('span');
+    name.textContent = j.name.replace('_joint', '');
+    const slider = Object.assign(document.createElement('input'), { type: 'range', min: j.lower, max: j.upper, step: 0.01 });
+    const out = document.createElement('output');
+    slider.oninput = () => {
+      slider.dataset.editing = performance.now();
+      out.textContent = Number(slider.value).toFixed(2);
+      send({ type: 'joint', name: j.name, value: Number(slider.value) });
+    };
+    row.append(name, slider, out);
+    $('joints').appendChild(row);
+    jointSliders.push({ slider, out });
+  }
+}
+
+const forceFields = [];
+
+function buildForceControls(hello) {
+  ['left', 'right'].forEach((hand, i) => {
+    const row = document.createElement('div');
+    row.className = 'row force';
+    row.append(Object.assign(document.createElement('span'), { textContent: hand, className: `hand-${hand}` }));
+    const fields = ['x', 'y', 'z'].map((axis) => {
+      const input = Object.assign(document.createElement('input'), {
+        type: 'number', step: 1, value: 0, title: `${hand} F${axis} (N)`,
+        min: -hello.limits.force_n, max: hello.limits.force_n,
+      });
+      input.dataset.axis = axis;
+      // Typed values stay until applied; otherwise the fields follow the applied force.
+      input.oninput = () => (input.dataset.dirty = '1');
+      row.append(input);
+      return input;
+    });
+    const apply = Object.assign(document.createElement('button'), { textContent: 'Apply' });
+    apply.id = `apply-force-${hand}`;
+    apply.onclick = () => {
+      fields.forEach((f) => delete f.dataset.dirty);
+      send({ type: 'force', hand, force: fields.map((f) => Number(f.value) || 0) });
+    };
+    row.append(apply);
+    $('force-inputs').appendChild(row);
+    forceFields[i] = fields;
+  });
+  for (const b of document.querySelectorAll('[data-load]')) {
+    b.onclick = () => send({ type: 'load', hands: b.dataset.load, mass_kg: Number($('mass').value) || 0 });
+  }
+  $('random-forces').onclick = () => send({ type: 'random_forces' });
+  $('clear-forces').onclick = () => send({ type: 'clear_forces' });
+}
+
+function buildProbe() {
+  $('probe').onclick = () => send({
+    type: 'probe',
+    hands: $('probe-hands').value,
+    directions: Number($('probe-directions').value),
+    max_force: Number($('probe-max').value),
+  });
+}
+
+function onEvent(msg) {
+  fame.events.push(msg);
+  if (fame.events.length > 200) fame.events.shift();
+  if (msg.event === 'probe_progress') {
+    $('probe-progress').max = msg.total;
+    $('probe-progress').value = msg.done;
+    $('probe-note').textContent = `probing… ${msg.done}/${msg.total} directions`;
+  } else if (msg.event === 'probe_result') {
+    view.showEnvelope(msg, $('show-envelope').checked);
+    const crit = msg.points.map((p) => p.critical_n);
+    $('probe-note').textContent = `${msg.controller}, ${msg.hands} hand(s): smallest toppling force ${Math.min(...crit).toFixed(0)} N, median ${median(crit).toFixed(0)} N (green = ≥ ${msg.max_force_n} N)`;
+  } else if (msg.event === 'probe_failed') {
+    toast(`probe failed: ${msg.message}`, 'error');
+  } else if (msg.event === 'notice') {
+    toast(msg.message, 'warning');
+  }
+}
+
+function median(v) {
+  const s = [...v].sort((a, b) => a - b);
+  return s[Math.floor(s.length / 2)] ?? 0;
+}
+
+// ---------------------------------------------------------------- state frames
+
+function onState(s) {
+  fame.state = s;
+  fame.frames += 1;
+  if (!view) return;
+  view.update(s, $('show-estimate').checked);
+  const t = s.time_s;
+  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...h.force_true_n, ...h.force_estimated_n]));
+  plots.velocity.push(t, [...s.base_velocity_true_mps, ...(s.base_velocity_estimated_mps ?? [null, null, null])]);
+  plots.height.push(t, [s.base_height_m, s.base_height_command_m]);
+  latent.push(s.latent);
+}
+
+function drawPanels() {
+  const s = fame.state;
+  if (s) {
+    const badge = $('status-badge');
+    badge.textContent = s.fallen ? `fallen at ${s.standing_s.toFixed(2)} s (${s.fall_reason ?? ''})` : `standing ${s.standing_s.toFixed(1)} s`;
+    badge.className = `badge ${s.fallen ? 'fallen' : 'standing'}`;
+    $('hud-time').textContent = `t = ${s.time_s.toFixed(2)} s${s.paused ? ' · paused' : ''} · ${s.speed}×`;
+    $('hud-controller').textContent = s.controller + (s.blend_remaining_s > 0 ? ' (blending)' : '') + (s.oracle_forces ? ' · oracle' : '');
+    $('hud-latency').textContent = `tick ${(s.tick_compute_us / 1000).toFixed(2)} ms`;
+    $('pause').textContent = s.paused ? 'Resume' : 'Pause';
+    $('step').disabled = !s.paused;
+    if (document.activeElement !== $('controller')) $('controller').value = s.controller;
+    $('force-errors').textContent = s.hands
+      .map((h, i) => `${i ? 'R' : 'L'}: |F̂−F| ${h.error_n.toFixed(2)} N, σmin ${(h.sigma_min_m * 100).toFixed(1)} cm${h.near_singular ? ' ⚠ near singular' : ''}`)
+      .join('   ');
+    $('tilt').textContent = `${s.torso_tilt_deg.toFixed(1)}°`;
+    $('tick').textContent = `${(s.tick_compute_us / 1000).toFixed(2)} ms / ${(s.loop_period_us / 1000).toFixed(1)} ms`;
+    $('foot-left').className = `foot ${s.feet[0].contact ? 'on' : ''}`;
+    $('foot-right').className = `foot ${s.feet[1].contact ? 'on' : ''}`;
+    $('latent-note').textContent = s.latent ? '8 values from the encoder; heat map: last 7 s' : `${s.controller} has no latent context (FAME bundles do)`;
+    s.upper_body_target_rad.forEach((q, k) => {
+      const j = jointSliders[k];
+      const editing = performance.now() - Number(j.slider.dataset.editing ?? 0) < 500;
+      if (j && !editing) {
+        j.slider.value = q;
+        j.out.textContent = q.toFixed(2);
+      }
+    });
+    s.hands.forEach((h, i) => forceFields[i].forEach((f, a) => {
+      if (!f.dataset.dirty && document.activeElement !== f) f.value = Math.round(h.force_true_n[a] * 10) / 10;
+    }));
+    $('probe').disabled = s.probe_running;
+    for (const p of Object.values(plots)) p.draw();
+    latent.draw();
+  }
+  requestAnimationFrame(drawPanels);
+}
+
+connect();
