@@ -18,7 +18,7 @@ export class TimePlot {
         legend: { show: false },
         cursor: { show: false },
         scales: { x: { time: false } },
-        axes: [{ size: 24 }, { size: 44, label: unit, labelSize: 14 }],
+        axes: [{ size: 24 }, { size: 52, label: unit, labelSize: 14 }],
         series: [{ label: 't (s)' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, dash: s.dash }))],
       },
       this.data,

@@ -123,7 +123,11 @@ pub fn run_trial(
     let q_ub = match &spec.upper_body_rad {
         Some(q_ub) if q_ub.len() == tables.groups.upper_body.len() => q_ub.clone(),
         Some(q_ub) => {
-            return Err(format!("an upper-body pose has {} angles, not {}", tables.groups.upper_body.len(), q_ub.len()));
+            return Err(format!(
+                "an upper-body pose has {} angles, not {}",
+                tables.groups.upper_body.len(),
+                q_ub.len()
+            ));
         }
         None => {
             tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?.q_ub.clone()

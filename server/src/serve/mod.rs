@@ -92,6 +92,12 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
     let addr = listener.local_addr()?;
     let app = http::router(state);
+    // Frames are small and sent at once: Nagle's algorithm would hold them back (measured: +40 ms
+    // from command to reflecting frame) waiting for the viewer's delayed ACKs.
+    use axum::serve::ListenerExt;
+    let listener = listener.tap_io(|tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
     let task = tokio::spawn(async move { axum::serve(listener, app).await });
     Ok(Server { addr, controller, controllers, robot, task })
 }

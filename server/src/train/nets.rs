@@ -112,6 +112,19 @@ impl ActorCritic {
         })
     }
 
+    /// Multiplies the action layer's weights and biases by `scale`: with a small scale the
+    /// initial policy commands (nearly) the default pose, as CleanRL and Stable-Baselines3
+    /// start their actors (output-layer gain 0.01).
+    pub fn scale_action_layer(&self, scale: f64) -> Result<()> {
+        let last = self.head.layers.len() - 1;
+        let data = self.vars.data().lock().expect("var map");
+        for part in ["weight", "bias"] {
+            let var = data.get(&format!("head.layer{last}.{part}")).expect("the head's last layer is registered");
+            var.set(&(var.as_tensor() * scale)?)?;
+        }
+        Ok(())
+    }
+
     /// Î = [velocity (3), L2-normalised latent (32)] from the flattened history.
     pub fn him(&self, obs: &Tensor) -> Result<Tensor> {
         let raw = self.estimator.forward(obs)?;

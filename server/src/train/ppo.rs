@@ -27,6 +27,8 @@ pub struct PpoConfig {
     pub epochs: usize,
     pub minibatches: usize,
     pub init_noise_std: f64,
+    /// Scale of the action layer's initial weights (1 = PyTorch's default init).
+    pub action_init_scale: f64,
     pub symmetry_coef: f64,
     /// Not in the paper: the weight of the estimator's velocity regression.
     pub estimator_coef: f64,
@@ -48,6 +50,7 @@ impl Default for PpoConfig {
             epochs: 5,
             minibatches: 4,
             init_noise_std: 1.0,
+            action_init_scale: 1.0,
             symmetry_coef: 1.0,
             estimator_coef: 1.0,
         }

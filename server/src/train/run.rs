@@ -122,6 +122,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     };
     let mut venv = VecEnv::new(&manifest, &config.env, config.num_envs, config.seed, threads);
     let nets = ActorCritic::new(&manifest, venv.envs[0].critic_size(), config.ppo.init_noise_std)?;
+    nets.scale_action_layer(config.ppo.action_init_scale)?;
     let mut ppo = Ppo::new(config.ppo.clone(), &nets, actor_mirror(&manifest)?)?;
     let checkpoint = out.join("checkpoint.safetensors");
     let state_path = out.join("state.json");
