@@ -225,9 +225,9 @@ async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
     assert!((f(&frame["hands"][1]["force_true_n"][2]) + 150.0).abs() < 1e-3);
     let reply = c.ok(json!({"type": "joint", "name": "left_elbow_joint", "value": 99.0})).await;
     assert!(reply["warnings"][0].as_str().unwrap().contains("clamped"), "{reply}");
-    // The loop never stopped: time kept going.
-    let t1 = f(&c.frame().await["time_s"]);
-    assert!(t1 > t0 + 0.2, "time went {t0} -> {t1}");
+    // The loop never stopped: time kept going (at real-time pace, then 4x).
+    let t1 = f(&c.frame_after(Duration::from_millis(400)).await["time_s"]);
+    assert!(t1 > t0 + 0.4, "time went {t0} -> {t1}");
 }
 
 /// Dragging a hand (IK on the server) moves that arm's joints and hand; the estimate converges to

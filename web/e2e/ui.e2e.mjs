@@ -102,6 +102,25 @@ try {
   check('estimate converges to the set force', converged, { truth: h.force_true_n, estimate: h.force_estimated_n, error_n: h.error_n });
   await page.screenshot({ path: join(artifacts, 'ui-force.png') });
 
+  // 3b. Pull a force out of the left hand ("Drag: force"): a force appears on that hand.
+  await page.click('#clear-forces');
+  await page.selectOption('#drag-mode', 'force');
+  const from = await page.evaluate(() => window.fame.view.handScreenPosition(0));
+  await page.mouse.move(from.x, from.y);
+  await page.mouse.down();
+  for (let k = 1; k <= 8; k++) {
+    await page.mouse.move(from.x + 3 * k, from.y + 8 * k);
+    await page.waitForTimeout(30);
+  }
+  await page.mouse.up();
+  const pulled = await waitState(() => {
+    const f = window.fame.state.hands[0].force_true_n;
+    return Math.hypot(...f) > 5 && window.fame.state.hands[1].force_true_n.every((v) => v === 0);
+  });
+  check('drag pulls a force out of the hand', pulled, { force: (await state()).hands[0].force_true_n });
+  await page.selectOption('#drag-mode', 'pose');
+  await page.click('#clear-forces');
+
   // 4. Switch controller (to the second one offered, if any) and back.
   const options = await page.$$eval('#controller option', (o) => o.map((x) => x.value));
   const target = switchTo ?? options.find((o) => o !== 'com_balance');

@@ -69,8 +69,8 @@ pub enum ClientMessage {
         mass_kg: f64,
     },
     /// Forces drawn as the paper's evaluation draws them (uniform per axis, both hands).
-    RandomForces,
-    ClearForces,
+    RandomForces {},
+    ClearForces {},
     /// A shove: an instantaneous change of the pelvis velocity, m/s.
     Push {
         velocity: [f64; 3],
@@ -82,8 +82,8 @@ pub enum ClientMessage {
     BaseHeight {
         value: f64,
     },
-    Pause,
-    Resume,
+    Pause {},
+    Resume {},
     /// Advance this many control ticks (20 ms each) while paused; default 1.
     Step {
         ticks: Option<u32>,
@@ -142,19 +142,36 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
     if let Some(path) = first_non_finite(&value, String::new()) {
         return Err((id, format!("`{kind}`: {path} is not a finite number")));
     }
+    if !MESSAGE_TYPES.contains(&kind.as_str()) {
+        return Err((id, format!("unknown message type `{kind}` (known: {})", MESSAGE_TYPES.join(", "))));
+    }
     match serde_json::from_value::<ClientMessage>(value) {
         Ok(message) => Ok(Request { id, message }),
-        Err(e) => {
-            let text = e.to_string();
-            let why = if text.starts_with("unknown variant") {
-                format!("unknown message type `{kind}`")
-            } else {
-                format!("`{kind}`: {text}")
-            };
-            Err((id, why))
-        }
+        Err(e) => Err((id, format!("`{kind}`: {e}"))),
     }
 }
+
+/// The `type`s of [`ClientMessage`], as they are spelled on the wire.
+pub const MESSAGE_TYPES: [&str; 18] = [
+    "hand_target",
+    "joint",
+    "upper_body",
+    "preset",
+    "force",
+    "load",
+    "random_forces",
+    "clear_forces",
+    "push",
+    "controller",
+    "base_height",
+    "pause",
+    "resume",
+    "step",
+    "speed",
+    "reset",
+    "oracle_forces",
+    "probe",
+];
 
 /// JSON has no NaN or infinity, but a number too large for f64 parses as infinite, and `null`
 /// (what JavaScript's JSON.stringify writes for NaN) in a numeric field fails to deserialize:
@@ -211,11 +228,40 @@ mod tests {
     }
 
     #[test]
+    fn every_message_type_parses() {
+        let samples = [
+            r#"{"type":"hand_target","hand":"right","position":[0.3,-0.2,1.0]}"#,
+            r#"{"type":"joint","name":"torso_joint","value":0.1}"#,
+            r#"{"type":"upper_body","q":[0,0,0,0,0,0,0,0,0,0,0,0,0,0,0]}"#,
+            r#"{"type":"preset","name":"C1"}"#,
+            r#"{"type":"force","hand":"left","force":[0,0,-10]}"#,
+            r#"{"type":"load","hands":"both","mass_kg":2}"#,
+            r#"{"type":"random_forces"}"#,
+            r#"{"type":"clear_forces"}"#,
+            r#"{"type":"push","velocity":[0.5,0,0]}"#,
+            r#"{"type":"controller","name":"com_balance"}"#,
+            r#"{"type":"base_height","value":0.9}"#,
+            r#"{"type":"pause"}"#,
+            r#"{"type":"resume"}"#,
+            r#"{"type":"step","ticks":3}"#,
+            r#"{"type":"speed","value":2}"#,
+            r#"{"type":"reset","preset":"C2","clear_forces":true}"#,
+            r#"{"type":"oracle_forces","enabled":true}"#,
+            r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
+        ];
+        assert_eq!(samples.len(), MESSAGE_TYPES.len());
+        for (sample, kind) in samples.iter().zip(MESSAGE_TYPES) {
+            assert!(sample.contains(&format!(r#""type":"{kind}""#)));
+            parse(sample).unwrap_or_else(|e| panic!("{sample}: {e:?}"));
+        }
+    }
+
+    #[test]
     fn rejects_bad_input_with_reasons() {
         let why = |t: &str| parse(t).unwrap_err().1;
         assert!(why("{not json").starts_with("malformed JSON"));
         assert!(why("[1,2]").contains("JSON object"));
-        assert_eq!(why(r#"{"type":"fly"}"#), "unknown message type `fly`");
+        assert!(why(r#"{"type":"fly"}"#).starts_with("unknown message type `fly` (known: hand_target,"));
         assert!(why(r#"{"type":"speed","value":1e999}"#).contains("not a finite number"));
         assert!(why(r#"{"type":"force","hand":"left","force":[1,null,0]}"#).contains("force[1]"));
         assert!(why(r#"{"type":"base_height","value":null}"#).contains("not a finite"));

@@ -273,13 +273,13 @@ impl Session {
                     }
                 }
             }
-            ClientMessage::RandomForces => {
+            ClientMessage::RandomForces {} => {
                 // The evaluation's draw for trial k of a "live" configuration: each press the next.
                 let spec = Protocol::default().trial("live", self.random_draws);
                 self.random_draws += 1;
                 self.forces_world_n = spec.forces_n.map(Vector3::from);
             }
-            ClientMessage::ClearForces => self.forces_world_n = [Vector3::zeros(); 2],
+            ClientMessage::ClearForces {} => self.forces_world_n = [Vector3::zeros(); 2],
             ClientMessage::Push { velocity } => {
                 let v = Vector3::from(*velocity);
                 let v = if v.norm() > limits::PUSH_MPS {
@@ -295,8 +295,8 @@ impl Session {
                 let [lo, hi] = limits::BASE_HEIGHT_M;
                 self.targets.base_height_m = clamp(*value, lo, hi, "h_cmd (m)", &mut warnings);
             }
-            ClientMessage::Pause => self.paused = true,
-            ClientMessage::Resume => {
+            ClientMessage::Pause {} => self.paused = true,
+            ClientMessage::Resume {} => {
                 self.paused = false;
                 self.pending_steps = 0;
             }
