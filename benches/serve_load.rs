@@ -34,6 +34,8 @@ fn main() {
             policies: "policies".into(),
             controller: None,
             seed: 1,
+            rerun: None,
+            recordings: std::env::temp_dir().join("fame-bench-recordings"),
         }))
         .expect("server starts");
     let addr = server.addr;
@@ -72,18 +74,15 @@ fn main() {
                         continue;
                     };
                     let m: Value = serde_json::from_str(&text).unwrap();
-                    match m["type"].as_str() {
-                        Some("state") => {
-                            frames += 1;
-                            last_seq = m["command_seq"].as_u64().unwrap();
-                            if let Some((sent, before)) = pending
-                                && last_seq > before
-                            {
-                                latencies.push(sent.elapsed().as_secs_f64() * 1e3);
-                                pending = None;
-                            }
+                    if m["type"] == "state" {
+                        frames += 1;
+                        last_seq = m["command_seq"].as_u64().unwrap();
+                        if let Some((sent, before)) = pending
+                            && last_seq > before
+                        {
+                            latencies.push(sent.elapsed().as_secs_f64() * 1e3);
+                            pending = None;
                         }
-                        _ => {}
                     }
                 }
                 (frames as f64 / start.elapsed().as_secs_f64(), latencies)

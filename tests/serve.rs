@@ -8,115 +8,14 @@ use std::time::{Duration, Instant};
 use fame::policy::onnx_writer::HistoryOrder;
 use fame::policy::{Manifest, PaperNetworks, Variant, write_bundle};
 use fame::serve::{ServeOptions, start};
-use futures_util::{SinkExt, StreamExt};
+use futures_util::SinkExt;
 use rand::SeedableRng;
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
-type Socket = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-/// A browser stand-in: sends commands, reads replies and frames.
-struct Client {
-    socket: Socket,
-    hello: Value,
-    next_id: u64,
-    latest: Option<Value>,
-}
-
-impl Client {
-    async fn connect(addr: std::net::SocketAddr) -> Client {
-        let (mut socket, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await.expect("connect");
-        let hello = match socket.next().await {
-            Some(Ok(Message::Text(t))) => serde_json::from_str::<Value>(&t).unwrap(),
-            other => panic!("expected hello, got {other:?}"),
-        };
-        assert_eq!(hello["type"], "hello");
-        Client { socket, hello, next_id: 1, latest: None }
-    }
-
-    async fn next_message(&mut self) -> Value {
-        loop {
-            let m = tokio::time::timeout(Duration::from_secs(5), self.socket.next())
-                .await
-                .expect("a message within 5 s")
-                .expect("open")
-                .expect("no error");
-            if let Message::Text(t) = m {
-                let v: Value = serde_json::from_str(&t).unwrap();
-                if v["type"] == "state" {
-                    self.latest = Some(v.clone());
-                }
-                return v;
-            }
-        }
-    }
-
-    async fn send_raw(&mut self, text: &str) {
-        self.socket.send(Message::Text(text.into())).await.unwrap();
-    }
-
-    /// Sends `message` with a fresh id; returns the reply (ack or error).
-    async fn request(&mut self, mut message: Value) -> Value {
-        let id = self.next_id;
-        self.next_id += 1;
-        message["id"] = json!(id);
-        self.send_raw(&message.to_string()).await;
-        loop {
-            let v = self.next_message().await;
-            if (v["type"] == "ack" || v["type"] == "error") && v["id"] == json!(id) {
-                return v;
-            }
-        }
-    }
-
-    async fn ok(&mut self, message: Value) -> Value {
-        let reply = self.request(message.clone()).await;
-        assert_eq!(reply["type"], "ack", "{message} -> {reply}");
-        reply
-    }
-
-    /// The next reply to a raw (possibly malformed) text.
-    async fn raw_reply(&mut self, text: &str) -> Value {
-        self.send_raw(text).await;
-        loop {
-            let v = self.next_message().await;
-            if v["type"] == "ack" || v["type"] == "error" {
-                return v;
-            }
-        }
-    }
-
-    /// The first state frame that satisfies `until`, within `timeout`.
-    async fn frame_where(&mut self, timeout: Duration, until: impl Fn(&Value) -> bool) -> Value {
-        let end = Instant::now() + timeout;
-        loop {
-            assert!(Instant::now() < end, "no frame satisfied the condition in {timeout:?}; last: {:?}", self.latest);
-            let v = self.next_message().await;
-            if v["type"] == "state" && until(&v) {
-                return v;
-            }
-        }
-    }
-
-    /// Sends `message`, expects an ack, and returns the first frame that reflects it.
-    async fn apply(&mut self, message: Value) -> Value {
-        let seq = self.ok(message).await["seq"].as_u64().unwrap();
-        self.frame_where(Duration::from_secs(2), |s| s["command_seq"].as_u64().unwrap() >= seq).await
-    }
-
-    /// Reads the stream for `wall` and returns the last frame (the freshest, not a queued one).
-    async fn frame_after(&mut self, wall: Duration) -> Value {
-        let end = Instant::now() + wall;
-        while Instant::now() < end {
-            self.next_message().await;
-        }
-        self.latest.clone().expect("frames arrived")
-    }
-
-    async fn frame(&mut self) -> Value {
-        self.frame_where(Duration::from_secs(2), |_| true).await
-    }
-}
+#[path = "common/ws.rs"]
+mod ws;
+use ws::Client;
 
 fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
@@ -151,6 +50,8 @@ async fn server(policies: PathBuf, controller: Option<&str>) -> fame::serve::Ser
         policies,
         controller: controller.map(String::from),
         seed: 1,
+        rerun: None,
+        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"),
     })
     .await
     .expect("server starts")

@@ -32,6 +32,8 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
         policies,
         controller: Some("com_balance".into()),
         seed: 1,
+        rerun: None,
+        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"),
     })
     .await
     .unwrap();

@@ -12,6 +12,7 @@ pub mod eval;
 pub mod ik;
 pub mod model;
 pub mod policy;
+pub mod rerun_log;
 pub mod serve;
 pub mod sim;
 pub mod train;

@@ -35,6 +35,12 @@ enum Command {
         controller: Option<String>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Log to Rerun: connect[=HOST:PORT] (a running viewer), save=FILE.rrd, or spawn.
+        #[arg(long)]
+        rerun: Option<fame::rerun_log::RerunTarget>,
+        /// Folder for the UI's recordings (record button).
+        #[arg(long, default_value = "recordings")]
+        recordings: PathBuf,
     },
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
@@ -81,6 +87,10 @@ enum Command {
         /// Skip the PNG figures.
         #[arg(long)]
         no_figures: bool,
+        /// Rerun recordings of these trials, CONFIG:TRIAL comma-separated (e.g. C1:0,C3:12), per
+        /// controller, to OUT/recordings/<controller>_<config>_<trial>.rrd.
+        #[arg(long)]
+        record: Option<String>,
     },
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
@@ -217,8 +227,10 @@ fn eval_command(
     horizon: f64,
     policies: PathBuf,
     no_figures: bool,
+    record: Option<String>,
 ) -> Result<()> {
-    use fame::eval::{Protocol, plots, report, runner};
+    use fame::eval::{Protocol, plots, recording, report, runner};
+    let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
     let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
     let protocol = Protocol { seed, horizon_s: horizon, oracle_forces, ..Default::default() };
     let request = runner::EvalRequest {
@@ -228,7 +240,7 @@ fn eval_command(
         jobs: default_jobs(jobs),
         out: out.clone(),
         policies_dir: policies.clone(),
-        protocol,
+        protocol: protocol.clone(),
         progress: true,
     };
     let total = controllers.len() * configs.len() * trials;
@@ -272,6 +284,23 @@ fn eval_command(
                     break;
                 }
             }
+        }
+    }
+    for (config, trial) in chosen.unwrap_or_default() {
+        for c in &controllers {
+            let spec = protocol.trial(&config, trial);
+            let path = recording::recording_path(&out, c, &config, trial);
+            std::fs::create_dir_all(path.parent().expect("recordings folder"))?;
+            let result = recording::record_trial(&policies, c, &spec, &protocol, &path)?;
+            println!(
+                "recorded {c} {config} trial {trial} ({}) -> {}",
+                if result.success {
+                    "stood".to_string()
+                } else {
+                    format!("fell at {:.2} s", result.time_of_fall_s.unwrap_or(0.0))
+                },
+                path.display()
+            );
         }
     }
     let sim_hours = summary.sim_s / 3600.0;
@@ -434,13 +463,15 @@ fn main() -> Result<()> {
         policies: PathBuf::from("policies"),
         controller: None,
         seed: 1,
+        rerun: None,
+        recordings: PathBuf::from("recordings"),
     });
     match command {
-        Command::Serve { addr, meshes, policies, controller, seed } => {
+        Command::Serve { addr, meshes, policies, controller, seed, rerun, recordings } => {
             if let Some(dir) = &meshes {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
-            fame::serve::run(fame::serve::ServeOptions { addr, meshes, policies, controller, seed })
+            fame::serve::run(fame::serve::ServeOptions { addr, meshes, policies, controller, seed, rerun, recordings })
         }
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
@@ -456,7 +487,20 @@ fn main() -> Result<()> {
             horizon,
             policies,
             no_figures,
-        } => eval_command(controllers, configs, trials, seed, jobs, out, oracle_forces, horizon, policies, no_figures),
+            record,
+        } => eval_command(
+            controllers,
+            configs,
+            trials,
+            seed,
+            jobs,
+            out,
+            oracle_forces,
+            horizon,
+            policies,
+            no_figures,
+            record,
+        ),
         Command::Probe { probe } => probe_command(probe),
         Command::Train { variant, config, out, iterations } => {
             let variant = parse_variant(&variant)?;

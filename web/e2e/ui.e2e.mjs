@@ -156,6 +156,15 @@ try {
   check('clamped value warns', warned, { toasts: await page.$$eval('.toast', (t) => t.map((x) => x.textContent)) });
   await page.click('#clear-forces');
 
+  // 7. Record a second of the session to a Rerun file and get the download link.
+  await page.click('#record');
+  const recording = await waitState(() => Boolean(window.fame.state.recording));
+  await page.waitForTimeout(1000);
+  await page.click('#record');
+  const saved = await waitState(() => window.fame.events.some((e) => e.event === 'recording_saved'));
+  const link = await page.$eval('.toast a', (a) => a.href).catch(() => null);
+  check('record button saves a .rrd', recording && saved && Boolean(link), { link });
+
   check('no page errors', consoleErrors.length === 0, consoleErrors);
   await page.screenshot({ path: join(artifacts, 'ui-final.png') });
 } catch (e) {

@@ -66,7 +66,8 @@ function toast(text, kind) {
   el.className = `toast ${kind}`;
   el.textContent = text;
   $('toasts').appendChild(el);
-  setTimeout(() => el.remove(), kind === 'error' ? 6000 : 4000);
+  setTimeout(() => el.remove(), kind === 'error' ? 6000 : kind === 'info' ? 15000 : 4000);
+  return el;
 }
 
 // ---------------------------------------------------------------- hello: build the UI
@@ -142,6 +143,7 @@ function buildSimulationControls(hello) {
   };
   $('oracle').onchange = (e) => send({ type: 'oracle_forces', enabled: e.target.checked });
   $('push').onclick = () => send({ type: 'push', velocity: [0.5, 0, 0] });
+  $('record').onclick = () => send({ type: 'record', enabled: !fame.state?.recording });
   $('drag-mode').onchange = (e) => (view.dragMode = e.target.value);
   $('follow').onchange = (e) => (view.follow = e.target.checked);
   $('show-envelope').onchange = (e) => (view.envelope.visible = e.target.checked);
@@ -232,6 +234,12 @@ function onEvent(msg) {
     $('probe-note').textContent = `${msg.controller}, ${msg.hands} hand(s): smallest toppling force ${Math.min(...crit).toFixed(0)} N, median ${median(crit).toFixed(0)} N (green = ≥ ${msg.max_force_n} N)`;
   } else if (msg.event === 'probe_failed') {
     toast(`probe failed: ${msg.message}`, 'error');
+  } else if (msg.event === 'recording_saved') {
+    const el = toast(`recording saved (${(msg.bytes / 1e6).toFixed(1)} MB): `, 'info');
+    const link = Object.assign(document.createElement('a'), { href: msg.url, textContent: msg.path, download: '' });
+    el.appendChild(link);
+  } else if (msg.event === 'recording_failed') {
+    toast(`recording failed: ${msg.message}`, 'error');
   } else if (msg.event === 'notice') {
     toast(msg.message, 'warning');
   }
@@ -266,6 +274,8 @@ function drawPanels() {
     $('hud-controller').textContent = s.controller + (s.blend_remaining_s > 0 ? ' (blending)' : '') + (s.oracle_forces ? ' · oracle' : '');
     $('hud-latency').textContent = `tick ${(s.tick_compute_us / 1000).toFixed(2)} ms`;
     $('pause').textContent = s.paused ? 'Resume' : 'Pause';
+    $('record').textContent = s.recording ? '■ Stop recording' : '● Record';
+    $('record').classList.toggle('recording', Boolean(s.recording));
     $('step').disabled = !s.paused;
     if (document.activeElement !== $('controller')) $('controller').value = s.controller;
     $('force-errors').textContent = s.hands

@@ -12,6 +12,7 @@
 
 pub mod plots;
 pub mod probes;
+pub mod recording;
 pub mod report;
 pub mod runner;
 
@@ -119,6 +120,27 @@ pub fn run_trial(
     spec: &TrialSpec,
     protocol: &Protocol,
 ) -> Result<TrialResult, String> {
+    run_trial_observed(sim, control, controller, spec, protocol, &mut |_: &TickView| {})
+}
+
+/// One tick of a trial, for observers (recordings): the controller's input state, its report,
+/// the targets, and the simulator after the step.
+pub struct TickView<'a> {
+    pub sim: &'a Simulator,
+    pub state: &'a crate::sim::SimState,
+    pub report: &'a crate::control::TickReport,
+    pub targets: &'a Targets,
+}
+
+/// [`run_trial`], calling `observe` after every control tick.
+pub fn run_trial_observed(
+    sim: &mut Simulator,
+    control: &mut ControlLoop,
+    controller: &str,
+    spec: &TrialSpec,
+    protocol: &Protocol,
+    observe: &mut dyn FnMut(&TickView),
+) -> Result<TrialResult, String> {
     let tables = JointTables::h12();
     let q_ub = match &spec.upper_body_rad {
         Some(q_ub) if q_ub.len() == tables.groups.upper_body.len() => q_ub.clone(),
@@ -152,8 +174,9 @@ pub fn run_trial(
         let sensors = Sensors::from_sim(&state);
         let report = control.tick(&sensors, &targets);
         fell_back |= report.fallback.is_some();
-        sim.set_command(report.command);
+        sim.set_command(report.command.clone());
         sim.step_control();
+        observe(&TickView { sim, state: &state, report: &report, targets: &targets });
         let status = sim.fall_status();
         if status.fallen {
             fall = Some((sim.time_s(), status.reason.map(|r| format!("{r:?}"))));

@@ -22,6 +22,7 @@ pub struct AppState {
     /// The `hello` message: model, joints, presets, controllers, limits.
     pub hello: Arc<str>,
     pub mesh_dir: Option<PathBuf>,
+    pub recordings_dir: PathBuf,
 }
 
 pub fn router(state: AppState) -> Router {
@@ -33,6 +34,7 @@ pub fn router(state: AppState) -> Router {
             get(|State(s): State<AppState>| async move { json(serde_json::to_string(&s.robot.timing()).unwrap()) }),
         )
         .route("/meshes/{file}", get(mesh))
+        .route("/recordings/{file}", get(recording))
         .fallback(get(static_file))
         .with_state(state)
 }
@@ -56,14 +58,23 @@ async fn mesh(State(s): State<AppState>, Path(file): Path<String>) -> Response {
     let Some(dir) = s.mesh_dir else {
         return (StatusCode::NOT_FOUND, "the server was started without --meshes").into_response();
     };
-    // Plain file names only: nothing outside the mesh folder can be read.
+    send_file(&dir, &file, "model/stl").await
+}
+
+/// A recording made with the record button, as a download.
+async fn recording(State(s): State<AppState>, Path(file): Path<String>) -> Response {
+    send_file(&s.recordings_dir, &file, "application/octet-stream").await
+}
+
+/// A file directly inside `dir`; plain names only, so nothing outside the folder can be read.
+async fn send_file(dir: &std::path::Path, file: &str, mime: &'static str) -> Response {
     let plain = !file.is_empty() && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
     if !plain || file.starts_with('.') {
-        return (StatusCode::BAD_REQUEST, "bad mesh name").into_response();
+        return (StatusCode::BAD_REQUEST, "bad file name").into_response();
     }
-    match tokio::fs::read(dir.join(&file)).await {
-        Ok(bytes) => ([(header::CONTENT_TYPE, "model/stl")], bytes).into_response(),
-        Err(_) => (StatusCode::NOT_FOUND, format!("no mesh {file}")).into_response(),
+    match tokio::fs::read(dir.join(file)).await {
+        Ok(bytes) => ([(header::CONTENT_TYPE, mime)], bytes).into_response(),
+        Err(_) => (StatusCode::NOT_FOUND, format!("no file {file}")).into_response(),
     }
 }
 

@@ -31,6 +31,10 @@ pub struct ServeOptions {
     /// The controller at start; default: [`default_controller`].
     pub controller: Option<String>,
     pub seed: u64,
+    /// Live Rerun logging (off when none).
+    pub rerun: Option<crate::rerun_log::RerunTarget>,
+    /// Where the UI's record button writes `.rrd` files.
+    pub recordings: PathBuf,
 }
 
 /// The paper's FAME when present, else the next best bundle, else `com_balance`.
@@ -83,12 +87,29 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         Some(c) => anyhow::bail!("no controller `{c}` (available: {})", names.join(", ")),
         None => default_controller(&names),
     };
-    let session = Session::new(&SessionOptions { bundles, controller: controller.clone(), seed: options.seed })?;
+    let mut session = Session::new(&SessionOptions {
+        bundles,
+        controller: controller.clone(),
+        seed: options.seed,
+        recordings: options.recordings.clone(),
+    })?;
     let controllers = session.controller_names();
     let model = urdf::h12_with(&urdf::LoadOptions { base_dir: None, mesh_dir: options.meshes.clone() })?;
+    let live = match &options.rerun {
+        Some(target) => {
+            Some(crate::rerun_log::open(target, "fame serve").map_err(|e| anyhow::anyhow!("--rerun {target:?}: {e}"))?)
+        }
+        None => None,
+    };
+    session.set_logger(crate::rerun_log::RerunLogger::start(&model, JointTables::h12(), live));
     let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped);
     let (robot, _thread) = robot_thread::spawn(session);
-    let state = http::AppState { robot: robot.clone(), hello: hello.into(), mesh_dir: options.meshes.clone() };
+    let state = http::AppState {
+        robot: robot.clone(),
+        hello: hello.into(),
+        mesh_dir: options.meshes.clone(),
+        recordings_dir: options.recordings.clone(),
+    };
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
     let addr = listener.local_addr()?;
     let app = http::router(state);

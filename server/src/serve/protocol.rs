@@ -102,6 +102,10 @@ pub enum ClientMessage {
     OracleForces {
         enabled: bool,
     },
+    /// Start (true) or stop (false) writing this session to a Rerun `.rrd` file.
+    Record {
+        enabled: bool,
+    },
     /// The directional envelope of the current pose and controller, in the background.
     Probe {
         hands: Option<Hands>,
@@ -152,7 +156,7 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
 }
 
 /// The `type`s of [`ClientMessage`], as they are spelled on the wire.
-pub const MESSAGE_TYPES: [&str; 18] = [
+pub const MESSAGE_TYPES: [&str; 19] = [
     "hand_target",
     "joint",
     "upper_body",
@@ -170,6 +174,7 @@ pub const MESSAGE_TYPES: [&str; 18] = [
     "speed",
     "reset",
     "oracle_forces",
+    "record",
     "probe",
 ];
 
@@ -247,6 +252,7 @@ mod tests {
             r#"{"type":"speed","value":2}"#,
             r#"{"type":"reset","preset":"C2","clear_forces":true}"#,
             r#"{"type":"oracle_forces","enabled":true}"#,
+            r#"{"type":"record","enabled":true}"#,
             r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
         ];
         assert_eq!(samples.len(), MESSAGE_TYPES.len());

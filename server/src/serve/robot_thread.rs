@@ -119,8 +119,12 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                     match command_rx.try_recv() {
                         Ok(envelope) => {
                             let reply = session.apply(&envelope.message).map(|(ack, effect)| {
-                                if let Effect::StartProbe(request) = effect {
-                                    start_probe(request, session.probe_running.clone(), event_tx.clone());
+                                match effect {
+                                    Effect::StartProbe(request) => {
+                                        start_probe(request, session.probe_running.clone(), event_tx.clone())
+                                    }
+                                    Effect::RecordingStopping(done) => announce_recording(done, event_tx.clone()),
+                                    Effect::None => {}
                                 }
                                 ack
                             });
@@ -209,6 +213,27 @@ fn start_probe(
             Err(e) => event("probe_failed", serde_json::json!({ "message": e })),
         };
         running.store(false, Ordering::SeqCst);
+        let _ = events.send(message);
+    });
+}
+
+/// Waits (off the loop) for a stopped recording to be flushed and tells every viewer where it is.
+fn announce_recording(
+    done: std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>,
+    events: broadcast::Sender<Arc<str>>,
+) {
+    let _ = std::thread::Builder::new().name("fame-recording".into()).spawn(move || {
+        let message = match done.recv() {
+            Ok(Ok((path, bytes))) => {
+                let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+                event(
+                    "recording_saved",
+                    serde_json::json!({ "path": path, "bytes": bytes, "url": format!("/recordings/{file}") }),
+                )
+            }
+            Ok(Err(e)) => event("recording_failed", serde_json::json!({ "message": e })),
+            Err(_) => event("recording_failed", serde_json::json!({ "message": "the Rerun thread is gone" })),
+        };
         let _ = events.send(message);
     });
 }

@@ -15,6 +15,7 @@ use crate::eval::Protocol;
 use crate::ik::{self, HandTarget, IkConfig};
 use crate::model::{JointTables, STANDARD_GRAVITY_MPS2, urdf};
 use crate::policy::PolicyBundle;
+use crate::rerun_log::{Event, RerunLogger, Sample};
 use crate::sim::{SimConfig, SimState, Simulator};
 
 /// Operator limits: values beyond them are clamped, with a warning.
@@ -45,6 +46,8 @@ pub struct SessionOptions {
     /// The controller active at start (`com_balance` or a bundle's name).
     pub controller: String,
     pub seed: u64,
+    /// Where the record button writes its `.rrd` files.
+    pub recordings: std::path::PathBuf,
 }
 
 /// Per hand: IK chain and workspace.
@@ -100,12 +103,18 @@ pub struct Session {
     pub probe_running: Arc<AtomicBool>,
     /// The latest notice for every viewer (controller fallbacks), taken by the thread.
     pub notices: Vec<String>,
+    logger: Option<RerunLogger>,
+    recordings: std::path::PathBuf,
+    /// The session file being written by the record button.
+    pub recording: Option<std::path::PathBuf>,
 }
 
 /// What a command asks beyond the session's state change.
 pub enum Effect {
     None,
     StartProbe(ProbeRequest),
+    /// A recording was stopped: the logger flushes it and reports on this channel.
+    RecordingStopping(std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>),
 }
 
 impl Session {
@@ -158,9 +167,27 @@ impl Session {
             last_tick_compute_s: 0.0,
             probe_running: Arc::new(AtomicBool::new(false)),
             notices: Vec::new(),
+            logger: None,
+            recordings: options.recordings.clone(),
+            recording: None,
         };
         session.reset_to(&session.targets.upper_body_rad.clone());
         Ok(session)
+    }
+
+    /// Logs every tick (and events) to Rerun from now on.
+    pub fn set_logger(&mut self, logger: RerunLogger) {
+        self.logger = Some(logger);
+    }
+
+    fn log_event(&self, event: Event) {
+        if let Some(logger) = &self.logger {
+            logger.event(self.sim.time_s(), event);
+        }
+    }
+
+    fn log_forces(&self) {
+        self.log_event(Event::ForceChange { forces_n: self.forces_world_n.map(|f| [f.x, f.y, f.z]) });
     }
 
     pub fn controller_names(&self) -> Vec<String> {
@@ -219,6 +246,10 @@ impl Session {
         if status.fallen && self.fallen_at_s.is_none() {
             self.fallen_at_s = Some(self.sim.time_s());
             self.fall_reason = status.reason.map(|r| format!("{r:?}"));
+            self.log_event(Event::Fall { reason: self.fall_reason.clone().unwrap_or_default() });
+        }
+        if let Some(logger) = self.logger.as_ref().filter(|l| l.is_active()) {
+            logger.sample(Sample::from_tick(&self.sim, &state, &report, &self.targets));
         }
         self.last = Some((state, report));
         self.last_tick_compute_s = start.elapsed().as_secs_f64();
@@ -260,9 +291,13 @@ impl Session {
                     q.iter().enumerate().map(|(k, v)| self.clamp_joint(k, *v, &mut warnings)).collect();
                 self.targets.upper_body_rad = clamped;
             }
-            ClientMessage::Preset { name } => self.targets.upper_body_rad = self.preset(name)?,
+            ClientMessage::Preset { name } => {
+                self.targets.upper_body_rad = self.preset(name)?;
+                self.log_event(Event::Preset { name: name.clone() });
+            }
             ClientMessage::Force { hand, force } => {
                 self.forces_world_n[hand.index()] = clamp_force(Vector3::from(*force), &mut warnings);
+                self.log_forces();
             }
             ClientMessage::Load { hands, mass_kg } => {
                 let mass = clamp(*mass_kg, 0.0, limits::MASS_KG, "mass (kg)", &mut warnings);
@@ -272,14 +307,19 @@ impl Session {
                         self.forces_world_n[i] = down;
                     }
                 }
+                self.log_forces();
             }
             ClientMessage::RandomForces {} => {
                 // The evaluation's draw for trial k of a "live" configuration: each press the next.
                 let spec = Protocol::default().trial("live", self.random_draws);
                 self.random_draws += 1;
                 self.forces_world_n = spec.forces_n.map(Vector3::from);
+                self.log_forces();
             }
-            ClientMessage::ClearForces {} => self.forces_world_n = [Vector3::zeros(); 2],
+            ClientMessage::ClearForces {} => {
+                self.forces_world_n = [Vector3::zeros(); 2];
+                self.log_forces();
+            }
             ClientMessage::Push { velocity } => {
                 let v = Vector3::from(*velocity);
                 let v = if v.norm() > limits::PUSH_MPS {
@@ -290,7 +330,10 @@ impl Session {
                 };
                 self.sim.push_base(v);
             }
-            ClientMessage::Controller { name } => self.control.switch_to(name)?,
+            ClientMessage::Controller { name } => {
+                self.control.switch_to(name)?;
+                self.log_event(Event::ControllerSwitch { to: name.clone() });
+            }
             ClientMessage::BaseHeight { value } => {
                 let [lo, hi] = limits::BASE_HEIGHT_M;
                 self.targets.base_height_m = clamp(*value, lo, hi, "h_cmd (m)", &mut warnings);
@@ -323,8 +366,30 @@ impl Session {
                     self.forces_world_n = [Vector3::zeros(); 2];
                 }
                 self.reset_to(&q_ub);
+                self.log_event(Event::Reset { preset: preset.clone() });
             }
             ClientMessage::OracleForces { enabled } => self.control.oracle_forces = *enabled,
+            ClientMessage::Record { enabled: true } => {
+                let logger = self.logger.as_ref().ok_or("this server has no Rerun logger")?;
+                if let Some(path) = &self.recording {
+                    return Err(format!("already recording to {}", path.display()));
+                }
+                std::fs::create_dir_all(&self.recordings)
+                    .map_err(|e| format!("cannot create {}: {e}", self.recordings.display()))?;
+                let stamp =
+                    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
+                let path = self.recordings.join(format!("session-{stamp}.rrd"));
+                logger.start_file(path.clone())?;
+                self.log_forces();
+                self.recording = Some(path);
+            }
+            ClientMessage::Record { enabled: false } => {
+                let logger = self.logger.as_ref().ok_or("this server has no Rerun logger")?;
+                if self.recording.take().is_none() {
+                    return Err("not recording".into());
+                }
+                effect = Effect::RecordingStopping(logger.stop_file());
+            }
             ClientMessage::Probe { hands, directions, max_force } => {
                 if self.probe_running.load(Ordering::SeqCst) {
                     return Err("an envelope probe is already running; wait for its result".into());
@@ -437,6 +502,7 @@ impl Session {
             tick_compute_us: (self.last_tick_compute_s * 1e6) as f32,
             loop_period_us: loop_stats.last_period_us,
             probe_running: self.probe_running.load(Ordering::Relaxed),
+            recording: self.recording.as_ref().and_then(|p| p.file_name()).map(|f| f.to_string_lossy().into_owned()),
         }
     }
 }
@@ -528,4 +594,6 @@ pub struct StateFrame {
     pub tick_compute_us: f32,
     pub loop_period_us: f32,
     pub probe_running: bool,
+    /// The `.rrd` file the record button is writing, if any.
+    pub recording: Option<String>,
 }

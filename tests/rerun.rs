@@ -1,0 +1,185 @@
+//! Rerun recordings read back by Rerun's own Python SDK (rerun-sdk 0.36.3 from PyPI,
+//! tests/reference/rerun_read.py): an evaluation trial's recording and a session recorded with
+//! the UI's record button over a real WebSocket. Checks the entities and their sample counts.
+
+mod common;
+#[path = "common/ws.rs"]
+mod ws;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use fame::eval::Protocol;
+use fame::eval::recording::record_trial;
+use fame::model::{JointTables, urdf};
+use serde_json::{Value, json};
+
+fn read(path: &Path) -> Value {
+    let out = common::run_reference("rerun_read.py", &[path.to_str().unwrap()]);
+    serde_json::from_str(out.trim()).unwrap()
+}
+
+fn rows(entities: &Value, path: &str) -> u64 {
+    entities[path]["rows"].as_u64().unwrap_or_else(|| panic!("no entity {path} in the recording"))
+}
+
+/// A 3 s trial (150 control ticks): every body's transform, every link's static shape, both
+/// force arrows, each joint's q/q̇/τ, forces per axis, base series, contacts and events.
+#[test]
+fn an_evaluation_trial_recording_reads_back() {
+    let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-trial.rrd");
+    let _ = std::fs::remove_file(&path);
+    let protocol = Protocol { horizon_s: 3.0, ..Default::default() };
+    let spec = protocol.trial("C2", 0);
+    let result = record_trial(Path::new("policies"), "com_balance", &spec, &protocol, &path).unwrap();
+    let ticks = (result.sim_time_s / 0.02).round() as u64;
+    let recording = read(&path);
+    println!(
+        "read with rerun-sdk {}: {} entities",
+        recording["rerun_version"],
+        recording["entities"].as_object().unwrap().len()
+    );
+    assert!(recording["recordings"][0].as_str().unwrap().contains("application_id='fame'"));
+    let e = &recording["entities"];
+    let model = urdf::h12();
+    for body in &model.bodies {
+        assert_eq!(rows(e, &format!("/world/robot/{}", body.name)), ticks, "{} transforms", body.name);
+        for k in 0..body.visuals.len() {
+            assert_eq!(e[format!("/world/robot/{}/visual_{k}", body.name)]["static"], true, "{} shape {k}", body.name);
+        }
+    }
+    for which in ["true", "estimated"] {
+        assert_eq!(rows(e, &format!("/world/forces/{which}")), ticks);
+        for hand in ["left", "right"] {
+            assert_eq!(rows(e, &format!("/plots/hand_force/{hand}/{which}")), ticks);
+            assert_eq!(e[format!("/plots/hand_force/{hand}/{which}")]["static"], true, "series names");
+        }
+    }
+    // q, q̇, τ: one entity each, a series per joint (named statically, checked by the count).
+    for series in ["q", "dq", "tau"] {
+        let path = format!("/plots/joints/{series}");
+        assert_eq!(rows(e, &path), ticks, "{series}");
+        assert_eq!(e[&path]["static"], true, "{series} names");
+        assert_eq!(e[&path]["instances"], model.joints.len(), "{series}: one value per joint");
+    }
+    for series in ["base/height", "base/h_cmd", "base/tilt_deg", "contact_fz", "base_velocity/true"] {
+        assert_eq!(rows(e, &format!("/plots/{series}")), ticks, "{series}");
+    }
+    assert_eq!(rows(e, "/controller"), 1);
+    assert!(rows(e, "/events") >= 2, "the trial's description and its forces");
+    assert_eq!(JointTables::h12().len(), model.joints.len());
+}
+
+/// The record button over the WebSocket: record, change things, stop; the saved file holds the
+/// session at 50 Hz and its events (preset, force change, controller switch, reset).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_record_button_saves_a_session() {
+    let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings");
+    let _ = std::fs::remove_dir_all(&recordings);
+    let server = fame::serve::start(&fame::serve::ServeOptions {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        meshes: None,
+        policies: PathBuf::from("no-such-policies"),
+        controller: None,
+        seed: 1,
+        rerun: None,
+        recordings: recordings.clone(),
+    })
+    .await
+    .unwrap();
+    let mut c = ws::Client::connect(server.addr).await;
+    let stop_before = c.request(json!({"type": "record", "enabled": false})).await;
+    assert!(stop_before["message"].as_str().unwrap().contains("not recording"));
+    let start = c.apply(json!({"type": "record", "enabled": true})).await;
+    assert!(start["recording"].as_str().unwrap().starts_with("session-"));
+    let t0 = start["time_s"].as_f64().unwrap();
+    c.ok(json!({"type": "preset", "name": "C3"})).await;
+    c.ok(json!({"type": "force", "hand": "left", "force": [0.0, 0.0, -15.0]})).await;
+    c.ok(json!({"type": "controller", "name": "com_balance"})).await;
+    let last = c.frame_after(Duration::from_millis(1500)).await;
+    c.ok(json!({"type": "reset", "preset": "C1"})).await;
+    let reset = c.frame_after(Duration::from_millis(500)).await;
+    c.ok(json!({"type": "record", "enabled": false})).await;
+    let saved = loop {
+        let m = c.next_message().await;
+        if m["type"] == "event" && m["event"] == "recording_saved" {
+            break m;
+        }
+        assert_ne!(m["event"], "recording_failed", "{m}");
+    };
+    let path = PathBuf::from(saved["path"].as_str().unwrap());
+    assert!(path.starts_with(&recordings) && saved["bytes"].as_u64().unwrap() > 10_000, "{saved}");
+    // The file is also offered for download.
+    let url = format!("http://{}{}", server.addr, saved["url"].as_str().unwrap());
+    let body = tokio::task::spawn_blocking(move || std::process::Command::new("curl").args(["-sf", &url]).output())
+        .await
+        .unwrap();
+    if let Ok(out) = body {
+        assert_eq!(out.stdout.len() as u64, saved["bytes"].as_u64().unwrap(), "download of {}", path.display());
+    }
+
+    let recording = read(&path);
+    let e = &recording["entities"];
+    // Ticks recorded: from the start to the reset, then after it.
+    let ticks =
+        ((last["time_s"].as_f64().unwrap() - t0) / 0.02) as u64 + (reset["time_s"].as_f64().unwrap() / 0.02) as u64;
+    let pelvis = rows(e, "/world/robot/pelvis");
+    println!("recorded {pelvis} ticks (frames suggest >= {ticks})");
+    assert!(pelvis >= ticks && pelvis < ticks + 40, "{pelvis} pelvis transforms for about {ticks} ticks");
+    assert_eq!(rows(e, "/plots/joints/q"), pelvis);
+    // Events: the force set when recording started, preset, force, controller, reset.
+    assert!(rows(e, "/events") >= 5, "{}", e["/events"]);
+    assert_eq!(e["/world/robot/pelvis/visual_0"]["static"], true);
+}
+
+/// `--rerun connect`: a live session streamed over gRPC to Rerun's own viewer binary (from the
+/// rerun-sdk package; run headless with `--save`, it receives what a viewer window would show).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_session_streams_to_the_rerun_viewer() {
+    let python = PathBuf::from(common::python());
+    let viewer = python.parent().map(|d| d.join("rerun")).filter(|p| p.is_file()).unwrap_or_else(|| {
+        panic!("no `rerun` beside {}: run the suite with tests/run_all.sh (it installs rerun-sdk)", python.display())
+    });
+    let received = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-live.rrd");
+    let _ = std::fs::remove_file(&received);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut child = std::process::Command::new(&viewer)
+        .args(["--port", &port.to_string(), "--save"])
+        .arg(&received)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the Rerun viewer");
+    // Wait for its gRPC port.
+    for _ in 0..100 {
+        if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let server = fame::serve::start(&fame::serve::ServeOptions {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        meshes: None,
+        policies: PathBuf::from("no-such-policies"),
+        controller: None,
+        seed: 1,
+        rerun: Some(format!("connect=127.0.0.1:{port}").parse().unwrap()),
+        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-live"),
+    })
+    .await
+    .unwrap();
+    let mut c = ws::Client::connect(server.addr).await;
+    c.ok(json!({"type": "load", "hands": "both", "mass_kg": 2.0})).await;
+    c.frame_after(Duration::from_secs(3)).await;
+    // Let the last batches arrive, then stop the viewer (SIGINT finishes its file).
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let _ = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status();
+    let _ = child.wait();
+    let recording = read(&received);
+    let e = &recording["entities"];
+    let pelvis = rows(e, "/world/robot/pelvis");
+    println!("the viewer received {pelvis} ticks of the live session");
+    assert!(pelvis >= 120, "{pelvis} ticks in about 3 s of streaming");
+    assert_eq!(e["/world/robot/pelvis/visual_0"]["static"], true, "geometry arrived");
+    assert!(rows(e, "/events") >= 1, "the load event arrived");
+}
