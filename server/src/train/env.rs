@@ -150,6 +150,15 @@ impl StandEnv {
         self.manifest.actor_input_size()
     }
 
+    /// The newest one-step observation of the actor's history (what HIM's target encodes).
+    pub fn newest_step(&self) -> &[f32] {
+        let step = self.manifest.step_size();
+        match self.manifest.observation.history_order {
+            crate::policy::onnx_writer::HistoryOrder::NewestFirst => &self.actor_obs[..step],
+            crate::policy::onnx_writer::HistoryOrder::NewestLast => &self.actor_obs[self.actor_obs.len() - step..],
+        }
+    }
+
     pub fn critic_size(&self) -> usize {
         self.manifest.step_size() + 3
     }

@@ -73,6 +73,10 @@ impl MlpModule {
 pub struct ActorCritic {
     pub vars: VarMap,
     pub estimator: MlpModule,
+    /// HIM's target encoder of the next one-step observation (training only).
+    pub target: MlpModule,
+    /// HIM's prototypes (SwAV), one per row (training only).
+    pub prototypes: Var,
     pub head: MlpModule,
     pub critic: MlpModule,
     /// log of the action noise's standard deviation, per action.
@@ -85,6 +89,13 @@ pub struct ActorCritic {
 
 /// Size of Î: base velocity (3) + HIM latent (32).
 pub const HIM: usize = crate::policy::HIM_SIZE;
+/// HIM's prototype count (SPEC 4: Embedding(64, 32)).
+pub const PROTOTYPES: usize = 64;
+/// Swapped-prediction temperature and Sinkhorn-Knopp's entropy and iterations: SwAV's values
+/// (the paper gives none).
+const SWAP_TEMPERATURE: f64 = 0.1;
+const SINKHORN_EPSILON: f64 = 0.05;
+const SINKHORN_ITERATIONS: usize = 3;
 
 impl ActorCritic {
     /// The paper's sizes for `manifest` and a critic input of `critic_size`; initial noise std 1.
@@ -94,14 +105,21 @@ impl ActorCritic {
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
         let actions = manifest.action.joints.len();
         let estimator = MlpModule::new(vb.pp("estimator"), &[manifest.actor_input_size(), 256, 256, HIM])?;
+        let target = MlpModule::new(vb.pp("him_target"), &[manifest.step_size(), 256, 256, HIM - 3])?;
+        vb.get_with_hints((PROTOTYPES, HIM - 3), "him_prototypes", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?;
         let head = MlpModule::new(vb.pp("head"), &[manifest.step_size() + HIM, 512, 256, 256, actions])?;
         let critic = MlpModule::new(vb.pp("critic"), &[critic_size, 512, 256, 256, 1])?;
         // Registered in the map (so it is optimised and checkpointed), then kept as a Var.
         vb.get_with_hints(actions, "log_std", candle_nn::Init::Const(init_std.ln()))?;
-        let log_std = vars.data().lock().expect("var map").get("log_std").cloned().expect("log_std is registered");
+        let (log_std, prototypes) = {
+            let data = vars.data().lock().expect("var map");
+            (data["log_std"].clone(), data["him_prototypes"].clone())
+        };
         Ok(ActorCritic {
             vars,
             estimator,
+            target,
+            prototypes,
             head,
             critic,
             log_std,
@@ -146,6 +164,28 @@ impl ActorCritic {
         Ok((mean, him))
     }
 
+    /// HIM's contrastive loss (swapped prediction over prototypes, as SwAV): the latent of the
+    /// history and the target encoding of the next one-step observation must pick the same
+    /// prototypes. `weights` (0/1 per sample) drop samples whose next observation is a reset.
+    pub fn swap_loss(&self, him: &Tensor, next_step: &Tensor, weights: &Tensor) -> Result<Tensor> {
+        let unit = |x: &Tensor| -> Result<Tensor> {
+            let norm = x.sqr()?.sum_keepdim(1)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
+            x.broadcast_div(&norm)
+        };
+        let source = him.narrow(1, 3, HIM - 3)?; // already unit length
+        let target = unit(&self.target.forward(next_step)?)?;
+        let prototypes = unit(self.prototypes.as_tensor())?;
+        let scores_s = source.matmul(&prototypes.t()?)?;
+        let scores_t = target.matmul(&prototypes.t()?)?;
+        let q_s = sinkhorn(&scores_s.detach())?;
+        let q_t = sinkhorn(&scores_t.detach())?;
+        let log_p_s = candle_nn::ops::log_softmax(&(scores_s / SWAP_TEMPERATURE)?, D::Minus1)?;
+        let log_p_t = candle_nn::ops::log_softmax(&(scores_t / SWAP_TEMPERATURE)?, D::Minus1)?;
+        let per_sample = ((q_s * log_p_t)? + (q_t * log_p_s)?)?.sum(1)?;
+        let total = weights.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+        (per_sample * weights)?.sum_all()? * (-0.5 / total)
+    }
+
     pub fn value(&self, critic_obs: &Tensor) -> Result<Tensor> {
         self.critic.forward(critic_obs)?.squeeze(D::Minus1)
     }
@@ -176,6 +216,22 @@ impl ActorCritic {
     }
 }
 
+/// Soft assignments of a batch to prototypes with equal use of every prototype (Sinkhorn-Knopp,
+/// as SwAV): rows sum to 1.
+fn sinkhorn(scores: &Tensor) -> Result<Tensor> {
+    let (batch, prototypes) = scores.dims2()?;
+    // Subtracting the maximum keeps exp finite; the normalisations remove the factor.
+    let max = scores.max_all()?.to_scalar::<f32>()? as f64;
+    let mut q = ((scores - max)? / SINKHORN_EPSILON)?.exp()?;
+    q = (&q / q.sum_all()?.to_scalar::<f32>()? as f64)?;
+    for _ in 0..SINKHORN_ITERATIONS {
+        // Each prototype gets 1/K of the mass, then each sample 1/B.
+        q = (q.broadcast_div(&q.sum_keepdim(0)?)? / prototypes as f64)?;
+        q = (q.broadcast_div(&q.sum_keepdim(1)?)? / batch as f64)?;
+    }
+    q * batch as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -199,5 +255,45 @@ mod tests {
         let him = nets.him(&obs).unwrap().to_vec2::<f32>().unwrap();
         let norm: f32 = him[0][3..].iter().map(|v| v * v).sum::<f32>().sqrt();
         assert!((norm - 1.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn sinkhorn_balances_prototypes_and_the_swap_loss_rewards_agreement() {
+        let device = Device::Cpu;
+        // Cosine similarities, as between unit latents and unit prototypes.
+        let scores = Tensor::randn(0f32, 0.3, (32, 64), &device).unwrap().clamp(-1.0, 1.0).unwrap();
+        let q = sinkhorn(&scores).unwrap();
+        let rows = q.sum(1).unwrap().to_vec1::<f32>().unwrap();
+        assert!(rows.iter().all(|r| (r - 1.0).abs() < 1e-4), "{rows:?}");
+        let cols = q.sum(0).unwrap().to_vec1::<f32>().unwrap();
+        // Each of the 64 prototypes gets about 32/64 of the batch (3 iterations are approximate).
+        let spread = cols.iter().fold(0.0f32, |m, c| m.max((c - 0.5).abs()));
+        assert!(spread < 0.25, "prototypes used evenly: {cols:?}");
+        // The loss falls when the target encoder is trained to agree with the source.
+        let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
+        let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();
+        let obs = Tensor::randn(0f32, 1.0, (64, 228), &device).unwrap();
+        let next = obs.narrow(1, 0, 76).unwrap();
+        let weights = Tensor::ones(64, DType::F32, &device).unwrap();
+        let mut opt = candle_nn::AdamW::new(
+            nets.vars.all_vars(),
+            candle_nn::ParamsAdamW { lr: 1e-3, weight_decay: 0.0, ..Default::default() },
+        )
+        .unwrap();
+        use candle_nn::Optimizer;
+        let loss_at = |nets: &ActorCritic| {
+            let him = nets.him(&obs).unwrap();
+            nets.swap_loss(&him, &next, &weights).unwrap()
+        };
+        let first = loss_at(&nets).to_scalar::<f32>().unwrap();
+        for _ in 0..50 {
+            opt.backward_step(&loss_at(&nets)).unwrap();
+        }
+        let last = loss_at(&nets).to_scalar::<f32>().unwrap();
+        assert!(last < first * 0.9, "swap loss {first} -> {last}");
+        // A zero weight removes a sample.
+        let none = Tensor::zeros(64, DType::F32, &device).unwrap();
+        let him = nets.him(&obs).unwrap();
+        assert_eq!(nets.swap_loss(&him, &next, &none).unwrap().to_scalar::<f32>().unwrap(), 0.0);
     }
 }

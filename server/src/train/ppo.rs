@@ -32,6 +32,8 @@ pub struct PpoConfig {
     pub symmetry_coef: f64,
     /// Not in the paper: the weight of the estimator's velocity regression.
     pub estimator_coef: f64,
+    /// Not in the paper: the weight of HIM's contrastive (swap) loss.
+    pub swap_coef: f64,
 }
 
 impl Default for PpoConfig {
@@ -53,6 +55,7 @@ impl Default for PpoConfig {
             action_init_scale: 1.0,
             symmetry_coef: 1.0,
             estimator_coef: 1.0,
+            swap_coef: 1.0,
         }
     }
 }
@@ -69,6 +72,9 @@ pub struct Rollout {
     pub rewards: Vec<f32>,
     pub dones: Vec<bool>,
     pub velocity_targets: Vec<[f32; 3]>,
+    /// The one-step observation that followed each sample (HIM's target), as the actor sees it
+    /// (scaled, with its input noise).
+    pub next_step_obs: Vec<Vec<f32>>,
     /// The action noise's std while the rollout was collected.
     pub noise_std: Vec<f32>,
     pub envs: usize,
@@ -114,6 +120,9 @@ pub struct UpdateStats {
     pub entropy: f64,
     pub symmetry_loss: f64,
     pub estimator_loss: f64,
+    /// HIM's swap loss (absent from logs written before it existed).
+    #[serde(default)]
+    pub swap_loss: f64,
     pub kl: f64,
     pub learning_rate: f64,
     pub noise_std: f64,
@@ -176,6 +185,13 @@ impl Ppo {
                 let ret = scalar(&returns)?;
                 let targets: Vec<Vec<f32>> = chunk.iter().map(|&i| rollout.velocity_targets[i].to_vec()).collect();
                 let velocity_targets = nets.tensor(&targets)?;
+                let next_step = nets.tensor(&pick(&rollout.next_step_obs))?;
+                // The observation after a termination belongs to the next episode: not a target.
+                let weights = Tensor::from_vec(
+                    chunk.iter().map(|&i| if rollout.dones[i] { 0.0f32 } else { 1.0 }).collect::<Vec<f32>>(),
+                    chunk.len(),
+                    &nets.device,
+                )?;
 
                 let (means, him) = nets.actor(&obs)?;
                 let log_probs = nets.log_prob(&means, &actions)?;
@@ -201,11 +217,13 @@ impl Ppo {
                 let mirrored_targets: Vec<Vec<f32>> = means_rows.iter().map(|m| self.action_mirror.apply(m)).collect();
                 let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;
                 let estimator_loss = (him.narrow(1, 0, 3)? - velocity_targets)?.sqr()?.mean_all()?;
+                let swap_loss = nets.swap_loss(&him, &next_step, &weights)?;
                 let loss = (&surrogate_loss
                     + (&value_loss * c.value_loss_coef)?
                     + (&entropy * -c.entropy_coef)?
                     + (&symmetry_loss * c.symmetry_coef)?
-                    + (&estimator_loss * c.estimator_coef)?)?;
+                    + (&estimator_loss * c.estimator_coef)?
+                    + (&swap_loss * c.swap_coef)?)?;
 
                 let mut grads = loss.backward()?;
                 clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
@@ -228,6 +246,7 @@ impl Ppo {
                 stats.entropy += entropy.to_scalar::<f32>()? as f64;
                 stats.symmetry_loss += symmetry_loss.to_scalar::<f32>()? as f64;
                 stats.estimator_loss += estimator_loss.to_scalar::<f32>()? as f64;
+                stats.swap_loss += swap_loss.to_scalar::<f32>()? as f64;
                 stats.kl += kl;
                 count += 1.0;
             }
@@ -238,6 +257,7 @@ impl Ppo {
             &mut stats.entropy,
             &mut stats.symmetry_loss,
             &mut stats.estimator_loss,
+            &mut stats.swap_loss,
             &mut stats.kl,
         ] {
             *v /= count;

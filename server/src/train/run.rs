@@ -128,8 +128,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     let state_path = out.join("state.json");
     let mut state = RunState { learning_rate: config.ppo.learning_rate, ..Default::default() };
     if checkpoint.is_file() && state_path.is_file() {
-        let mut vars = nets.vars.clone();
-        vars.load(&checkpoint).with_context(|| format!("loading {}", checkpoint.display()))?;
+        load_checkpoint(&nets, &checkpoint)?;
         state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)?;
         ppo.learning_rate = state.learning_rate;
         // Iterations logged after the last checkpoint are run again: drop their lines.
@@ -213,6 +212,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             rollout.values.extend(values);
             rollout.means.extend(mean_rows);
             rollout.velocity_targets.extend(velocities);
+            rollout.next_step_obs.extend(venv.envs.iter().map(|e| e.newest_step().to_vec()));
         }
         let rollout_s = start.elapsed().as_secs_f64();
         let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
@@ -267,6 +267,26 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     }
     if let Some(bar) = bar {
         bar.finish();
+    }
+    Ok(())
+}
+
+/// Loads the checkpoint's tensors into the networks by name. Variables the checkpoint lacks (it
+/// predates them: HIM's target encoder and prototypes came later) keep their fresh values, said.
+fn load_checkpoint(nets: &ActorCritic, path: &Path) -> anyhow::Result<()> {
+    let saved =
+        candle_core::safetensors::load(path, &nets.device).with_context(|| format!("loading {}", path.display()))?;
+    let data = nets.vars.data().lock().expect("var map");
+    let mut fresh = Vec::new();
+    for (name, var) in data.iter() {
+        match saved.get(name) {
+            Some(t) => var.set(t).with_context(|| format!("{}: `{name}` has another shape", path.display()))?,
+            None => fresh.push(name.clone()),
+        }
+    }
+    if !fresh.is_empty() {
+        fresh.sort();
+        eprintln!("{}: not in the checkpoint, starting fresh: {}", path.display(), fresh.join(", "));
     }
     Ok(())
 }
