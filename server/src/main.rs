@@ -94,7 +94,7 @@ enum Command {
     },
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
-        /// base (Base+Curr and FAME come with Training II).
+        /// base or base_curr (pose curriculum and hand forces); FAME comes with Training II.
         #[arg(long, default_value = "base")]
         variant: String,
         /// A TOML config (see assets/train.toml); values it omits take the defaults.

@@ -7,6 +7,7 @@ use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+use super::curriculum::{self, CurriculumConfig, HandForceConfig, UpperBodyMotion};
 use super::rewards::{RewardConfig, RewardState, evaluate};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
@@ -55,6 +56,10 @@ pub struct EnvConfig {
     pub only_positive_rewards: bool,
     /// Added to the reward of the step that falls (legged_gym's `termination`), already per step.
     pub termination_penalty: f64,
+    /// The upper-body pose curriculum (Base+Curr, FAME); off: the arms hold the nominal pose.
+    pub curriculum: CurriculumConfig,
+    /// Random hand forces (Base+Curr, FAME).
+    pub hand_forces: HandForceConfig,
 }
 
 impl Default for EnvConfig {
@@ -68,6 +73,8 @@ impl Default for EnvConfig {
             randomize: true,
             only_positive_rewards: false,
             termination_penalty: -200.0,
+            curriculum: CurriculumConfig::default(),
+            hand_forces: HandForceConfig::default(),
         }
     }
 }
@@ -108,6 +115,12 @@ pub struct StandEnv {
     pub base_linvel: [f32; 3],
     knees: [usize; 2],
     feet: [usize; 2],
+    /// The curriculum's ρ_a (set by the trainer for all environments).
+    pub curriculum_ratio: f64,
+    upper_body: UpperBodyMotion,
+    next_upper_target_s: f64,
+    hand_forces_n: [[f64; 3]; 2],
+    next_force_s: [f64; 2],
 }
 
 /// Toe and heel of the sole outline in the ankle-roll frame (SPEC 1), m.
@@ -138,6 +151,11 @@ impl StandEnv {
             actor_obs: Vec::new(),
             critic_obs: Vec::new(),
             base_linvel: [0.0; 3],
+            curriculum_ratio: 0.0,
+            upper_body: UpperBodyMotion::hold(tables.upper_body_of(&tables.default_pose()), 1.0),
+            next_upper_target_s: 0.0,
+            hand_forces_n: [[0.0; 3]; 2],
+            next_force_s: [0.0; 2],
             model,
             tables,
             config,
@@ -188,7 +206,47 @@ impl StandEnv {
         self.observation.reset();
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
+        // Episodes start at the nominal arm pose; the first curriculum target comes after T_ub.
+        let period = self.config.curriculum.period_s;
+        self.upper_body = UpperBodyMotion::hold(self.tables.upper_body_of(&q0), period);
+        self.next_upper_target_s = period;
+        self.hand_forces_n = [[0.0; 3]; 2];
+        self.next_force_s = [0.0; 2];
+        self.update_upper_body();
         self.observe();
+    }
+
+    /// The curriculum's arm targets and the random hand forces at the current time.
+    fn update_upper_body(&mut self) {
+        let t = self.sim.time_s();
+        let c = &self.config.curriculum;
+        if c.enabled {
+            if t >= self.next_upper_target_s - 1e-9 {
+                let ub = &self.tables.groups.upper_body;
+                let q0 = self.tables.upper_body_of(&self.tables.default_pose());
+                let lower: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.lower_rad).collect();
+                let upper: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.upper_rad).collect();
+                let target =
+                    curriculum::sample_targets(self.curriculum_ratio, c.kappa, &q0, &lower, &upper, &mut self.rng);
+                self.upper_body.retarget(t, target);
+                self.next_upper_target_s += c.period_s;
+            }
+            for (k, q) in self.upper_body.at(t).into_iter().enumerate() {
+                self.command.q_target_rad[self.tables.groups.upper_body[k]] = q;
+            }
+        }
+        let f = self.config.hand_forces.clone();
+        if f.enabled {
+            for h in 0..2 {
+                if t >= self.next_force_s[h] - 1e-9 {
+                    self.hand_forces_n[h] = curriculum::sample_force(&f, &mut self.rng);
+                    let [lo, hi] = f.resample_s;
+                    self.next_force_s[h] = t + if hi > lo { self.rng.random_range(lo..hi) } else { lo };
+                }
+            }
+            let [l, r] = self.hand_forces_n;
+            self.sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
+        }
     }
 
     fn noise(&mut self, half_width: f64) -> f64 {
@@ -291,6 +349,7 @@ impl StandEnv {
         for j in 0..12 {
             self.command.q_target_rad[j] = self.tables.joints[j].default + self.manifest.action.scale * self.action[j];
         }
+        self.update_upper_body();
         self.sim.set_command(self.command.clone());
         self.sim.step_control();
         self.steps += 1;
@@ -400,5 +459,48 @@ mod tests {
         assert!((60..130).contains(&k), "{k}");
         // After the automatic reset the episode starts afresh.
         assert_eq!(env.steps, 0);
+    }
+
+    #[test]
+    fn the_curriculum_moves_the_arms_and_forces_act_on_the_hands() {
+        let manifest = Manifest::paper(Variant::BaseCurr, "t", HistoryOrder::NewestFirst);
+        let config = EnvConfig {
+            randomize: false,
+            curriculum: CurriculumConfig { enabled: true, ..Default::default() },
+            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 4);
+        env.curriculum_ratio = 1.0;
+        let ub = env.tables.groups.upper_body.clone();
+        let nominal = env.tables.upper_body_of(&env.tables.default_pose());
+        let mut moved = 0.0f64;
+        let mut largest_force = 0.0f64;
+        for _ in 0..60 {
+            // Fixed by the step: the robot may fall and reset, which restarts at the nominal pose.
+            env.step(&[0.0; 12]);
+            for (k, &j) in ub.iter().enumerate() {
+                let q = env.command.q_target_rad[j];
+                assert!(
+                    q >= env.model.joints[j].limits.lower_rad - 1e-9
+                        && q <= env.model.joints[j].limits.upper_rad + 1e-9
+                );
+                moved = moved.max((q - nominal[k]).abs());
+            }
+            let [l, r] = env.sim.hand_forces();
+            largest_force = largest_force.max(l.norm()).max(r.norm());
+            assert!(l.norm() <= 45.0 + 1e-9 && r.norm() <= 45.0 + 1e-9);
+        }
+        // Within 1.2 s: the first target (drawn at 1 s, ratio 1) is on its way; forces from the start.
+        assert!(moved > 0.05, "the arms left the nominal pose by {moved} rad");
+        assert!(largest_force > 1.0, "hand forces act ({largest_force} N)");
+        // Without the curriculum the arms hold the nominal pose.
+        let mut still = StandEnv::new(&manifest, EnvConfig { randomize: false, ..Default::default() }, 4);
+        for _ in 0..60 {
+            still.step(&[0.0; 12]);
+        }
+        for (k, &j) in ub.iter().enumerate() {
+            assert_eq!(still.command.q_target_rad[j], nominal[k]);
+        }
     }
 }

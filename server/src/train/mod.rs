@@ -1,6 +1,7 @@
 //! Training: the standing environment on the simulated H12, the paper's reward, PPO with the
 //! HIM actor and the asymmetric critic (candle), symmetry, checkpoints, metrics and export.
 
+pub mod curriculum;
 pub mod env;
 pub mod mirror;
 pub mod nets;

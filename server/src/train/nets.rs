@@ -260,15 +260,21 @@ mod tests {
     #[test]
     fn sinkhorn_balances_prototypes_and_the_swap_loss_rewards_agreement() {
         let device = Device::Cpu;
-        // Cosine similarities, as between unit latents and unit prototypes.
-        let scores = Tensor::randn(0f32, 0.3, (32, 64), &device).unwrap().clamp(-1.0, 1.0).unwrap();
+        // Cosine-like similarities (seeded), as between unit latents and unit prototypes.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let values: Vec<f32> = (0..32 * 64).map(|_| rng.random_range(-0.6f32..0.6)).collect();
+        let scores = Tensor::from_vec(values, (32, 64), &device).unwrap();
         let q = sinkhorn(&scores).unwrap();
         let rows = q.sum(1).unwrap().to_vec1::<f32>().unwrap();
         assert!(rows.iter().all(|r| (r - 1.0).abs() < 1e-4), "{rows:?}");
         let cols = q.sum(0).unwrap().to_vec1::<f32>().unwrap();
-        // Each of the 64 prototypes gets about 32/64 of the batch (3 iterations are approximate).
-        let spread = cols.iter().fold(0.0f32, |m, c| m.max((c - 0.5).abs()));
-        assert!(spread < 0.25, "prototypes used evenly: {cols:?}");
+        // Each of the 64 prototypes gets about 32/64 of the batch: far more evenly than a plain
+        // softmax at the same sharpness would share it (3 iterations are approximate).
+        let spread = |c: &[f32]| c.iter().fold(0.0f32, |m, v| m.max((v - 0.5).abs()));
+        let softmax = candle_nn::ops::softmax(&(&scores / SINKHORN_EPSILON).unwrap(), D::Minus1).unwrap();
+        let plain = softmax.sum(0).unwrap().to_vec1::<f32>().unwrap();
+        assert!(spread(&cols) < 0.3 * spread(&plain), "sinkhorn {} vs softmax {}", spread(&cols), spread(&plain));
         // The loss falls when the target encoder is trained to agree with the source.
         let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
         let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();

@@ -71,6 +71,9 @@ pub struct IterationMetrics {
     /// Losses, KL, learning rate and noise of the PPO update (flattened into the same line).
     #[serde(flatten)]
     pub update: super::ppo::UpdateStats,
+    /// The pose curriculum's ρ_a during this iteration.
+    #[serde(default)]
+    pub curriculum_ratio: f64,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -79,6 +82,9 @@ struct RunState {
     env_steps: u64,
     wall_s: f64,
     learning_rate: f64,
+    /// The pose curriculum's ρ_a.
+    #[serde(default)]
+    curriculum_ratio: f64,
 }
 
 /// The actor's input layout for the symmetry loss.
@@ -112,7 +118,15 @@ pub fn export_bundle(
 
 /// Runs (or resumes) training into `out`; exports the bundle to `out/bundle` at every checkpoint.
 pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool) -> anyhow::Result<()> {
-    anyhow::ensure!(variant == Variant::Base, "this release trains Base; Base+Curr and FAME come with Training II");
+    anyhow::ensure!(variant != Variant::Fame, "this release trains Base and Base+Curr; FAME comes with Training II");
+    let mut config = config.clone();
+    if variant == Variant::BaseCurr {
+        // Base+Curr: the pose curriculum, and the hand forces FAME meets, so that the ablation
+        // isolates the encoder.
+        config.env.curriculum.enabled = true;
+        config.env.hand_forces.enabled = true;
+    }
+    let config = &config;
     std::fs::create_dir_all(out)?;
     let manifest = Manifest::paper(variant, variant.label(), config.history_order);
     let threads = if config.threads == 0 {
@@ -131,6 +145,9 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         load_checkpoint(&nets, &checkpoint)?;
         state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)?;
         ppo.learning_rate = state.learning_rate;
+        for env in &mut venv.envs {
+            env.curriculum_ratio = state.curriculum_ratio;
+        }
         // Iterations logged after the last checkpoint are run again: drop their lines.
         let metrics_path = out.join("metrics.jsonl");
         if let Ok(text) = std::fs::read_to_string(&metrics_path) {
@@ -238,7 +255,16 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             episodes: finished_lengths.len(),
             reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
             update: stats,
+            curriculum_ratio: state.curriculum_ratio,
         };
+        // The curriculum's raise rule on this iteration's mean height-tracking reward.
+        if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
+            state.curriculum_ratio =
+                super::curriculum::next_ratio(state.curriculum_ratio, *height, &config.env.curriculum);
+            for env in &mut venv.envs {
+                env.curriculum_ratio = state.curriculum_ratio;
+            }
+        }
         writeln!(metrics_file, "{}", serde_json::to_string(&metrics)?)?;
         metrics_file.flush()?;
         if let Some(bar) = &bar {

@@ -1,0 +1,204 @@
+//! What the upper body does during training (SPEC 5): the pose curriculum that widens the arm
+//! targets as the policy copes, the smooth motion toward each new target, and the random hand
+//! forces.
+//!
+//! Curriculum: a ratio ρ_a in [0, 1] starts at 0. Every T_ub a new target is drawn: u ~ U(0, 1),
+//! ρ' = −ln(1 − u (1 − e^{−κ (1 − ρ_a)})) / (κ (1 − ρ_a)) with κ = 20 (mass near 0 while ρ_a is
+//! small, uniform on [0, 1] at ρ_a = 1); per joint a_j ~ U(0, ρ') and
+//! q*_j ~ U(q0_j − a_j (q0_j − qmin_j), q0_j + a_j (qmax_j − q0_j)).
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CurriculumConfig {
+    pub enabled: bool,
+    /// κ of the ratio distribution [paper: 20].
+    pub kappa: f64,
+    /// T_ub, s [paper: 1].
+    pub period_s: f64,
+    /// δρ: the raise of ρ_a. Not given: 0.05, twenty raises from the nominal pose to the full range.
+    pub raise_step: f64,
+    /// Raise ρ_a when the iteration's mean height-tracking reward exp(−4|h − h_cmd|) exceeds this.
+    /// Not given: 0.8 (|h − h_cmd| about 5.5 cm on average).
+    pub raise_threshold: f64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        CurriculumConfig { enabled: false, kappa: 20.0, period_s: 1.0, raise_step: 0.05, raise_threshold: 0.8 }
+    }
+}
+
+/// ρ' for a uniform draw `u` in [0, 1).
+pub fn sample_ratio(ratio: f64, u: f64, kappa: f64) -> f64 {
+    let spread = kappa * (1.0 - ratio.clamp(0.0, 1.0));
+    if spread < 1e-9 {
+        // The limit of the formula as ρ_a → 1: uniform.
+        return u;
+    }
+    (-(1.0 - u * (1.0 - (-spread).exp())).ln() / spread).clamp(0.0, 1.0)
+}
+
+/// A new upper-body target: per joint within its range, widened by the curriculum ratio.
+pub fn sample_targets(
+    ratio: f64,
+    kappa: f64,
+    q0: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    rng: &mut impl Rng,
+) -> Vec<f64> {
+    let r = sample_ratio(ratio, rng.random_range(0.0..1.0), kappa);
+    q0.iter()
+        .zip(lower.iter().zip(upper))
+        .map(|(&q, (&lo, &hi))| {
+            let a = if r > 0.0 { rng.random_range(0.0..=r) } else { 0.0 };
+            let (from, to) = (q - a * (q - lo), q + a * (hi - q));
+            if to > from { rng.random_range(from..=to) } else { q }
+        })
+        .collect()
+}
+
+/// The ratio's raise rule, applied once per training iteration.
+pub fn next_ratio(ratio: f64, mean_height_reward: f64, config: &CurriculumConfig) -> f64 {
+    if config.enabled && mean_height_reward > config.raise_threshold {
+        (ratio + config.raise_step).min(1.0)
+    } else {
+        ratio
+    }
+}
+
+/// Moves the upper-body targets from one pose to the next over a period with a smooth
+/// (cosine) profile, so the arms start and arrive at rest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UpperBodyMotion {
+    pub from: Vec<f64>,
+    pub to: Vec<f64>,
+    pub start_s: f64,
+    pub period_s: f64,
+}
+
+impl UpperBodyMotion {
+    pub fn hold(q: Vec<f64>, period_s: f64) -> UpperBodyMotion {
+        UpperBodyMotion { from: q.clone(), to: q, start_s: 0.0, period_s }
+    }
+
+    /// The targets at time `t_s`.
+    pub fn at(&self, t_s: f64) -> Vec<f64> {
+        let x = ((t_s - self.start_s) / self.period_s).clamp(0.0, 1.0);
+        let w = 0.5 - 0.5 * (std::f64::consts::PI * x).cos();
+        self.from.iter().zip(&self.to).map(|(a, b)| a + w * (b - a)).collect()
+    }
+
+    /// Starts toward `to` from wherever the motion is at `t_s`.
+    pub fn retarget(&mut self, t_s: f64, to: Vec<f64>) {
+        self.from = self.at(t_s);
+        self.to = to;
+        self.start_s = t_s;
+    }
+}
+
+/// Random hand forces in training (SPEC 5: isotropic direction, uniform magnitude).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct HandForceConfig {
+    pub enabled: bool,
+    /// Magnitude range per hand, N. Not given: 0 to 45 N, which covers the evaluation's largest
+    /// force (|(20, 20, 30)| = 41 N).
+    pub magnitude_n: [f64; 2],
+    /// Each hand's force is redrawn after a time drawn from this range, s. Not given: 2 to 5 s,
+    /// long enough for the force estimate (and the encoder's view of it) to settle.
+    pub resample_s: [f64; 2],
+}
+
+impl Default for HandForceConfig {
+    fn default() -> Self {
+        HandForceConfig { enabled: false, magnitude_n: [0.0, 45.0], resample_s: [2.0, 5.0] }
+    }
+}
+
+/// F = r u with u = g / |g|, g ~ N(0, I3), r ~ U(r_min, r_max).
+pub fn sample_force(config: &HandForceConfig, rng: &mut impl Rng) -> [f64; 3] {
+    use rand_distr::{Distribution, StandardNormal};
+    let g: [f64; 3] = [0, 1, 2].map(|_| StandardNormal.sample(rng));
+    let norm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-12);
+    let [lo, hi] = config.magnitude_n;
+    let r = if hi > lo { rng.random_range(lo..=hi) } else { lo };
+    g.map(|c| r * c / norm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_ratio_distribution_follows_the_curriculum() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let mean = |ratio: f64, rng: &mut rand::rngs::StdRng| {
+            (0..20000).map(|_| sample_ratio(ratio, rng.random_range(0.0..1.0), 20.0)).sum::<f64>() / 20000.0
+        };
+        // At ρ_a = 0: an exponential of rate 20 truncated to [0, 1], mean ≈ 1/20.
+        let m0 = mean(0.0, &mut rng);
+        assert!((m0 - 0.05).abs() < 0.003, "{m0}");
+        // The mean grows with ρ_a and reaches the uniform's 1/2 at ρ_a = 1.
+        let m_half = mean(0.5, &mut rng);
+        let m1 = mean(1.0, &mut rng);
+        assert!(m0 < m_half && m_half < m1, "{m0} {m_half} {m1}");
+        assert!((m1 - 0.5).abs() < 0.01, "{m1}");
+        // The closed form at u: the inverse CDF of the truncated exponential.
+        let k: f64 = 20.0 * 0.5;
+        let u: f64 = 0.7;
+        let expected = -(1.0 - u * (1.0 - (-k).exp())).ln() / k;
+        assert!((sample_ratio(0.5, u, 20.0) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn targets_stay_in_range_and_widen_with_the_ratio() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+        let (q0, lo, hi) = (vec![0.0, 0.5], vec![-1.0, -2.0], vec![2.0, 1.0]);
+        let spread = |ratio: f64, rng: &mut rand::rngs::StdRng| {
+            let mut worst = 0.0f64;
+            for _ in 0..5000 {
+                let t = sample_targets(ratio, 20.0, &q0, &lo, &hi, rng);
+                for j in 0..2 {
+                    assert!(t[j] >= lo[j] - 1e-12 && t[j] <= hi[j] + 1e-12);
+                    worst = worst.max((t[j] - q0[j]).abs());
+                }
+            }
+            worst
+        };
+        assert_eq!(sample_targets(0.0, 20.0, &q0, &lo, &hi, &mut rng).len(), 2);
+        let (narrow, wide) = (spread(0.0, &mut rng), spread(1.0, &mut rng));
+        assert!(narrow < 1.0 && wide > 1.8, "{narrow} {wide}");
+    }
+
+    #[test]
+    fn raise_rule_motion_and_forces() {
+        let c = CurriculumConfig { enabled: true, ..Default::default() };
+        assert_eq!(next_ratio(0.0, 0.9, &c), 0.05);
+        assert_eq!(next_ratio(0.0, 0.7, &c), 0.0);
+        assert_eq!(next_ratio(0.98, 0.9, &c), 1.0);
+        let mut m = UpperBodyMotion::hold(vec![0.0], 1.0);
+        m.retarget(2.0, vec![1.0]);
+        assert_eq!(m.at(2.0), vec![0.0]);
+        assert!((m.at(2.5)[0] - 0.5).abs() < 1e-12);
+        assert_eq!(m.at(3.5), vec![1.0]);
+        // Zero velocity at both ends of the move.
+        assert!((m.at(2.001)[0] - m.at(2.0)[0]).abs() < 1e-4);
+        let f = HandForceConfig { enabled: true, ..Default::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut mean = [0.0; 3];
+        for _ in 0..20000 {
+            let v = sample_force(&f, &mut rng);
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            assert!(n <= 45.0 + 1e-9);
+            for k in 0..3 {
+                mean[k] += v[k] / n / 20000.0;
+            }
+        }
+        assert!(mean.iter().all(|m| m.abs() < 0.02), "isotropic: mean direction {mean:?}");
+    }
+}
