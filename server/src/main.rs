@@ -91,6 +91,13 @@ enum Command {
         /// controller, to OUT/recordings/<controller>_<config>_<trial>.rrd.
         #[arg(long)]
         record: Option<String>,
+        /// Half-widths of the uniform hand-force draws per axis, N (the paper: 20,20,30; 0,0,0 for
+        /// unloaded trials).
+        #[arg(long, value_delimiter = ',', default_values_t = [20.0, 20.0, 30.0])]
+        forces: Vec<f64>,
+        /// Range of the commanded base height h_cmd, m (the paper: 0.7,1.0; 1.0,1.0 for nominal).
+        #[arg(long, value_delimiter = ',', default_values_t = [0.7, 1.0])]
+        heights: Vec<f64>,
     },
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
@@ -228,11 +235,17 @@ fn eval_command(
     policies: PathBuf,
     no_figures: bool,
     record: Option<String>,
+    forces: Vec<f64>,
+    heights: Vec<f64>,
 ) -> Result<()> {
+    let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
+    else {
+        anyhow::bail!("--forces takes three half-widths (FX,FY,FZ) and --heights two bounds (LO,HI)");
+    };
     use fame::eval::{Protocol, plots, recording, report, runner};
     let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
     let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
-    let protocol = Protocol { seed, horizon_s: horizon, oracle_forces, ..Default::default() };
+    let protocol = Protocol { seed, horizon_s: horizon, oracle_forces, force_range_n, base_height_range_m };
     let request = runner::EvalRequest {
         controllers: controllers.clone(),
         configs: configs.clone(),
@@ -488,6 +501,8 @@ fn main() -> Result<()> {
             policies,
             no_figures,
             record,
+            forces,
+            heights,
         } => eval_command(
             controllers,
             configs,
@@ -500,6 +515,8 @@ fn main() -> Result<()> {
             policies,
             no_figures,
             record,
+            forces,
+            heights,
         ),
         Command::Probe { probe } => probe_command(probe),
         Command::Train { variant, config, out, iterations } => {
