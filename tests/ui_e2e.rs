@@ -56,7 +56,16 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
     assert!(output.status.success(), "UI checks failed:\n{stdout}");
-    for check in ["robot drawn", "drag moves the left arm", "estimate converges", "switch controller", "reset to C3"] {
+    for check in [
+        "robot drawn",
+        "drag moves the left arm",
+        "estimate converges",
+        "drag pulls a force",
+        "switch controller",
+        "reset to C3",
+        "envelope probe draws a cloud",
+        "record button saves",
+    ] {
         assert!(stdout.contains(&format!("ok   {check}")), "`{check}` did not pass:\n{stdout}");
     }
     let shot = tmp.join("ui-e2e/ui.png");

@@ -156,6 +156,18 @@ try {
   check('clamped value warns', warned, { toasts: await page.$$eval('.toast', (t) => t.map((x) => x.textContent)) });
   await page.click('#clear-forces');
 
+  // 6b. A small envelope probe from the panel: progress, then a point cloud at the hand.
+  await page.fill('#probe-directions', '2');
+  await page.fill('#probe-max', '40');
+  await page.click('#probe');
+  const probed = await waitState(() => window.fame.events.some((e) => e.event === 'probe_result'), null, 120000);
+  const cloud = await page.evaluate(() => window.fame.view.envelope.children[0]?.geometry.attributes.position.count ?? 0);
+  check('envelope probe draws a cloud', probed && cloud === 2, {
+    points: cloud,
+    progress: await page.evaluate(() => window.fame.events.filter((e) => e.event === 'probe_progress').length),
+    note: await page.textContent('#probe-note'),
+  });
+
   // 7. Record a second of the session to a Rerun file and get the download link.
   await page.click('#record');
   const recording = await waitState(() => Boolean(window.fame.state.recording));
