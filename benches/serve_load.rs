@@ -28,15 +28,7 @@ fn main() {
     // The server on its own runtime (as `fame serve` runs it), the viewers on another.
     let server_rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let server = server_rt
-        .block_on(start(&ServeOptions {
-            addr: "127.0.0.1:0".parse().unwrap(),
-            meshes: None,
-            policies: "policies".into(),
-            controller: None,
-            seed: 1,
-            rerun: None,
-            recordings: std::env::temp_dir().join("fame-bench-recordings"),
-        }))
+        .block_on(start(&ServeOptions::loopback("policies".into(), std::env::temp_dir().join("fame-bench-recordings"))))
         .expect("server starts");
     let addr = server.addr;
     println!("fame serve at {addr}, controller {}; {viewers} viewers for {seconds} s", server.controller);

@@ -19,6 +19,18 @@ fn read(path: &Path) -> Value {
     serde_json::from_str(out.trim()).unwrap()
 }
 
+/// The raw response (head and body) to `GET path`.
+async fn http_get(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tcp.write_all(format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut response = Vec::new();
+    tcp.read_to_end(&mut response).await.unwrap();
+    response
+}
+
 fn rows(entities: &Value, path: &str) -> u64 {
     entities[path]["rows"].as_u64().unwrap_or_else(|| panic!("no entity {path} in the recording"))
 }
@@ -76,17 +88,8 @@ fn an_evaluation_trial_recording_reads_back() {
 async fn the_record_button_saves_a_session() {
     let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings");
     let _ = std::fs::remove_dir_all(&recordings);
-    let server = fame::serve::start(&fame::serve::ServeOptions {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        meshes: None,
-        policies: PathBuf::from("no-such-policies"),
-        controller: None,
-        seed: 1,
-        rerun: None,
-        recordings: recordings.clone(),
-    })
-    .await
-    .unwrap();
+    let options = fame::serve::ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone());
+    let server = fame::serve::start(&options).await.unwrap();
     let mut c = ws::Client::connect(server.addr).await;
     let stop_before = c.request(json!({"type": "record", "enabled": false})).await;
     assert!(stop_before["message"].as_str().unwrap().contains("not recording"));
@@ -110,13 +113,10 @@ async fn the_record_button_saves_a_session() {
     let path = PathBuf::from(saved["path"].as_str().unwrap());
     assert!(path.starts_with(&recordings) && saved["bytes"].as_u64().unwrap() > 10_000, "{saved}");
     // The file is also offered for download.
-    let url = format!("http://{}{}", server.addr, saved["url"].as_str().unwrap());
-    let body = tokio::task::spawn_blocking(move || std::process::Command::new("curl").args(["-sf", &url]).output())
-        .await
-        .unwrap();
-    if let Ok(out) = body {
-        assert_eq!(out.stdout.len() as u64, saved["bytes"].as_u64().unwrap(), "download of {}", path.display());
-    }
+    let response = http_get(server.addr, saved["url"].as_str().unwrap()).await;
+    let split = response.windows(4).position(|w| w == b"\r\n\r\n").expect("an HTTP response") + 4;
+    assert!(response.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&response[..split]));
+    assert_eq!((response.len() - split) as u64, saved["bytes"].as_u64().unwrap(), "download of {}", path.display());
 
     let recording = read(&path);
     let e = &recording["entities"];
@@ -158,13 +158,11 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     let server = fame::serve::start(&fame::serve::ServeOptions {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        meshes: None,
-        policies: PathBuf::from("no-such-policies"),
-        controller: None,
-        seed: 1,
         rerun: Some(format!("connect=127.0.0.1:{port}").parse().unwrap()),
-        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-live"),
+        ..fame::serve::ServeOptions::loopback(
+            PathBuf::from("no-such-policies"),
+            PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-live"),
+        )
     })
     .await
     .unwrap();

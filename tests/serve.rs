@@ -45,13 +45,8 @@ fn policies_with_fixture(name: &str) -> PathBuf {
 
 async fn server(policies: PathBuf, controller: Option<&str>) -> fame::serve::Server {
     start(&ServeOptions {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        meshes: None,
-        policies,
         controller: controller.map(String::from),
-        seed: 1,
-        rerun: None,
-        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"),
+        ..ServeOptions::loopback(policies, PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"))
     })
     .await
     .expect("server starts")
@@ -113,9 +108,17 @@ async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
         let message = reply["message"].as_str().unwrap();
         assert!(message.contains(expected), "{text}: `{message}` lacks `{expected}`");
     }
+    // Replies keep the order of the messages: first the binary message's error, then the ack.
     c.socket.send(Message::Binary(vec![1, 2, 3].into())).await.unwrap();
     let reply = c.raw_reply(r#"{"type":"clear_forces"}"#).await;
-    assert!(reply["message"].as_str().is_some_and(|m| m.contains("binary")) || reply["type"] == "ack");
+    assert!(reply["message"].as_str().is_some_and(|m| m.contains("binary")), "{reply}");
+    let ack = loop {
+        let m = c.next_message().await;
+        if m["type"] == "ack" || m["type"] == "error" {
+            break m;
+        }
+    };
+    assert_eq!(ack["type"], "ack", "clear_forces after the binary message: {ack}");
 
     // Out of range: clamped, with a warning, and the clamped value is what the robot gets.
     let reply = c.ok(json!({"type": "speed", "value": 10.0})).await;

@@ -27,13 +27,8 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     }
     write_bundle(&policies.join("fame_fixture"), &manifest, &nets.graphs(&manifest)).unwrap();
     let server = fame::serve::start(&fame::serve::ServeOptions {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        meshes: None,
-        policies,
         controller: Some("com_balance".into()),
-        seed: 1,
-        rerun: None,
-        recordings: PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"),
+        ..fame::serve::ServeOptions::loopback(policies, tmp.join("recordings"))
     })
     .await
     .unwrap();

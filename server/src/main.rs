@@ -20,28 +20,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The simulated H12 under a controller, with the browser UI (http://127.0.0.1:8080).
-    Serve {
-        /// Address to listen on.
-        #[arg(long, default_value = "127.0.0.1:8080")]
-        addr: std::net::SocketAddr,
-        /// A folder of Unitree's STL meshes (e.g. ../shared/h1_2/meshes) to draw the links with.
-        #[arg(long)]
-        meshes: Option<PathBuf>,
-        /// Folder of policy bundles to offer.
-        #[arg(long, default_value = "policies")]
-        policies: PathBuf,
-        /// Controller at start (default: fame, else the best bundle present, else com_balance).
-        #[arg(long)]
-        controller: Option<String>,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Log to Rerun: connect[=HOST:PORT] (a running viewer), save=FILE.rrd, or spawn.
-        #[arg(long)]
-        rerun: Option<fame::rerun_log::RerunTarget>,
-        /// Folder for the UI's recordings (record button).
-        #[arg(long, default_value = "recordings")]
-        recordings: PathBuf,
-    },
+    Serve(ServeArgs),
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
         /// A URDF of the H1_2 (Unitree's official one, or the FAME authors'); default: the project's.
@@ -60,45 +39,7 @@ enum Command {
         action: BundleAction,
     },
     /// The paper's evaluation protocol: trials in parallel, resumable; tables and figures.
-    Eval {
-        /// Controllers, comma-separated: `com_balance` and bundle folders of --policies.
-        /// Default: com_balance and every bundle present.
-        #[arg(long, value_delimiter = ',')]
-        controllers: Vec<String>,
-        #[arg(long, value_delimiter = ',', default_value = "C1,C2,C3,C4,C5")]
-        configs: Vec<String>,
-        #[arg(long, default_value_t = 500)]
-        trials: usize,
-        #[arg(long, default_value_t = 7)]
-        seed: u64,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        #[arg(long, default_value = "eval-out")]
-        out: PathBuf,
-        /// Feed FAME the simulator's true hand forces instead of the estimate.
-        #[arg(long)]
-        oracle_forces: bool,
-        /// Trial horizon, s (the paper: 10).
-        #[arg(long, default_value_t = 10.0)]
-        horizon: f64,
-        #[arg(long, default_value = "policies")]
-        policies: PathBuf,
-        /// Skip the PNG figures.
-        #[arg(long)]
-        no_figures: bool,
-        /// Rerun recordings of these trials, CONFIG:TRIAL comma-separated (e.g. C1:0,C3:12), per
-        /// controller, to OUT/recordings/<controller>_<config>_<trial>.rrd.
-        #[arg(long)]
-        record: Option<String>,
-        /// Half-widths of the uniform hand-force draws per axis, N (the paper: 20,20,30; 0,0,0 for
-        /// unloaded trials).
-        #[arg(long, value_delimiter = ',', default_values_t = [20.0, 20.0, 30.0])]
-        forces: Vec<f64>,
-        /// Range of the commanded base height h_cmd, m (the paper: 0.7,1.0; 1.0,1.0 for nominal).
-        #[arg(long, value_delimiter = ',', default_values_t = [0.7, 1.0])]
-        heights: Vec<f64>,
-    },
+    Eval(EvalArgs),
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
         /// base or base_curr (pose curriculum and hand forces); FAME comes with Training II.
@@ -149,6 +90,72 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `fame serve`'s options (also parsed alone for the no-subcommand default).
+#[derive(Parser)]
+struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: std::net::SocketAddr,
+    /// A folder of Unitree's STL meshes (e.g. ../shared/h1_2/meshes) to draw the links with.
+    #[arg(long)]
+    meshes: Option<PathBuf>,
+    /// Folder of policy bundles to offer.
+    #[arg(long, default_value = "policies")]
+    policies: PathBuf,
+    /// Controller at start (default: fame, else the best bundle present, else com_balance).
+    #[arg(long)]
+    controller: Option<String>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Log to Rerun: connect[=HOST:PORT] (a running viewer), save=FILE.rrd, or spawn.
+    #[arg(long)]
+    rerun: Option<fame::rerun_log::RerunTarget>,
+    /// Folder for the UI's recordings (record button).
+    #[arg(long, default_value = "recordings")]
+    recordings: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Controllers, comma-separated: `com_balance` and bundle folders of --policies.
+    /// Default: com_balance and every bundle present.
+    #[arg(long, value_delimiter = ',')]
+    controllers: Vec<String>,
+    #[arg(long, value_delimiter = ',', default_value = "C1,C2,C3,C4,C5")]
+    configs: Vec<String>,
+    #[arg(long, default_value_t = 500)]
+    trials: usize,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    #[arg(long, default_value = "eval-out")]
+    out: PathBuf,
+    /// Feed FAME the simulator's true hand forces instead of the estimate.
+    #[arg(long)]
+    oracle_forces: bool,
+    /// Trial horizon, s (the paper: 10).
+    #[arg(long, default_value_t = 10.0)]
+    horizon: f64,
+    #[arg(long, default_value = "policies")]
+    policies: PathBuf,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    no_figures: bool,
+    /// Rerun recordings of these trials, CONFIG:TRIAL comma-separated (e.g. C1:0,C3:12), per
+    /// controller, to OUT/recordings/<controller>_<config>_<trial>.rrd.
+    #[arg(long)]
+    record: Option<String>,
+    /// Half-widths of the uniform hand-force draws per axis, N (the paper: 20,20,30; 0,0,0 for
+    /// unloaded trials).
+    #[arg(long, value_delimiter = ',', default_values_t = [20.0, 20.0, 30.0])]
+    forces: Vec<f64>,
+    /// Range of the commanded base height h_cmd, m (the paper: 0.7,1.0; 1.0,1.0 for nominal).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.7, 1.0])]
+    heights: Vec<f64>,
 }
 
 #[derive(Subcommand)]
@@ -222,22 +229,22 @@ fn default_jobs(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn eval_command(
-    controllers: Vec<String>,
-    configs: Vec<String>,
-    trials: usize,
-    seed: u64,
-    jobs: Option<usize>,
-    out: PathBuf,
-    oracle_forces: bool,
-    horizon: f64,
-    policies: PathBuf,
-    no_figures: bool,
-    record: Option<String>,
-    forces: Vec<f64>,
-    heights: Vec<f64>,
-) -> Result<()> {
+fn eval_command(args: EvalArgs) -> Result<()> {
+    let EvalArgs {
+        controllers,
+        configs,
+        trials,
+        seed,
+        jobs,
+        out,
+        oracle_forces,
+        horizon,
+        policies,
+        no_figures,
+        record,
+        forces,
+        heights,
+    } = args;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
     else {
         anyhow::bail!("--forces takes three half-widths (FX,FY,FZ) and --heights two bounds (LO,HI)");
@@ -470,17 +477,10 @@ fn bundle_command(action: BundleAction) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    let command = Cli::parse().command.unwrap_or(Command::Serve {
-        addr: ([127, 0, 0, 1], 8080).into(),
-        meshes: None,
-        policies: PathBuf::from("policies"),
-        controller: None,
-        seed: 1,
-        rerun: None,
-        recordings: PathBuf::from("recordings"),
-    });
+    // No subcommand: `serve` with every default, exactly as `fame serve` parses it.
+    let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
     match command {
-        Command::Serve { addr, meshes, policies, controller, seed, rerun, recordings } => {
+        Command::Serve(ServeArgs { addr, meshes, policies, controller, seed, rerun, recordings }) => {
             if let Some(dir) = &meshes {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
@@ -489,35 +489,7 @@ fn main() -> Result<()> {
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
         Command::Bundle { action } => bundle_command(action),
-        Command::Eval {
-            controllers,
-            configs,
-            trials,
-            seed,
-            jobs,
-            out,
-            oracle_forces,
-            horizon,
-            policies,
-            no_figures,
-            record,
-            forces,
-            heights,
-        } => eval_command(
-            controllers,
-            configs,
-            trials,
-            seed,
-            jobs,
-            out,
-            oracle_forces,
-            horizon,
-            policies,
-            no_figures,
-            record,
-            forces,
-            heights,
-        ),
+        Command::Eval(args) => eval_command(args),
         Command::Probe { probe } => probe_command(probe),
         Command::Train { variant, config, out, iterations } => {
             let variant = parse_variant(&variant)?;

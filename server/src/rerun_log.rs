@@ -21,7 +21,7 @@ use nalgebra::Vector3;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 
 use crate::control::{Targets, TickReport};
-use crate::model::{Geometry, JointTables, RobotModel};
+use crate::model::{Geometry, RobotModel};
 use crate::sim::{SimState, Simulator};
 
 /// Where the live log goes.
@@ -183,11 +183,11 @@ const QUEUE: usize = 250;
 impl RerunLogger {
     /// Starts the thread with an optional live stream; the model's geometry is logged (static) to
     /// every stream as it opens.
-    pub fn start(model: &RobotModel, tables: &JointTables, live: Option<RecordingStream>) -> RerunLogger {
+    pub fn start(model: &RobotModel, live: Option<RecordingStream>) -> RerunLogger {
         let (tx, rx) = sync_channel(QUEUE);
         let dropped = Arc::new(AtomicU64::new(0));
         let active = Arc::new(AtomicBool::new(live.is_some()));
-        let statics = Statics::new(model, tables);
+        let statics = Statics::new(model);
         let flag = active.clone();
         std::thread::Builder::new()
             .name("fame-rerun".into())
@@ -304,7 +304,7 @@ struct Statics {
 }
 
 impl Statics {
-    fn new(model: &RobotModel, _tables: &JointTables) -> Statics {
+    fn new(model: &RobotModel) -> Statics {
         let body_paths: Vec<String> = model.bodies.iter().map(|b| format!("world/robot/{}", b.name)).collect();
         let mut visuals = Vec::new();
         for (b, body) in model.bodies.iter().enumerate() {
@@ -467,13 +467,12 @@ fn log_sample(rec: &RecordingStream, statics: &Statics, s: &Sample, controller_c
 pub fn write_file(
     path: &Path,
     model: &RobotModel,
-    tables: &JointTables,
     name: &str,
     samples: &[Sample],
     events: &[(f64, Event)],
 ) -> anyhow::Result<()> {
     let rec = open(&RerunTarget::Save(path.to_path_buf()), name)?;
-    let statics = Statics::new(model, tables);
+    let statics = Statics::new(model);
     statics.log(&rec);
     let mut last = String::new();
     for s in samples {

@@ -60,7 +60,7 @@ pub fn record_trial(
         events.push((t, Event::Fall { reason: reason.clone().unwrap_or_default() }));
     }
     let name = format!("{controller} {} trial {}", spec.config, spec.trial);
-    write_file(path, urdf::h12(), tables, &name, &samples, &events)?;
+    write_file(path, urdf::h12(), &name, &samples, &events)?;
     Ok(result)
 }
 

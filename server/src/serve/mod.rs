@@ -37,6 +37,21 @@ pub struct ServeOptions {
     pub recordings: PathBuf,
 }
 
+impl ServeOptions {
+    /// A free loopback port, no meshes, no Rerun, seed 1 (tests and benchmarks).
+    pub fn loopback(policies: PathBuf, recordings: PathBuf) -> ServeOptions {
+        ServeOptions {
+            addr: ([127, 0, 0, 1], 0).into(),
+            meshes: None,
+            policies,
+            controller: None,
+            seed: 1,
+            rerun: None,
+            recordings,
+        }
+    }
+}
+
 /// The paper's FAME when present, else the next best bundle, else `com_balance`.
 pub fn default_controller(available: &[String]) -> String {
     for preferred in ["fame", "base_curr", "base"] {
@@ -101,7 +116,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         }
         None => None,
     };
-    session.set_logger(crate::rerun_log::RerunLogger::start(&model, JointTables::h12(), live));
+    session.set_logger(crate::rerun_log::RerunLogger::start(&model, live));
     let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped);
     let (robot, _thread) = robot_thread::spawn(session);
     let state = http::AppState {

@@ -210,15 +210,10 @@ impl Session {
     /// pause and pending single steps call for. Returns the ticks run.
     pub fn advance_wall_period(&mut self) -> u32 {
         let ticks = if self.paused {
-            let n = self.pending_steps.min(limits::STEP_TICKS);
-            self.pending_steps -= n.min(self.pending_steps);
             // Single steps go one per period so the browser sees each.
-            if n > 0 {
-                self.pending_steps += n - 1;
-                1
-            } else {
-                0
-            }
+            let n = self.pending_steps.min(1);
+            self.pending_steps -= n;
+            n
         } else {
             self.tick_credit += self.speed;
             let n = self.tick_credit.floor();
