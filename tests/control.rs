@@ -195,6 +195,7 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
     let imu = model.frame("imu_link").unwrap().clone();
     let mut last_action = vec![0.0f32; 12];
     let mut ticks = 0;
+    let mut filtered: Option<[Vector3<f64>; 2]> = None;
     while sim.time_s() < 10.0 {
         // Ground truth, independently of the controller: the torso body's pose and twist.
         let truth = sim.state();
@@ -223,11 +224,22 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         let last: Vec<f64> = last_action.iter().map(|a| *a as f64).collect();
         close(&o[64..76], &last, 0.0, "last action");
         close(&o[76..84], &report.output.latent.iter().map(|v| *v as f64).collect::<Vec<_>>(), 0.0, "latent");
-        // The encoder saw q_ub and the estimated forces, in the heading frame (yaw 0 here).
+        // The encoder saw q_ub and the low-passed estimate, in the heading frame (yaw 0 here);
+        // the filter is recomputed here from the raw estimates.
         let enc = &report.output.encoder_input;
         close(&enc[..15], &tables.upper_body_of(&truth.q_rad), 1e-6, "q_ub");
-        let f: Vec<f64> = report.estimated_forces_world_n.iter().flat_map(|v| v.iter().copied()).collect();
+        let alpha = 0.02 / (fame::control::ENCODER_FORCE_FILTER_S + 0.02);
+        let raw = report.estimated_forces_world_n;
+        let low_passed = filtered.get_or_insert(raw);
+        if ticks > 0 {
+            for h in 0..2 {
+                low_passed[h] += alpha * (raw[h] - low_passed[h]);
+            }
+        }
+        let f: Vec<f64> = low_passed.iter().flat_map(|v| v.iter().copied()).collect();
         close(&enc[15..21], &f, 1e-4, "forces");
+        let reported: Vec<f64> = report.encoder_forces_world_n.iter().flat_map(|v| v.iter().copied()).collect();
+        close(&enc[15..21], &reported, 1e-4, "reported encoder forces");
         last_action = report.output.action.clone();
         ticks += 1;
     }

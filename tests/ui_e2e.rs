@@ -1,13 +1,9 @@
 //! The UI end to end in a real headless Chromium (Debian's `chromium`, installed by .ci/run),
-//! driven by playwright-core (web/e2e/ui.e2e.mjs) against a live server with a fixture FAME
-//! bundle beside com_balance. Screenshots and results go to target/tmp/ui-e2e/.
+//! driven by playwright-core (web/e2e/ui.e2e.mjs) against a live server with the trained FAME
+//! bundle (policies/fame) beside com_balance. Screenshots and results go to target/tmp/ui-e2e/.
 
 use std::path::PathBuf;
 use std::process::Command;
-
-use fame::policy::onnx_writer::HistoryOrder;
-use fame::policy::{Manifest, PaperNetworks, Variant, write_bundle};
-use rand::SeedableRng;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
@@ -19,13 +15,14 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let policies = tmp.join("ui-e2e-policies");
     let _ = std::fs::remove_dir_all(&policies);
-    let manifest = Manifest::paper(Variant::Fame, "fame_fixture", HistoryOrder::NewestFirst);
-    let mut nets = PaperNetworks::random(&manifest, &mut rand::rngs::StdRng::seed_from_u64(5));
-    // Small head weights: the fixture's actions stay small, so the switch does not topple it at once.
-    for layer in &mut nets.head.layers {
-        layer.weight.iter_mut().for_each(|w| *w *= 0.05);
+    // The trained FAME bundle: the latent panel is checked on a policy that stands.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let trained = policies.join("fame");
+    std::fs::create_dir_all(&trained).unwrap();
+    for entry in std::fs::read_dir(root.join("policies/fame")).expect("the trained FAME bundle in policies/fame") {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), trained.join(entry.file_name())).unwrap();
     }
-    write_bundle(&policies.join("fame_fixture"), &manifest, &nets.graphs(&manifest)).unwrap();
     let server = fame::serve::start(&fame::serve::ServeOptions {
         controller: Some("com_balance".into()),
         ..fame::serve::ServeOptions::loopback(policies, tmp.join("recordings"))
@@ -33,7 +30,6 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     .await
     .unwrap();
     let artifacts = tmp.join("ui-e2e");
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let addr = server.addr;
     let output = tokio::task::spawn_blocking(move || {
         Command::new("node")
@@ -41,7 +37,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
             .current_dir(root.join("web"))
             .env("FAME_URL", format!("http://{addr}"))
             .env("FAME_ARTIFACTS", &artifacts)
-            .env("FAME_SWITCH_TO", "fame_fixture")
+            .env("FAME_SWITCH_TO", "fame")
             .env("CHROMIUM", chromium)
             .output()
             .expect("run node")
@@ -57,6 +53,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
         "estimate converges",
         "drag pulls a force",
         "switch controller",
+        "latent panel follows a load",
         "reset to C3",
         "envelope probe draws a cloud",
         "record button saves",

@@ -42,7 +42,7 @@ enum Command {
     Eval(EvalArgs),
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
-        /// base or base_curr (pose curriculum and hand forces); FAME comes with Training II.
+        /// base, base_curr (pose curriculum and hand forces) or fame (and the context encoder).
         #[arg(long, default_value = "base")]
         variant: String,
         /// A TOML config (see assets/train.toml); values it omits take the defaults.
@@ -54,6 +54,10 @@ enum Command {
         /// Override the config's iteration count.
         #[arg(long)]
         iterations: Option<usize>,
+        /// Start a new run from this run folder's checkpoint (e.g. the trained Base); ignored
+        /// when --out already holds a checkpoint (then the run resumes).
+        #[arg(long)]
+        init_from: Option<PathBuf>,
     },
     /// Probes beyond the paper: the directional force envelope and step loads.
     Probe {
@@ -137,6 +141,9 @@ struct EvalArgs {
     /// Feed FAME the simulator's true hand forces instead of the estimate.
     #[arg(long)]
     oracle_forces: bool,
+    /// Time constant of the low-pass on the force estimate FAME's encoder sees, s (0: raw).
+    #[arg(long, default_value_t = fame::control::ENCODER_FORCE_FILTER_S)]
+    encoder_force_filter: f64,
     /// Trial horizon, s (the paper: 10).
     #[arg(long, default_value_t = 10.0)]
     horizon: f64,
@@ -238,6 +245,7 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         jobs,
         out,
         oracle_forces,
+        encoder_force_filter,
         horizon,
         policies,
         no_figures,
@@ -252,7 +260,18 @@ fn eval_command(args: EvalArgs) -> Result<()> {
     use fame::eval::{Protocol, plots, recording, report, runner};
     let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
     let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
-    let protocol = Protocol { seed, horizon_s: horizon, oracle_forces, force_range_n, base_height_range_m };
+    anyhow::ensure!(
+        encoder_force_filter.is_finite() && encoder_force_filter >= 0.0,
+        "--encoder-force-filter takes a time constant >= 0 s"
+    );
+    let protocol = Protocol {
+        seed,
+        horizon_s: horizon,
+        oracle_forces,
+        encoder_force_filter_s: encoder_force_filter,
+        force_range_n,
+        base_height_range_m,
+    };
     let request = runner::EvalRequest {
         controllers: controllers.clone(),
         configs: configs.clone(),
@@ -491,11 +510,14 @@ fn main() -> Result<()> {
         Command::Bundle { action } => bundle_command(action),
         Command::Eval(args) => eval_command(args),
         Command::Probe { probe } => probe_command(probe),
-        Command::Train { variant, config, out, iterations } => {
+        Command::Train { variant, config, out, iterations, init_from } => {
             let variant = parse_variant(&variant)?;
             let mut config = fame::train::run::load_config(config.as_deref())?;
             if let Some(i) = iterations {
                 config.iterations = i;
+            }
+            if init_from.is_some() {
+                config.init_from = init_from;
             }
             let out = out.unwrap_or_else(|| fame::train::run::default_out(variant));
             fame::train::run::train(variant, &config, &out, true)

@@ -130,6 +130,38 @@ try {
     await page.waitForTimeout(300);
     const latent = (await state()).latent;
     check('switch controller', switched, { to: target, latent });
+    // 4b. The latent panel follows a load: z_t (from the low-passed force estimate) and its bars
+    // move when 30 N pulls the left hand down. z scatters from frame to frame (the estimate does,
+    // on a swaying robot), so 25 frames are averaged before and after, and the shift of the
+    // means is compared with its standard error.
+    const bars = () => page.evaluate(() => document.getElementById('latent-bars').toDataURL());
+    const sampleLatent = async () => {
+      const rows = [];
+      for (let k = 0; k < 25; k++) {
+        rows.push((await state()).latent);
+        await page.waitForTimeout(60);
+      }
+      const mean = rows[0].map((_, i) => rows.reduce((a, r) => a + r[i], 0) / rows.length);
+      const scatter = Math.sqrt(rows.reduce((a, r) => a + r.reduce((b, v, i) => b + (v - mean[i]) ** 2, 0), 0) / rows.length);
+      return { mean, se: scatter / Math.sqrt(rows.length) };
+    };
+    await page.waitForTimeout(1000);
+    const z0 = await sampleLatent();
+    const bars0 = await bars();
+    for (const [i, v] of [[0, '0'], [1, '0'], [2, '-30']]) {
+      await inputs.nth(i).fill(v);
+    }
+    await page.click('#apply-force-left');
+    const loaded = await waitState(() => Math.abs(window.fame.state.hands[0].force_true_n[2] + 30) < 1e-3);
+    await page.waitForTimeout(1500);
+    const z1 = await sampleLatent();
+    const shift = Math.hypot(...z0.mean.map((v, i) => v - z1.mean[i]));
+    const error = Math.hypot(z0.se, z1.se);
+    const redrawn = (await bars()) !== bars0;
+    const standing = !(await state()).fallen;
+    check('latent panel follows a load', loaded && standing && redrawn && shift > 3 * error, { shift, standard_error: error, redrawn, standing });
+    await page.screenshot({ path: join(artifacts, 'ui-latent.png') });
+    await page.click('#clear-forces');
     await page.selectOption('#controller', 'com_balance');
     check('switch back', await waitState(() => window.fame.state.controller === 'com_balance'), {});
   } else {

@@ -142,7 +142,17 @@ pub struct ControlLoop {
     last_command: Option<JointCommand>,
     /// Feed the encoder the true forces instead of the estimate (debugging, simulation only).
     pub oracle_forces: bool,
+    /// Time constant of the first-order low-pass on the estimate the encoder sees, s (0: none).
+    /// Not in the paper. The quasi-static estimate ignores the arm's own dynamics, so on a robot
+    /// that sways under a trained policy it scatters by 7-15 N per axis around the true force
+    /// (unbiased); measured on FAME standing under 25 N: RMS error 17.2 N raw, 5.6 N at 0.2 s,
+    /// 4.6 N at 0.3 s, 4.9 N at 0.5 s.
+    pub encoder_force_filter_s: f64,
+    filtered_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
+
+/// The default of [`ControlLoop::encoder_force_filter_s`].
+pub const ENCODER_FORCE_FILTER_S: f64 = 0.3;
 
 impl ControlLoop {
     /// A loop with `com_balance` and the given controllers; `com_balance` is active first.
@@ -159,6 +169,8 @@ impl ControlLoop {
             blend: None,
             last_command: None,
             oracle_forces: false,
+            encoder_force_filter_s: ENCODER_FORCE_FILTER_S,
+            filtered_forces_world_n: None,
         }
     }
 
@@ -198,6 +210,23 @@ impl ControlLoop {
         }
         self.blend = None;
         self.last_command = None;
+        self.filtered_forces_world_n = None;
+    }
+
+    /// The low-passed estimate (see [`ControlLoop::encoder_force_filter_s`]); a non-finite
+    /// estimate is skipped so that it cannot poison the filter.
+    fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2]) -> [Vector3<f64>; 2] {
+        let alpha = CONTROL_DT_S / (self.encoder_force_filter_s.max(0.0) + CONTROL_DT_S);
+        let mut filtered = self
+            .filtered_forces_world_n
+            .unwrap_or_else(|| estimated.map(|f| if f.iter().all(|v| v.is_finite()) { f } else { Vector3::zeros() }));
+        for (y, x) in filtered.iter_mut().zip(estimated) {
+            if x.iter().all(|v| v.is_finite()) {
+                *y += alpha * (x - *y);
+            }
+        }
+        self.filtered_forces_world_n = Some(filtered);
+        filtered
     }
 
     /// One control tick.
@@ -206,9 +235,10 @@ impl ControlLoop {
         let g_torso = torso.inverse() * Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
         let estimates = self.estimator.estimate(sensors.q_rad, sensors.tau_nm, &g_torso);
         let estimated = estimates.map(|e| torso * e.force_n);
+        let filtered = self.filter_estimate(estimated);
         let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
             (true, Some(truth)) => truth,
-            _ => estimated,
+            _ => filtered,
         };
         let targets = self.safe_targets(targets);
         let input = TickInput { sensors: *sensors, targets: &targets, hand_forces_world_n: encoder_forces };

@@ -33,6 +33,13 @@ pub struct Protocol {
     pub force_range_n: [f64; 3],
     pub base_height_range_m: [f64; 2],
     pub oracle_forces: bool,
+    /// The low-pass on the estimate FAME's encoder sees, s ([`crate::control::ControlLoop`]).
+    #[serde(default = "default_force_filter")]
+    pub encoder_force_filter_s: f64,
+}
+
+fn default_force_filter() -> f64 {
+    crate::control::ENCODER_FORCE_FILTER_S
 }
 
 impl Default for Protocol {
@@ -43,6 +50,7 @@ impl Default for Protocol {
             force_range_n: [20.0, 20.0, 30.0],
             base_height_range_m: [0.7, 1.0],
             oracle_forces: false,
+            encoder_force_filter_s: crate::control::ENCODER_FORCE_FILTER_S,
         }
     }
 }
@@ -160,6 +168,7 @@ pub fn run_trial_observed(
     control.reset();
     control.switch_to(controller)?;
     control.oracle_forces = protocol.oracle_forces;
+    control.encoder_force_filter_s = protocol.encoder_force_filter_s;
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
     let targets = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };

@@ -18,16 +18,19 @@ pub struct CurriculumConfig {
     pub kappa: f64,
     /// T_ub, s [paper: 1].
     pub period_s: f64,
-    /// δρ: the raise of ρ_a. Not given: 0.05, twenty raises from the nominal pose to the full range.
+    /// δρ: the raise of ρ_a. Not given: 0.01, at least 100 iterations (about 0.3 M env-steps)
+    /// from the nominal pose to the full range.
     pub raise_step: f64,
     /// Raise ρ_a when the iteration's mean height-tracking reward exp(−4|h − h_cmd|) exceeds this.
-    /// Not given: 0.8 (|h − h_cmd| about 5.5 cm on average).
+    /// Not given: 0.55 (|h − h_cmd| about 15 cm on average). Measured: the trained Base tracks
+    /// at 0.56-0.61 under the training's hand forces, so at 0.8 ρ_a never left 0 (125
+    /// iterations); at 0.55 it rises while tracking holds and stops when wider poses spoil it.
     pub raise_threshold: f64,
 }
 
 impl Default for CurriculumConfig {
     fn default() -> Self {
-        CurriculumConfig { enabled: false, kappa: 20.0, period_s: 1.0, raise_step: 0.05, raise_threshold: 0.8 }
+        CurriculumConfig { enabled: false, kappa: 20.0, period_s: 1.0, raise_step: 0.01, raise_threshold: 0.55 }
     }
 }
 
@@ -178,9 +181,9 @@ mod tests {
     #[test]
     fn raise_rule_motion_and_forces() {
         let c = CurriculumConfig { enabled: true, ..Default::default() };
-        assert_eq!(next_ratio(0.0, 0.9, &c), 0.05);
-        assert_eq!(next_ratio(0.0, 0.7, &c), 0.0);
-        assert_eq!(next_ratio(0.98, 0.9, &c), 1.0);
+        assert_eq!(next_ratio(0.0, 0.6, &c), 0.01);
+        assert_eq!(next_ratio(0.0, 0.5, &c), 0.0);
+        assert_eq!(next_ratio(0.995, 0.9, &c), 1.0);
         let mut m = UpperBodyMotion::hold(vec![0.0], 1.0);
         m.retarget(2.0, vec![1.0]);
         assert_eq!(m.at(2.0), vec![0.0]);

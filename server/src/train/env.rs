@@ -25,6 +25,9 @@ pub struct NoiseConfig {
     pub joint_velocity_radps: f64,
     pub angular_velocity_radps: f64,
     pub gravity: f64,
+    /// On each hand force the context encoder sees, N (not in the paper: at deployment the
+    /// encoder sees the torque-based estimate, never the exact force).
+    pub hand_force_n: f64,
 }
 
 impl Default for NoiseConfig {
@@ -35,6 +38,7 @@ impl Default for NoiseConfig {
             joint_velocity_radps: 2.0,
             angular_velocity_radps: 0.5,
             gravity: 0.05,
+            hand_force_n: 2.0,
         }
     }
 }
@@ -121,6 +125,17 @@ pub struct StandEnv {
     next_upper_target_s: f64,
     hand_forces_n: [[f64; 3]; 2],
     next_force_s: [f64; 2],
+    /// FAME: the context encoder's inputs, the newest H_z of them in the history's order.
+    encoder: Option<EncoderInputs>,
+}
+
+/// The context encoder's input history. The environment keeps the encoder's *inputs*, not z:
+/// the trainer recomputes z with the current encoder so that it trains end to end.
+struct EncoderInputs {
+    spec: crate::policy::manifest::EncoderSpec,
+    history: std::collections::VecDeque<Vec<f32>>,
+    /// Flattened, in the actor history's order.
+    flat: Vec<f32>,
 }
 
 /// Toe and heel of the sole outline in the ankle-roll frame (SPEC 1), m.
@@ -128,7 +143,15 @@ const TOE_M: [f64; 3] = [0.17, 0.0, -0.045];
 const HEEL_M: [f64; 3] = [-0.08, 0.0, -0.045];
 
 impl StandEnv {
+    /// For FAME the environment builds the proprioceptive part of the actor's input (o_t
+    /// history) and the encoder's input history; the trainer joins them with z.
     pub fn new(manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
+        let encoder =
+            manifest.encoder.clone().map(|spec| EncoderInputs { spec, history: Default::default(), flat: Vec::new() });
+        let mut manifest = manifest.clone();
+        manifest.encoder = None;
+        manifest.observation.latent_in_step = false;
+        let manifest = &manifest;
         let model = crate::model::urdf::h12().clone();
         let tables = JointTables::h12().clone();
         let body = |n: &str| model.body_index(n).expect("H12 body");
@@ -156,6 +179,7 @@ impl StandEnv {
             next_upper_target_s: 0.0,
             hand_forces_n: [[0.0; 3]; 2],
             next_force_s: [0.0; 2],
+            encoder,
             model,
             tables,
             config,
@@ -177,8 +201,20 @@ impl StandEnv {
         }
     }
 
+    /// The critic's input as the environment builds it: o_t and the base velocity (FAME's z_t
+    /// is inserted by the networks).
     pub fn critic_size(&self) -> usize {
         self.manifest.step_size() + 3
+    }
+
+    /// FAME: the encoder's inputs [q_ub, F_L, F_R] x H_z, in the history's order (else empty).
+    pub fn encoder_obs(&self) -> &[f32] {
+        self.encoder.as_ref().map_or(&[], |e| e.flat.as_slice())
+    }
+
+    /// FAME: the newest encoder input (else empty).
+    pub fn newest_encoder_input(&self) -> &[f32] {
+        self.encoder.as_ref().and_then(|e| e.history.front()).map_or(&[], |x| x.as_slice())
     }
 
     /// A new episode: randomization, initial pose, h_cmd; fills the observations.
@@ -204,6 +240,9 @@ impl StandEnv {
         self.steps = 0;
         self.next_push_s = self.ranges.push_interval_s;
         self.observation.reset();
+        if let Some(e) = &mut self.encoder {
+            e.history.clear();
+        }
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
         // Episodes start at the nominal arm pose; the first curriculum target comes after T_ub.
@@ -285,6 +324,35 @@ impl StandEnv {
         self.base_linvel = [v.x as f32, v.y as f32, v.z as f32];
         self.critic_obs = self.observation.step(&clean);
         self.critic_obs.extend(v.iter().map(|x| (x * self.config.critic_linvel_scale) as f32));
+        if self.encoder.is_some() {
+            // As the deployed controller builds it: measured upper-body joints (here with the
+            // actor's noise), hand forces in the heading frame (pelvis yaw removed), scaled.
+            let (_, _, yaw) = pelvis.euler_angles();
+            let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
+            let mut x: Vec<f32> = self.tables.groups.upper_body.iter().map(|&j| q[j] as f32).collect();
+            for h in 0..2 {
+                let noisy = Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n));
+                let f = to_heading * noisy;
+                let scale = self.encoder.as_ref().expect("encoder").spec.force_scale;
+                x.extend(f.iter().map(|v| (v * scale) as f32));
+            }
+            let order = self.manifest.observation.history_order;
+            let e = self.encoder.as_mut().expect("encoder");
+            if e.history.is_empty() {
+                e.history.extend(std::iter::repeat_n(x.clone(), e.spec.latent_history));
+            }
+            e.history.push_front(x);
+            e.history.truncate(e.spec.latent_history);
+            e.flat.clear();
+            match order {
+                crate::policy::onnx_writer::HistoryOrder::NewestFirst => {
+                    e.history.iter().for_each(|x| e.flat.extend(x))
+                }
+                crate::policy::onnx_writer::HistoryOrder::NewestLast => {
+                    e.history.iter().rev().for_each(|x| e.flat.extend(x))
+                }
+            }
+        }
     }
 
     fn reward_state(&mut self) -> RewardState {
@@ -502,5 +570,42 @@ mod tests {
         for (k, &j) in ub.iter().enumerate() {
             assert_eq!(still.command.q_target_rad[j], nominal[k]);
         }
+    }
+
+    #[test]
+    fn fame_sees_the_upper_body_and_the_hand_forces_in_the_heading_frame() {
+        let mut manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        manifest.encoder.as_mut().unwrap().force_scale = 0.05;
+        let config = EnvConfig {
+            randomize: false,
+            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 11);
+        // The proprioceptive part is Base's; the encoder inputs ride beside it.
+        assert_eq!(env.actor_obs.len(), 228);
+        assert_eq!(env.critic_size(), 79);
+        assert_eq!(env.encoder_obs().len(), 63);
+        for _ in 0..20 {
+            env.step(&[0.0; 12]);
+            let x = env.newest_encoder_input().to_vec();
+            assert_eq!(&env.encoder_obs()[..21], x.as_slice(), "newest first");
+            let s = env.sim.state();
+            for (k, &j) in env.tables.groups.upper_body.iter().enumerate() {
+                assert!((x[k] as f64 - s.q_rad[j]).abs() <= 0.02 + 1e-6, "joint noise within 0.02 rad");
+            }
+            let (_, _, yaw) = s.base_pose.rotation.euler_angles();
+            let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
+            for h in 0..2 {
+                let f = to_heading * Vector3::from(env.hand_forces_n[h]) * 0.05;
+                for a in 0..3 {
+                    // 2 N of noise per world axis, turned by the yaw (at most 2 sqrt 2 N on a
+                    // heading axis), times the scale.
+                    let tolerance = if a == 2 { 0.1 } else { 0.1 * 2f64.sqrt() };
+                    assert!((x[15 + 3 * h + a] as f64 - f[a]).abs() <= tolerance + 1e-6, "hand {h} axis {a}");
+                }
+            }
+        }
+        assert!(env.hand_forces_n.iter().any(|f| Vector3::from(*f).norm() > 1.0));
     }
 }

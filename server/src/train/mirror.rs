@@ -140,6 +140,14 @@ impl VectorMirror {
         }
     }
 
+    /// The context encoder's input (SPEC 4): the 15 upper-body joint positions (raw, not
+    /// relative to q0: the mirror of a configuration is a configuration) and the two hand forces,
+    /// which swap hands and flip y.
+    pub fn encoder_input() -> VectorMirror {
+        let upper_body = &crate::model::JointTables::h12().groups.upper_body;
+        VectorMirror { blocks: vec![Block::Joints(JointMirror::h12().restricted(upper_body)), Block::HandPair] }
+    }
+
     pub fn actions() -> VectorMirror {
         VectorMirror { blocks: vec![Block::Joints(JointMirror::h12().restricted(&(0..12).collect::<Vec<_>>()))] }
     }
@@ -164,6 +172,21 @@ mod tests {
         assert_eq!(mirrored[10 + 16], v[10 + 23]);
         // Gravity (7..10) flips y; angular velocity (4..7) flips x and z.
         assert_eq!(&mirrored[4..10], &[-v[4], v[5], -v[6], v[7], -v[8], v[9]]);
+    }
+
+    #[test]
+    fn the_encoder_input_mirror_swaps_arms_and_hands() {
+        let m = VectorMirror::encoder_input();
+        assert_eq!(m.size(), 21);
+        let v: Vec<f32> = (0..21).map(|i| i as f32 * 0.3 - 2.0).collect();
+        assert_eq!(m.apply(&m.apply(&v)), v);
+        let mirrored = m.apply(&v);
+        // Torso yaw flips; left shoulder pitch (1) takes the right's (8); left shoulder roll (2)
+        // takes minus the right's (9); the left force takes the right's with y flipped.
+        assert_eq!(mirrored[0], -v[0]);
+        assert_eq!(mirrored[1], v[8]);
+        assert_eq!(mirrored[2], -v[9]);
+        assert_eq!(&mirrored[15..21], &[v[18], -v[19], v[20], v[15], -v[16], v[17]]);
     }
 
     #[test]

@@ -1,5 +1,7 @@
-//! The paper's actor-critic (SPEC 4) in candle: the HIM actor (estimator E + policy head N) with a
-//! state-independent Gaussian action noise, and the asymmetric critic C. Weights export to the
+//! The paper's actor-critic (SPEC 4) in candle: FAME's upper-body context encoder mu, the HIM
+//! actor (estimator E + policy head N) with a state-independent Gaussian action noise, and the
+//! asymmetric critic C. For FAME the encoder runs inside the actor's graph during training: z of
+//! each history slot is computed from the stored encoder inputs, so the PPO loss trains mu. Weights export to the
 //! ONNX writer's [`Mlp`], so the bundle runs exactly the trained networks.
 //!
 //! Why candle: measured on this machine against burn (ndarray backend) on these networks, one
@@ -69,9 +71,14 @@ impl MlpModule {
     }
 }
 
-/// Actor (HIM estimator + head) and critic, with their variables in one map.
+/// Actor (FAME's context encoder, HIM estimator + head) and critic, with their variables in one map.
 pub struct ActorCritic {
     pub vars: VarMap,
+    /// FAME's upper-body context encoder mu (21 -> 256 -> 128 -> 8); none for Base and Base+Curr.
+    pub encoder: Option<MlpModule>,
+    /// H_z and the size of z (FAME).
+    pub latent_history: usize,
+    pub latent_size: usize,
     pub estimator: MlpModule,
     /// HIM's target encoder of the next one-step observation (training only).
     pub target: MlpModule,
@@ -87,6 +94,8 @@ pub struct ActorCritic {
     pub device: Device,
 }
 
+/// The context encoder's input: q_ub (15), F_L (3), F_R (3).
+pub const ENCODER_INPUT: usize = 21;
 /// Size of Î: base velocity (3) + HIM latent (32).
 pub const HIM: usize = crate::policy::HIM_SIZE;
 /// HIM's prototype count (SPEC 4: Embedding(64, 32)).
@@ -98,17 +107,24 @@ const SINKHORN_EPSILON: f64 = 0.05;
 const SINKHORN_ITERATIONS: usize = 3;
 
 impl ActorCritic {
-    /// The paper's sizes for `manifest` and a critic input of `critic_size`; initial noise std 1.
-    pub fn new(manifest: &Manifest, critic_size: usize, init_std: f64) -> Result<ActorCritic> {
+    /// The paper's sizes for `manifest`; `critic_obs_size` is the environment's critic
+    /// observation (o_t and the base velocity: 79), to which FAME's critic adds z_t (87).
+    pub fn new(manifest: &Manifest, critic_obs_size: usize, init_std: f64) -> Result<ActorCritic> {
         let device = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
         let actions = manifest.action.joints.len();
+        let encoder = match &manifest.encoder {
+            Some(e) => Some(MlpModule::new(vb.pp("encoder"), &[ENCODER_INPUT, 256, 128, e.latent_size])?),
+            None => None,
+        };
+        let (latent_history, latent_size) =
+            manifest.encoder.as_ref().map_or((0, 0), |e| (e.latent_history, e.latent_size));
         let estimator = MlpModule::new(vb.pp("estimator"), &[manifest.actor_input_size(), 256, 256, HIM])?;
         let target = MlpModule::new(vb.pp("him_target"), &[manifest.step_size(), 256, 256, HIM - 3])?;
         vb.get_with_hints((PROTOTYPES, HIM - 3), "him_prototypes", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?;
         let head = MlpModule::new(vb.pp("head"), &[manifest.step_size() + HIM, 512, 256, 256, actions])?;
-        let critic = MlpModule::new(vb.pp("critic"), &[critic_size, 512, 256, 256, 1])?;
+        let critic = MlpModule::new(vb.pp("critic"), &[critic_obs_size + latent_size, 512, 256, 256, 1])?;
         // Registered in the map (so it is optimised and checkpointed), then kept as a Var.
         vb.get_with_hints(actions, "log_std", candle_nn::Init::Const(init_std.ln()))?;
         let (log_std, prototypes) = {
@@ -117,6 +133,9 @@ impl ActorCritic {
         };
         Ok(ActorCritic {
             vars,
+            encoder,
+            latent_history,
+            latent_size,
             estimator,
             target,
             prototypes,
@@ -152,16 +171,55 @@ impl ActorCritic {
         Tensor::cat(&[velocity, latent.broadcast_div(&norm)?], 1)
     }
 
-    /// The action mean and Î. The head sees Î detached: the estimator learns from its own loss,
-    /// as in HIMLoco, not from the policy gradient.
-    pub fn actor(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
-        let him = self.him(obs)?;
+    /// z for each row of encoder inputs `[x] x H_z` (batch, H_z * 21) -> (batch, H_z * 8).
+    pub fn latents(&self, encoder_obs: &Tensor) -> Result<Tensor> {
+        let encoder = self.encoder.as_ref().expect("latents need the FAME encoder");
+        let batch = encoder_obs.dim(0)?;
+        let z = encoder.forward(&encoder_obs.reshape((batch * self.latent_history, ENCODER_INPUT))?)?;
+        z.reshape((batch, self.latent_history * self.latent_size))
+    }
+
+    /// The actor's input as the bundle sees it, and z_t (FAME). Base: `obs` itself. FAME: each
+    /// history slot's o joined by its z, computed here from the encoder inputs so that the policy
+    /// loss reaches the encoder ([o_t, z_t, o_t-1, z_t-1, ...] in the history's order).
+    pub fn actor_input(&self, obs: &Tensor, encoder_obs: Option<&Tensor>) -> Result<(Tensor, Option<Tensor>)> {
+        let Some(encoder_obs) = encoder_obs else { return Ok((obs.clone(), None)) };
+        let batch = obs.dim(0)?;
+        let (h, l) = (self.latent_history, self.latent_size);
+        let z = self.latents(encoder_obs)?.reshape((batch, h, l))?;
+        let o = obs.reshape((batch, h, self.step_size - l))?;
+        let joined = Tensor::cat(&[o, z.clone()], 2)?.reshape((batch, h * self.step_size))?;
         let newest = match self.order {
-            HistoryOrder::NewestFirst => obs.narrow(1, 0, self.step_size)?,
-            HistoryOrder::NewestLast => obs.narrow(1, self.step_size * (self.history - 1), self.step_size)?,
+            HistoryOrder::NewestFirst => 0,
+            HistoryOrder::NewestLast => h - 1,
+        };
+        Ok((joined, Some(z.narrow(1, newest, 1)?.squeeze(1)?)))
+    }
+
+    /// The action mean, Î and z_t (FAME) of the proprioceptive history `obs` and, for FAME, the
+    /// encoder inputs. The head sees Î detached: the estimator learns from its own losses, as in
+    /// HIMLoco, not from the policy gradient. The estimator sees z detached too: the encoder
+    /// learns from the policy's objective (and the symmetry loss) only.
+    pub fn actor(&self, obs: &Tensor, encoder_obs: Option<&Tensor>) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+        let (input, z) = self.actor_input(obs, encoder_obs)?;
+        let him = self.him(&input.detach())?;
+        let newest = match self.order {
+            HistoryOrder::NewestFirst => input.narrow(1, 0, self.step_size)?,
+            HistoryOrder::NewestLast => input.narrow(1, self.step_size * (self.history - 1), self.step_size)?,
         };
         let mean = self.head.forward(&Tensor::cat(&[newest, him.detach()], 1)?)?;
-        Ok((mean, him))
+        Ok((mean, him, z))
+    }
+
+    /// HIM's target input: the next one-step observation, with its z for FAME (detached).
+    pub fn next_step_input(&self, next_obs: &Tensor, next_encoder_input: Option<&Tensor>) -> Result<Tensor> {
+        match next_encoder_input {
+            None => Ok(next_obs.clone()),
+            Some(x) => {
+                let encoder = self.encoder.as_ref().expect("FAME encoder");
+                Tensor::cat(&[next_obs, &encoder.forward(x)?.detach()], 1)
+            }
+        }
     }
 
     /// HIM's contrastive loss (swapped prediction over prototypes, as SwAV): the latent of the
@@ -186,8 +244,18 @@ impl ActorCritic {
         (per_sample * weights)?.sum_all()? * (-0.5 / total)
     }
 
-    pub fn value(&self, critic_obs: &Tensor) -> Result<Tensor> {
-        self.critic.forward(critic_obs)?.squeeze(D::Minus1)
+    /// V of the critic's observation [o_t, v] and, for FAME, z_t (inserted as [o_t, z_t, v],
+    /// SPEC 3; detached: the value loss does not shape the encoder).
+    pub fn value(&self, critic_obs: &Tensor, z: Option<&Tensor>) -> Result<Tensor> {
+        let input = match z {
+            None => critic_obs.clone(),
+            Some(z) => {
+                let o = self.step_size - self.latent_size;
+                let rest = critic_obs.dim(1)? - o;
+                Tensor::cat(&[critic_obs.narrow(1, 0, o)?, z.detach(), critic_obs.narrow(1, o, rest)?], 1)?
+            }
+        };
+        self.critic.forward(&input)?.squeeze(D::Minus1)
     }
 
     pub fn std(&self) -> Result<Tensor> {

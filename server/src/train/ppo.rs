@@ -75,6 +75,10 @@ pub struct Rollout {
     /// The one-step observation that followed each sample (HIM's target), as the actor sees it
     /// (scaled, with its input noise).
     pub next_step_obs: Vec<Vec<f32>>,
+    /// FAME: the encoder's input history of each sample, and the encoder input that followed
+    /// (empty otherwise). z is recomputed from these in every update, so the encoder trains.
+    pub encoder_obs: Vec<Vec<f32>>,
+    pub next_step_encoder: Vec<Vec<f32>>,
     /// The action noise's std while the rollout was collected.
     pub noise_std: Vec<f32>,
     pub envs: usize,
@@ -133,18 +137,27 @@ pub struct Ppo {
     pub optimizer: AdamW,
     pub learning_rate: f64,
     actor_mirror: VectorMirror,
+    /// FAME: mirrors the encoder's input history (z of the mirrored robot is recomputed).
+    encoder_mirror: Option<VectorMirror>,
     action_mirror: VectorMirror,
 }
 
 impl Ppo {
-    /// `actor_mirror` mirrors the actor's input (its history layout).
-    pub fn new(config: PpoConfig, nets: &ActorCritic, actor_mirror: VectorMirror) -> Result<Ppo> {
+    /// `actor_mirror` mirrors the proprioceptive history, `encoder_mirror` (FAME) the encoder's
+    /// input history.
+    pub fn new(
+        config: PpoConfig,
+        nets: &ActorCritic,
+        actor_mirror: VectorMirror,
+        encoder_mirror: Option<VectorMirror>,
+    ) -> Result<Ppo> {
         let params = ParamsAdamW { lr: config.learning_rate, weight_decay: 0.0, ..Default::default() };
         Ok(Ppo {
             optimizer: AdamW::new(nets.vars.all_vars(), params)?,
             learning_rate: config.learning_rate,
             config,
             actor_mirror,
+            encoder_mirror,
             action_mirror: VectorMirror::actions(),
         })
     }
@@ -193,13 +206,17 @@ impl Ppo {
                     &nets.device,
                 )?;
 
-                let (means, him) = nets.actor(&obs)?;
+                let fame = !rollout.encoder_obs.is_empty();
+                let encoder_obs = if fame { Some(nets.tensor(&pick(&rollout.encoder_obs))?) } else { None };
+                let next_encoder = if fame { Some(nets.tensor(&pick(&rollout.next_step_encoder))?) } else { None };
+                let next_step = nets.next_step_input(&next_step, next_encoder.as_ref())?;
+                let (means, him, z) = nets.actor(&obs, encoder_obs.as_ref())?;
                 let log_probs = nets.log_prob(&means, &actions)?;
                 let ratio = (log_probs - &old_log_probs)?.exp()?;
                 let surrogate = (&ratio * &adv)?;
                 let clipped = (ratio.clamp(1.0 - c.clip, 1.0 + c.clip)? * &adv)?;
                 let surrogate_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
-                let values = nets.value(&critic_obs)?;
+                let values = nets.value(&critic_obs, z.as_ref())?;
                 let value_loss = if c.clipped_value_loss {
                     let clipped_values = (&old_values + (&values - &old_values)?.clamp(-c.clip, c.clip)?)?;
                     let a = (&values - &ret)?.sqr()?;
@@ -212,7 +229,13 @@ impl Ppo {
                 // Symmetry: the policy of the mirrored observation is the mirror of the policy.
                 let mirrored_obs: Vec<Vec<f32>> =
                     pick(&rollout.actor_obs).iter().map(|o| self.actor_mirror.apply(o)).collect();
-                let (mirrored_means, _) = nets.actor(&nets.tensor(&mirrored_obs)?)?;
+                let mirrored_encoder = match &self.encoder_mirror {
+                    Some(m) if fame => {
+                        Some(nets.tensor(&pick(&rollout.encoder_obs).iter().map(|x| m.apply(x)).collect::<Vec<_>>())?)
+                    }
+                    _ => None,
+                };
+                let (mirrored_means, _, _) = nets.actor(&nets.tensor(&mirrored_obs)?, mirrored_encoder.as_ref())?;
                 let means_rows: Vec<Vec<f32>> = means.to_vec2::<f32>()?;
                 let mirrored_targets: Vec<Vec<f32>> = means_rows.iter().map(|m| self.action_mirror.apply(m)).collect();
                 let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;

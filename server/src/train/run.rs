@@ -14,7 +14,7 @@ use super::env::{EnvConfig, VecEnv};
 use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
 use super::ppo::{Ppo, PpoConfig, Rollout};
-use crate::policy::onnx_writer::{HistoryOrder, him_actor_graph};
+use crate::policy::onnx_writer::{HistoryOrder, him_actor_graph, mlp_graph};
 use crate::policy::{Manifest, Variant, write_bundle};
 
 /// Everything a run is made of; every default is the paper's value or, where the paper gives
@@ -30,6 +30,14 @@ pub struct TrainConfig {
     pub threads: usize,
     pub checkpoint_every: usize,
     pub history_order: HistoryOrder,
+    /// FAME: the scale of the hand forces in the encoder's input (written to the manifest).
+    /// Not in the paper: 0.05 per N brings the evaluation's forces (up to 41 N) to the joint
+    /// angles' range of about +-2.
+    pub encoder_force_scale: f64,
+    /// Start a new run from this run folder's checkpoint (and continue its iteration count):
+    /// Base+Curr and FAME fine-tune the trained Base. Layers that FAME widens by z keep Base's
+    /// weights with zero weights for z, so the run starts from exactly Base's policy.
+    pub init_from: Option<PathBuf>,
     pub env: EnvConfig,
     pub ppo: PpoConfig,
 }
@@ -44,6 +52,8 @@ impl Default for TrainConfig {
             threads: 0,
             checkpoint_every: 25,
             history_order: HistoryOrder::NewestFirst,
+            encoder_force_scale: 0.05,
+            init_from: None,
             env: EnvConfig::default(),
             ppo: PpoConfig::default(),
         }
@@ -76,24 +86,28 @@ pub struct IterationMetrics {
     pub curriculum_ratio: f64,
 }
 
+/// A run's progress (`state.json`, beside the checkpoint).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
-struct RunState {
-    iteration: usize,
-    env_steps: u64,
-    wall_s: f64,
-    learning_rate: f64,
+pub struct RunState {
+    pub iteration: usize,
+    pub env_steps: u64,
+    pub wall_s: f64,
+    pub learning_rate: f64,
     /// The pose curriculum's ρ_a.
     #[serde(default)]
-    curriculum_ratio: f64,
+    pub curriculum_ratio: f64,
 }
 
-/// The actor's input layout for the symmetry loss.
-fn actor_mirror(manifest: &Manifest) -> anyhow::Result<VectorMirror> {
-    anyhow::ensure!(manifest.encoder.is_none(), "symmetry for the encoder's latent comes with Training II");
-    Ok(VectorMirror::paper_step().repeated(manifest.observation.history_length))
+/// The mirrors for the symmetry loss: the proprioceptive history and, for FAME, the encoder's
+/// input history (the mirrored z is recomputed from the mirrored input).
+fn mirrors(manifest: &Manifest) -> (VectorMirror, Option<VectorMirror>) {
+    let obs = VectorMirror::paper_step().repeated(manifest.observation.history_length);
+    let encoder = manifest.encoder.as_ref().map(|e| VectorMirror::encoder_input().repeated(e.latent_history));
+    (obs, encoder)
 }
 
-/// Writes the bundle of the current networks to `dir`.
+/// Writes the bundle of the current networks to `dir`: the actor graph (estimator + head) and,
+/// for FAME, the context encoder.
 pub fn export_bundle(
     nets: &ActorCritic,
     manifest: &Manifest,
@@ -110,25 +124,39 @@ pub fn export_bundle(
         manifest.observation.history_order,
         "HIM actor trained by fame train",
     );
+    let mut graphs = vec![("actor.onnx".to_string(), actor)];
+    if let (Some(spec), Some(encoder)) = (&manifest.encoder, &nets.encoder) {
+        let graph = mlp_graph(&encoder.to_mlp()?, &spec.input, &spec.output, "upper-body context encoder mu");
+        graphs.push((spec.file.clone(), graph));
+    }
     let mut manifest = manifest.clone();
     manifest.notes = notes;
-    write_bundle(dir, &manifest, &[("actor.onnx", actor)])?;
+    let graphs: Vec<(&str, Vec<u8>)> = graphs.iter().map(|(n, g)| (n.as_str(), g.clone())).collect();
+    write_bundle(dir, &manifest, &graphs)?;
     Ok(())
+}
+
+/// The manifest a run trains and exports.
+pub fn run_manifest(variant: Variant, config: &TrainConfig) -> Manifest {
+    let mut manifest = Manifest::paper(variant, variant.label(), config.history_order);
+    if let Some(e) = &mut manifest.encoder {
+        e.force_scale = config.encoder_force_scale;
+    }
+    manifest
 }
 
 /// Runs (or resumes) training into `out`; exports the bundle to `out/bundle` at every checkpoint.
 pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool) -> anyhow::Result<()> {
-    anyhow::ensure!(variant != Variant::Fame, "this release trains Base and Base+Curr; FAME comes with Training II");
     let mut config = config.clone();
-    if variant == Variant::BaseCurr {
-        // Base+Curr: the pose curriculum, and the hand forces FAME meets, so that the ablation
-        // isolates the encoder.
+    if variant != Variant::Base {
+        // Base+Curr and FAME: the pose curriculum, and the hand forces (which FAME's encoder
+        // sees); Base+Curr meets the same forces, so that the ablation isolates the encoder.
         config.env.curriculum.enabled = true;
         config.env.hand_forces.enabled = true;
     }
     let config = &config;
     std::fs::create_dir_all(out)?;
-    let manifest = Manifest::paper(variant, variant.label(), config.history_order);
+    let manifest = run_manifest(variant, config);
     let threads = if config.threads == 0 {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     } else {
@@ -137,7 +165,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     let mut venv = VecEnv::new(&manifest, &config.env, config.num_envs, config.seed, threads);
     let nets = ActorCritic::new(&manifest, venv.envs[0].critic_size(), config.ppo.init_noise_std)?;
     nets.scale_action_layer(config.ppo.action_init_scale)?;
-    let mut ppo = Ppo::new(config.ppo.clone(), &nets, actor_mirror(&manifest)?)?;
+    let (obs_mirror, encoder_mirror) = mirrors(&manifest);
+    let mut ppo = Ppo::new(config.ppo.clone(), &nets, obs_mirror, encoder_mirror)?;
     let checkpoint = out.join("checkpoint.safetensors");
     let state_path = out.join("state.json");
     let mut state = RunState { learning_rate: config.ppo.learning_rate, ..Default::default() };
@@ -159,6 +188,15 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             std::fs::write(&metrics_path, kept)?;
         }
         eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
+    } else if let Some(source) = &config.init_from {
+        state = warm_start(&nets, source, out)?;
+        ppo.learning_rate = state.learning_rate;
+        eprintln!(
+            "starting from {} at iteration {} ({} env-steps)",
+            source.display(),
+            state.iteration,
+            state.env_steps
+        );
     }
     std::fs::write(out.join("config.json"), serde_json::to_string_pretty(config)?)?;
     let mut metrics_file = std::fs::OpenOptions::new().create(true).append(true).open(out.join("metrics.jsonl"))?;
@@ -173,6 +211,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         bar
     });
     let n = venv.len();
+    let fame = nets.encoder.is_some();
     let mut episode_returns = vec![0.0f64; n];
     let gamma = config.ppo.gamma;
     while state.iteration < config.iterations {
@@ -184,10 +223,11 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         for _ in 0..config.steps_per_env {
             let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
             let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
-            let obs_t = nets.tensor(&obs)?;
-            let (means, _) = nets.actor(&obs_t)?;
+            let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
+            let encoder_t = if fame { Some(nets.tensor(&encoder_obs)?) } else { None };
+            let (means, _, z) = nets.actor(&nets.tensor(&obs)?, encoder_t.as_ref())?;
             let means = means.detach();
-            let values = nets.value(&nets.tensor(&critic_obs)?)?.detach().to_vec1::<f32>()?;
+            let values = nets.value(&nets.tensor(&critic_obs)?, z.as_ref())?.detach().to_vec1::<f32>()?;
             let mean_rows = means.to_vec2::<f32>()?;
             let actions: Vec<Vec<f32>> = mean_rows
                 .iter()
@@ -230,10 +270,21 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             rollout.means.extend(mean_rows);
             rollout.velocity_targets.extend(velocities);
             rollout.next_step_obs.extend(venv.envs.iter().map(|e| e.newest_step().to_vec()));
+            if fame {
+                rollout.encoder_obs.extend(encoder_obs);
+                rollout.next_step_encoder.extend(venv.envs.iter().map(|e| e.newest_encoder_input().to_vec()));
+            }
         }
         let rollout_s = start.elapsed().as_secs_f64();
         let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
-        let last_values = nets.value(&nets.tensor(&critic_obs)?)?.detach().to_vec1::<f32>()?;
+        let z = if fame {
+            let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
+            let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
+            nets.actor_input(&nets.tensor(&obs)?, Some(&nets.tensor(&encoder_obs)?))?.1
+        } else {
+            None
+        };
+        let last_values = nets.value(&nets.tensor(&critic_obs)?, z.as_ref())?.detach().to_vec1::<f32>()?;
         let stats = ppo.update(&nets, &rollout, &last_values, &mut rng)?;
         let samples = rollout.len();
         state.iteration += 1;
@@ -284,6 +335,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
                 "env_steps": state.env_steps,
                 "wall_s": state.wall_s,
                 "machine": format!("{} cores", threads),
+                // Iterations, env-steps and wall time count from the start of that run.
+                "started_from": config.init_from.as_ref().map(|p| p.display().to_string()),
             });
             export_bundle(&nets, &manifest, &out.join("bundle"), notes)?;
             if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
@@ -294,7 +347,71 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     if let Some(bar) = bar {
         bar.finish();
     }
+    // Also when there was nothing left to run: the curve is redrawn from the log as it is.
+    if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
+        eprintln!("curve skipped: {e}");
+    }
     Ok(())
+}
+
+/// Starts a run from another run's checkpoint (see [`TrainConfig::init_from`]): its weights,
+/// with FAME's widened first layers embedded; its iteration count, env-steps, wall time and
+/// learning rate; its metrics log (so the curve shows the whole history). ρ_a starts at 0.
+pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Result<RunState> {
+    let path = source.join("checkpoint.safetensors");
+    let saved =
+        candle_core::safetensors::load(&path, &nets.device).with_context(|| format!("loading {}", path.display()))?;
+    let o = nets.step_size - nets.latent_size;
+    let l = nets.latent_size;
+    let data = nets.vars.data().lock().expect("var map");
+    for (name, var) in data.iter() {
+        let Some(t) = saved.get(name) else { continue };
+        if t.dims() == var.dims() {
+            var.set(t)?;
+            continue;
+        }
+        // Where the old input column lands: the estimator's history interleaves z after each
+        // o; the head, critic and HIM target take z right after o_t.
+        let column: Box<dyn Fn(usize) -> usize> = match name.as_str() {
+            "estimator.layer0.weight" => Box::new(move |j| (j / o) * (o + l) + j % o),
+            "head.layer0.weight" | "critic.layer0.weight" | "him_target.layer0.weight" => {
+                Box::new(move |j| if j < o { j } else { j + l })
+            }
+            _ => anyhow::bail!("{}: `{name}` has shape {:?}, the network {:?}", path.display(), t.dims(), var.dims()),
+        };
+        let (rows, old_cols) = t.dims2()?;
+        let (new_rows, new_cols) = var.dims2()?;
+        anyhow::ensure!(
+            rows == new_rows && old_cols > 0 && column(old_cols - 1) < new_cols,
+            "{}: `{name}` {:?} does not embed in {:?}",
+            path.display(),
+            t.dims(),
+            var.dims()
+        );
+        let old = t.to_vec2::<f32>()?;
+        let mut new = vec![0.0f32; rows * new_cols];
+        for (r, row) in old.iter().enumerate() {
+            for (j, w) in row.iter().enumerate() {
+                new[r * new_cols + column(j)] = *w;
+            }
+        }
+        var.set(&candle_core::Tensor::from_vec(new, (rows, new_cols), &nets.device)?)?;
+    }
+    drop(data);
+    let mut state: RunState = serde_json::from_str(
+        &std::fs::read_to_string(source.join("state.json"))
+            .with_context(|| format!("{}/state.json", source.display()))?,
+    )?;
+    state.curriculum_ratio = 0.0;
+    if let Ok(text) = std::fs::read_to_string(source.join("metrics.jsonl")) {
+        let kept: String = text
+            .lines()
+            .filter(|l| serde_json::from_str::<IterationMetrics>(l).is_ok_and(|m| m.iteration <= state.iteration))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(out.join("metrics.jsonl"), kept)?;
+    }
+    Ok(state)
 }
 
 /// Loads the checkpoint's tensors into the networks by name. Variables the checkpoint lacks (it
@@ -335,15 +452,19 @@ pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
     if rows.is_empty() {
         return Err("no metrics yet".into());
     }
-    let root = BitMapBackend::new(png, (1200, 500)).into_drawing_area();
+    let root = BitMapBackend::new(png, (1500, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let panels = root.split_evenly((1, 2));
     let last = rows.last().map_or(1, |r| r.iteration) as f64;
     type Series = Box<dyn Fn(&IterationMetrics) -> f64>;
-    let series: [(&str, Series); 2] = [
+    let mut series: Vec<(&str, Series)> = vec![
         ("mean reward per step", Box::new(|r| r.mean_reward)),
         ("mean episode length (steps)", Box::new(|r| r.mean_episode_length.unwrap_or(f64::NAN))),
     ];
+    // Runs with the pose curriculum also show its ratio.
+    if rows.iter().any(|r| r.curriculum_ratio > 0.0) {
+        series.push(("curriculum ratio", Box::new(|r| r.curriculum_ratio)));
+    }
+    let panels = root.split_evenly((1, series.len()));
     for (panel, (label, pick)) in panels.iter().zip(series) {
         let values: Vec<(f64, f64)> =
             rows.iter().map(|r| (r.iteration as f64, pick(r))).filter(|(_, v)| v.is_finite()).collect();
@@ -378,8 +499,13 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrainConfig> {
     }
 }
 
-/// The networks' actions for `obs` (for the export test).
-pub fn actions_of(nets: &ActorCritic, obs: &[Vec<f32>]) -> anyhow::Result<Vec<Vec<f32>>> {
-    let (means, _) = nets.actor(&nets.tensor(obs)?)?;
+/// The networks' actions for `obs` (and FAME's encoder inputs) (for the export test).
+pub fn actions_of(
+    nets: &ActorCritic,
+    obs: &[Vec<f32>],
+    encoder_obs: Option<&[Vec<f32>]>,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    let encoder = encoder_obs.map(|x| nets.tensor(x)).transpose()?;
+    let (means, _, _) = nets.actor(&nets.tensor(obs)?, encoder.as_ref())?;
     Ok(means.to_vec2::<f32>()?)
 }
