@@ -54,6 +54,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
         "drag pulls a force",
         "switch controller",
         "latent panel follows a load",
+        "encoder input smooths the estimate",
         "reset to C3",
         "envelope probe draws a cloud",
         "record button saves",

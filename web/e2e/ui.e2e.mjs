@@ -125,41 +125,55 @@ try {
   const options = await page.$$eval('#controller option', (o) => o.map((x) => x.value));
   const target = switchTo ?? options.find((o) => o !== 'com_balance');
   if (target) {
+    // From a fresh start at the nominal pose (the arm was dragged above), as the latent check
+    // below loads a hand.
+    await page.selectOption('#reset-preset', 'nominal');
+    await page.check('#reset-clear');
+    await page.click('#reset');
+    await waitState(() => window.fame.state.time_s < 1.0);
     await page.selectOption('#controller', target);
     const switched = await waitState((name) => window.fame.state.controller === name, target);
     await page.waitForTimeout(300);
     const latent = (await state()).latent;
     check('switch controller', switched, { to: target, latent });
     // 4b. The latent panel follows a load: z_t (from the low-passed force estimate) and its bars
-    // move when 30 N pulls the left hand down. z scatters from frame to frame (the estimate does,
-    // on a swaying robot), so 25 frames are averaged before and after, and the shift of the
-    // means is compared with its standard error.
+    // move when 25 N pulls the left hand down. z scatters from frame to frame (the estimate does,
+    // on a swaying robot), so 50 frames are averaged before and after, and the shift of the
+    // means must clear twice its standard error (tests/latent.rs makes the strict 3-sigma check).
     const bars = () => page.evaluate(() => document.getElementById('latent-bars').toDataURL());
     const sampleLatent = async () => {
       const rows = [];
-      for (let k = 0; k < 25; k++) {
-        rows.push((await state()).latent);
+      let raw = 0;
+      let filtered = 0;
+      for (let k = 0; k < 50; k++) {
+        const s = await state();
+        rows.push(s.latent);
+        const h = s.hands[0];
+        raw += Math.hypot(...h.force_estimated_n.map((v, i) => v - h.force_true_n[i])) / 50;
+        filtered += Math.hypot(...h.force_encoder_n.map((v, i) => v - h.force_true_n[i])) / 50;
         await page.waitForTimeout(60);
       }
       const mean = rows[0].map((_, i) => rows.reduce((a, r) => a + r[i], 0) / rows.length);
       const scatter = Math.sqrt(rows.reduce((a, r) => a + r.reduce((b, v, i) => b + (v - mean[i]) ** 2, 0), 0) / rows.length);
-      return { mean, se: scatter / Math.sqrt(rows.length) };
+      return { mean, se: scatter / Math.sqrt(rows.length), raw_error_n: raw, encoder_error_n: filtered };
     };
     await page.waitForTimeout(1000);
     const z0 = await sampleLatent();
     const bars0 = await bars();
-    for (const [i, v] of [[0, '0'], [1, '0'], [2, '-30']]) {
+    for (const [i, v] of [[0, '0'], [1, '0'], [2, '-25']]) {
       await inputs.nth(i).fill(v);
     }
     await page.click('#apply-force-left');
-    const loaded = await waitState(() => Math.abs(window.fame.state.hands[0].force_true_n[2] + 30) < 1e-3);
+    const loaded = await waitState(() => Math.abs(window.fame.state.hands[0].force_true_n[2] + 25) < 1e-3);
     await page.waitForTimeout(1500);
     const z1 = await sampleLatent();
     const shift = Math.hypot(...z0.mean.map((v, i) => v - z1.mean[i]));
     const error = Math.hypot(z0.se, z1.se);
     const redrawn = (await bars()) !== bars0;
     const standing = !(await state()).fallen;
-    check('latent panel follows a load', loaded && standing && redrawn && shift > 3 * error, { shift, standard_error: error, redrawn, standing });
+    check('latent panel follows a load', loaded && standing && redrawn && shift > 2 * error, { shift, standard_error: error, redrawn, standing });
+    // The encoder's (low-passed) force is closer to the truth than the raw estimate.
+    check('encoder input smooths the estimate', z1.encoder_error_n < z1.raw_error_n, { raw_error_n: z1.raw_error_n, encoder_error_n: z1.encoder_error_n });
     await page.screenshot({ path: join(artifacts, 'ui-latent.png') });
     await page.click('#clear-forces');
     await page.selectOption('#controller', 'com_balance');

@@ -97,9 +97,10 @@ function onHello(hello) {
   const withEstimates = (hand) => [
     ...axes(`${hand} `),
     ...axes('est ').map((s) => ({ ...s, dash: [4, 3] })),
+    ...axes('enc ').map((s) => ({ ...s, dash: [1, 2] })),
   ];
   plots = {
-    left: new TimePlot($('plot-left'), 'Left hand (N): x red, y green, z blue; dashed = estimate', withEstimates('F'), 'N'),
+    left: new TimePlot($('plot-left'), 'Left hand (N): x red, y green, z blue; dashed = estimate, dotted = encoder input (low-passed)', withEstimates('F'), 'N'),
     right: new TimePlot($('plot-right'), 'Right hand (N)', withEstimates('F'), 'N'),
     velocity: new TimePlot($('plot-velocity'), 'Pelvis velocity (m/s), pelvis frame; dashed = HIM estimate', [
       ...axes('v'), ...axes('v̂').map((s) => ({ ...s, dash: [4, 3] })),
@@ -258,7 +259,7 @@ function onState(s) {
   if (!view) return;
   view.update(s, $('show-estimate').checked);
   const t = s.time_s;
-  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...h.force_true_n, ...h.force_estimated_n]));
+  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...h.force_true_n, ...h.force_estimated_n, ...h.force_encoder_n]));
   plots.velocity.push(t, [...s.base_velocity_true_mps, ...(s.base_velocity_estimated_mps ?? [null, null, null])]);
   plots.height.push(t, [s.base_height_m, s.base_height_command_m]);
   latent.push(s.latent);

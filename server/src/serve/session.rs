@@ -457,6 +457,7 @@ impl Session {
                 point_m: v3(&state.hand_points_world_m[i]),
                 force_true_n: v3(&truth),
                 force_estimated_n: v3(&est),
+                force_encoder_n: v3(&report.encoder_forces_world_n[i]),
                 error_n: (est - truth).norm() as f32,
                 sigma_min_m: report.estimates[i].sigma_min_m as f32,
                 near_singular: report.estimates[i].near_singular,
@@ -544,6 +545,8 @@ pub struct HandFrame {
     pub point_m: [f32; 3],
     pub force_true_n: [f32; 3],
     pub force_estimated_n: [f32; 3],
+    /// What FAME's encoder is given: the low-passed estimate (or the truth with oracle forces).
+    pub force_encoder_n: [f32; 3],
     pub error_n: f32,
     pub sigma_min_m: f32,
     pub near_singular: bool,
