@@ -12,7 +12,7 @@ use crate::estimator::{BimanualEstimator, ForceEstimate};
 use crate::model::{JointTables, RobotModel};
 use crate::sim::{ImuReading, JointCommand};
 pub use com_balance::ComBalanceController;
-pub use policy_controller::PolicyController;
+pub use policy_controller::{PolicyController, encoder_input_into};
 
 /// Control period of the paper, s (50 Hz).
 pub const CONTROL_DT_S: f64 = 0.02;
@@ -217,14 +217,18 @@ impl ControlLoop {
     /// estimate is skipped so that it cannot poison the filter.
     fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2]) -> [Vector3<f64>; 2] {
         let alpha = CONTROL_DT_S / (self.encoder_force_filter_s.max(0.0) + CONTROL_DT_S);
-        let mut filtered = self
-            .filtered_forces_world_n
-            .unwrap_or_else(|| estimated.map(|f| if f.iter().all(|v| v.is_finite()) { f } else { Vector3::zeros() }));
-        for (y, x) in filtered.iter_mut().zip(estimated) {
-            if x.iter().all(|v| v.is_finite()) {
-                *y += alpha * (x - *y);
+        let finite = |f: &Vector3<f64>| f.iter().all(|v| v.is_finite());
+        let filtered = match self.filtered_forces_world_n {
+            None => estimated.map(|f| if finite(&f) { f } else { Vector3::zeros() }),
+            Some(mut y) => {
+                for (y, x) in y.iter_mut().zip(&estimated) {
+                    if finite(x) {
+                        *y += alpha * (x - *y);
+                    }
+                }
+                y
             }
-        }
+        };
         self.filtered_forces_world_n = Some(filtered);
         filtered
     }

@@ -5,6 +5,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::{ControlError, Controller, TickInput, TickOutput, pelvis_yaw};
 use crate::model::JointTables;
+use crate::policy::manifest::EncoderSpec;
 use crate::policy::observation::{ObservationBuilder, ObservationInput};
 use crate::policy::{Actor, ForceFrame, PolicyBundle};
 use crate::sim::JointCommand;
@@ -61,20 +62,43 @@ impl PolicyController {
     fn encoder_input(&mut self, input: &TickInput) -> &[f32] {
         let spec = self.bundle.manifest.encoder.as_ref().expect("an encoder");
         let s = &input.sensors;
-        let to_frame: UnitQuaternion<f64> = match spec.force_frame {
-            ForceFrame::World => UnitQuaternion::identity(),
-            ForceFrame::Heading => {
-                UnitQuaternion::from_euler_angles(0.0, 0.0, -pelvis_yaw(&s.imu.orientation, s.q_rad[self.torso_joint]))
-            }
-            ForceFrame::Torso => s.imu.orientation.inverse(),
-        };
-        self.encoder_input.clear();
-        self.encoder_input.extend(self.upper_body.iter().map(|&j| s.q_rad[j] as f32));
-        for f in input.hand_forces_world_n {
-            let f: Vector3<f64> = to_frame * f * spec.force_scale;
-            self.encoder_input.extend(f.iter().map(|v| *v as f32));
-        }
+        let q_ub = self.upper_body.iter().map(|&j| s.q_rad[j]);
+        let torso_rad = s.q_rad[self.torso_joint];
+        encoder_input_into(
+            spec,
+            q_ub,
+            &input.hand_forces_world_n,
+            &s.imu.orientation,
+            torso_rad,
+            &mut self.encoder_input,
+        );
         &self.encoder_input
+    }
+}
+
+/// FAME's encoder input [q_ub (rad), F_L, F_R] with the forces (world frame, N) turned into the
+/// spec's force frame and scaled, into `out` (cleared first). One function for the deployed
+/// controller and the training environment, so both build it the same way.
+pub fn encoder_input_into(
+    spec: &EncoderSpec,
+    q_ub_rad: impl Iterator<Item = f64>,
+    forces_world_n: &[Vector3<f64>; 2],
+    imu_orientation: &UnitQuaternion<f64>,
+    torso_joint_rad: f64,
+    out: &mut Vec<f32>,
+) {
+    let to_frame: UnitQuaternion<f64> = match spec.force_frame {
+        ForceFrame::World => UnitQuaternion::identity(),
+        ForceFrame::Heading => {
+            UnitQuaternion::from_euler_angles(0.0, 0.0, -pelvis_yaw(imu_orientation, torso_joint_rad))
+        }
+        ForceFrame::Torso => imu_orientation.inverse(),
+    };
+    out.clear();
+    out.extend(q_ub_rad.map(|q| q as f32));
+    for f in forces_world_n {
+        let f: Vector3<f64> = to_frame * f * spec.force_scale;
+        out.extend(f.iter().map(|v| *v as f32));
     }
 }
 

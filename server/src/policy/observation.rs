@@ -26,14 +26,51 @@ pub struct ObservationInput<'a> {
 pub struct ObservationBuilder {
     terms: Vec<(Term, f64)>,
     default_pose: Vec<f64>,
-    order: HistoryOrder,
-    length: usize,
     /// Latents appended to each step (FAME) or kept as a separate history.
     latent_in_step: bool,
-    latent_history: usize,
-    history: VecDeque<Vec<f32>>,
-    latents: VecDeque<Vec<f32>>,
+    history: History,
+    latents: History,
     flat: Vec<f32>,
+}
+
+/// The last `length` vectors, newest first inside, flattened in a history order. The first push
+/// after a reset fills every slot with it (a steady history rather than zeros).
+#[derive(Clone, Debug)]
+pub struct History {
+    length: usize,
+    order: HistoryOrder,
+    steps: VecDeque<Vec<f32>>,
+}
+
+impl History {
+    pub fn new(length: usize, order: HistoryOrder) -> History {
+        History { length, order, steps: VecDeque::with_capacity(length + 1) }
+    }
+
+    pub fn clear(&mut self) {
+        self.steps.clear();
+    }
+
+    pub fn push(&mut self, step: Vec<f32>) {
+        if self.steps.is_empty() {
+            self.steps.extend(std::iter::repeat_n(step.clone(), self.length));
+        }
+        self.steps.push_front(step);
+        self.steps.truncate(self.length);
+    }
+
+    /// The newest vector (empty before the first push).
+    pub fn newest(&self) -> &[f32] {
+        self.steps.front().map(|s| s.as_slice()).unwrap_or(&[])
+    }
+
+    /// Appends the history to `out` in its order.
+    pub fn extend_flat(&self, out: &mut Vec<f32>) {
+        match self.order {
+            HistoryOrder::NewestFirst => self.steps.iter().for_each(|s| out.extend_from_slice(s)),
+            HistoryOrder::NewestLast => self.steps.iter().rev().for_each(|s| out.extend_from_slice(s)),
+        }
+    }
 }
 
 impl ObservationBuilder {
@@ -42,15 +79,13 @@ impl ObservationBuilder {
             (Some(e), false) => e.latent_history,
             _ => 0,
         };
+        let order = manifest.observation.history_order;
         ObservationBuilder {
             terms: manifest.observation.terms.iter().map(|t| (t.term, t.scale)).collect(),
             default_pose: manifest.default_pose_rad.clone(),
-            order: manifest.observation.history_order,
-            length: manifest.observation.history_length,
             latent_in_step: manifest.observation.latent_in_step,
-            latent_history: separate_latents,
-            history: VecDeque::new(),
-            latents: VecDeque::new(),
+            history: History::new(manifest.observation.history_length, order),
+            latents: History::new(separate_latents, order),
             flat: Vec::with_capacity(manifest.actor_input_size()),
         }
     }
@@ -87,40 +122,18 @@ impl ObservationBuilder {
         let mut step = self.step(input);
         if self.latent_in_step {
             step.extend_from_slice(latent.expect("a latent for a latent-carrying step"));
-        } else if self.latent_history > 0 {
-            let z = latent.expect("a latent for the latent history").to_vec();
-            if self.latents.is_empty() {
-                self.latents.extend(std::iter::repeat_n(z.clone(), self.latent_history));
-            }
-            self.latents.push_front(z);
-            self.latents.truncate(self.latent_history);
+        } else if self.latents.length > 0 {
+            self.latents.push(latent.expect("a latent for the latent history").to_vec());
         }
-        if self.history.is_empty() {
-            self.history.extend(std::iter::repeat_n(step.clone(), self.length));
-        }
-        // Newest at the front; flattened below in the manifest's order.
-        self.history.push_front(step);
-        self.history.truncate(self.length);
+        self.history.push(step);
         self.flat.clear();
-        let ordered: Box<dyn Iterator<Item = &Vec<f32>>> = match self.order {
-            HistoryOrder::NewestFirst => Box::new(self.history.iter()),
-            HistoryOrder::NewestLast => Box::new(self.history.iter().rev()),
-        };
-        for s in ordered {
-            self.flat.extend_from_slice(s);
-        }
-        let latents: Box<dyn Iterator<Item = &Vec<f32>>> = match self.order {
-            HistoryOrder::NewestFirst => Box::new(self.latents.iter()),
-            HistoryOrder::NewestLast => Box::new(self.latents.iter().rev()),
-        };
-        for z in latents {
-            self.flat.extend_from_slice(z);
-        }
+        self.history.extend_flat(&mut self.flat);
+        self.latents.extend_flat(&mut self.flat);
         &self.flat
     }
 
     /// The newest step as pushed ([o_t] or [o_t, z_t]).
     pub fn newest(&self) -> &[f32] {
-        self.history.front().map(|s| s.as_slice()).unwrap_or(&[])
+        self.history.newest()
     }
 }

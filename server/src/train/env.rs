@@ -12,7 +12,7 @@ use super::rewards::{RewardConfig, RewardState, evaluate};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::policy::Manifest;
-use crate::policy::observation::{ObservationBuilder, ObservationInput};
+use crate::policy::observation::{History, ObservationBuilder, ObservationInput};
 use crate::sim::randomization::{Randomization, RandomizationRanges};
 use crate::sim::{JointCommand, SimConfig, Simulator, standing_base};
 
@@ -118,6 +118,7 @@ pub struct StandEnv {
     /// The base linear velocity in the pelvis frame (the HIM estimator's target), m/s.
     pub base_linvel: [f32; 3],
     knees: [usize; 2],
+    torso_joint: usize,
     feet: [usize; 2],
     /// The curriculum's ρ_a (set by the trainer for all environments).
     pub curriculum_ratio: f64,
@@ -133,7 +134,7 @@ pub struct StandEnv {
 /// the trainer recomputes z with the current encoder so that it trains end to end.
 struct EncoderInputs {
     spec: crate::policy::manifest::EncoderSpec,
-    history: std::collections::VecDeque<Vec<f32>>,
+    history: History,
     /// Flattened, in the actor history's order.
     flat: Vec<f32>,
 }
@@ -146,8 +147,12 @@ impl StandEnv {
     /// For FAME the environment builds the proprioceptive part of the actor's input (o_t
     /// history) and the encoder's input history; the trainer joins them with z.
     pub fn new(manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
-        let encoder =
-            manifest.encoder.clone().map(|spec| EncoderInputs { spec, history: Default::default(), flat: Vec::new() });
+        let order = manifest.observation.history_order;
+        let encoder = manifest.encoder.clone().map(|spec| EncoderInputs {
+            history: History::new(spec.latent_history, order),
+            spec,
+            flat: Vec::new(),
+        });
         let mut manifest = manifest.clone();
         manifest.encoder = None;
         manifest.observation.latent_in_step = false;
@@ -158,6 +163,7 @@ impl StandEnv {
         let mut env = StandEnv {
             sim: Simulator::h12(SimConfig { seed, ..Default::default() }).expect("H12 simulator"),
             knees: [body("left_knee_link"), body("right_knee_link")],
+            torso_joint: tables.index("torso_joint").expect("H12 torso joint"),
             feet: [body("left_ankle_roll_link"), body("right_ankle_roll_link")],
             command: JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training)),
             observation: ObservationBuilder::new(manifest),
@@ -214,7 +220,7 @@ impl StandEnv {
 
     /// FAME: the newest encoder input (else empty).
     pub fn newest_encoder_input(&self) -> &[f32] {
-        self.encoder.as_ref().and_then(|e| e.history.front()).map_or(&[], |x| x.as_slice())
+        self.encoder.as_ref().map_or(&[], |e| e.history.newest())
     }
 
     /// A new episode: randomization, initial pose, h_cmd; fills the observations.
@@ -325,33 +331,17 @@ impl StandEnv {
         self.critic_obs = self.observation.step(&clean);
         self.critic_obs.extend(v.iter().map(|x| (x * self.config.critic_linvel_scale) as f32));
         if self.encoder.is_some() {
-            // As the deployed controller builds it: measured upper-body joints (here with the
-            // actor's noise), hand forces in the heading frame (pelvis yaw removed), scaled.
-            let (_, _, yaw) = pelvis.euler_angles();
-            let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
-            let mut x: Vec<f32> = self.tables.groups.upper_body.iter().map(|&j| q[j] as f32).collect();
-            for h in 0..2 {
-                let noisy = Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n));
-                let f = to_heading * noisy;
-                let scale = self.encoder.as_ref().expect("encoder").spec.force_scale;
-                x.extend(f.iter().map(|v| (v * scale) as f32));
-            }
-            let order = self.manifest.observation.history_order;
+            // As the deployed controller builds it, from the measured upper-body joints (here
+            // with the actor's noise) and hand forces (with their own noise).
+            let forces = [0, 1].map(|h| Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n)));
+            let q_ub = self.tables.groups.upper_body.iter().map(|&j| q[j]);
+            let torso_rad = s.q_rad[self.torso_joint];
             let e = self.encoder.as_mut().expect("encoder");
-            if e.history.is_empty() {
-                e.history.extend(std::iter::repeat_n(x.clone(), e.spec.latent_history));
-            }
-            e.history.push_front(x);
-            e.history.truncate(e.spec.latent_history);
+            let mut x = Vec::with_capacity(21);
+            crate::control::encoder_input_into(&e.spec, q_ub, &forces, &s.imu.orientation, torso_rad, &mut x);
+            e.history.push(x);
             e.flat.clear();
-            match order {
-                crate::policy::onnx_writer::HistoryOrder::NewestFirst => {
-                    e.history.iter().for_each(|x| e.flat.extend(x))
-                }
-                crate::policy::onnx_writer::HistoryOrder::NewestLast => {
-                    e.history.iter().rev().for_each(|x| e.flat.extend(x))
-                }
-            }
+            e.history.extend_flat(&mut e.flat);
         }
     }
 

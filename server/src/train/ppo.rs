@@ -207,7 +207,8 @@ impl Ppo {
                 )?;
 
                 let fame = !rollout.encoder_obs.is_empty();
-                let encoder_obs = if fame { Some(nets.tensor(&pick(&rollout.encoder_obs))?) } else { None };
+                let encoder_rows = if fame { pick(&rollout.encoder_obs) } else { Vec::new() };
+                let encoder_obs = if fame { Some(nets.tensor(&encoder_rows)?) } else { None };
                 let next_encoder = if fame { Some(nets.tensor(&pick(&rollout.next_step_encoder))?) } else { None };
                 let next_step = nets.next_step_input(&next_step, next_encoder.as_ref())?;
                 let (means, him, z) = nets.actor(&obs, encoder_obs.as_ref())?;
@@ -229,10 +230,8 @@ impl Ppo {
                 // Symmetry: the policy of the mirrored observation is the mirror of the policy.
                 let mirrored_obs: Vec<Vec<f32>> =
                     pick(&rollout.actor_obs).iter().map(|o| self.actor_mirror.apply(o)).collect();
-                let mirrored_encoder = match &self.encoder_mirror {
-                    Some(m) if fame => {
-                        Some(nets.tensor(&pick(&rollout.encoder_obs).iter().map(|x| m.apply(x)).collect::<Vec<_>>())?)
-                    }
+                let mirrored_encoder = match (&self.encoder_mirror, fame) {
+                    (Some(m), true) => Some(nets.tensor(&encoder_rows.iter().map(|x| m.apply(x)).collect::<Vec<_>>())?),
                     _ => None,
                 };
                 let (mirrored_means, _, _) = nets.actor(&nets.tensor(&mirrored_obs)?, mirrored_encoder.as_ref())?;

@@ -124,15 +124,13 @@ pub fn export_bundle(
         manifest.observation.history_order,
         "HIM actor trained by fame train",
     );
-    let mut graphs = vec![("actor.onnx".to_string(), actor)];
+    let mut graphs = vec![("actor.onnx", actor)];
     if let (Some(spec), Some(encoder)) = (&manifest.encoder, &nets.encoder) {
         let graph = mlp_graph(&encoder.to_mlp()?, &spec.input, &spec.output, "upper-body context encoder mu");
-        graphs.push((spec.file.clone(), graph));
+        graphs.push((spec.file.as_str(), graph));
     }
-    let mut manifest = manifest.clone();
-    manifest.notes = notes;
-    let graphs: Vec<(&str, Vec<u8>)> = graphs.iter().map(|(n, g)| (n.as_str(), g.clone())).collect();
-    write_bundle(dir, &manifest, &graphs)?;
+    let annotated = Manifest { notes, ..manifest.clone() };
+    write_bundle(dir, &annotated, &graphs)?;
     Ok(())
 }
 
@@ -143,6 +141,24 @@ pub fn run_manifest(variant: Variant, config: &TrainConfig) -> Manifest {
         e.force_scale = config.encoder_force_scale;
     }
     manifest
+}
+
+/// What every environment shows the networks at one step (FAME's encoder inputs are empty
+/// rows for the other variants).
+struct Observations {
+    obs: Vec<Vec<f32>>,
+    critic_obs: Vec<Vec<f32>>,
+    encoder_obs: Vec<Vec<f32>>,
+}
+
+impl Observations {
+    fn of(venv: &VecEnv) -> Observations {
+        Observations {
+            obs: venv.envs.iter().map(|e| e.actor_obs.clone()).collect(),
+            critic_obs: venv.envs.iter().map(|e| e.critic_obs.clone()).collect(),
+            encoder_obs: venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect(),
+        }
+    }
 }
 
 /// Runs (or resumes) training into `out`; exports the bundle to `out/bundle` at every checkpoint.
@@ -178,15 +194,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             env.curriculum_ratio = state.curriculum_ratio;
         }
         // Iterations logged after the last checkpoint are run again: drop their lines.
-        let metrics_path = out.join("metrics.jsonl");
-        if let Ok(text) = std::fs::read_to_string(&metrics_path) {
-            let kept: String = text
-                .lines()
-                .filter(|l| serde_json::from_str::<IterationMetrics>(l).is_ok_and(|m| m.iteration <= state.iteration))
-                .map(|l| format!("{l}\n"))
-                .collect();
-            std::fs::write(&metrics_path, kept)?;
-        }
+        copy_metrics_up_to(&out.join("metrics.jsonl"), &out.join("metrics.jsonl"), state.iteration)?;
         eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
     } else if let Some(source) = &config.init_from {
         state = warm_start(&nets, source, out)?;
@@ -214,6 +222,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     let fame = nets.encoder.is_some();
     let mut episode_returns = vec![0.0f64; n];
     let gamma = config.ppo.gamma;
+    let already_done = state.iteration >= config.iterations;
     while state.iteration < config.iterations {
         let start = Instant::now();
         let std: Vec<f32> = nets.std()?.to_vec1::<f32>()?;
@@ -221,9 +230,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
         let mut term_sums: Vec<(String, f64)> = Vec::new();
         for _ in 0..config.steps_per_env {
-            let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
-            let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
-            let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
+            let Observations { obs, critic_obs, encoder_obs } = Observations::of(&venv);
             let encoder_t = if fame { Some(nets.tensor(&encoder_obs)?) } else { None };
             let (means, _, z) = nets.actor(&nets.tensor(&obs)?, encoder_t.as_ref())?;
             let means = means.detach();
@@ -276,14 +283,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             }
         }
         let rollout_s = start.elapsed().as_secs_f64();
-        let critic_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.critic_obs.clone()).collect();
-        let z = if fame {
-            let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
-            let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
-            nets.actor_input(&nets.tensor(&obs)?, Some(&nets.tensor(&encoder_obs)?))?.1
-        } else {
-            None
-        };
+        let Observations { obs, critic_obs, encoder_obs } = Observations::of(&venv);
+        let z = if fame { nets.actor_input(&nets.tensor(&obs)?, Some(&nets.tensor(&encoder_obs)?))?.1 } else { None };
         let last_values = nets.value(&nets.tensor(&critic_obs)?, z.as_ref())?.detach().to_vec1::<f32>()?;
         let stats = ppo.update(&nets, &rollout, &last_values, &mut rng)?;
         let samples = rollout.len();
@@ -347,8 +348,9 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     if let Some(bar) = bar {
         bar.finish();
     }
-    // Also when there was nothing left to run: the curve is redrawn from the log as it is.
-    if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
+    // With nothing left to run the curve is still redrawn from the log (the loop draws it at
+    // every checkpoint otherwise, the last iteration included).
+    if already_done && let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
         eprintln!("curve skipped: {e}");
     }
     Ok(())
@@ -403,15 +405,21 @@ pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Resu
             .with_context(|| format!("{}/state.json", source.display()))?,
     )?;
     state.curriculum_ratio = 0.0;
-    if let Ok(text) = std::fs::read_to_string(source.join("metrics.jsonl")) {
+    copy_metrics_up_to(&source.join("metrics.jsonl"), &out.join("metrics.jsonl"), state.iteration)?;
+    Ok(state)
+}
+
+/// Writes to `to` the lines of the metrics log `from` up to `iteration` (none if `from` is absent).
+fn copy_metrics_up_to(from: &Path, to: &Path, iteration: usize) -> anyhow::Result<()> {
+    if let Ok(text) = std::fs::read_to_string(from) {
         let kept: String = text
             .lines()
-            .filter(|l| serde_json::from_str::<IterationMetrics>(l).is_ok_and(|m| m.iteration <= state.iteration))
+            .filter(|l| serde_json::from_str::<IterationMetrics>(l).is_ok_and(|m| m.iteration <= iteration))
             .map(|l| format!("{l}\n"))
             .collect();
-        std::fs::write(out.join("metrics.jsonl"), kept)?;
+        std::fs::write(to, kept)?;
     }
-    Ok(state)
+    Ok(())
 }
 
 /// Loads the checkpoint's tensors into the networks by name. Variables the checkpoint lacks (it
