@@ -13,12 +13,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 
 fn tick(control: &mut ControlLoop, sim: &mut Simulator, targets: &Targets) -> (SimState, TickReport) {
-    let state = sim.state();
-    let sensors = Sensors::from_sim(&state);
-    let report = control.tick(&sensors, targets);
-    sim.set_command(report.command.clone());
-    sim.step_control();
-    (state, report)
+    fame::closed_loop::control_period(sim, control, targets)
 }
 
 fn fixture_bundle(name: &str, variant: Variant, seed: u64, scale_weights: f32) -> PathBuf {
@@ -228,7 +223,7 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         // the filter is recomputed here from the raw estimates.
         let enc = &report.output.encoder_input;
         close(&enc[..15], &tables.upper_body_of(&truth.q_rad), 1e-6, "q_ub");
-        let alpha = 0.02 / (fame::control::ENCODER_FORCE_FILTER_S + 0.02);
+        let alpha = 0.02 / (control.effective_encoder_force_filter_s() + 0.02);
         let raw = report.estimated_forces_world_n;
         let low_passed = filtered.get_or_insert(raw);
         if ticks > 0 {

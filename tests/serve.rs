@@ -231,6 +231,15 @@ async fn controllers_switch_and_the_probe_reports() {
     assert!(s["base_velocity_estimated_mps"].is_array());
     c.ok(json!({"type": "oracle_forces", "enabled": true})).await;
     c.frame_where(Duration::from_secs(1), |s| s["oracle_forces"] == true).await;
+    // The estimator is selectable live, with the encoder's low-pass that goes with it.
+    let s = c.frame_where(Duration::from_secs(1), |s| s["estimator"] == "dynamic").await;
+    assert_eq!(s["encoder_force_filter_s"], 0.0);
+    c.ok(json!({"type": "estimator", "name": "quasi_static"})).await;
+    let s = c.frame_where(Duration::from_secs(1), |s| s["estimator"] == "quasi_static").await;
+    assert!((s["encoder_force_filter_s"].as_f64().unwrap() - 0.3).abs() < 1e-6, "{}", s["encoder_force_filter_s"]);
+    let unknown = c.request(json!({"type": "estimator", "name": "kalman"})).await;
+    assert!(unknown["message"].as_str().unwrap().contains("available: quasi_static, dynamic"), "{unknown}");
+    c.ok(json!({"type": "estimator", "name": "dynamic"})).await;
     c.ok(json!({"type": "controller", "name": "com_balance"})).await;
     c.ok(json!({"type": "reset", "preset": "nominal", "clear_forces": true})).await;
 

@@ -71,19 +71,24 @@ fn static_arm_torques_equal_gravity_torques() {
     eprintln!("static torques: worst relative error {:.3} % (joints over 1 N m)", worst * 100.0);
 }
 
-/// 7c: the estimator against the simulator's true hand forces: C1-C5, 40 N in 26 directions on
-/// each hand, pelvis fixed: within 0.5 N per axis once settled.
+/// 7c: both estimators against the simulator's true hand forces: C1-C5, 40 N in 26 directions
+/// on each hand, pelvis fixed: within 0.5 N per axis once settled.
 #[test]
 fn estimator_matches_true_forces_in_c1_to_c5() {
     let tables = JointTables::h12();
     let mut worst = 0.0f64;
     let mut cases = 0;
-    for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
-        for case in validation::estimator_static(&preset.id, 40.0, 3.0) {
+    for (preset, kind) in tables
+        .presets
+        .iter()
+        .filter(|p| p.id.starts_with('C'))
+        .flat_map(|p| fame::estimator::EstimatorKind::ALL.map(|k| (p, k)))
+    {
+        for case in validation::estimator_static(&preset.id, 40.0, 3.0, kind) {
             cases += 1;
             assert!(
                 case.max_axis_error_n <= 0.5,
-                "{}: applied {:?} estimated {:?}",
+                "{} {kind}: applied {:?} estimated {:?}",
                 case.preset,
                 case.applied_n,
                 case.estimated_n
@@ -94,13 +99,21 @@ fn estimator_matches_true_forces_in_c1_to_c5() {
     eprintln!("estimator vs truth: {cases} cases x 2 hands, worst per-axis error {worst:.4} N");
 }
 
-/// 7c: during a 1 rad/s arm sweep under a constant 20 N: RMSE <= 3 N.
+/// 7c: during a 1 rad/s arm sweep under a constant 20 N: the quasi-static estimate within an
+/// RMSE of 3 N (the arm's own inertia is its error), the dynamic one within 2 N, exact sensors
+/// and with a real H1_2's sensor noise.
 #[test]
 fn estimator_during_a_sweep() {
-    let report = validation::estimator_sweep(Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0);
-    eprintln!("sweep: {report:?}");
-    assert!(report.peak_joint_speed_radps > 0.8, "the sweep moves: {report:?}");
-    assert!(report.rmse_n <= 3.0, "{report:?}");
+    for noise in [None, Some(fame::sim::SensorNoise::h12())] {
+        let reports = validation::estimator_sweep(Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0, noise);
+        for report in &reports {
+            eprintln!("sweep, noise {noise:?}: {report:?}");
+            assert!(report.peak_joint_speed_radps > 0.8, "the sweep moves: {report:?}");
+        }
+        let [quasi, dynamic] = [&reports[0], &reports[1]];
+        assert!(quasi.rmse_n <= 3.0 && quasi.estimator == fame::estimator::EstimatorKind::QuasiStatic, "{quasi:?}");
+        assert!(dynamic.rmse_n <= 2.0, "{dynamic:?}");
+    }
 }
 
 /// 7d: no NaN or blow-up; a reset gives the initial state back exactly.

@@ -13,7 +13,7 @@ use nalgebra::{DMatrix, Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use crate::dynamics::{self, Data, KinematicChain};
-use crate::estimator::BimanualEstimator;
+use crate::estimator::{BimanualEstimator, DynamicEstimator};
 use crate::ik::{self, HandTarget, IkConfig};
 use crate::model::{JointTables, urdf};
 
@@ -105,8 +105,23 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
 
     let mut estimator = BimanualEstimator::h12();
     let tau: Vec<f64> = (0..model.nq()).map(|i| 0.5 * (i as f64).sin()).collect();
-    out.push(measure("estimator: both hands", budget, || {
+    out.push(measure("estimator quasi_static: both hands", budget, || {
         black_box(estimator.estimate(black_box(&q), black_box(&tau), black_box(&g_torso)));
+    }));
+    // The dynamic estimator's sample: arm inverse dynamics on the moving torso + the same
+    // pseudo-inverse. Rates and IMU readings alternate between two states so that the finite
+    // differences are never zero.
+    let mut dynamic = DynamicEstimator::h12();
+    let dq: [Vec<f64>; 2] = [0.0, 1.0].map(|k| (0..model.nq()).map(|i| 0.3 * (i as f64 * 0.7 + k).cos()).collect());
+    let imu = [0.0, 1.0].map(|k| crate::sim::ImuReading {
+        orientation: UnitQuaternion::from_euler_angles(0.02, 0.05, 0.0),
+        gyroscope_radps: Vector3::new(0.1, -0.2 + 0.01 * k, 0.05),
+        accelerometer_mps2: Vector3::new(0.4, -0.3, 9.7 + 0.1 * k),
+    });
+    let mut flip = 0;
+    out.push(measure("estimator dynamic: both hands", budget, || {
+        flip ^= 1;
+        black_box(dynamic.sample(black_box(&q), &dq[flip], black_box(&tau), &imu[flip], 0.005));
     }));
 
     let mut data = Data::new(model);

@@ -5,6 +5,7 @@
 //! RNEA) → [`estimator`] (hand forces from joint torques) and [`ik`] (hand targets → arm angles).
 
 pub mod bench;
+pub mod closed_loop;
 pub mod control;
 pub mod dynamics;
 pub mod estimator;
@@ -15,4 +16,5 @@ pub mod policy;
 pub mod rerun_log;
 pub mod serve;
 pub mod sim;
+pub mod statics;
 pub mod train;

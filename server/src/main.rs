@@ -123,8 +123,8 @@ struct ServeArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Controllers, comma-separated: `com_balance` and bundle folders of --policies.
-    /// Default: com_balance and every bundle present.
+    /// Controllers, comma-separated: the built-in `com_balance`, `force_balance` and bundle folders of --policies.
+    /// Default: the built-in ones and every bundle present.
     #[arg(long, value_delimiter = ',')]
     controllers: Vec<String>,
     #[arg(long, value_delimiter = ',', default_value = "C1,C2,C3,C4,C5")]
@@ -141,9 +141,13 @@ struct EvalArgs {
     /// Feed FAME the simulator's true hand forces instead of the estimate.
     #[arg(long)]
     oracle_forces: bool,
-    /// Time constant of the low-pass on the force estimate FAME's encoder sees, s (0: raw).
-    #[arg(long, default_value_t = fame::control::ENCODER_FORCE_FILTER_S)]
-    encoder_force_filter: f64,
+    /// The hand-force estimator that feeds the controllers.
+    #[arg(long, value_enum, default_value_t = fame::estimator::EstimatorKind::default())]
+    estimator: fame::estimator::EstimatorKind,
+    /// Time constant of the low-pass on the force estimate FAME's encoder sees, s (0: raw;
+    /// default: the estimator's own, 0.3 s for quasi_static, none for dynamic).
+    #[arg(long)]
+    encoder_force_filter: Option<f64>,
     /// Trial horizon, s (the paper: 10).
     #[arg(long, default_value_t = 10.0)]
     horizon: f64,
@@ -245,6 +249,7 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         jobs,
         out,
         oracle_forces,
+        estimator,
         encoder_force_filter,
         horizon,
         policies,
@@ -261,13 +266,14 @@ fn eval_command(args: EvalArgs) -> Result<()> {
     let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
     let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
     anyhow::ensure!(
-        encoder_force_filter.is_finite() && encoder_force_filter >= 0.0,
+        encoder_force_filter.is_none_or(|s| s.is_finite() && s >= 0.0),
         "--encoder-force-filter takes a time constant >= 0 s"
     );
     let protocol = Protocol {
         seed,
         horizon_s: horizon,
         oracle_forces,
+        estimator,
         encoder_force_filter_s: encoder_force_filter,
         force_range_n,
         base_height_range_m,
@@ -369,7 +375,7 @@ fn parse_hands(h: &str) -> Result<fame::eval::probes::Hands> {
         .map_err(|_| anyhow::anyhow!("unknown hands `{h}` (left, right, both)"))
 }
 
-/// The bundle folder behind `controller` (none for `com_balance`), checked by loading it once.
+/// The bundle folder behind `controller` (none for a built-in controller), checked by loading it once.
 fn bundle_dirs(controller: &str, policies: &std::path::Path) -> Result<Vec<(String, PathBuf)>> {
     let loaded = fame::eval::runner::load_bundles(&[controller.to_string()], policies)?;
     Ok(loaded.into_iter().map(|(n, b)| (n, b.dir)).collect())
@@ -727,25 +733,30 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
     let sag = validation::fixed_base_sag(6.0);
     let sag_worst = sag.iter().map(|c| c.error()).fold(0.0, f64::max);
     let mut static_worst = 0.0f64;
-    let mut estimator_worst = 0.0f64;
+    let mut estimator_worst = [0.0f64; 2];
     for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
         for c in validation::static_arm_torques(&preset.q_ub, 2.0) {
             if c.predicted.abs() > 1.0 {
                 static_worst = static_worst.max(c.error() / c.predicted.abs());
             }
         }
-        for case in validation::estimator_static(&preset.id, 40.0, 3.0) {
-            estimator_worst = estimator_worst.max(case.max_axis_error_n);
+        for kind in fame::estimator::EstimatorKind::ALL {
+            for case in validation::estimator_static(&preset.id, 40.0, 3.0, kind) {
+                estimator_worst[kind as usize] = estimator_worst[kind as usize].max(case.max_axis_error_n);
+            }
         }
     }
-    let sweep = validation::estimator_sweep(nalgebra::Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0);
+    let sweep = validation::estimator_sweep(nalgebra::Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0, None);
     let (robustness, reset_exact) = validation::robustness();
     let report = serde_json::json!({
         "passive_fall": fall,
         "mujoco_passive_fall": mujoco_fall.as_ref().map(|r| r.as_ref().map_err(|e| e.to_string()).ok()),
         "sag_worst_error_rad": sag_worst,
         "static_torque_worst_relative_error": static_worst,
-        "estimator_static_worst_axis_error_n": estimator_worst,
+        "estimator_static_worst_axis_error_n": {
+            "quasi_static": estimator_worst[0],
+            "dynamic": estimator_worst[1],
+        },
         "estimator_sweep": sweep,
         "robustness": robustness,
         "reset_restores_initial_state": reset_exact,
@@ -761,11 +772,16 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
     }
     println!("pelvis fixed, PD sag against gravity's prediction: worst error {sag_worst:.2e} rad");
     println!("static arm torques in C1-C5 against gravity torques: worst {:.2e} %", static_worst * 100.0);
-    println!("estimator, C1-C5, 40 N in 26 directions, settled: worst per-axis error {estimator_worst:.3} N");
     println!(
-        "estimator during a {:.1} rad/s arm sweep under 20 N: RMSE {:.2} N, max {:.2} N",
-        sweep.peak_joint_speed_radps, sweep.rmse_n, sweep.max_error_n
+        "estimators, C1-C5, 40 N in 26 directions, settled: worst per-axis error quasi_static {:.3} N, dynamic {:.3} N",
+        estimator_worst[0], estimator_worst[1]
     );
+    for s in &sweep {
+        println!(
+            "{} estimator during a {:.1} rad/s arm sweep under 20 N: RMSE {:.2} N, max {:.2} N",
+            s.estimator, s.peak_joint_speed_radps, s.rmse_n, s.max_error_n
+        );
+    }
     for r in &robustness {
         println!(
             "{}: finite {}, worst past a limit {:.3} rad, pelvis speed <= {:.2} m/s",

@@ -76,6 +76,7 @@ pub fn open(target: &RerunTarget, recording: &str) -> anyhow::Result<RecordingSt
 #[derive(Clone, Debug, Default)]
 pub struct Sample {
     pub time_s: f64,
+    /// The active controller and the estimator feeding it, e.g. `fame (dynamic estimator)`.
     pub controller: String,
     /// World pose of every body: translation and unit quaternion (x, y, z, w).
     pub bodies: Vec<([f32; 3], [f32; 4])>,
@@ -104,7 +105,7 @@ impl Sample {
         let torso_up = sim.torso_orientation() * Vector3::z();
         Sample {
             time_s: state.time_s,
-            controller: report.controller.clone(),
+            controller: format!("{} ({} estimator)", report.controller, report.estimator),
             bodies: (0..sim.model().bodies.len())
                 .map(|b| {
                     let p = sim.body_pose(b);

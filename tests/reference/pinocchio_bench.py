@@ -59,8 +59,35 @@ def main():
             pin.getFrameJacobian(model, data, f, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         pin.computeGeneralizedGravity(model, data, q)
 
+    hands = [model.getFrameId(n) for n in ("left_hand_point", "right_hand_point")]
+    # The arm joints' velocity indices (torso joint 12 is the chain's root side, excluded).
+    arms = [list(range(6 + 13, 6 + 20)), list(range(6 + 20, 6 + 27))]
+    tau = np.array([0.5 * np.sin(i) for i in range(model.nv)])
+
+    def quasi_static():
+        # The paper's estimator with Pinocchio: hand Jacobians and gravity torques, then the
+        # pseudo-inverse of J^T on each arm's seven joints.
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        g = pin.computeGeneralizedGravity(model, data, q)
+        for frame, cols in zip(hands, arms):
+            jac = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, cols]
+            np.linalg.pinv(jac.T) @ (g[cols] - tau[cols])
+
+    def dynamic():
+        # The dynamic estimator with Pinocchio: the whole tree's RNEA (the arm rows of the
+        # floating-base equations of motion), hand Jacobians, the same pseudo-inverse.
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        id_torques = pin.rnea(model, data, q, v, a)
+        for frame, cols in zip(hands, arms):
+            jac = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3, cols]
+            np.linalg.pinv(jac.T) @ (id_torques[cols] - tau[cols])
+
     out = {
         "pinocchio_version": pin.__version__,
+        "estimator quasi_static: both hands": measure(quasi_static, budget),
+        "estimator dynamic: both hands": measure(dynamic, budget),
         "whole tree: FK + 3 frame Jacobians + gravity": measure(tick, budget),
         "whole tree: RNEA": measure(lambda: pin.rnea(model, data, q, v, a), budget),
     }

@@ -172,9 +172,23 @@ try {
     const redrawn = (await bars()) !== bars0;
     const standing = !(await state()).fallen;
     check('latent panel follows a load', loaded && standing && redrawn && shift > 2 * error, { shift, standard_error: error, redrawn, standing });
-    // The encoder's (low-passed) force is closer to the truth than the raw estimate.
-    check('encoder input smooths the estimate', z1.encoder_error_n < z1.raw_error_n, { raw_error_n: z1.raw_error_n, encoder_error_n: z1.encoder_error_n });
+    // The default (dynamic) estimate feeds the encoder unfiltered and stays near the truth.
+    check('dynamic estimate near the truth', z1.raw_error_n < 5 && z1.encoder_error_n === z1.raw_error_n
+      && (await state()).estimator === 'dynamic', { raw_error_n: z1.raw_error_n, encoder_error_n: z1.encoder_error_n });
     await page.screenshot({ path: join(artifacts, 'ui-latent.png') });
+    // 4c. The estimator menu: the paper's quasi-static estimate scatters more on the swaying
+    // robot, and the encoder then sees it through its 0.3 s low-pass, which is closer to the truth.
+    await page.selectOption('#estimator', 'quasi_static');
+    const quasiOn = await waitState(() => window.fame.state.estimator === 'quasi_static'
+      && Math.abs(window.fame.state.encoder_force_filter_s - 0.3) < 1e-6);
+    const hud = await page.textContent('#hud-controller');
+    await page.waitForTimeout(1000);
+    const zq = await sampleLatent();
+    check('estimator menu switches to quasi_static', quasiOn && hud.includes('quasi_static estimator')
+      && zq.raw_error_n > z1.raw_error_n && zq.encoder_error_n < zq.raw_error_n,
+    { hud, quasi_raw_error_n: zq.raw_error_n, quasi_encoder_error_n: zq.encoder_error_n, dynamic_raw_error_n: z1.raw_error_n });
+    await page.selectOption('#estimator', 'dynamic');
+    check('estimator menu switches back', await waitState(() => window.fame.state.estimator === 'dynamic'), {});
     await page.click('#clear-forces');
     await page.selectOption('#controller', 'com_balance');
     check('switch back', await waitState(() => window.fame.state.controller === 'com_balance'), {});

@@ -143,6 +143,9 @@ function buildSimulationControls(hello) {
     send({ type: 'base_height', value: Number(e.target.value) });
   };
   $('oracle').onchange = (e) => send({ type: 'oracle_forces', enabled: e.target.checked });
+  const estimatorSelect = $('estimator');
+  for (const name of hello.estimators ?? []) estimatorSelect.add(new Option(name, name));
+  estimatorSelect.onchange = (e) => send({ type: 'estimator', name: e.target.value });
   $('push').onclick = () => send({ type: 'push', velocity: [0.5, 0, 0] });
   $('record').onclick = () => send({ type: 'record', enabled: !fame.state?.recording });
   $('drag-mode').onchange = (e) => (view.dragMode = e.target.value);
@@ -272,7 +275,9 @@ function drawPanels() {
     badge.textContent = s.fallen ? `fallen at ${s.standing_s.toFixed(2)} s (${s.fall_reason ?? ''})` : `standing ${s.standing_s.toFixed(1)} s`;
     badge.className = `badge ${s.fallen ? 'fallen' : 'standing'}`;
     $('hud-time').textContent = `t = ${s.time_s.toFixed(2)} s${s.paused ? ' · paused' : ''} · ${s.speed}×`;
-    $('hud-controller').textContent = s.controller + (s.blend_remaining_s > 0 ? ' (blending)' : '') + (s.oracle_forces ? ' · oracle' : '');
+    $('hud-controller').textContent = s.controller + (s.blend_remaining_s > 0 ? ' (blending)' : '')
+      + (s.oracle_forces ? ' · oracle forces' : ` · ${s.estimator} estimator`);
+    if (document.activeElement !== $('estimator')) $('estimator').value = s.estimator;
     $('hud-latency').textContent = `tick ${(s.tick_compute_us / 1000).toFixed(2)} ms`;
     $('pause').textContent = s.paused ? 'Resume' : 'Pause';
     $('record').textContent = s.recording ? '■ Stop recording' : '● Record';

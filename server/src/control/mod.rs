@@ -4,15 +4,25 @@
 //! Nothing here knows which robot backend it drives.
 
 pub mod com_balance;
+pub mod force_balance;
 pub mod policy_controller;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::estimator::{BimanualEstimator, ForceEstimate};
+use crate::estimator::{EstimatorKind, ForceEstimate, HandForceEstimators, SensorSample};
 use crate::model::{JointTables, RobotModel};
 use crate::sim::{ImuReading, JointCommand};
 pub use com_balance::ComBalanceController;
+pub use force_balance::ForceBalanceController;
 pub use policy_controller::{PolicyController, encoder_input_into};
+
+/// The controllers every loop has, with no bundle behind them (model-based).
+pub const BUILT_IN: [&str; 2] = ["com_balance", "force_balance"];
+
+/// Whether `name` is one of [`BUILT_IN`].
+pub fn is_built_in(name: &str) -> bool {
+    BUILT_IN.contains(&name)
+}
 
 /// Control period of the paper, s (50 Hz).
 pub const CONTROL_DT_S: f64 = 0.02;
@@ -111,7 +121,9 @@ pub struct TickReport {
     pub controller: String,
     pub command: JointCommand,
     pub output: TickOutput,
-    /// The estimator's view of both hands (torso frame, with conditioning).
+    /// Which estimator fed this tick.
+    pub estimator: EstimatorKind,
+    /// The active estimator's view of both hands (torso frame, with conditioning).
     pub estimates: [ForceEstimate; 2],
     /// The estimated forces in the world frame.
     pub estimated_forces_world_n: [Vector3<f64>; 2],
@@ -133,7 +145,11 @@ pub struct ControlLoop {
     tables: JointTables,
     lower_rad: Vec<f64>,
     upper_rad: Vec<f64>,
-    estimator: BimanualEstimator,
+    estimators: HandForceEstimators,
+    /// Sensor samples given to [`ControlLoop::sense`] since the last tick.
+    samples_since_tick: usize,
+    /// The estimator whose output the controllers get.
+    pub estimator: EstimatorKind,
     controllers: Vec<Box<dyn Controller>>,
     active: usize,
     /// Where `com_balance` is among `controllers` (the fallback).
@@ -142,34 +158,39 @@ pub struct ControlLoop {
     last_command: Option<JointCommand>,
     /// Feed the encoder the true forces instead of the estimate (debugging, simulation only).
     pub oracle_forces: bool,
-    /// Time constant of the first-order low-pass on the estimate the encoder sees, s (0: none).
-    /// Not in the paper. The quasi-static estimate ignores the arm's own dynamics, so on a robot
-    /// that sways under a trained policy it scatters by 7-15 N per axis around the true force
-    /// (unbiased); measured on FAME standing under 25 N: RMS error 17.2 N raw, 5.6 N at 0.2 s,
-    /// 4.6 N at 0.3 s, 4.9 N at 0.5 s.
-    pub encoder_force_filter_s: f64,
+    /// Time constant of the first-order low-pass on the estimate the encoder sees, s (0: none);
+    /// `None`: the active estimator's own ([`EstimatorKind::encoder_force_filter_s`]). Not in the
+    /// paper. The quasi-static estimate ignores the arm's own dynamics, so on a robot that sways
+    /// under a trained policy it scatters by 7-15 N per axis around the true force (unbiased);
+    /// measured on FAME standing under 25 N: RMS error 17.2 N raw, 5.6 N at 0.2 s, 4.6 N at
+    /// 0.3 s, 4.9 N at 0.5 s.
+    pub encoder_force_filter_s: Option<f64>,
     filtered_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
 
-/// The default of [`ControlLoop::encoder_force_filter_s`].
+/// The quasi-static estimator's encoder low-pass, s (see [`ControlLoop::encoder_force_filter_s`]).
 pub const ENCODER_FORCE_FILTER_S: f64 = 0.3;
 
 impl ControlLoop {
-    /// A loop with `com_balance` and the given controllers; `com_balance` is active first.
+    /// A loop with the model-based `com_balance` and `force_balance` and the given controllers;
+    /// `com_balance` is active first (and the fallback).
     pub fn new(model: &RobotModel, tables: &JointTables, mut controllers: Vec<Box<dyn Controller>>) -> ControlLoop {
         controllers.insert(0, Box::new(ComBalanceController::new(model, tables)));
+        controllers.insert(1, Box::new(ForceBalanceController::new(model, tables)));
         ControlLoop {
             tables: tables.clone(),
             lower_rad: model.lower_limits(),
             upper_rad: model.upper_limits(),
-            estimator: BimanualEstimator::new(model, tables, Default::default()).expect("model and tables agree"),
+            estimators: HandForceEstimators::new(model, tables).expect("model and tables agree"),
+            samples_since_tick: 0,
+            estimator: EstimatorKind::default(),
             controllers,
             active: 0,
             fallback: 0,
             blend: None,
             last_command: None,
             oracle_forces: false,
-            encoder_force_filter_s: ENCODER_FORCE_FILTER_S,
+            encoder_force_filter_s: None,
             filtered_forces_world_n: None,
         }
     }
@@ -211,12 +232,29 @@ impl ControlLoop {
         self.blend = None;
         self.last_command = None;
         self.filtered_forces_world_n = None;
+        self.estimators.reset();
+        self.samples_since_tick = 0;
+    }
+
+    /// The encoder's low-pass in force now, s.
+    pub fn effective_encoder_force_filter_s(&self) -> f64 {
+        self.encoder_force_filter_s.unwrap_or(self.estimator.encoder_force_filter_s())
+    }
+
+    /// One sensor sample, `dt_s` after the previous one: the estimators run at the sensor rate
+    /// (every physics step in simulation, every state message on a robot), the controllers at the
+    /// next [`tick`](Self::tick), which uses the latest estimate.
+    pub fn sense(&mut self, sensors: &Sensors, dt_s: f64) {
+        let sample =
+            SensorSample { q_rad: sensors.q_rad, dq_radps: sensors.dq_radps, tau_nm: sensors.tau_nm, imu: sensors.imu };
+        self.estimators.sample(&sample, dt_s);
+        self.samples_since_tick += 1;
     }
 
     /// The low-passed estimate (see [`ControlLoop::encoder_force_filter_s`]); a non-finite
     /// estimate is skipped so that it cannot poison the filter.
     fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2]) -> [Vector3<f64>; 2] {
-        let alpha = CONTROL_DT_S / (self.encoder_force_filter_s.max(0.0) + CONTROL_DT_S);
+        let alpha = CONTROL_DT_S / (self.effective_encoder_force_filter_s().max(0.0) + CONTROL_DT_S);
         let finite = |f: &Vector3<f64>| f.iter().all(|v| v.is_finite());
         let filtered = match self.filtered_forces_world_n {
             None => estimated.map(|f| if finite(&f) { f } else { Vector3::zeros() }),
@@ -233,11 +271,16 @@ impl ControlLoop {
         filtered
     }
 
-    /// One control tick.
+    /// One control tick. Uses the estimate of the last [`sense`](Self::sense)d sample, which
+    /// should be `sensors`; a caller that does not sense between ticks gets the estimators run
+    /// here, once per tick.
     pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
+        if self.samples_since_tick == 0 {
+            self.sense(sensors, CONTROL_DT_S);
+        }
+        self.samples_since_tick = 0;
         let torso = sensors.imu.orientation;
-        let g_torso = torso.inverse() * Vector3::new(0.0, 0.0, -crate::model::STANDARD_GRAVITY_MPS2);
-        let estimates = self.estimator.estimate(sensors.q_rad, sensors.tau_nm, &g_torso);
+        let estimates = self.estimators.latest(self.estimator).expect("sensed above");
         let estimated = estimates.map(|e| torso * e.force_n);
         let filtered = self.filter_estimate(estimated);
         let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
@@ -276,6 +319,7 @@ impl ControlLoop {
             controller: self.active_name().to_string(),
             command,
             output,
+            estimator: self.estimator,
             estimates,
             estimated_forces_world_n: estimated,
             encoder_forces_world_n: encoder_forces,

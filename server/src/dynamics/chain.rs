@@ -37,6 +37,26 @@ pub struct ChainData {
     pub angular_jacobian: Matrix3xX<f64>,
     /// Torques the joints must exert to hold the chain still against gravity, N m.
     pub gravity_torques: Vec<f64>,
+    /// Torques the joints must exert for the motion given to [`KinematicChain::inverse_dynamics`]
+    /// with nothing touching the chain, N m.
+    pub inverse_dynamics_torques: Vec<f64>,
+    /// Per body, root-frame axes: angular velocity, angular acceleration, and the origin's linear
+    /// acceleration minus gravity (scratch of the inverse dynamics).
+    angular_velocity: Vec<Vector3<f64>>,
+    angular_acceleration: Vec<Vector3<f64>>,
+    origin_acceleration: Vec<Vector3<f64>>,
+}
+
+/// How the chain's root body moves, in the root body's axes, as an IMU fixed to it measures it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RootMotion {
+    /// Angular velocity (world, in root axes), rad/s.
+    pub angular_velocity_radps: Vector3<f64>,
+    /// Angular acceleration, rad/s^2.
+    pub angular_acceleration_radps2: Vector3<f64>,
+    /// The root origin's linear acceleration minus gravity (what an accelerometer there reads:
+    /// at rest +9.81 upward), m/s^2. Gravity enters the dynamics only through this.
+    pub specific_force_mps2: Vector3<f64>,
 }
 
 impl KinematicChain {
@@ -93,6 +113,10 @@ impl KinematicChain {
             linear_jacobian: Matrix3xX::zeros(n),
             angular_jacobian: Matrix3xX::zeros(n),
             gravity_torques: vec![0.0; n],
+            inverse_dynamics_torques: vec![0.0; n],
+            angular_velocity: vec![Vector3::zeros(); n],
+            angular_acceleration: vec![Vector3::zeros(); n],
+            origin_acceleration: vec![Vector3::zeros(); n],
         }
     }
 
@@ -138,6 +162,69 @@ impl KinematicChain {
             let axis = body.rotation * self.axes[k];
             let lever_moment = moment - mass * body.translation.vector;
             data.gravity_torques[k] = axis.dot(&lever_moment.cross(&(-gravity_in_root)));
+        }
+    }
+
+    /// Newton-Euler inverse dynamics of the chain on a moving root, after
+    /// [`forward`](Self::forward): the joint torques (into `data.inverse_dynamics_torques`) that
+    /// give joint rates `dq` and accelerations `ddq` (chain order) while the root moves as `root`
+    /// says, with nothing touching the chain; `armature_kgm2` adds a rotor's reflected inertia
+    /// times `ddq` to each joint. With a force F on the tip the motors exert these torques minus
+    /// `J^T F`. At rest this equals [`gravity_torques`](Self::gravity_torques) for gravity
+    /// `-root.specific_force_mps2`.
+    ///
+    /// Classical (not spatial) accelerations, every vector in the root's axes: a uniform motion
+    /// of the root changes no force, so its linear velocity is not needed, only what an IMU on it
+    /// reads.
+    pub fn inverse_dynamics(
+        &self,
+        data: &mut ChainData,
+        dq: &[f64],
+        ddq: &[f64],
+        root: &RootMotion,
+        armature_kgm2: f64,
+    ) {
+        assert_eq!(dq.len(), self.len(), "chain inverse dynamics: dq has the wrong length");
+        assert_eq!(ddq.len(), self.len(), "chain inverse dynamics: ddq has the wrong length");
+        let (mut omega, mut alpha, mut acc) =
+            (root.angular_velocity_radps, root.angular_acceleration_radps2, root.specific_force_mps2);
+        let mut origin = Vector3::zeros();
+        // Outward: each body's angular motion and its origin's acceleration. Joint k's origin is
+        // fixed in body k-1, so it moves with that body.
+        for k in 0..self.len() {
+            let body = &data.root_from_body[k];
+            let axis = body.rotation * self.axes[k];
+            let r = body.translation.vector - origin;
+            acc += alpha.cross(&r) + omega.cross(&omega.cross(&r));
+            alpha += axis * ddq[k] + omega.cross(&(axis * dq[k]));
+            omega += axis * dq[k];
+            origin = body.translation.vector;
+            data.angular_velocity[k] = omega;
+            data.angular_acceleration[k] = alpha;
+            data.origin_acceleration[k] = acc;
+        }
+        // Inward: the force and moment (about the joint) each joint carries.
+        let mut force = Vector3::zeros();
+        let mut moment = Vector3::zeros();
+        let mut outer_origin = Vector3::zeros();
+        for k in (0..self.len()).rev() {
+            let body = &data.root_from_body[k];
+            let inertia = &self.inertias[k];
+            let o = body.translation.vector;
+            let (w, dw) = (data.angular_velocity[k], data.angular_acceleration[k]);
+            let c = body.rotation * inertia.com_m;
+            let com_acc = data.origin_acceleration[k] + dw.cross(&c) + w.cross(&w.cross(&c));
+            let rotational = body.rotation.to_rotation_matrix();
+            let inertia_root = rotational.matrix() * inertia.rotational_kgm2 * rotational.matrix().transpose();
+            let body_force = inertia.mass_kg * com_acc;
+            let body_moment = inertia_root * dw + w.cross(&(inertia_root * w));
+            // The outer joint's load acts at its origin.
+            let lever = if k + 1 < self.len() { outer_origin - o } else { Vector3::zeros() };
+            moment += lever.cross(&force) + body_moment + c.cross(&body_force);
+            force += body_force;
+            outer_origin = o;
+            let axis = body.rotation * self.axes[k];
+            data.inverse_dynamics_torques[k] = axis.dot(&moment) + armature_kgm2 * ddq[k];
         }
     }
 }

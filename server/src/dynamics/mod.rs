@@ -21,7 +21,7 @@ use nalgebra::{DMatrix, DVector, Isometry3, Point3, UnitQuaternion, Vector3};
 use crate::model::RobotModel;
 use spatial::{Force, Motion, force_to_parent, momentum, motion_to_child};
 
-pub use chain::{ChainData, KinematicChain};
+pub use chain::{ChainData, KinematicChain, RootMotion};
 
 /// The per-model workspace: results of the last algorithm run, and scratch space.
 #[derive(Clone, Debug)]

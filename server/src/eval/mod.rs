@@ -20,7 +20,8 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::control::{ControlLoop, Sensors, Targets};
+use crate::control::{ControlLoop, Targets};
+use crate::estimator::EstimatorKind;
 use crate::model::JointTables;
 use crate::sim::Simulator;
 
@@ -33,13 +34,22 @@ pub struct Protocol {
     pub force_range_n: [f64; 3],
     pub base_height_range_m: [f64; 2],
     pub oracle_forces: bool,
-    /// The low-pass on the estimate FAME's encoder sees, s ([`crate::control::ControlLoop`]).
-    #[serde(default = "default_force_filter")]
-    pub encoder_force_filter_s: f64,
+    /// The hand-force estimator that feeds the controllers (results written before it existed
+    /// used the quasi-static one).
+    #[serde(default = "quasi_static")]
+    pub estimator: EstimatorKind,
+    /// The low-pass on the estimate FAME's encoder sees, s ([`crate::control::ControlLoop`]);
+    /// `None`: the estimator's own. Results written before the estimator was selectable used 0.3 s.
+    #[serde(default = "quasi_static_filter")]
+    pub encoder_force_filter_s: Option<f64>,
 }
 
-fn default_force_filter() -> f64 {
-    crate::control::ENCODER_FORCE_FILTER_S
+fn quasi_static() -> EstimatorKind {
+    EstimatorKind::QuasiStatic
+}
+
+fn quasi_static_filter() -> Option<f64> {
+    Some(crate::control::ENCODER_FORCE_FILTER_S)
 }
 
 impl Default for Protocol {
@@ -50,7 +60,8 @@ impl Default for Protocol {
             force_range_n: [20.0, 20.0, 30.0],
             base_height_range_m: [0.7, 1.0],
             oracle_forces: false,
-            encoder_force_filter_s: crate::control::ENCODER_FORCE_FILTER_S,
+            estimator: EstimatorKind::default(),
+            encoder_force_filter_s: None,
         }
     }
 }
@@ -168,6 +179,7 @@ pub fn run_trial_observed(
     control.reset();
     control.switch_to(controller)?;
     control.oracle_forces = protocol.oracle_forces;
+    control.estimator = protocol.estimator;
     control.encoder_force_filter_s = protocol.encoder_force_filter_s;
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
@@ -179,12 +191,8 @@ pub fn run_trial_observed(
             sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
             forces_on = true;
         }
-        let state = sim.state();
-        let sensors = Sensors::from_sim(&state);
-        let report = control.tick(&sensors, &targets);
+        let (state, report) = crate::closed_loop::control_period(sim, control, &targets);
         fell_back |= report.fallback.is_some();
-        sim.set_command(report.command.clone());
-        sim.step_control();
         observe(&TickView { sim, state: &state, report: &report, targets: &targets });
         let status = sim.fall_status();
         if status.fallen {

@@ -34,7 +34,7 @@ pub fn record_trial(
 ) -> anyhow::Result<TrialResult> {
     let tables = JointTables::h12();
     let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
-    if controller != "com_balance" {
+    if !crate::control::is_built_in(controller) {
         let bundle =
             PolicyBundle::load(&policies.join(controller)).map_err(|e| anyhow::anyhow!("{controller}: {e}"))?;
         controllers.push(Box::new(PolicyController::new(controller, bundle, tables)));

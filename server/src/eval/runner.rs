@@ -43,9 +43,9 @@ impl EvalSummary {
     }
 }
 
-/// The controller names `fame eval` can run: `com_balance` and every loadable bundle folder.
+/// The controller names `fame eval` can run: the built-in ones and every bundle folder.
 pub fn available_controllers(policies_dir: &Path) -> Vec<String> {
-    let mut names = vec!["com_balance".to_string()];
+    let mut names: Vec<String> = crate::control::BUILT_IN.map(String::from).into();
     if let Ok(entries) = std::fs::read_dir(policies_dir) {
         let mut found: Vec<String> = entries
             .filter_map(|e| e.ok())
@@ -58,10 +58,11 @@ pub fn available_controllers(policies_dir: &Path) -> Vec<String> {
     names
 }
 
-/// Loads the bundles behind `names` (all but `com_balance`), failing with the bundle's error.
+/// Loads the bundles behind `names` (all but the built-in controllers), failing with the
+/// bundle's error.
 pub fn load_bundles(names: &[String], policies_dir: &Path) -> anyhow::Result<Vec<(String, PolicyBundle)>> {
     let mut out = Vec::new();
-    for name in names.iter().filter(|n| n.as_str() != "com_balance") {
+    for name in names.iter().filter(|n| !crate::control::is_built_in(n)) {
         let dir = policies_dir.join(name);
         let bundle = PolicyBundle::load(&dir).map_err(|e| anyhow::anyhow!("controller `{name}`: {e}"))?;
         out.push((name.clone(), bundle));

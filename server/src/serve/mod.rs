@@ -59,7 +59,7 @@ pub fn default_controller(available: &[String]) -> String {
             return preferred.to_string();
         }
     }
-    available.iter().find(|a| a.as_str() != "com_balance").cloned().unwrap_or_else(|| "com_balance".to_string())
+    available.iter().find(|a| !crate::control::is_built_in(a)).cloned().unwrap_or_else(|| "com_balance".to_string())
 }
 
 /// A running server (for tests and benchmarks; `fame serve` waits on it forever).
@@ -84,7 +84,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
     let available = crate::eval::runner::available_controllers(&options.policies);
     let mut bundles = Vec::new();
     let mut skipped = Vec::new();
-    for name in available.iter().filter(|n| n.as_str() != "com_balance") {
+    for name in available.iter().filter(|n| !crate::control::is_built_in(n)) {
         let dir = options.policies.join(name);
         // A broken bundle is reported and left out; the others (and com_balance) still serve.
         match crate::policy::PolicyBundle::load(&dir) {
@@ -96,7 +96,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         eprintln!("fame serve: skipping bundle {s}");
     }
     let names: Vec<String> =
-        std::iter::once("com_balance".to_string()).chain(bundles.iter().map(|(n, _)| n.clone())).collect();
+        crate::control::BUILT_IN.iter().map(|n| n.to_string()).chain(bundles.iter().map(|(n, _)| n.clone())).collect();
     let controller = match &options.controller {
         Some(c) if names.contains(c) => c.clone(),
         Some(c) => anyhow::bail!("no controller `{c}` (available: {})", names.join(", ")),
@@ -200,6 +200,7 @@ pub fn hello(
         "controllers": controllers,
         "controller": active,
         "skipped_bundles": skipped_bundles,
+        "estimators": crate::estimator::EstimatorKind::ALL.map(|k| k.name()),
         "period_s": robot_thread::PERIOD.as_secs_f64(),
         "limits": {
             "force_n": limits::FORCE_N,

@@ -102,6 +102,10 @@ pub enum ClientMessage {
     OracleForces {
         enabled: bool,
     },
+    /// Which hand-force estimator feeds the controllers (`quasi_static`, `dynamic`).
+    Estimator {
+        name: String,
+    },
     /// Start (true) or stop (false) writing this session to a Rerun `.rrd` file.
     Record {
         enabled: bool,
@@ -156,7 +160,7 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
 }
 
 /// The `type`s of [`ClientMessage`], as they are spelled on the wire.
-pub const MESSAGE_TYPES: [&str; 19] = [
+pub const MESSAGE_TYPES: [&str; 20] = [
     "hand_target",
     "joint",
     "upper_body",
@@ -174,6 +178,7 @@ pub const MESSAGE_TYPES: [&str; 19] = [
     "speed",
     "reset",
     "oracle_forces",
+    "estimator",
     "record",
     "probe",
 ];
@@ -252,6 +257,7 @@ mod tests {
             r#"{"type":"speed","value":2}"#,
             r#"{"type":"reset","preset":"C2","clear_forces":true}"#,
             r#"{"type":"oracle_forces","enabled":true}"#,
+            r#"{"type":"estimator","name":"quasi_static"}"#,
             r#"{"type":"record","enabled":true}"#,
             r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
         ];

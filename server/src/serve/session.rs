@@ -9,7 +9,7 @@ use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
 use super::protocol::{Ack, ClientMessage, Hands};
-use crate::control::{ControlLoop, Controller, PolicyController, Sensors, Targets, TickReport};
+use crate::control::{ControlLoop, Controller, PolicyController, Targets, TickReport};
 use crate::dynamics::{ChainData, KinematicChain};
 use crate::eval::Protocol;
 use crate::ik::{self, HandTarget, IkConfig};
@@ -230,13 +230,10 @@ impl Session {
     pub fn tick(&mut self) {
         let start = std::time::Instant::now();
         self.sim.set_hand_forces(self.forces_world_n[0], self.forces_world_n[1]);
-        let state = self.sim.state();
-        let report = self.control.tick(&Sensors::from_sim(&state), &self.targets);
+        let (state, report) = crate::closed_loop::control_period(&mut self.sim, &mut self.control, &self.targets);
         if let Some(why) = &report.fallback {
             self.notices.push(why.clone());
         }
-        self.sim.set_command(report.command.clone());
-        self.sim.step_control();
         let status = self.sim.fall_status();
         if status.fallen && self.fallen_at_s.is_none() {
             self.fallen_at_s = Some(self.sim.time_s());
@@ -364,6 +361,13 @@ impl Session {
                 self.log_event(Event::Reset { preset: preset.clone() });
             }
             ClientMessage::OracleForces { enabled } => self.control.oracle_forces = *enabled,
+            ClientMessage::Estimator { name } => {
+                let kind = crate::estimator::EstimatorKind::from_name(name)?;
+                if kind != self.control.estimator {
+                    self.control.estimator = kind;
+                    self.log_event(Event::Note(format!("hand-force estimator -> {kind}")));
+                }
+            }
             ClientMessage::Record { enabled: true } => {
                 let logger = self.logger.as_ref().ok_or("this server has no Rerun logger")?;
                 if let Some(path) = &self.recording {
@@ -479,6 +483,8 @@ impl Session {
             speed: self.speed as f32,
             controller: report.controller.clone(),
             oracle_forces: self.control.oracle_forces,
+            estimator: self.control.estimator.name(),
+            encoder_force_filter_s: self.control.effective_encoder_force_filter_s() as f32,
             fallen,
             fall_reason: self.fall_reason.clone(),
             standing_s: (self.fallen_at_s.unwrap_or(self.sim.time_s()) - self.standing_since_s) as f32,
@@ -569,6 +575,9 @@ pub struct StateFrame {
     pub speed: f32,
     pub controller: String,
     pub oracle_forces: bool,
+    /// The hand-force estimator feeding the controllers, and the low-pass the encoder adds, s.
+    pub estimator: &'static str,
+    pub encoder_force_filter_s: f32,
     pub fallen: bool,
     pub fall_reason: Option<String>,
     /// Time standing since the last reset (until the fall), s.

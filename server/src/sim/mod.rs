@@ -91,8 +91,13 @@ pub struct SimConfig {
     /// Ground friction coefficient and restitution.
     pub friction: f64,
     pub restitution: f64,
-    /// Standard deviation of the noise added to the reported joint torques, N m.
+    /// Standard deviations of the Gaussian noise on what the sensors report (ground truth stays
+    /// exact): joint torques (N m), joint rates (rad/s), the IMU's gyroscope (rad/s) and
+    /// accelerometer (m/s^2). [`SensorNoise::h12`] has figures for a real H1_2.
     pub torque_noise_nm: f64,
+    pub velocity_noise_radps: f64,
+    pub gyroscope_noise_radps: f64,
+    pub accelerometer_noise_mps2: f64,
     /// Derate the motors' torque with speed up to the URDF's velocity limit (see `step`).
     pub torque_speed_limit: bool,
     /// Solver iterations per step.
@@ -110,11 +115,44 @@ impl Default for SimConfig {
             friction: 1.0,
             restitution: 0.0,
             torque_noise_nm: 0.0,
+            velocity_noise_radps: 0.0,
+            gyroscope_noise_radps: 0.0,
+            accelerometer_noise_mps2: 0.0,
             torque_speed_limit: true,
             // rapier's iterations are substeps, each rebuilding the 33-DoF mass matrix (most of a
             // step's cost); one is enough at 5 ms for this contact scene (see the README).
             solver_iterations: 1,
             seed: 0,
+        }
+    }
+}
+
+/// Sensor noise levels (standard deviations) for [`SimConfig`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorNoise {
+    pub torque_nm: f64,
+    pub velocity_radps: f64,
+    pub gyroscope_radps: f64,
+    pub accelerometer_mps2: f64,
+}
+
+impl SensorNoise {
+    /// Figures for a real H1_2 (chosen, not measured on one; see the README's estimator section):
+    /// `tau_est` is the motor current times a torque constant, about 0.2 N m of noise on the arm
+    /// motors; joint rates from high-resolution encoders differentiated by the motor driver,
+    /// 0.02 rad/s; a MEMS IMU at 500 Hz, 0.005 rad/s and 0.05 m/s^2.
+    pub fn h12() -> SensorNoise {
+        SensorNoise { torque_nm: 0.2, velocity_radps: 0.02, gyroscope_radps: 0.005, accelerometer_mps2: 0.05 }
+    }
+
+    /// `config` with these noise levels.
+    pub fn apply(self, config: SimConfig) -> SimConfig {
+        SimConfig {
+            torque_noise_nm: self.torque_nm,
+            velocity_noise_radps: self.velocity_radps,
+            gyroscope_noise_radps: self.gyroscope_radps,
+            accelerometer_noise_mps2: self.accelerometer_mps2,
+            ..config
         }
     }
 }
@@ -434,12 +472,14 @@ impl Simulator {
             (q.to_vec(), dq.to_vec())
         };
         let mut tau_measured = self.tau_nm.clone();
-        if self.config.torque_noise_nm > 0.0 {
-            let noise = rand_distr::Normal::new(0.0, self.config.torque_noise_nm).expect("finite noise level");
-            for t in &mut tau_measured {
-                *t += self.rng.sample(noise);
-            }
-        }
+        let mut dq_measured = dq.clone();
+        let mut imu = self.sensors.imu;
+        let c = &self.config;
+        let rng = &mut self.rng;
+        add_noise(rng, c.torque_noise_nm, tau_measured.iter_mut());
+        add_noise(rng, c.velocity_noise_radps, dq_measured.iter_mut());
+        add_noise(rng, c.gyroscope_noise_radps, imu.gyroscope_radps.iter_mut());
+        add_noise(rng, c.accelerometer_noise_mps2, imu.accelerometer_mps2.iter_mut());
         let base = self.links.base_pose(&self.world);
         let (base_linvel, base_angvel) = self.links.base_velocity(&self.world);
         let hand_points = self.hand_frames.map(|f| {
@@ -449,10 +489,11 @@ impl Simulator {
         SimState {
             time_s: self.time_s,
             q_rad: q,
-            dq_radps: dq,
+            dq_radps: dq_measured,
+            dq_true_radps: dq,
             tau_measured_nm: tau_measured,
             tau_applied_nm: self.tau_nm.clone(),
-            imu: self.sensors.imu,
+            imu,
             base_pose: base,
             base_linvel_world_mps: base_linvel,
             base_angvel_world_radps: base_angvel,
@@ -488,5 +529,15 @@ impl Simulator {
     /// The torso's world orientation (what its IMU reports, noiseless).
     pub fn torso_orientation(&self) -> UnitQuaternion<f64> {
         self.links.body_pose(&self.world, self.links.torso_body).rotation
+    }
+}
+
+/// Adds zero-mean Gaussian noise of standard deviation `sigma` to each value (none at 0).
+fn add_noise<'v>(rng: &mut SmallRng, sigma: f64, values: impl Iterator<Item = &'v mut f64>) {
+    if sigma > 0.0 {
+        let noise = rand_distr::Normal::new(0.0, sigma).expect("finite noise level");
+        for v in values {
+            *v += rng.sample(noise);
+        }
     }
 }

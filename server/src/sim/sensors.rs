@@ -57,10 +57,14 @@ pub fn fall_status(pelvis_height_m: f64, torso_up_world: Vector3<f64>, non_foot_
 pub struct SimState {
     pub time_s: f64,
     pub q_rad: Vec<f64>,
+    /// What the motors report as joint rates: the true rates plus the configured noise.
     pub dq_radps: Vec<f64>,
+    /// Ground truth: the joint rates.
+    pub dq_true_radps: Vec<f64>,
     /// What the motors report (`tau_est`): the applied torque plus the configured noise.
     pub tau_measured_nm: Vec<f64>,
     pub tau_applied_nm: Vec<f64>,
+    /// The torso IMU, with the configured noise.
     pub imu: ImuReading,
     pub base_pose: Isometry3<f64>,
     pub base_linvel_world_mps: Vector3<f64>,

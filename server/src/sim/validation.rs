@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::{JointCommand, SimConfig, Simulator};
 use crate::dynamics::{self, Data};
-use crate::estimator::BimanualEstimator;
+use crate::estimator::{EstimatorKind, HandForceEstimators, SensorSample};
 use crate::model::JointTables;
 use crate::model::tables::GainSet;
 
@@ -166,32 +166,49 @@ pub struct EstimatorCase {
     pub near_singular: bool,
 }
 
-/// The estimated hand forces (world frame) from the simulator's measured torques.
-pub fn estimate_world(sim: &mut Simulator, estimator: &mut BimanualEstimator) -> ([Vector3<f64>; 2], bool) {
+/// Feeds the estimators the simulator's sensors after a physics step, `dt_s` after the last sample.
+pub fn sample_estimators(sim: &mut Simulator, estimators: &mut HandForceEstimators, dt_s: f64) {
     let state = sim.state();
+    let sample =
+        SensorSample { q_rad: &state.q_rad, dq_radps: &state.dq_radps, tau_nm: &state.tau_measured_nm, imu: &state.imu };
+    estimators.sample(&sample, dt_s);
+}
+
+/// The latest estimate of `kind`, world frame, and whether either hand is near singular.
+pub fn latest_world(sim: &Simulator, estimators: &HandForceEstimators, kind: EstimatorKind) -> ([Vector3<f64>; 2], bool) {
+    let e = estimators.latest(kind).expect("the estimators have sampled");
     let torso = sim.torso_orientation();
-    let g_torso = torso.inverse() * sim.gravity();
-    let e = estimator.estimate(&state.q_rad, &state.tau_measured_nm, &g_torso);
     ([torso * e[0].force_n, torso * e[1].force_n], e[0].near_singular || e[1].near_singular)
 }
 
-/// Pelvis fixed, arms in a preset, a force on each hand: the estimate once settled.
+/// Physics steps for `duration_s`, the estimators sampling after each.
+fn run_sampling(sim: &mut Simulator, estimators: &mut HandForceEstimators, duration_s: f64) {
+    let end = sim.time_s() + duration_s;
+    let dt = sim.config().physics_dt_s;
+    while sim.time_s() < end {
+        sim.step();
+        sample_estimators(sim, estimators, dt);
+    }
+}
+
+/// Pelvis fixed, arms in a preset, a force on each hand: `kind`'s estimate once settled.
 /// The left hand gets direction `i`, the right one the direction opposite in the list.
-pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64) -> Vec<EstimatorCase> {
+pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64, kind: EstimatorKind) -> Vec<EstimatorCase> {
     let tables = JointTables::h12();
     let q_ub = &tables.preset(preset).expect("known preset").q_ub;
     let (mut sim, _) = fixed_base(Some(q_ub), true);
     let start = sim.snapshot();
-    let mut estimator = BimanualEstimator::h12();
+    let mut estimators = HandForceEstimators::h12();
     let directions = cube_directions();
     let n = directions.len();
     let mut out = Vec::new();
     for i in 0..n {
         sim.restore(&start);
+        estimators.reset();
         let forces = [directions[i] * magnitude_n, directions[n - 1 - i] * magnitude_n];
         sim.set_hand_forces(forces[0], forces[1]);
-        run_for(&mut sim, settle_s);
-        let (estimate, near_singular) = estimate_world(&mut sim, &mut estimator);
+        run_sampling(&mut sim, &mut estimators, settle_s);
+        let (estimate, near_singular) = latest_world(&sim, &estimators, kind);
         let error = (0..2).map(|h| (estimate[h] - forces[h]).amax()).fold(0.0, f64::max);
         out.push(EstimatorCase {
             preset: preset.to_string(),
@@ -206,6 +223,7 @@ pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64) -> Vec<Es
 
 #[derive(Clone, Debug, Serialize)]
 pub struct SweepReport {
+    pub estimator: EstimatorKind,
     pub rmse_n: f64,
     pub max_error_n: f64,
     pub peak_joint_speed_radps: f64,
@@ -213,18 +231,34 @@ pub struct SweepReport {
 }
 
 /// Pelvis fixed, a constant force on both hands, the arms swept at `speed_radps` peak (shoulder
-/// pitch and elbow, sinusoidally around the nominal pose): the estimate's error each control tick.
-pub fn estimator_sweep(force_n: Vector3<f64>, speed_radps: f64, duration_s: f64) -> SweepReport {
+/// pitch and elbow, sinusoidally around the nominal pose), the estimators sampling every physics
+/// step: each estimator's error at every sample, with `noise` on the sensors if given.
+pub fn estimator_sweep(
+    force_n: Vector3<f64>,
+    speed_radps: f64,
+    duration_s: f64,
+    noise: Option<super::SensorNoise>,
+) -> Vec<SweepReport> {
     let (mut sim, q_nominal) = fixed_base(None, true);
+    if let Some(noise) = noise {
+        let config = noise.apply(sim.config().clone());
+        let start = sim.snapshot();
+        sim = Simulator::h12(config).expect("H12 simulator");
+        sim.restore(&start);
+    }
     sim.set_hand_forces(force_n, force_n);
+    let mut estimators = HandForceEstimators::h12();
     // Let the force settle before the sweep starts.
-    run_for(&mut sim, 2.0);
-    let mut estimator = BimanualEstimator::h12();
+    run_sampling(&mut sim, &mut estimators, 2.0);
     let amplitude = 0.5;
     let omega = speed_radps / amplitude;
     let swept = [13, 16, 20, 23];
     let t0 = sim.time_s();
-    let (mut sum_sq, mut max_error, mut samples, mut peak) = (0.0, 0.0f64, 0usize, 0.0f64);
+    let dt = sim.config().physics_dt_s;
+    let mut reports: Vec<SweepReport> = EstimatorKind::ALL
+        .map(|estimator| SweepReport { estimator, rmse_n: 0.0, max_error_n: 0.0, peak_joint_speed_radps: 0.0, samples: 0 })
+        .into();
+    let mut peak = 0.0f64;
     while sim.time_s() - t0 < duration_s {
         let t = sim.time_s() - t0;
         let command = sim.command_mut();
@@ -232,23 +266,25 @@ pub fn estimator_sweep(force_n: Vector3<f64>, speed_radps: f64, duration_s: f64)
             command.q_target_rad[j] = q_nominal[j] + amplitude * (omega * t).sin();
             command.dq_target_radps[j] = amplitude * omega * (omega * t).cos();
         }
-        sim.step_control();
-        let (estimate, _) = estimate_world(&mut sim, &mut estimator);
+        sim.step();
+        sample_estimators(&mut sim, &mut estimators, dt);
         let state = sim.state();
-        peak = swept.iter().map(|&j| state.dq_radps[j].abs()).fold(peak, f64::max);
-        for e in estimate {
-            let err = e - force_n;
-            sum_sq += err.norm_squared() / 3.0;
-            max_error = max_error.max(err.amax());
-            samples += 1;
+        peak = swept.iter().map(|&j| state.dq_true_radps[j].abs()).fold(peak, f64::max);
+        for report in &mut reports {
+            let (estimate, _) = latest_world(&sim, &estimators, report.estimator);
+            for e in estimate {
+                let err = e - force_n;
+                report.rmse_n += err.norm_squared() / 3.0;
+                report.max_error_n = report.max_error_n.max(err.amax());
+                report.samples += 1;
+            }
         }
     }
-    SweepReport {
-        rmse_n: (sum_sq / samples as f64).sqrt(),
-        max_error_n: max_error,
-        peak_joint_speed_radps: peak,
-        samples,
+    for r in &mut reports {
+        r.rmse_n = (r.rmse_n / r.samples as f64).sqrt();
+        r.peak_joint_speed_radps = peak;
     }
+    reports
 }
 
 #[derive(Clone, Debug, Serialize)]

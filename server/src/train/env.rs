@@ -64,6 +64,30 @@ pub struct EnvConfig {
     pub curriculum: CurriculumConfig,
     /// Random hand forces (Base+Curr, FAME).
     pub hand_forces: HandForceConfig,
+    /// Where FAME's encoder gets the hand forces.
+    pub encoder_forces: EncoderForces,
+}
+
+/// The hand forces FAME's encoder sees in training.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EncoderForces {
+    /// The forces applied, plus `noise.hand_force_n` (the paper's setting, as far as it says).
+    #[default]
+    Truth,
+    /// An estimator run on the simulated sensors at the physics rate, as at deployment.
+    QuasiStatic,
+    Dynamic,
+}
+
+impl EncoderForces {
+    fn estimator(self) -> Option<crate::estimator::EstimatorKind> {
+        match self {
+            EncoderForces::Truth => None,
+            EncoderForces::QuasiStatic => Some(crate::estimator::EstimatorKind::QuasiStatic),
+            EncoderForces::Dynamic => Some(crate::estimator::EstimatorKind::Dynamic),
+        }
+    }
 }
 
 impl Default for EnvConfig {
@@ -79,6 +103,7 @@ impl Default for EnvConfig {
             termination_penalty: -200.0,
             curriculum: CurriculumConfig::default(),
             hand_forces: HandForceConfig::default(),
+            encoder_forces: EncoderForces::Truth,
         }
     }
 }
@@ -128,6 +153,8 @@ pub struct StandEnv {
     next_force_s: [f64; 2],
     /// FAME: the context encoder's inputs, the newest H_z of them in the history's order.
     encoder: Option<EncoderInputs>,
+    /// FAME fed by an estimator: it samples the simulated sensors every physics step.
+    estimators: Option<crate::estimator::HandForceEstimators>,
 }
 
 /// The context encoder's input history. The environment keeps the encoder's *inputs*, not z:
@@ -137,6 +164,17 @@ struct EncoderInputs {
     history: History,
     /// Flattened, in the actor history's order.
     flat: Vec<f32>,
+}
+
+/// One sample of the simulated sensors for the estimators.
+fn sample_estimators(estimators: &mut crate::estimator::HandForceEstimators, s: &crate::sim::SimState, dt_s: f64) {
+    let sample = crate::estimator::SensorSample {
+        q_rad: &s.q_rad,
+        dq_radps: &s.dq_radps,
+        tau_nm: &s.tau_measured_nm,
+        imu: &s.imu,
+    };
+    estimators.sample(&sample, dt_s);
 }
 
 /// Toe and heel of the sole outline in the ankle-roll frame (SPEC 1), m.
@@ -153,6 +191,8 @@ impl StandEnv {
             spec,
             flat: Vec::new(),
         });
+        let estimators = (encoder.is_some() && config.encoder_forces.estimator().is_some())
+            .then(crate::estimator::HandForceEstimators::h12);
         let mut manifest = manifest.clone();
         manifest.encoder = None;
         manifest.observation.latent_in_step = false;
@@ -186,6 +226,7 @@ impl StandEnv {
             hand_forces_n: [[0.0; 3]; 2],
             next_force_s: [0.0; 2],
             encoder,
+            estimators,
             model,
             tables,
             config,
@@ -248,6 +289,9 @@ impl StandEnv {
         self.observation.reset();
         if let Some(e) = &mut self.encoder {
             e.history.clear();
+        }
+        if let Some(estimators) = &mut self.estimators {
+            estimators.reset();
         }
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
@@ -322,7 +366,7 @@ impl StandEnv {
             gyroscope_radps: s.imu.gyroscope_radps,
             projected_gravity: s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
             q_rad: &s.q_rad,
-            dq_radps: &s.dq_radps,
+            dq_radps: &s.dq_true_radps,
             ..input
         };
         let pelvis = s.base_pose.rotation;
@@ -333,7 +377,17 @@ impl StandEnv {
         if self.encoder.is_some() {
             // As the deployed controller builds it, from the measured upper-body joints (here
             // with the actor's noise) and hand forces (with their own noise).
-            let forces = [0, 1].map(|h| Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n)));
+            let estimated = self.config.encoder_forces.estimator().and_then(|kind| {
+                let estimators = self.estimators.as_mut()?;
+                if estimators.latest(kind).is_none() {
+                    sample_estimators(estimators, &s, crate::control::CONTROL_DT_S);
+                }
+                estimators.latest(kind).map(|e| e.map(|e| s.imu.orientation * e.force_n))
+            });
+            let forces = match estimated {
+                Some(forces) => forces,
+                None => [0, 1].map(|h| Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n))),
+            };
             let q_ub = self.tables.groups.upper_body.iter().map(|&j| q[j]);
             let torso_rad = s.q_rad[self.torso_joint];
             let e = self.encoder.as_mut().expect("encoder");
@@ -391,7 +445,7 @@ impl StandEnv {
             foot_force_n: s_q.foot_forces_world_n,
             knee_m: self.knees.map(|k| point(k, [0.0; 3]).coords),
             q_rad: s_q.q_rad,
-            dq_radps: s_q.dq_radps,
+            dq_radps: s_q.dq_true_radps,
         }
     }
 
@@ -403,13 +457,22 @@ impl StandEnv {
         for (a, v) in self.action.iter_mut().zip(action) {
             *a = (*v as f64).clamp(-clip, clip);
         }
-        self.dq_previous = self.sim.state().dq_radps;
+        self.dq_previous = self.sim.state().dq_true_radps;
         for j in 0..12 {
             self.command.q_target_rad[j] = self.tables.joints[j].default + self.manifest.action.scale * self.action[j];
         }
         self.update_upper_body();
         self.sim.set_command(self.command.clone());
-        self.sim.step_control();
+        match &mut self.estimators {
+            Some(estimators) => {
+                let dt = self.sim.config().physics_dt_s;
+                for _ in 0..crate::sim::DECIMATION {
+                    self.sim.step();
+                    sample_estimators(estimators, &self.sim.state(), dt);
+                }
+            }
+            None => self.sim.step_control(),
+        }
         self.steps += 1;
         if self.config.randomize && self.sim.time_s() >= self.next_push_s {
             let push = Randomization::push(&self.ranges, &mut self.rng);
@@ -597,5 +660,43 @@ mod tests {
             }
         }
         assert!(env.hand_forces_n.iter().any(|f| Vector3::from(*f).norm() > 1.0));
+    }
+
+    /// With `encoder_forces = "dynamic"` the encoder sees the dynamic estimator's output on the
+    /// simulated sensors (here against the applied forces: within 3 N on a robot that holds its
+    /// default pose under a zero action), not the truth plus noise.
+    #[test]
+    fn fame_can_see_the_estimate_instead_of_the_truth() {
+        let mut manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        manifest.encoder.as_mut().unwrap().force_scale = 0.05;
+        let config = EnvConfig {
+            randomize: false,
+            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
+            encoder_forces: EncoderForces::Dynamic,
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 11);
+        let mut worst = 0.0f64;
+        let mut exact = 0;
+        for step in 0..25 {
+            env.step(&[0.0; 12]);
+            let x = env.newest_encoder_input().to_vec();
+            let s = env.sim.state();
+            let (_, _, yaw) = s.base_pose.rotation.euler_angles();
+            let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
+            for h in 0..2 {
+                let f = to_heading * Vector3::from(env.hand_forces_n[h]);
+                for a in 0..3 {
+                    let seen = x[15 + 3 * h + a] as f64 / 0.05;
+                    exact += usize::from((seen - f[a]).abs() < 1e-9);
+                    // The first steps after a force is redrawn are the estimator's transient.
+                    if step >= 5 {
+                        worst = worst.max((seen - f[a]).abs());
+                    }
+                }
+            }
+        }
+        assert!(worst <= 3.0, "the estimate is within 3 N of the truth after its transient: {worst} N");
+        assert!(exact < 10, "the encoder sees an estimate, not the truth ({exact} exact entries)");
     }
 }

@@ -1,4 +1,5 @@
-//! Hand forces from joint torques, without wrist sensors (paper, SPEC 6):
+//! The paper's quasi-static estimator (`quasi_static`): hand forces from joint torques, without
+//! wrist sensors (SPEC 6):
 //!
 //! `F = -(J^T)^+ (tau - tau_g)` per hand, over that arm's seven joints.
 //!
@@ -17,7 +18,7 @@
 //! smoothly from zero as the smallest singular value of J falls below a threshold) and the
 //! estimate is flagged, with its conditioning reported so a UI can show how far to trust it.
 
-use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Matrix3xX, SymmetricEigen, Vector3};
 
 use crate::dynamics::{ChainData, KinematicChain};
 use crate::model::{JointTables, ModelError, RobotModel};
@@ -61,6 +62,7 @@ pub struct HandForceEstimator {
     chain: KinematicChain,
     data: ChainData,
     config: EstimatorConfig,
+    residual: Vec<f64>,
 }
 
 impl HandForceEstimator {
@@ -72,7 +74,7 @@ impl HandForceEstimator {
         config: EstimatorConfig,
     ) -> Result<HandForceEstimator, ModelError> {
         let chain = KinematicChain::new(model, torso_body, hand_frame)?;
-        Ok(HandForceEstimator { data: chain.data(), chain, config })
+        Ok(HandForceEstimator { data: chain.data(), residual: vec![0.0; chain.len()], chain, config })
     }
 
     pub fn chain(&self) -> &KinematicChain {
@@ -85,42 +87,11 @@ impl HandForceEstimator {
         assert_eq!(tau_arm.len(), self.chain.len(), "estimate: tau has the wrong length");
         self.chain.forward(&mut self.data, q_arm);
         self.chain.gravity_torques(&mut self.data, gravity_in_torso);
-        let jac = &self.data.linear_jacobian;
-        // J (tau - tau_g) and J J^T, accumulated column by column: no temporaries.
-        let mut j_residual = Vector3::zeros();
-        let mut jjt = Matrix3::zeros();
-        for (k, (tau, tau_g)) in tau_arm.iter().zip(&self.data.gravity_torques).enumerate() {
-            let column = jac.fixed_view::<3, 1>(0, k);
-            j_residual += column * (tau - tau_g);
-            jjt += column * column.transpose();
+        // J^T F = tau_g - tau.
+        for (r, (tau, tau_g)) in self.residual.iter_mut().zip(tau_arm.iter().zip(&self.data.gravity_torques)) {
+            *r = tau_g - tau;
         }
-        let eigen = SymmetricEigen::new(jjt);
-        let sigma_sq_min = eigen.eigenvalues.min().max(0.0);
-        let sigma_sq_max = eigen.eigenvalues.max().max(f64::MIN_POSITIVE);
-        let sigma_min_m = sigma_sq_min.sqrt();
-        let threshold = self.config.singular_threshold_m;
-        let near_singular = sigma_min_m < threshold;
-        let damping_m2 = if near_singular {
-            (1.0 - (sigma_min_m / threshold).powi(2)) * self.config.max_damping_m.powi(2)
-        } else {
-            0.0
-        };
-        // (J J^T + lambda^2 I)^-1 through the eigen-decomposition we already have.
-        let mut force_n = Vector3::zeros();
-        for i in 0..3 {
-            let u = eigen.eigenvectors.column(i);
-            let denominator = eigen.eigenvalues[i].max(0.0) + damping_m2;
-            if denominator > 0.0 {
-                force_n -= u * (u.dot(&j_residual) / denominator);
-            }
-        }
-        ForceEstimate {
-            force_n,
-            sigma_min_m,
-            inverse_condition: (sigma_sq_min / sigma_sq_max).sqrt(),
-            damping_m2,
-            near_singular,
-        }
+        force_from_joint_residual(&self.data.linear_jacobian, &self.residual, &self.config)
     }
 
     /// The torques the arm's motors measure at rest under a hand force `force_in_torso`:
@@ -194,4 +165,42 @@ pub fn gravity_in_frame(
     gravity_world: &Vector3<f64>,
 ) -> Vector3<f64> {
     world_from_frame.inverse() * gravity_world
+}
+
+/// The hand force F whose joint torques `J^T F` are `residual` (chain order, N m), through the
+/// damped pseudo-inverse `(J J^T + lambda^2 I)^-1 J` of the hand point's linear Jacobian `jac`:
+/// shared by every estimator, which differ only in how they get the residual.
+pub fn force_from_joint_residual(jac: &Matrix3xX<f64>, residual: &[f64], config: &EstimatorConfig) -> ForceEstimate {
+    // J r and J J^T, accumulated column by column: no temporaries.
+    let mut j_residual = Vector3::zeros();
+    let mut jjt = Matrix3::zeros();
+    for (k, r) in residual.iter().enumerate() {
+        let column = jac.fixed_view::<3, 1>(0, k);
+        j_residual += column * *r;
+        jjt += column * column.transpose();
+    }
+    let eigen = SymmetricEigen::new(jjt);
+    let sigma_sq_min = eigen.eigenvalues.min().max(0.0);
+    let sigma_sq_max = eigen.eigenvalues.max().max(f64::MIN_POSITIVE);
+    let sigma_min_m = sigma_sq_min.sqrt();
+    let threshold = config.singular_threshold_m;
+    let near_singular = sigma_min_m < threshold;
+    let damping_m2 =
+        if near_singular { (1.0 - (sigma_min_m / threshold).powi(2)) * config.max_damping_m.powi(2) } else { 0.0 };
+    // (J J^T + lambda^2 I)^-1 through the eigen-decomposition we already have.
+    let mut force_n = Vector3::zeros();
+    for i in 0..3 {
+        let u = eigen.eigenvectors.column(i);
+        let denominator = eigen.eigenvalues[i].max(0.0) + damping_m2;
+        if denominator > 0.0 {
+            force_n += u * (u.dot(&j_residual) / denominator);
+        }
+    }
+    ForceEstimate {
+        force_n,
+        sigma_min_m,
+        inverse_condition: (sigma_sq_min / sigma_sq_max).sqrt(),
+        damping_m2,
+        near_singular,
+    }
 }
