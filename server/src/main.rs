@@ -195,6 +195,21 @@ enum ProbeKind {
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
+    /// Which protocol trials are statically feasible at all (the ceiling of any controller).
+    Feasibility {
+        #[arg(long, value_delimiter = ',', default_values_t = ["C1".to_string(), "C2".into(), "C3".into(), "C4".into(), "C5".into()])]
+        configs: Vec<String>,
+        #[arg(long, default_value_t = 500)]
+        trials: usize,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Margin the centre of pressure needs inside the support polygon, m.
+        #[arg(long, default_value_t = 0.02)]
+        cop_margin: f64,
+        /// Where to write feasibility.json and the per-trial verdicts.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The largest mass suddenly hung from the hands (at 1 s) that the robot survives.
     StepLoad {
         #[arg(long, default_value = "com_balance")]
@@ -306,7 +321,11 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         "Standing success under the paper's protocol ({trials} trials per cell, seed {seed}{})",
         if oracle_forces { ", oracle forces" } else { "" }
     );
-    let md = report::markdown(&summary.results, &variants, &configs, &title);
+    // The statically feasible fraction of the same trials (a few ms per trial).
+    let mut check = fame::eval::feasibility::FeasibilityCheck::h12(Default::default());
+    let (ceiling, _) =
+        fame::eval::feasibility::ceiling(&mut check, &protocol, &configs, trials).map_err(|e| anyhow::anyhow!(e))?;
+    let md = report::markdown(&summary.results, &variants, &configs, &title, Some(&ceiling));
     std::fs::write(out.join("results.md"), &md)?;
     std::fs::write(out.join("results.csv"), report::csv(&summary.results, &variants, &configs))?;
     print!("{md}");
@@ -435,6 +454,33 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
                 );
             }
             println!("wrote {}", out.join("envelope.json").display());
+        }
+        ProbeKind::Feasibility { configs, trials, seed, cop_margin, out } => {
+            use fame::eval::feasibility::{self, FeasibilityCheck, FeasibilityConfig};
+            let protocol = Protocol { seed, ..Default::default() };
+            let mut check = FeasibilityCheck::h12(FeasibilityConfig { cop_margin_m: cop_margin, ..Default::default() });
+            let (cells, verdicts) =
+                feasibility::ceiling(&mut check, &protocol, &configs, trials).map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "Statically feasible trials of the paper's protocol (seed {seed}, {trials} per config, COP margin {:.0} mm)\n",
+                1000.0 * cop_margin
+            );
+            println!("| config | feasible % | trials | limited by |\n|---|---|---|---|");
+            for cfg in configs.iter().chain(std::iter::once(&"mean".to_string())) {
+                let cell = &cells[cfg];
+                let limits: Vec<String> = cell.limited_by.iter().map(|(k, n)| format!("{k} {n}")).collect();
+                println!("| {cfg} | {:.1} | {} | {} |", cell.feasible_pct, cell.trials, limits.join(", "));
+            }
+            if let Some(out) = out {
+                std::fs::create_dir_all(&out)?;
+                std::fs::write(out.join("feasibility.json"), serde_json::to_string_pretty(&cells)?)?;
+                let lines: Vec<String> = verdicts
+                    .iter()
+                    .map(|(spec, verdict)| serde_json::json!({ "trial": spec, "verdict": verdict }).to_string())
+                    .collect();
+                std::fs::write(out.join("feasibility_trials.jsonl"), lines.join("\n") + "\n")?;
+                println!("wrote {}", out.join("feasibility.json").display());
+            }
         }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
             let hands = parse_hands(&hands)?;

@@ -286,13 +286,7 @@ impl StanceModel {
         let (_, com) = dynamics::center_of_mass(&self.model, &self.data);
         let hands = self.hand_frames.map(|f| dynamics::frame_placement(&self.model, &self.data, f).translation.vector);
         let applied = m * gravity + forces[0] + forces[1];
-        let moment = com.cross(&(m * gravity)) + hands[0].cross(&forces[0]) + hands[1].cross(&forces[1]);
-        // p x W = M on the ground plane: p_y W_z = M_x, -p_x W_z = M_y.
-        let cop = if applied.z.abs() > 1e-9 {
-            Vector2::new(-moment.y / applied.z, moment.x / applied.z)
-        } else {
-            Vector2::new(f64::INFINITY, f64::INFINITY)
-        };
+        let cop = center_of_pressure(m, &com, &hands, forces);
         // The ground's reaction, split between the feet by the lever of the centre of pressure
         // across them; each foot's force acts at its own centreline, at the pressure's x.
         let reaction = -applied;
@@ -333,6 +327,42 @@ impl StanceModel {
             shift_clamped,
         }
     }
+}
+
+/// The centre of pressure on the ground (z = 0) that holds a body of mass `mass_kg` with its
+/// centre of mass at `com_m` still under gravity and `forces_n` at `hands_m` (infinite when the
+/// forces lift it): `p x W = M` on the ground plane, `p_y W_z = M_x`, `-p_x W_z = M_y`.
+pub fn center_of_pressure(
+    mass_kg: f64,
+    com_m: &Vector3<f64>,
+    hands_m: &[Vector3<f64>; 2],
+    forces_n: &[Vector3<f64>; 2],
+) -> Vector2<f64> {
+    let weight = Vector3::new(0.0, 0.0, -mass_kg * STANDARD_GRAVITY_MPS2);
+    let applied = weight + forces_n[0] + forces_n[1];
+    let moment = com_m.cross(&weight) + hands_m[0].cross(&forces_n[0]) + hands_m[1].cross(&forces_n[1]);
+    if applied.z < -1e-9 {
+        Vector2::new(-moment.y / applied.z, moment.x / applied.z)
+    } else {
+        Vector2::new(f64::INFINITY, f64::INFINITY)
+    }
+}
+
+/// The box, in the stance frame, that the two soles' corners span, shrunk by `margin_m` on every
+/// side: (lower corner, upper corner).
+pub fn support_box(feet: &[Isometry3<f64>; 2], margin_m: f64) -> (Vector2<f64>, Vector2<f64>) {
+    let mut lo = Vector2::repeat(f64::INFINITY);
+    let mut hi = Vector2::repeat(f64::NEG_INFINITY);
+    for f in feet {
+        for x in SOLE_X_M {
+            for side in [-1.0, 1.0] {
+                let c = (f * Point3::new(x, side * SOLE_HALF_WIDTH_M, 0.0)).coords.xy();
+                lo = lo.inf(&c);
+                hi = hi.sup(&c);
+            }
+        }
+    }
+    (lo.add_scalar(margin_m), hi.add_scalar(-margin_m))
 }
 
 /// `angle` wrapped to (-pi, pi].

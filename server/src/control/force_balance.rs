@@ -22,7 +22,8 @@ use crate::dynamics::{self, Data};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::sim::JointCommand;
-use crate::statics::{StanceModel, StanceRequest};
+use crate::model::STANDARD_GRAVITY_MPS2;
+use crate::statics::{self, StanceModel, StanceRequest};
 
 /// Tuning that the physics does not fix.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,6 +44,12 @@ pub struct ForceBalanceConfig {
     pub lean_per_m_rad: f64,
     pub lean_from_height_m: f64,
     pub max_lean_rad: f64,
+    /// How far the ankle feedback may move each foot's centre of pressure from where the statics
+    /// puts it (pitch: along the sole, roll: across it), m: the sole's half-length and half-width
+    /// less a margin.
+    pub ankle_lever_m: [f64; 2],
+    /// How close the feedback may bring the centre of pressure to the support polygon's edge, m.
+    pub cop_margin_m: f64,
 }
 
 impl Default for ForceBalanceConfig {
@@ -55,6 +62,8 @@ impl Default for ForceBalanceConfig {
             lean_per_m_rad: 1.0,
             lean_from_height_m: 1.0,
             max_lean_rad: 0.3,
+            ankle_lever_m: [0.10, 0.025],
+            cop_margin_m: 0.03,
         }
     }
 }
@@ -70,14 +79,27 @@ pub struct ForceBalanceController {
     gains: JointCommand,
     upper_body: Vec<usize>,
     ankles: [[usize; 2]; 2],
+    /// Hip pitch and roll, left and right.
+    hips: [[usize; 2]; 2],
     default_q: Vec<f64>,
     forces_n: Option<[Vector3<f64>; 2]>,
     height_m: Option<f64>,
+    /// The feet's placement in the stance frame that the legs hold.
+    feet_m: Option<[Isometry3<f64>; 2]>,
+}
+
+/// Whether a foot is further than 8 cm or 0.3 rad from its held placement (each foot against
+/// the held one, both in the stance frame of the moment).
+fn feet_moved(held: &[Isometry3<f64>; 2], now: &[Isometry3<f64>; 2]) -> bool {
+    held.iter().zip(now).any(|(a, b)| {
+        let d = a.inverse() * b;
+        d.translation.vector.norm() > 0.08 || d.rotation.angle() > 0.3
+    })
 }
 
 impl ForceBalanceController {
     pub fn new(model: &RobotModel, tables: &JointTables) -> ForceBalanceController {
-        let index = |n: &str| tables.index(n).expect("H12 ankle joint");
+        let index = |n: &str| tables.index(n).expect("H12 leg joint");
         let imu = model.frame(&tables.frames.imu).expect("IMU frame").clone();
         let mut stance = StanceModel::new(model, tables).expect("the model and tables agree");
         stance.seed_legs(&tables.default_pose());
@@ -94,10 +116,15 @@ impl ForceBalanceController {
                 [index("left_ankle_pitch_joint"), index("left_ankle_roll_joint")],
                 [index("right_ankle_pitch_joint"), index("right_ankle_roll_joint")],
             ],
+            hips: [
+                [index("left_hip_pitch_joint"), index("left_hip_roll_joint")],
+                [index("right_hip_pitch_joint"), index("right_hip_roll_joint")],
+            ],
             default_q: tables.default_pose(),
             model: model.clone(),
             forces_n: None,
             height_m: None,
+            feet_m: None,
         }
     }
 
@@ -126,6 +153,7 @@ impl super::Controller for ForceBalanceController {
         self.ankle.reset();
         self.forces_n = None;
         self.height_m = None;
+        self.feet_m = None;
         self.stance.seed_legs(&self.default_q);
     }
 
@@ -147,7 +175,8 @@ impl super::Controller for ForceBalanceController {
                 y
             }
             (Some(y), false) => y,
-            (None, true) => measured,
+            // From zero: the first estimate comes before the estimator has a history.
+            (None, true) => measured.map(|x| alpha * x),
             (None, false) => [Vector3::zeros(); 2],
         };
         self.forces_n = Some(forces);
@@ -169,12 +198,35 @@ impl super::Controller for ForceBalanceController {
             cop_target_m: Vector2::zeros(),
             max_shift_m: Vector2::new(mx, my),
         };
-        let stance = self.stance.solve(&request, &now.feet);
+        // The feet where they were when the robot last stood still on both (a slipping or lifting
+        // foot is pulled back instead of followed: following it would leave the leg without
+        // stiffness), unless they have clearly moved.
+        let feet = match self.feet_m {
+            Some(feet) if !feet_moved(&feet, &now.feet) => feet,
+            _ => {
+                self.feet_m = Some(now.feet);
+                now.feet
+            }
+        };
+        let stance = self.stance.solve(&request, &feet);
 
         // Feedback: the measured centre of mass (the robot as it stands, tilt from the IMU)
         // against the stance's.
         let offset = ComOffset { offset_m: (now.com_m - stance.com_m).xy(), com_height_m: stance.com_m.z };
         let [pitch, roll] = self.ankle.torques(&offset, dt);
+        // The feed-forward holds the stance with the centre of pressure at its target; the
+        // feedback moves it from there by u / W, and may not move it out of the support polygon
+        // (less a margin), or a foot lifts and the robot spins on the other.
+        let weight = self.stance.mass_kg() * STANDARD_GRAVITY_MPS2 - forces[0].z - forces[1].z;
+        let (lo, hi) = statics::support_box(&feet, self.config.cop_margin_m);
+        let [pitch, roll] = if weight > 1.0 && stance.cop_m.iter().all(|v| v.is_finite()) {
+            let u = Vector2::new(2.0 * pitch, -2.0 * roll);
+            let cop = (stance.cop_m + u / weight).sup(&lo).inf(&hi);
+            let u = weight * (cop - stance.cop_m);
+            [u.x / 2.0, -u.y / 2.0]
+        } else {
+            [pitch, roll]
+        };
 
         let mut command = self.gains.clone();
         command.q_target_rad.clone_from(&stance.q_rad);
@@ -182,9 +234,21 @@ impl super::Controller for ForceBalanceController {
             command.q_target_rad[j] = q;
         }
         command.tau_ff_nm.clone_from(&stance.tau_nm);
-        for [p, r] in self.ankles {
-            command.tau_ff_nm[p] += pitch;
-            command.tau_ff_nm[r] += roll;
+        // Each foot takes only what keeps its centre of pressure on the sole, inside a margin: a
+        // larger ankle torque tips the foot onto an edge, and the flat-foot stance is lost.
+        // The rest goes to the hips (the hip strategy): with both feet flat, the legs and the
+        // pelvis form a four-bar linkage whose sway is driven alike by a hip torque and the
+        // opposite ankle torque, and a hip torque shifts the load between the feet instead of onto
+        // one foot's edge.
+        for (([p, r], [hp, hr]), ground) in self.ankles.into_iter().zip(self.hips).zip(&stance.foot_forces_n) {
+            let normal = ground.z.max(0.0);
+            let [pitch_lever, roll_lever] = self.config.ankle_lever_m;
+            let ankle_pitch = pitch.clamp(-normal * pitch_lever, normal * pitch_lever);
+            let ankle_roll = roll.clamp(-normal * roll_lever, normal * roll_lever);
+            command.tau_ff_nm[p] += ankle_pitch;
+            command.tau_ff_nm[r] += ankle_roll;
+            command.tau_ff_nm[hp] -= pitch - ankle_pitch;
+            command.tau_ff_nm[hr] -= roll - ankle_roll;
         }
         Ok(super::TickOutput { command, ..Default::default() })
     }

@@ -10,6 +10,7 @@
 //! only, so every controller meets the same forces and commands (paired comparison), and a
 //! trial's outcome does not depend on which worker ran it.
 
+pub mod feasibility;
 pub mod plots;
 pub mod probes;
 pub mod recording;
@@ -129,6 +130,10 @@ pub struct TrialResult {
     pub sim_time_s: f64,
     /// Whether the controller failed and `com_balance` finished the trial.
     pub fell_back: bool,
+    /// The pelvis height above the ground at the end, m (h_cmd tracking; results written before
+    /// it was recorded have none).
+    #[serde(default)]
+    pub final_base_height_m: Option<f64>,
 }
 
 /// Runs one trial on `sim` with `control` (whose controller `controller` becomes active).
@@ -208,5 +213,6 @@ pub fn run_trial_observed(
         fall_reason: fall.and_then(|f| f.1),
         sim_time_s: sim.time_s(),
         fell_back,
+        final_base_height_m: Some(sim.body_pose(0).translation.z),
     })
 }

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 
 use super::TrialResult;
+use super::feasibility::Ceiling;
 use crate::policy::Variant;
 
 /// The paper's success rates (%), Table "success rates per configuration".
@@ -85,11 +86,16 @@ pub fn table(results: &[TrialResult], controllers: &[String], configs: &[String]
 
 /// Markdown: a row per configuration and the mean; per controller our rate with its interval,
 /// and the paper's rate for the variant that controller is (where it is one of the paper's).
+///
+/// With `ceiling`, a last column gives the statically feasible fraction of the same trials (no
+/// controller can do better); below the table, each controller's h_cmd tracking in the trials it
+/// stood.
 pub fn markdown(
     results: &[TrialResult],
     controllers: &[(String, Option<Variant>)],
     configs: &[String],
     title: &str,
+    ceiling: Option<&BTreeMap<String, Ceiling>>,
 ) -> String {
     let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
     let cells = table(results, &names, configs);
@@ -102,12 +108,18 @@ pub fn markdown(
             let _ = write!(s, " paper {} |", v.label());
         }
     }
+    if ceiling.is_some() {
+        s += " statically feasible |";
+    }
     s += "\n|---|";
     for (_, variant) in controllers {
         s += "---|";
         if variant.is_some() {
             s += "---|";
         }
+    }
+    if ceiling.is_some() {
+        s += "---|";
     }
     s += "\n";
     for cfg in configs.iter().map(String::as_str).chain(std::iter::once("mean")) {
@@ -124,9 +136,43 @@ pub fn markdown(
                 }
             }
         }
+        if let Some(ceiling) = ceiling {
+            match ceiling.get(cfg) {
+                Some(c) => {
+                    let _ = write!(s, " {:.1} |", c.feasible_pct);
+                }
+                None => s += " |",
+            }
+        }
         s += "\n";
     }
+    let tracking: Vec<String> = names.iter().filter_map(|c| height_tracking(results, c)).collect();
+    if !tracking.is_empty() {
+        s += "\nh_cmd tracking at the end, trials that stood: ";
+        s += &tracking.join("; ");
+        s += ".\n";
+    }
     s
+}
+
+/// "`controller`: median |h - h_cmd| X cm, Y % within 3 cm", over the trials it stood that
+/// recorded their final height.
+pub fn height_tracking(results: &[TrialResult], controller: &str) -> Option<String> {
+    let mut errors: Vec<f64> = results
+        .iter()
+        .filter(|r| r.controller == controller && r.success)
+        .filter_map(|r| r.final_base_height_m.map(|h| (h - r.spec.base_height_m).abs()))
+        .collect();
+    if errors.is_empty() {
+        return None;
+    }
+    errors.sort_by(f64::total_cmp);
+    let within = errors.iter().filter(|&&e| e <= 0.03).count();
+    Some(format!(
+        "{controller} median {:.1} cm, {:.0} % within 3 cm",
+        100.0 * errors[errors.len() / 2],
+        100.0 * within as f64 / errors.len() as f64
+    ))
 }
 
 pub fn csv(results: &[TrialResult], controllers: &[(String, Option<Variant>)], configs: &[String]) -> String {
