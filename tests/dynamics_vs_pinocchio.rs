@@ -1,6 +1,7 @@
 //! The dynamics module against Pinocchio (the library the paper uses), on Unitree's official
 //! URDF and on the project's own model: link placements, hand-point and torso Jacobians,
-//! generalized gravity, RNEA and centre of mass at >= 200 random floating-base configurations.
+//! generalized gravity, RNEA, the mass matrix (CRBA) and centre of mass at >= 200 random
+//! floating-base configurations.
 
 mod common;
 
@@ -35,6 +36,7 @@ struct Sample {
     jacobians: HashMap<String, Vec<Vec<f64>>>,
     gravity: Vec<f64>,
     rnea: Vec<f64>,
+    mass_matrix: Vec<Vec<f64>>,
     com: [f64; 3],
     mass: f64,
 }
@@ -118,6 +120,13 @@ fn compare(model: &RobotModel, reference: &Reference, label: &str) {
         let r_worst = worst.entry("rnea").or_default();
         for i in 0..nv {
             r_worst.check(|| format!("sample {s} tau[{i}]"), tau[i], sample.rnea[i]);
+        }
+        let m = dynamics::mass_matrix(model, &mut data, &base, &sample.q).clone();
+        let m_worst = worst.entry("mass matrix (CRBA)").or_default();
+        for r in 0..nv {
+            for c in 0..nv {
+                m_worst.check(|| format!("sample {s} M[{r},{c}]"), m[(r, c)], sample.mass_matrix[r][c]);
+            }
         }
     }
     let mut labels: Vec<_> = worst.keys().copied().collect();

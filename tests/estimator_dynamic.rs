@@ -68,7 +68,12 @@ fn arm_inverse_dynamics_equals_the_whole_tree_arm_rows() {
             for (k, &j) in chain.joints.iter().enumerate() {
                 let error = (chain_data.inverse_dynamics_torques[k] - whole[6 + j]).abs();
                 worst = worst.max(error);
-                assert!(error < 1e-9, "{hand} joint {j}: {} vs {}", chain_data.inverse_dynamics_torques[k], whole[6 + j]);
+                assert!(
+                    error < 1e-9,
+                    "{hand} joint {j}: {} vs {}",
+                    chain_data.inverse_dynamics_torques[k],
+                    whole[6 + j]
+                );
             }
         }
     }
@@ -158,8 +163,8 @@ fn standing_errors(
             if sim.time_s() > settle_s {
                 for kind in EstimatorKind::ALL {
                     let e = world_estimates(&estimators, &s, kind);
-                    for h in 0..2 {
-                        errors[kind as usize].add(&(e[h] - s.hand_forces_world_n[h]));
+                    for (estimate, truth) in e.iter().zip(&s.hand_forces_world_n) {
+                        errors[kind as usize].add(&(estimate - truth));
                     }
                 }
             }
@@ -186,7 +191,8 @@ fn com_balance() -> ControlLoop {
 
 fn trained_fame() -> ControlLoop {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
-    let bundle = PolicyBundle::load(&dir).unwrap_or_else(|e| panic!("the trained FAME bundle in {}: {e}", dir.display()));
+    let bundle =
+        PolicyBundle::load(&dir).unwrap_or_else(|e| panic!("the trained FAME bundle in {}: {e}", dir.display()));
     let tables = JointTables::h12();
     let fame: Box<dyn Controller> = Box::new(PolicyController::new("fame", bundle, tables));
     let mut control = ControlLoop::new(urdf::h12(), tables, vec![fame]);
@@ -203,7 +209,8 @@ fn dynamic_estimate_within_3_n_on_the_standing_robot() {
     let force = Vector3::<f64>::new(10.0, 8.0, -21.5); // 25 N
     assert!((force.norm() - 25.0).abs() < 0.1);
     let noisy = SensorNoise::h12().apply(SimConfig::default());
-    let cases: [(&str, fn() -> ControlLoop, SimConfig, &str); 5] = [
+    type Case = (&'static str, fn() -> ControlLoop, SimConfig, &'static str);
+    let cases: [Case; 5] = [
         ("com_balance", com_balance, SimConfig::default(), "nominal"),
         ("com_balance", com_balance, SimConfig::default(), "C4"),
         ("com_balance, H1_2 sensor noise", com_balance, noisy.clone(), "nominal"),

@@ -112,7 +112,11 @@ fn squats_to_h_cmd_0_7_m() {
         let ours = run("force_balance", preset, [down(kg), down(kg)], 0.7, 10.0);
         eprintln!("{label} at h_cmd 0.7 m: force_balance {ours}");
         assert!(ours.stood, "{label}: {ours}");
-        assert!((ours.final_height_m - 0.7).abs() <= 0.03, "{label}: pelvis at {:.3} m for h_cmd 0.7", ours.final_height_m);
+        assert!(
+            (ours.final_height_m - 0.7).abs() <= 0.03,
+            "{label}: pelvis at {:.3} m for h_cmd 0.7",
+            ours.final_height_m
+        );
     }
 }
 

@@ -221,7 +221,7 @@ fn srv_preset(hello: &Value, id: &str) -> Vec<f64> {
 async fn controllers_switch_and_the_probe_reports() {
     let srv = server(policies_with_fixture("serve-policies"), Some("com_balance")).await;
     let mut c = Client::connect(srv.addr).await;
-    assert_eq!(c.hello["controllers"], json!(["com_balance", "fame_fixture"]));
+    assert_eq!(c.hello["controllers"], json!(["com_balance", "force_balance", "fame_fixture"]));
     assert!(c.hello["skipped_bundles"][0].as_str().unwrap().starts_with("broken"));
     c.ok(json!({"type": "controller", "name": "fame_fixture"})).await;
     let s = c.frame_where(Duration::from_secs(1), |s| s["controller"] == "fame_fixture").await;

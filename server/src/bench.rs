@@ -145,6 +145,10 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
         black_box(dynamics::rnea(model, &mut data, black_box(&base), black_box(&q), &v, &a, &gravity));
     }));
 
+    out.push(measure("whole tree: mass matrix (CRBA)", budget, || {
+        black_box(dynamics::mass_matrix(model, &mut data, black_box(&base), black_box(&q)));
+    }));
+
     let (chain, ik_data) = (&chains[0], &mut chain_data[0]);
     let mut q_start = vec![0.0; chain.len()];
     chain.gather(&q, &mut q_start);

@@ -225,7 +225,8 @@ impl StanceModel {
                     orientation: Some(target.rotation.to_rotation_matrix()),
                 };
                 let result = ik::solve(&leg.chain, &mut leg.data, &leg.q, &goal, &self.ik);
-                ik_error = ik_error.max(result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad);
+                ik_error =
+                    ik_error.max(result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad);
                 leg.q.copy_from_slice(&result.q);
                 for (&j, &v) in leg.chain.joints.iter().zip(&leg.q) {
                     q[j] = v;
@@ -235,7 +236,8 @@ impl StanceModel {
             let (_, com) = dynamics::center_of_mass(&self.model, &self.data);
             let p = pelvis.translation.vector;
             let c_rel = com - p;
-            let hands = self.hand_frames.map(|f| dynamics::frame_placement(&self.model, &self.data, f).translation.vector);
+            let hands =
+                self.hand_frames.map(|f| dynamics::frame_placement(&self.model, &self.data, f).translation.vector);
             let (mut num_x, mut num_y, mut fz) = (0.0, 0.0, 0.0);
             for (h, f) in hands.iter().zip(&forces) {
                 let r = h - p;
@@ -258,8 +260,10 @@ impl StanceModel {
         pelvis = place(&shift);
         for (leg, foot) in self.legs.iter_mut().zip(feet) {
             let target = pelvis.inverse() * foot;
-            let goal =
-                HandTarget { position_m: target.translation.vector, orientation: Some(target.rotation.to_rotation_matrix()) };
+            let goal = HandTarget {
+                position_m: target.translation.vector,
+                orientation: Some(target.rotation.to_rotation_matrix()),
+            };
             let result = ik::solve(&leg.chain, &mut leg.data, &leg.q, &goal, &self.ik);
             ik_error = result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad;
             leg.q.copy_from_slice(&result.q);
@@ -290,11 +294,13 @@ impl StanceModel {
         // The ground's reaction, split between the feet by the lever of the centre of pressure
         // across them; each foot's force acts at its own centreline, at the pressure's x.
         let reaction = -applied;
-        let centre = |f: &Isometry3<f64>| (f * Point3::new(0.5 * (SOLE_X_M[0] + SOLE_X_M[1]), 0.0, -SOLE_DEPTH_M)).coords;
+        let centre =
+            |f: &Isometry3<f64>| (f * Point3::new(0.5 * (SOLE_X_M[0] + SOLE_X_M[1]), 0.0, -SOLE_DEPTH_M)).coords;
         let centres = feet.map(|f| centre(&f));
         let across = centres[0] - centres[1];
         let share_left = if across.xy().norm_squared() > 1e-12 {
-            ((Vector3::new(cop.x, cop.y, 0.0) - centres[1]).xy().dot(&across.xy()) / across.xy().norm_squared()).clamp(0.0, 1.0)
+            ((Vector3::new(cop.x, cop.y, 0.0) - centres[1]).xy().dot(&across.xy()) / across.xy().norm_squared())
+                .clamp(0.0, 1.0)
         } else {
             0.5
         };

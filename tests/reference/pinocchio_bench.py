@@ -90,6 +90,7 @@ def main():
         "estimator dynamic: both hands": measure(dynamic, budget),
         "whole tree: FK + 3 frame Jacobians + gravity": measure(tick, budget),
         "whole tree: RNEA": measure(lambda: pin.rnea(model, data, q, v, a), budget),
+        "whole tree: mass matrix (CRBA)": measure(lambda: pin.crba(model, data, q), budget),
     }
     print(json.dumps(out))
 

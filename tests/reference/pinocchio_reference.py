@@ -4,7 +4,8 @@
 For random configurations of a URDF with a free-flyer base (random position and orientation,
 joints uniform within their limits, random velocities and accelerations) it writes, as JSON:
 the world placement of every link frame, the 6 x nv LOCAL_WORLD_ALIGNED Jacobians of both hand
-points and of the torso, the generalized gravity, RNEA, and the centre of mass.
+points and of the torso, the generalized gravity, RNEA, the joint-space mass matrix (CRBA) and the
+centre of mass.
 
 The hand points are the centres of mass of the wrist_yaw links, read from Pinocchio's own model
 (the project defines them so), so nothing here depends on the project's code.
@@ -17,6 +18,11 @@ import sys
 
 import numpy as np
 import pinocchio as pin
+
+
+def symmetric(m):
+    upper = np.triu(m)
+    return upper + np.triu(upper, 1).T
 
 
 def main():
@@ -74,6 +80,8 @@ def main():
             "jacobians": jacobians,
             "gravity": pin.computeGeneralizedGravity(model, data, q).tolist(),
             "rnea": pin.rnea(model, data, q, v, a).tolist(),
+            # crba fills the upper triangle only.
+            "mass_matrix": symmetric(pin.crba(model, data, q)).tolist(),
             "com": pin.centerOfMass(model, data, q).tolist(),
             "mass": float(pin.computeTotalMass(model)),
         })

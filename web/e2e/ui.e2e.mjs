@@ -196,6 +196,42 @@ try {
     check('switch controller', false, { options, why: 'only one controller offered' });
   }
 
+  // 4d. The force-aware controller holds the "hold" demo (5 kg in both hands at C1), which every
+  // other controller drops within a few seconds, and stays up while the left hand is dragged.
+  if (options.includes('force_balance')) {
+    await page.selectOption('#reset-preset', 'C1');
+    await page.check('#reset-clear');
+    await page.click('#reset');
+    await waitState(() => window.fame.state.time_s < 1.0);
+    await page.selectOption('#controller', 'force_balance');
+    const onForceBalance = await waitState(() => window.fame.state.controller === 'force_balance');
+    await page.fill('#mass', '5');
+    await page.click('[data-load="both"]');
+    const held = await waitState(() => window.fame.state.hands.every((h) => Math.abs(h.force_true_n[2] + 5 * 9.81) < 0.1));
+    const t0 = (await state()).time_s;
+    await waitState((t) => window.fame.state.time_s > t + 8, t0, 30000);
+    const s8 = await state();
+    await page.selectOption('#drag-mode', 'pose');
+    const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
+    await page.mouse.move(hand.x, hand.y);
+    await page.mouse.down();
+    for (let k = 1; k <= 8; k++) {
+      await page.mouse.move(hand.x + 4 * k, hand.y - 4 * k);
+      await page.waitForTimeout(30);
+    }
+    await page.mouse.up();
+    await page.waitForTimeout(2000);
+    const sDrag = await state();
+    check('force_balance holds 5 kg in both hands', onForceBalance && held && !s8.fallen && !sDrag.fallen
+      && s8.time_s > t0 + 8 && Math.abs(s8.base_height_m - s8.base_height_command_m) < 0.03,
+    { held, fallen_after_8_s: s8.fallen, fallen_after_drag: sDrag.fallen, base_height_m: s8.base_height_m, h_cmd: s8.base_height_command_m });
+    await page.click('#clear-forces');
+    await page.selectOption('#controller', 'com_balance');
+    await waitState(() => window.fame.state.controller === 'com_balance');
+  } else {
+    check('force_balance offered', false, { options });
+  }
+
   // 5. Reset to C3: time restarts near 0 and the arm targets are C3's.
   const c3 = await page.evaluate(() => window.fame.hello.presets.find((p) => p.id === 'C3').q);
   await page.selectOption('#reset-preset', 'C3');

@@ -3,7 +3,9 @@
 //! Every tick, from measured state only (joints, the torso IMU, the hand-force estimate the loop
 //! hands every controller; the simulator's truth only with oracle forces):
 //!
-//! 1. the feet where they stand, and the stance frame between them (`crate::statics`);
+//! 1. the feet where they stand, and the stance frame between them (`crate::statics`); the legs
+//!    hold the feet's placement taken on the first tick (re-taken only when a foot has clearly
+//!    moved);
 //! 2. the pelvis placed by leg IK so that gravity plus the two hand forces put the centre of
 //!    pressure at the middle of the support polygon (a feed-forward centre-of-mass shift, carried
 //!    out by the hips and knees with the torso upright), at the commanded height h_cmd (reached at
@@ -13,16 +15,18 @@
 //!    ground's reaction through each joint: the arms hold their pose under the load,
 //!    `tau_ff = tau_g - J^T F`, the knees do not sag at a low h_cmd);
 //! 4. com_balance's ankle strategy on top, as feedback on the measured centre of mass against the
-//!    stance's (stiffness and damping on the error and its velocity: a capture-point-style damping).
+//!    stance's (stiffness and damping on the error and its velocity), bounded so that the centre
+//!    of pressure stays inside the support polygon, each ankle taking what its own sole can and
+//!    the hips the rest (the hip strategy).
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
 use super::com_balance::{AnkleStrategy, ComBalanceGains, ComOffset};
 use crate::dynamics::{self, Data};
+use crate::model::STANDARD_GRAVITY_MPS2;
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::sim::JointCommand;
-use crate::model::STANDARD_GRAVITY_MPS2;
 use crate::statics::{self, StanceModel, StanceRequest};
 
 /// Tuning that the physics does not fix.
@@ -198,9 +202,9 @@ impl super::Controller for ForceBalanceController {
             cop_target_m: Vector2::zeros(),
             max_shift_m: Vector2::new(mx, my),
         };
-        // The feet where they were when the robot last stood still on both (a slipping or lifting
-        // foot is pulled back instead of followed: following it would leave the leg without
-        // stiffness), unless they have clearly moved.
+        // The feet where they were taken (a slipping or lifting foot is pulled back instead of
+        // followed: following it would leave the leg without stiffness), unless they have clearly
+        // moved.
         let feet = match self.feet_m {
             Some(feet) if !feet_moved(&feet, &now.feet) => feet,
             _ => {
@@ -253,4 +257,3 @@ impl super::Controller for ForceBalanceController {
         Ok(super::TickOutput { command, ..Default::default() })
     }
 }
-

@@ -32,6 +32,10 @@ pub struct Data {
     pub parent_from_body: Vec<Isometry3<f64>>,
     /// Generalized forces from [`rnea`] or [`gravity_torques`] (nv).
     pub tau: DVector<f64>,
+    /// The joint-space mass matrix from [`mass_matrix`] (nv x nv).
+    pub mass_matrix: DMatrix<f64>,
+    /// Mass properties of each body's subtree as one rigid body, in the body's frame.
+    composite: Vec<crate::model::Inertia>,
     velocity: Vec<Motion>,
     acceleration: Vec<Motion>,
     force: Vec<Force>,
@@ -44,6 +48,8 @@ impl Data {
             world_from_body: vec![Isometry3::identity(); n],
             parent_from_body: vec![Isometry3::identity(); n],
             tau: DVector::zeros(model.nv()),
+            mass_matrix: DMatrix::zeros(model.nv(), model.nv()),
+            composite: vec![crate::model::Inertia::zero(); n],
             velocity: vec![Motion::ZERO; n],
             acceleration: vec![Motion::ZERO; n],
             force: vec![Force::default(); n],
@@ -172,6 +178,74 @@ pub fn rnea<'d>(
     &data.tau
 }
 
+/// The joint-space mass matrix M(q) (into `data.mass_matrix`, nv x nv, symmetric) by the
+/// composite-rigid-body algorithm (Featherstone, ch. 6): each body's subtree inertia is gathered
+/// toward the base once, and the entries of a joint's column are the projections of its
+/// subtree's momentum under a unit joint rate onto the joints it hangs from, so only ancestor
+/// pairs are ever visited (a hand joint touches at most the 6 + 14 coordinates above it). Base
+/// rows and columns are the pelvis-frame force and moment, as Pinocchio's free flyer.
+pub fn mass_matrix<'d>(
+    model: &RobotModel,
+    data: &'d mut Data,
+    world_from_base: &Isometry3<f64>,
+    q: &[f64],
+) -> &'d DMatrix<f64> {
+    forward_kinematics(model, data, world_from_base, q);
+    // A subtree's inertia is again a rigid body's (mass, centre of mass, rotational inertia):
+    // lumping keeps it three numbers and two small matrices instead of a 6 x 6 transform.
+    for (body, c) in model.bodies.iter().zip(data.composite.iter_mut()) {
+        c.clone_from(&body.inertia);
+    }
+    for body in (1..model.bodies.len()).rev() {
+        let parent = model.bodies[body].parent.expect("non-root body has a parent");
+        let lumped = data.composite[parent].lumped_with(&data.composite[body], &data.parent_from_body[body]);
+        data.composite[parent] = lumped;
+    }
+    let m = &mut data.mass_matrix;
+    m.fill(0.0);
+    for body in 1..model.bodies.len() {
+        let j = model.body_joint(body).expect("non-root body has a joint");
+        let axis = model.joints[j].axis.into_inner();
+        let mut force = momentum(&data.composite[body], &Motion::rotation(&axis, 1.0));
+        m[(6 + j, 6 + j)] = axis.dot(&force.angular);
+        let mut k = body;
+        while let Some(parent) = model.bodies[k].parent {
+            force = force_to_parent(&data.parent_from_body[k], &force);
+            k = parent;
+            match model.body_joint(k) {
+                Some(jk) => {
+                    let value = model.joints[jk].axis.dot(&force.angular);
+                    m[(6 + jk, 6 + j)] = value;
+                    m[(6 + j, 6 + jk)] = value;
+                }
+                None => {
+                    for c in 0..3 {
+                        m[(c, 6 + j)] = force.linear[c];
+                        m[(6 + j, c)] = force.linear[c];
+                        m[(3 + c, 6 + j)] = force.angular[c];
+                        m[(6 + j, 3 + c)] = force.angular[c];
+                    }
+                }
+            }
+        }
+    }
+    // The base block: the whole robot's momentum per unit base motion.
+    for k in 0..6 {
+        let mut unit = Motion::ZERO;
+        if k < 3 {
+            unit.linear[k] = 1.0;
+        } else {
+            unit.angular[k - 3] = 1.0;
+        }
+        let h = momentum(&data.composite[0], &unit);
+        for c in 0..3 {
+            m[(c, k)] = h.linear[c];
+            m[(3 + c, k)] = h.angular[c];
+        }
+    }
+    m
+}
+
 /// Accumulates body wrenches toward the base and projects them on the joints.
 fn backward_pass(model: &RobotModel, data: &mut Data) {
     for body in (1..model.bodies.len()).rev() {
@@ -235,6 +309,32 @@ mod tests {
                 j.limits.lower_rad + t * (j.limits.upper_rad - j.limits.lower_rad)
             })
             .collect()
+    }
+
+    /// M's columns are RNEA's torques for unit accelerations, at rest without gravity.
+    #[test]
+    fn mass_matrix_columns_are_rnea_of_unit_accelerations() {
+        let model = urdf::h12();
+        let mut data = Data::new(model);
+        let base = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.2, 0.1, 0.9),
+            UnitQuaternion::from_euler_angles(-0.3, 0.5, 1.0),
+        );
+        let q = sample_q(model, 1.1);
+        let m = mass_matrix(model, &mut data, &base, &q).clone();
+        assert!((&m - m.transpose()).amax() < 1e-12, "symmetric");
+        let zeros = vec![0.0; model.nv()];
+        let mut worst = 0.0f64;
+        for c in 0..model.nv() {
+            let mut a = zeros.clone();
+            a[c] = 1.0;
+            let column = rnea(model, &mut data, &base, &q, &zeros, &a, &Vector3::zeros()).clone();
+            worst = worst.max((column - m.column(c)).amax());
+        }
+        assert!(worst < 1e-12, "worst difference {worst}");
+        // The base block is the whole robot's inertia: its mass on the diagonal.
+        assert!((m[(0, 0)] - model.total_mass_kg()).abs() < 1e-9);
+        assert!(m.cholesky().is_some(), "positive definite");
     }
 
     #[test]

@@ -102,7 +102,11 @@ pub struct DynamicEstimator {
 }
 
 impl DynamicEstimator {
-    pub fn new(model: &RobotModel, tables: &JointTables, config: DynamicConfig) -> Result<DynamicEstimator, ModelError> {
+    pub fn new(
+        model: &RobotModel,
+        tables: &JointTables,
+        config: DynamicConfig,
+    ) -> Result<DynamicEstimator, ModelError> {
         let f = &tables.frames;
         let imu = model.frame(&f.imu)?;
         let torso = model.body_index(&f.torso).ok_or_else(|| ModelError::MissingFrame(f.torso.clone()))?;
@@ -151,7 +155,11 @@ impl DynamicEstimator {
         let offset = -self.torso_from_imu.translation.vector;
         let specific_force =
             to_torso * imu.accelerometer_mps2 + alpha.cross(&offset) + omega.cross(&omega.cross(&offset));
-        RootMotion { angular_velocity_radps: omega, angular_acceleration_radps2: alpha, specific_force_mps2: specific_force }
+        RootMotion {
+            angular_velocity_radps: omega,
+            angular_acceleration_radps2: alpha,
+            specific_force_mps2: specific_force,
+        }
     }
 
     /// One sensor sample: joint angles, rates and measured torques (motor order), the torso IMU,

@@ -85,7 +85,7 @@ impl FeasibilityCheck {
         let worst_torque_ratio = stance.worst_torque_ratio(self.stance.model());
         let limited_by = if stance.leg_ik_error > self.config.max_leg_ik_error {
             Some("leg reach")
-        } else if !(stance.cop_margin_m >= self.config.cop_margin_m) {
+        } else if stance.cop_margin_m.is_nan() || stance.cop_margin_m < self.config.cop_margin_m {
             Some("centre of pressure")
         } else if worst_torque_ratio > 1.0 {
             Some("joint torque")
@@ -109,7 +109,12 @@ impl FeasibilityCheck {
     pub fn check(&mut self, spec: &TrialSpec) -> Result<Verdict, String> {
         let q_ub = match &spec.upper_body_rad {
             Some(q) => q.clone(),
-            None => self.tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?.q_ub.clone(),
+            None => self
+                .tables
+                .preset(&spec.config)
+                .ok_or_else(|| format!("unknown configuration `{}`", spec.config))?
+                .q_ub
+                .clone(),
         };
         // The robot faces +x at the start, so the stance frame is the world's, shifted.
         let forces = spec.forces_n.map(Vector3::from);
@@ -156,6 +161,9 @@ pub struct Ceiling {
     pub limited_by: BTreeMap<String, usize>,
 }
 
+/// The ceiling per configuration (and `mean`) and each trial's verdict.
+pub type CeilingReport = (BTreeMap<String, Ceiling>, Vec<(TrialSpec, Verdict)>);
+
 /// The ceiling of the first `trials` trials of `protocol` for each configuration, and each
 /// trial's verdict.
 pub fn ceiling(
@@ -163,7 +171,7 @@ pub fn ceiling(
     protocol: &Protocol,
     configs: &[String],
     trials: usize,
-) -> Result<(BTreeMap<String, Ceiling>, Vec<(TrialSpec, Verdict)>), String> {
+) -> Result<CeilingReport, String> {
     let mut cells = BTreeMap::new();
     let mut all = Ceiling::default();
     let mut verdicts = Vec::new();
@@ -189,4 +197,38 @@ pub fn ceiling(
         c.feasible_pct = 100.0 * c.feasible as f64 / c.trials.max(1) as f64;
     }
     Ok((cells, verdicts))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(config: &str, forces_n: [[f64; 3]; 2], base_height_m: f64) -> TrialSpec {
+        TrialSpec {
+            config: config.into(),
+            trial: 0,
+            forces_n,
+            base_height_m,
+            force_onset_s: 0.0,
+            upper_body_rad: None,
+        }
+    }
+
+    #[test]
+    fn modest_loads_are_feasible_and_large_ones_are_not() {
+        let mut check = FeasibilityCheck::h12(FeasibilityConfig::default());
+        let easy = check.check(&trial("C1", [[0.0, 0.0, -20.0], [0.0, 0.0, -20.0]], 0.9)).unwrap();
+        assert!(easy.feasible, "{easy:?}");
+        assert!(easy.cop_margin_m >= 0.02 && easy.worst_torque_ratio < 1.0);
+        // 150 N forward on each hand at shoulder height: the centre of pressure would have to
+        // sit about 0.5 m ahead of the feet.
+        let shove = check.check(&trial("C1", [[150.0, 0.0, 0.0], [150.0, 0.0, 0.0]], 1.0)).unwrap();
+        assert!(!shove.feasible && shove.limited_by == Some("centre of pressure"), "{shove:?}");
+        // Lifting more than the robot weighs leaves no ground reaction at all.
+        let lift = check.check(&trial("C1", [[0.0, 0.0, 400.0], [0.0, 0.0, 400.0]], 1.0)).unwrap();
+        assert!(!lift.feasible, "{lift:?}");
+        // Below the legs' reach.
+        let deep = check.check(&trial("nominal", [[0.0; 3]; 2], 0.45)).unwrap();
+        assert!(!deep.feasible && deep.limited_by == Some("leg reach"), "{deep:?}");
+    }
 }

@@ -169,13 +169,21 @@ pub struct EstimatorCase {
 /// Feeds the estimators the simulator's sensors after a physics step, `dt_s` after the last sample.
 pub fn sample_estimators(sim: &mut Simulator, estimators: &mut HandForceEstimators, dt_s: f64) {
     let state = sim.state();
-    let sample =
-        SensorSample { q_rad: &state.q_rad, dq_radps: &state.dq_radps, tau_nm: &state.tau_measured_nm, imu: &state.imu };
+    let sample = SensorSample {
+        q_rad: &state.q_rad,
+        dq_radps: &state.dq_radps,
+        tau_nm: &state.tau_measured_nm,
+        imu: &state.imu,
+    };
     estimators.sample(&sample, dt_s);
 }
 
 /// The latest estimate of `kind`, world frame, and whether either hand is near singular.
-pub fn latest_world(sim: &Simulator, estimators: &HandForceEstimators, kind: EstimatorKind) -> ([Vector3<f64>; 2], bool) {
+pub fn latest_world(
+    sim: &Simulator,
+    estimators: &HandForceEstimators,
+    kind: EstimatorKind,
+) -> ([Vector3<f64>; 2], bool) {
     let e = estimators.latest(kind).expect("the estimators have sampled");
     let torso = sim.torso_orientation();
     ([torso * e[0].force_n, torso * e[1].force_n], e[0].near_singular || e[1].near_singular)
@@ -256,7 +264,13 @@ pub fn estimator_sweep(
     let t0 = sim.time_s();
     let dt = sim.config().physics_dt_s;
     let mut reports: Vec<SweepReport> = EstimatorKind::ALL
-        .map(|estimator| SweepReport { estimator, rmse_n: 0.0, max_error_n: 0.0, peak_joint_speed_radps: 0.0, samples: 0 })
+        .map(|estimator| SweepReport {
+            estimator,
+            rmse_n: 0.0,
+            max_error_n: 0.0,
+            peak_joint_speed_radps: 0.0,
+            samples: 0,
+        })
         .into();
     let mut peak = 0.0f64;
     while sim.time_s() - t0 < duration_s {
