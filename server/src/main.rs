@@ -840,19 +840,29 @@ fn sim_check(json: bool, mujoco: bool, python: Option<String>) -> Result<()> {
 
 fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bool) -> Result<()> {
     let ours = bench::sim_benchmarks(budget);
-    let mujoco = if reference {
-        let mjcf = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+    // MuJoCo twice: with the PD in a Python loop as the validation runs it, and natively (the PD as
+    // servo actuators, stepped by `mujoco.rollout` in C on 1 and 2 threads).
+    let mjcf = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/h1_2_handless.xml");
+    let run_mujoco = |mode: &str| {
+        if !reference {
+            return Err(anyhow::anyhow!("skipped"));
+        }
         anyhow::ensure!(mjcf.is_file(), "MuJoCo's reference needs Unitree's MJCF at {}", mjcf.display());
         run_reference_script(
-            python,
+            python.clone(),
             "mujoco_reference.py",
-            &[mjcf.display().to_string(), "bench".into(), budget.as_secs_f64().to_string()],
+            &[mjcf.display().to_string(), mode.into(), budget.as_secs_f64().to_string()],
         )
-    } else {
-        Err(anyhow::anyhow!("skipped"))
     };
+    let mujoco = run_mujoco("bench");
+    let native = run_mujoco("native");
     if json {
-        let value = serde_json::json!({"fame": ours, "mujoco": mujoco.as_ref().ok(), "mujoco_error": mujoco.as_ref().err().map(|e| e.to_string())});
+        let value = serde_json::json!({
+            "fame": ours,
+            "mujoco": mujoco.as_ref().ok(),
+            "mujoco_native": native.as_ref().ok(),
+            "mujoco_error": mujoco.as_ref().err().map(|e| e.to_string()),
+        });
         println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(());
     }
@@ -878,6 +888,19 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
             println!("  ratio fame / MuJoCo step time: {:.2}", ours.physics_step_us / us);
         }
         Err(e) => println!("  (MuJoCo not run: {e})"),
+    }
+    if let Ok(n) = native {
+        let one = n["threads_1"]["us_per_step"].as_f64().unwrap_or(f64::NAN);
+        let two = n["threads_2"]["steps_per_s"].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "  MuJoCo {} native (PD as servo actuators, mujoco.rollout): {one:.1} µs/step on one thread; {two:.0} steps/s on 2 threads",
+            n["mujoco_version"].as_str().unwrap_or("?")
+        );
+        println!(
+            "  ratio fame / MuJoCo native: {:.2} (one core), {:.2} (2 cores, throughput)",
+            ours.physics_step_us / one,
+            two / ours.steps_per_s_all_cores
+        );
     }
     Ok(())
 }

@@ -8,6 +8,11 @@ default pose, the pelvis lowered until the soles rest flat on the floor, release
 
     python3 tests/reference/mujoco_reference.py MJCF fall          # time to fall, direction
     python3 tests/reference/mujoco_reference.py MJCF bench [S]     # real-time factor, first second
+    python3 tests/reference/mujoco_reference.py MJCF native [S]    # the same in MuJoCo's own loop
+
+`native` is MuJoCo at its own speed: the PD becomes position-servo actuators (gain kp, bias
+-kp q - kd dq, force clipped at the effort limit), so `mujoco.rollout` steps it in C with no
+Python per step, on 1 and 2 threads.
 
 Prints one JSON object.
 """
@@ -128,12 +133,65 @@ def bench(path, seconds):
     }
 
 
+def servo_model(path):
+    """Unitree's MJCF with the training PD as MuJoCo position servos (ctrl = the default pose)."""
+    spec = mujoco.MjSpec.from_file(path)
+    spec.option.timestep = 0.005
+    for j in spec.joints:
+        if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+            j.armature = 0.01
+    model = spec.compile()
+    for a in spec.actuators:
+        joint = model.joint(a.target)
+        kp, kd = GAINS[short(joint.name)]
+        limit = model.jnt_actfrcrange[joint.id][1]
+        a.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        a.gainprm[0] = kp
+        a.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        a.biasprm[0:3] = [0.0, -kp, -kd]
+        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a.forcerange = [-limit, limit]
+    return spec.compile()
+
+
+def native(path, seconds):
+    from mujoco import rollout
+    model = servo_model(path)
+    data = mujoco.MjData(model)
+    _, _, qadr, _, q0, _, _, _ = setup(path)
+    release(model, data, qadr, q0)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    initial = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data, initial, spec)
+    # The servo targets: each actuator's joint at its default angle.
+    ctrl = np.array([q0[list(qadr).index(model.jnt_qposadr[model.actuator_trnid[i, 0]])] for i in range(model.nu)])
+    out = {"mujoco_version": mujoco.__version__}
+    for threads in (1, 2):
+        datas = [mujoco.MjData(model) for _ in range(threads)]
+        nbatch = 10 * threads
+        control = np.tile(ctrl, (nbatch, 200, 1))
+        states = np.tile(initial, (nbatch, 1))
+        steps, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds / 2:
+            rollout.rollout(model, datas, states, control, nstep=200)
+            steps += nbatch * 200
+        wall = time.perf_counter() - start
+        out[f"threads_{threads}"] = {"steps_per_s": steps / wall, "us_per_step": wall / steps * 1e6 * threads}
+    # The same first second still stands (the servo PD is the Python PD's equal).
+    state, _ = rollout.rollout(model, [mujoco.MjData(model)], initial[None, :], np.tile(ctrl, (1, 200, 1)), nstep=200)
+    out["pelvis_z_after_1_s_m"] = float(state[0, -1, 1 + 2])
+    return out
+
+
 def main():
     path, mode = sys.argv[1], sys.argv[2]
     if mode == "fall":
         out = fall(path)
     elif mode == "bench":
         out = bench(path, float(sys.argv[3]) if len(sys.argv) > 3 else 2.0)
+    elif mode == "native":
+        out = native(path, float(sys.argv[3]) if len(sys.argv) > 3 else 2.0)
     else:
         raise SystemExit(f"unknown mode {mode}")
     print(json.dumps(out))
