@@ -129,6 +129,21 @@ async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
     assert!((f(&frame["hands"][1]["force_true_n"][2]) + 150.0).abs() < 1e-3);
     let reply = c.ok(json!({"type": "joint", "name": "left_elbow_joint", "value": 99.0})).await;
     assert!(reply["warnings"][0].as_str().unwrap().contains("clamped"), "{reply}");
+    // Huge but finite values: the norm would overflow to infinity; the clamp keeps the direction
+    // (a force of 1e200 N along x is applied as 150 N along x, not as zero).
+    let reply = c.ok(json!({"type": "force", "hand": "left", "force": [1e200, 0.0, 0.0]})).await;
+    assert!(reply["warnings"][0].as_str().unwrap().contains("clamped to 150"), "{reply}");
+    let frame = c.frame_where(Duration::from_secs(2), |s| f(&s["hands"][0]["force_true_n"][0]) > 1.0).await;
+    assert!((f(&frame["hands"][0]["force_true_n"][0]) - 150.0).abs() < 1e-3, "{}", frame["hands"][0]);
+    let reply = c.ok(json!({"type": "push", "velocity": [0.0, -1e300, 1e300]})).await;
+    assert!(reply["warnings"][0].as_str().unwrap().contains("clamped to 2"), "{reply}");
+    // A hand target at 1e308 m is pulled in to reach: the arm targets stay finite.
+    let reply = c.ok(json!({"type": "hand_target", "hand": "right", "position": [1e308, 0.0, 1.0]})).await;
+    assert!(reply["warnings"].as_array().is_some_and(|w| !w.is_empty()), "{reply}");
+    let frame = c.frame_after(Duration::from_millis(100)).await;
+    let targets = frame["upper_body_target_rad"].as_array().unwrap();
+    assert!(targets.iter().all(|v| v.as_f64().is_some_and(f64::is_finite)), "{targets:?}");
+    c.ok(json!({"type": "clear_forces"})).await;
     // The loop never stopped: time kept going (at real-time pace, then 4x).
     let t1 = f(&c.frame_after(Duration::from_millis(400)).await["time_s"]);
     assert!(t1 > t0 + 0.4, "time went {t0} -> {t1}");

@@ -82,11 +82,37 @@ async fn websocket(State(s): State<AppState>, upgrade: WebSocketUpgrade) -> Resp
     upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| viewer(socket, s))
 }
 
+/// What the reader hands the writer: a reply, or the close frame that ends the connection.
+enum Outgoing {
+    Text(String),
+    Close(u16, String),
+}
+
+/// Replies a connection may have queued: a client that sends without reading its replies stops
+/// being read once they are full (TCP pushes back on it) instead of growing the server's memory.
+const REPLY_QUEUE: usize = 64;
+
+/// The close code and reason for a message the WebSocket layer refused (RFC 6455, 7.4.1). The
+/// layer's errors are matched by their text: axum does not expose tungstenite's error type.
+fn close_for(error: &axum::Error) -> (u16, String) {
+    use axum::extract::ws::close_code;
+    let text = error.to_string();
+    let code = if text.contains("Space limit exceeded") {
+        close_code::SIZE
+    } else if text.contains("UTF-8") {
+        close_code::INVALID
+    } else {
+        close_code::PROTOCOL
+    };
+    (code, text.chars().take(120).collect())
+}
+
 /// One browser: a writer that forwards frames, events and replies, and a reader that turns
-/// messages into commands. Either ending ends both.
+/// messages into commands. When the reader ends, the writer sends what was queued (a close frame
+/// with its reason among it) and ends; when the writer ends, so does the reader.
 async fn viewer(socket: WebSocket, state: AppState) {
     let (mut sink, mut stream) = socket.split();
-    let (reply_tx, mut reply_rx) = mpsc::unbounded_channel::<String>();
+    let (reply_tx, mut reply_rx) = mpsc::channel::<Outgoing>(REPLY_QUEUE);
     let mut frames = state.robot.frames.clone();
     let mut events = state.robot.events.subscribe();
     let hello = state.hello.clone();
@@ -96,6 +122,17 @@ async fn viewer(socket: WebSocket, state: AppState) {
         }
         loop {
             let text: String = tokio::select! {
+                // Replies first: a reader that ended leaves its last replies and the close here.
+                biased;
+                reply = reply_rx.recv() => match reply {
+                    Some(Outgoing::Text(text)) => text,
+                    Some(Outgoing::Close(code, reason)) => {
+                        let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
+                        let _ = sink.send(Message::Close(Some(frame))).await;
+                        return;
+                    }
+                    None => return,
+                },
                 changed = frames.changed() => {
                     if changed.is_err() { return; }
                     frames.borrow_and_update().to_string()
@@ -106,10 +143,6 @@ async fn viewer(socket: WebSocket, state: AppState) {
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
                     Err(_) => return,
                 },
-                reply = reply_rx.recv() => match reply {
-                    Some(text) => text,
-                    None => return,
-                },
             };
             if sink.send(Message::Text(text.into())).await.is_err() {
                 return;
@@ -118,16 +151,24 @@ async fn viewer(socket: WebSocket, state: AppState) {
     };
     let commands = state.robot.commands.clone();
     let reader = async move {
-        while let Some(Ok(message)) = stream.next().await {
+        while let Some(message) = stream.next().await {
             let text = match message {
-                Message::Text(text) => text,
-                Message::Binary(_) => {
-                    let _ = reply_tx
-                        .send(protocol::error_message(&None, "binary messages are not understood; send JSON text"));
+                Ok(Message::Text(text)) => text,
+                Ok(Message::Binary(_)) => {
+                    let why = protocol::error_message(&None, "binary messages are not understood; send JSON text");
+                    if reply_tx.send(Outgoing::Text(why)).await.is_err() {
+                        break;
+                    }
                     continue;
                 }
-                Message::Close(_) => break,
-                _ => continue,
+                Ok(Message::Close(_)) => break,
+                Ok(_) => continue,
+                // Invalid UTF-8, a message over the size limit, a broken frame: say why, then close.
+                Err(e) => {
+                    let (code, reason) = close_for(&e);
+                    let _ = reply_tx.send(Outgoing::Close(code, reason)).await;
+                    break;
+                }
             };
             let reply = match protocol::parse(text.as_str()) {
                 Err((id, why)) => protocol::error_message(&id, &why),
@@ -143,13 +184,20 @@ async fn viewer(socket: WebSocket, state: AppState) {
                     }
                 }
             };
-            if reply_tx.send(reply).is_err() {
+            if reply_tx.send(Outgoing::Text(reply)).await.is_err() {
                 break;
             }
         }
     };
+    let mut writer = tokio::spawn(writer);
     tokio::select! {
-        _ = writer => {}
-        _ = reader => {}
+        _ = reader => {
+            // The reader dropped its sender: the writer drains the queue and ends (bounded, in
+            // case the client has stopped reading).
+            if tokio::time::timeout(std::time::Duration::from_secs(2), &mut writer).await.is_err() {
+                writer.abort();
+            }
+        }
+        _ = &mut writer => {}
     }
 }

@@ -31,6 +31,8 @@ pub mod limits {
     pub const SPEED: [f64; 2] = [0.25, 4.0];
     /// Largest pelvis velocity change of one push, m/s.
     pub const PUSH_MPS: f64 = 2.0;
+    /// Farthest hand target from the torso, m (the arm reaches about 0.7 m).
+    pub const HAND_TARGET_M: f64 = 2.0;
     /// Most control ticks of one `step`.
     pub const STEP_TICKS: u32 = 500;
     /// Envelope probe: most directions, largest probe force, N.
@@ -254,11 +256,23 @@ impl Session {
         match message {
             ClientMessage::HandTarget { hand, position } => {
                 let torso = self.sim.body_pose(self.torso_body);
-                let in_torso = torso.inverse() * Point3::from(*position);
+                // A target far out of reach is pulled in along its direction first: a point at
+                // 1e308 m would overflow the frame change and put NaN into the arm targets.
+                let from_torso = clamp_norm(
+                    Vector3::from(*position) - torso.translation.vector,
+                    limits::HAND_TARGET_M,
+                    "hand target distance from the torso",
+                    "m",
+                    &mut warnings,
+                );
+                let in_torso = torso.inverse() * Point3::from(torso.translation.vector + from_torso);
                 let arm = &mut self.arms[hand.index()];
                 let start: Vec<f64> = arm.upper_body_slots.iter().map(|&s| self.targets.upper_body_rad[s]).collect();
                 let target = HandTarget { position_m: in_torso.coords, orientation: None };
                 let result = ik::solve(&arm.chain, &mut arm.data, &start, &target, &IkConfig::default());
+                if !result.q.iter().all(|q| q.is_finite()) {
+                    return Err(format!("{hand:?} hand target gives no finite arm pose; the arm keeps its targets"));
+                }
                 for (&slot, q) in arm.upper_body_slots.iter().zip(&result.q) {
                     self.targets.upper_body_rad[slot] = *q;
                 }
@@ -314,12 +328,7 @@ impl Session {
             }
             ClientMessage::Push { velocity } => {
                 let v = Vector3::from(*velocity);
-                let v = if v.norm() > limits::PUSH_MPS {
-                    warnings.push(format!("push of {:.2} m/s clamped to {} m/s", v.norm(), limits::PUSH_MPS));
-                    v * (limits::PUSH_MPS / v.norm())
-                } else {
-                    v
-                };
+                let v = clamp_norm(v, limits::PUSH_MPS, "push", "m/s", &mut warnings);
                 self.sim.push_base(v);
             }
             ClientMessage::Controller { name } => {
@@ -530,13 +539,25 @@ fn clamp(value: f64, lo: f64, hi: f64, what: &str, warnings: &mut Vec<String>) -
 }
 
 fn clamp_force(f: Vector3<f64>, warnings: &mut Vec<String>) -> Vector3<f64> {
-    let n = f.norm();
-    if n > limits::FORCE_N {
-        warnings.push(format!("force of {n:.1} N clamped to {} N", limits::FORCE_N));
-        f * (limits::FORCE_N / n)
-    } else {
-        f
+    clamp_norm(f, limits::FORCE_N, "force", "N", warnings)
+}
+
+/// `v` shortened to length `limit` if it is longer, with a warning. The norm is taken of `v`
+/// divided by its largest component (between 1 and √3), so finite vectors whose plain norm would
+/// overflow (components near 1e200) keep their direction instead of turning into NaN or zero.
+fn clamp_norm(v: Vector3<f64>, limit: f64, what: &str, unit: &str, warnings: &mut Vec<String>) -> Vector3<f64> {
+    let largest = v.amax();
+    if largest == 0.0 {
+        return v;
     }
+    let direction = v / largest;
+    let scaled_norm = direction.norm();
+    let n = largest * scaled_norm;
+    if n <= limit {
+        return v;
+    }
+    warnings.push(format!("{what} of {n:.1} {unit} clamped to {limit} {unit}"));
+    direction * (limit / scaled_norm)
 }
 
 /// Timing of the server's loop, reported in each frame.

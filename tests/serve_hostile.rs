@@ -1,0 +1,165 @@
+//! `fame serve` against a client that breaks the WebSocket rules, spoken byte by byte over a raw
+//! loopback TCP socket (a well-behaved library would refuse to send these): invalid UTF-8, an
+//! oversized message and a frame header claiming 2^62 bytes each get a close frame with the RFC
+//! 6455 code and a reason; a client that sends without ever reading its replies is stopped being
+//! read (TCP pushes back on it) instead of growing the server's memory.
+
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use fame::serve::{ServeOptions, start};
+
+async fn server() -> fame::serve::Server {
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    start(&ServeOptions::loopback(tmp.join("no-policies"), tmp.join("recordings-hostile")))
+        .await
+        .expect("server starts")
+}
+
+/// A WebSocket connection after the handshake, as raw TCP.
+fn connect(addr: SocketAddr) -> TcpStream {
+    let mut socket = TcpStream::connect(addr).unwrap();
+    socket.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    write!(
+        socket,
+        "GET /ws HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    .unwrap();
+    let mut head = Vec::new();
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        socket.read_exact(&mut byte).unwrap();
+        head.push(byte[0]);
+    }
+    assert!(String::from_utf8_lossy(&head).starts_with("HTTP/1.1 101"), "{}", String::from_utf8_lossy(&head));
+    socket
+}
+
+/// A client frame (FIN set, masked with a zero key, so the payload goes as is); `claimed_len`
+/// overrides the length field.
+fn frame(opcode: u8, payload: &[u8], claimed_len: Option<u64>) -> Vec<u8> {
+    let len = claimed_len.unwrap_or(payload.len() as u64);
+    let mut out = vec![0x80 | opcode];
+    if len < 126 {
+        out.push(0x80 | len as u8);
+    } else if len < 65536 {
+        out.push(0x80 | 126);
+        out.extend_from_slice(&(len as u16).to_be_bytes());
+    } else {
+        out.push(0x80 | 127);
+        out.extend_from_slice(&len.to_be_bytes());
+    }
+    out.extend_from_slice(&[0, 0, 0, 0]);
+    out.extend_from_slice(payload);
+    out
+}
+
+/// Reads server frames until a close frame; its code and reason.
+fn read_close(socket: &mut TcpStream) -> (u16, String) {
+    loop {
+        let mut head = [0u8; 2];
+        socket.read_exact(&mut head).expect("a close frame before the connection ends");
+        let len = match head[1] & 0x7f {
+            126 => {
+                let mut b = [0u8; 2];
+                socket.read_exact(&mut b).unwrap();
+                u16::from_be_bytes(b) as usize
+            }
+            127 => {
+                let mut b = [0u8; 8];
+                socket.read_exact(&mut b).unwrap();
+                u64::from_be_bytes(b) as usize
+            }
+            n => n as usize,
+        };
+        let mut payload = vec![0u8; len];
+        socket.read_exact(&mut payload).unwrap();
+        if head[0] & 0x0f == 0x8 {
+            assert!(payload.len() >= 2, "a close frame with a code");
+            return (u16::from_be_bytes([payload[0], payload[1]]), String::from_utf8_lossy(&payload[2..]).into());
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn broken_messages_get_a_close_frame_with_the_reason() {
+    let srv = server().await;
+    let addr = srv.addr;
+    tokio::task::spawn_blocking(move || {
+        // Invalid UTF-8 in a text message: 1007.
+        let mut s = connect(addr);
+        s.write_all(&frame(0x1, &[0x7b, 0xff, 0xfe, 0x7d], None)).unwrap();
+        let (code, reason) = read_close(&mut s);
+        assert_eq!(code, 1007, "{reason}");
+        assert!(reason.contains("UTF-8"), "{reason}");
+        // A message over the size limit (64 KiB): 1009.
+        let mut s = connect(addr);
+        s.write_all(&frame(0x1, &vec![b' '; 70 * 1024], None)).unwrap();
+        let (code, reason) = read_close(&mut s);
+        assert_eq!(code, 1009, "{reason}");
+        // A frame header claiming 2^62 bytes, with none of them sent: 1009 at once.
+        let mut s = connect(addr);
+        s.write_all(&frame(0x1, &[], Some(1 << 62))).unwrap();
+        let (code, reason) = read_close(&mut s);
+        assert_eq!(code, 1009, "{reason}");
+        // The server still serves a well-formed client.
+        let mut s = connect(addr);
+        s.write_all(&frame(0x1, br#"{"type":"clear_forces"}"#, None)).unwrap();
+        let mut buf = [0u8; 256];
+        assert!(s.read(&mut buf).unwrap() > 0);
+    })
+    .await
+    .unwrap();
+}
+
+/// A client that writes small messages as fast as it can and never reads: each gets a reply four
+/// times its size; once the client's receive buffer and the reply queue are full the server stops
+/// reading it, so the client's writes block (within a few MB of socket buffers) instead of the
+/// server queueing a reply for each of a million messages.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_never_reads_is_pushed_back() {
+    let srv = server().await;
+    let addr = srv.addr;
+    tokio::task::spawn_blocking(move || {
+        let mut s = connect(addr);
+        s.set_nonblocking(true).unwrap();
+        // Valid JSON the parser refuses (an unknown type): each gets an error reply.
+        let message = frame(0x1, br#"{"type":"nope"}"#, None);
+        let (mut sent_bytes, mut blocked_since) = (0usize, None::<Instant>);
+        let start = Instant::now();
+        let mut pending: &[u8] = &[];
+        let mut owned;
+        while start.elapsed() < Duration::from_secs(20) {
+            if pending.is_empty() {
+                owned = message.clone();
+                pending = &owned[..];
+                if sent_bytes > 1_000_000 * message.len() {
+                    break;
+                }
+            }
+            match s.write(pending) {
+                Ok(n) => {
+                    sent_bytes += n;
+                    pending = &pending[n..];
+                    blocked_since = None;
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    let since = *blocked_since.get_or_insert_with(Instant::now);
+                    // Blocked for 2 s on end: the server has stopped reading this client.
+                    if since.elapsed() > Duration::from_secs(2) {
+                        eprintln!("pushed back after {:.1} MB", sent_bytes as f64 / 1e6);
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                Err(e) => panic!("write failed: {e}"),
+            }
+        }
+        panic!("the server kept reading a client that never reads: {:.1} MB accepted", sent_bytes as f64 / 1e6);
+    })
+    .await
+    .unwrap();
+}
