@@ -31,16 +31,20 @@ fn main() {
         .block_on(start(&ServeOptions::loopback("policies".into(), std::env::temp_dir().join("fame-bench-recordings"))))
         .expect("server starts");
     let addr = server.addr;
+    let token = server.token.clone();
     println!("fame serve at {addr}, controller {}; {viewers} viewers for {seconds} s", server.controller);
     let client_rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let before = server.robot.timing();
     let (rates, latencies) = client_rt.block_on(async move {
         let mut tasks = Vec::new();
         for v in 0..viewers {
+            let token = token.clone();
             tasks.push(tokio::spawn(async move {
                 // As browsers do, with Nagle's algorithm off.
                 let (mut ws, _) =
-                    tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/ws"), None, true).await.unwrap();
+                    tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/ws?token={token}"), None, true)
+                        .await
+                        .unwrap();
                 let start = Instant::now();
                 let mut frames = 0usize;
                 let mut latencies = Vec::new();

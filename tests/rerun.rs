@@ -90,7 +90,7 @@ async fn the_record_button_saves_a_session() {
     let _ = std::fs::remove_dir_all(&recordings);
     let options = fame::serve::ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone());
     let server = fame::serve::start(&options).await.unwrap();
-    let mut c = ws::Client::connect(server.addr).await;
+    let mut c = ws::Client::connect(&server).await;
     let stop_before = c.request(json!({"type": "record", "enabled": false})).await;
     assert!(stop_before["message"].as_str().unwrap().contains("not recording"));
     let start = c.apply(json!({"type": "record", "enabled": true})).await;
@@ -166,7 +166,7 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
     })
     .await
     .unwrap();
-    let mut c = ws::Client::connect(server.addr).await;
+    let mut c = ws::Client::connect(&server).await;
     c.ok(json!({"type": "load", "hands": "both", "mass_kg": 2.0})).await;
     c.frame_after(Duration::from_secs(3)).await;
     // Let the last batches arrive, then stop the viewer (SIGINT finishes its file).

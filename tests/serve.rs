@@ -57,7 +57,7 @@ async fn server(policies: PathBuf, controller: Option<&str>) -> fame::serve::Ser
 async fn streams_state_at_50_hz() {
     let srv = server(PathBuf::from("no-such-policies"), None).await;
     assert_eq!(srv.controller, "com_balance");
-    let mut c = Client::connect(srv.addr).await;
+    let mut c = Client::connect(&srv).await;
     let bodies = c.hello["bodies"].as_array().unwrap().len();
     assert_eq!(c.hello["upper_body"].as_array().unwrap().len(), 15);
     assert_eq!(c.hello["presets"].as_array().unwrap().len(), 6);
@@ -87,7 +87,7 @@ async fn streams_state_at_50_hz() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
     let srv = server(PathBuf::from("no-such-policies"), None).await;
-    let mut c = Client::connect(srv.addr).await;
+    let mut c = Client::connect(&srv).await;
     let t0 = f(&c.frame().await["time_s"]);
     let cases = [
         ("{oops", "malformed JSON"),
@@ -154,8 +154,8 @@ async fn bad_input_gets_clear_errors_and_the_loop_goes_on() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_move_the_robot_and_every_viewer_sees_it() {
     let srv = server(PathBuf::from("no-such-policies"), None).await;
-    let mut c = Client::connect(srv.addr).await;
-    let mut watcher = Client::connect(srv.addr).await;
+    let mut c = Client::connect(&srv).await;
+    let mut watcher = Client::connect(&srv).await;
     let before = c.frame().await;
     let hand0 = vec3(&before["hands"][0]["point_m"]);
     let q_left0: Vec<f64> = (13..20).map(|j| f(&before["q_rad"][j])).collect();
@@ -235,7 +235,7 @@ fn srv_preset(hello: &Value, id: &str) -> Vec<f64> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn controllers_switch_and_the_probe_reports() {
     let srv = server(policies_with_fixture("serve-policies"), Some("com_balance")).await;
-    let mut c = Client::connect(srv.addr).await;
+    let mut c = Client::connect(&srv).await;
     assert_eq!(c.hello["controllers"], json!(["com_balance", "force_balance", "fame_fixture"]));
     assert!(c.hello["skipped_bundles"][0].as_str().unwrap().starts_with("broken"));
     c.ok(json!({"type": "controller", "name": "fame_fixture"})).await;
@@ -286,4 +286,65 @@ async fn controllers_switch_and_the_probe_reports() {
     let timing: Value = serde_json::from_str(&serde_json::to_string(&srv.robot.timing()).unwrap()).unwrap();
     println!("loop timing during the probe: {timing}");
     assert!(f(&timing["period_p50_us"]) < 21_000.0, "{timing}");
+}
+
+/// Who may drive: the token holder. A viewer without it (or with a wrong one) sees frames but its
+/// commands are refused with how to get control; a page from another origin cannot open the
+/// WebSocket at all; a request naming another host is refused (DNS rebinding); binding a
+/// non-loopback address without a chosen token does not start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_the_token_holder_drives_and_foreign_pages_are_refused() {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    let mut watcher = Client::connect_read_only(&srv).await;
+    watcher.frame().await;
+    let reply = watcher.raw_reply(r#"{"type":"force","hand":"left","force":[0,0,-50]}"#).await;
+    assert_eq!(reply["type"], "error", "{reply}");
+    assert!(reply["message"].as_str().unwrap().contains("read-only"), "{reply}");
+    let frame = watcher.frame_after(Duration::from_millis(100)).await;
+    assert_eq!(f(&frame["hands"][0]["force_true_n"][2]), 0.0, "the read-only command changed nothing");
+    let mut wrong = Client::connect_url(&format!("ws://{}/ws?token={}x", srv.addr, srv.token), false).await;
+    let reply = wrong.raw_reply(r#"{"type":"pause"}"#).await;
+    assert!(reply["message"].as_str().unwrap().contains("read-only"), "{reply}");
+    // The token holder drives, and the watcher sees it.
+    let mut driver = Client::connect(&srv).await;
+    driver.ok(json!({"type": "force", "hand": "left", "force": [0.0, 0.0, -50.0]})).await;
+    watcher.frame_where(Duration::from_secs(2), |s| f(&s["hands"][0]["force_true_n"][2]) == -50.0).await;
+
+    // A browser on another origin: refused at the upgrade; the server's own origin is fine.
+    let url = format!("ws://{}/ws?token={}", srv.addr, srv.token);
+    let mut foreign = url.as_str().into_client_request().unwrap();
+    foreign.headers_mut().insert("origin", "http://evil.example".parse().unwrap());
+    match tokio_tungstenite::connect_async(foreign).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => assert_eq!(response.status(), 403),
+        other => panic!("a cross-origin WebSocket was not refused: {:?}", other.map(|_| ())),
+    }
+    let mut own = url.as_str().into_client_request().unwrap();
+    own.headers_mut().insert("origin", format!("http://{}", srv.addr).parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(own).await.is_ok(), "the server's own origin is refused");
+
+    // DNS rebinding: a page of evil.example resolved to 127.0.0.1 names its own host.
+    let addr = srv.addr;
+    let response = tokio::task::spawn_blocking(move || {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr).unwrap();
+        write!(s, "GET /api/hello HTTP/1.1\r\nHost: evil.example:{}\r\nConnection: close\r\n\r\n", addr.port())
+            .unwrap();
+        let mut text = String::new();
+        s.read_to_string(&mut text).unwrap();
+        text
+    })
+    .await
+    .unwrap();
+    assert!(response.starts_with("HTTP/1.1 403"), "{response}");
+    assert!(response.contains("--allow-host"), "{response}");
+
+    // The whole network without a chosen token: refused, with how.
+    let open = ServeOptions {
+        addr: ([0, 0, 0, 0], 0).into(),
+        token: None,
+        ..ServeOptions::loopback(PathBuf::from("no-such-policies"), PathBuf::from(env!("CARGO_TARGET_TMPDIR")))
+    };
+    let why = start(&open).await.err().expect("a non-loopback bind without a token is refused").to_string();
+    assert!(why.contains("--token"), "{why}");
 }

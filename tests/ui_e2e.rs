@@ -30,12 +30,12 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     .await
     .unwrap();
     let artifacts = tmp.join("ui-e2e");
-    let addr = server.addr;
+    let control_url = server.control_url();
     let output = tokio::task::spawn_blocking(move || {
         Command::new("node")
             .arg(root.join("web/e2e/ui.e2e.mjs"))
             .current_dir(root.join("web"))
-            .env("FAME_URL", format!("http://{addr}"))
+            .env("FAME_URL", &control_url)
             .env("FAME_ARTIFACTS", &artifacts)
             .env("FAME_SWITCH_TO", "fame")
             .env("CHROMIUM", chromium)
@@ -57,6 +57,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
         "dynamic estimate near the truth",
         "estimator menu switches to quasi_static",
         "force_balance holds 5 kg in both hands",
+        "control needs the token",
         "reset to C3",
         "envelope probe draws a cloud",
         "record button saves",

@@ -119,6 +119,14 @@ struct ServeArgs {
     /// Folder for the UI's recordings (record button).
     #[arg(long, default_value = "recordings")]
     recordings: PathBuf,
+    /// The control token (default: a random one, printed in the control URL; required to bind an
+    /// address other than loopback). Viewers without it only watch.
+    #[arg(long, env = "FAME_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Host names besides the bound address and localhost under which browsers reach the server
+    /// (e.g. the machine's name on a lab network).
+    #[arg(long = "allow-host", value_delimiter = ',')]
+    allowed_hosts: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -551,11 +559,31 @@ fn main() -> Result<()> {
     // No subcommand: `serve` with every default, exactly as `fame serve` parses it.
     let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
     match command {
-        Command::Serve(ServeArgs { addr, meshes, policies, controller, seed, rerun, recordings }) => {
+        Command::Serve(ServeArgs {
+            addr,
+            meshes,
+            policies,
+            controller,
+            seed,
+            rerun,
+            recordings,
+            token,
+            allowed_hosts,
+        }) => {
             if let Some(dir) = &meshes {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
-            fame::serve::run(fame::serve::ServeOptions { addr, meshes, policies, controller, seed, rerun, recordings })
+            fame::serve::run(fame::serve::ServeOptions {
+                addr,
+                meshes,
+                policies,
+                controller,
+                seed,
+                rerun,
+                recordings,
+                token,
+                allowed_hosts,
+            })
         }
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),

@@ -18,13 +18,31 @@ pub struct Client {
 }
 
 impl Client {
-    pub async fn connect(addr: std::net::SocketAddr) -> Client {
-        let (mut socket, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await.expect("connect");
-        let hello = match socket.next().await {
-            Some(Ok(Message::Text(t))) => serde_json::from_str::<Value>(&t).unwrap(),
-            other => panic!("expected hello, got {other:?}"),
-        };
+    /// A controlling viewer (with the server's token).
+    pub async fn connect(server: &fame::serve::Server) -> Client {
+        Client::connect_url(&format!("ws://{}/ws?token={}", server.addr, server.token), true).await
+    }
+
+    /// A viewer without the token: it watches only.
+    pub async fn connect_read_only(server: &fame::serve::Server) -> Client {
+        Client::connect_url(&format!("ws://{}/ws", server.addr), false).await
+    }
+
+    /// Reads the hello and the access message, which must grant `control` or not.
+    pub async fn connect_url(url: &str, control: bool) -> Client {
+        let (mut socket, _) = tokio_tungstenite::connect_async(url).await.expect("connect");
+        let mut texts = Vec::new();
+        while texts.len() < 2 {
+            match socket.next().await {
+                Some(Ok(Message::Text(t))) => texts.push(serde_json::from_str::<Value>(&t).unwrap()),
+                other => panic!("expected a text message, got {other:?}"),
+            }
+        }
+        let access = texts.pop().unwrap();
+        let hello = texts.pop().unwrap();
         assert_eq!(hello["type"], "hello");
+        assert_eq!(access["type"], "access");
+        assert_eq!(access["control"], control, "{access}");
         Client { socket, hello, next_id: 1, latest: None }
     }
 

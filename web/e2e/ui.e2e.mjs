@@ -273,6 +273,25 @@ try {
   const link = await page.$eval('.toast a', (a) => a.href).catch(() => null);
   check('record button saves a .rrd', recording && saved && Boolean(link), { link });
 
+  // 8. Access: this page (opened with the control token) controls; the same page without the
+  // token only watches, says so, and its commands are refused.
+  const viewer = await browser.newPage();
+  const plain = new URL(url);
+  plain.searchParams.delete('token');
+  await viewer.goto(plain.toString());
+  const watching = await viewer.waitForFunction(() => window.fame.state && window.fame.hello && !window.fame.control, null, { timeout: 20000 })
+    .then(() => true, () => false);
+  const refused = await viewer.evaluate(async () => {
+    const before = window.fame.replies.length;
+    document.getElementById('clear-forces').click();
+    for (let k = 0; k < 50 && window.fame.replies.length === before; k++) await new Promise((r) => setTimeout(r, 50));
+    const r = window.fame.replies[window.fame.replies.length - 1];
+    return r && r.type === 'error' && r.message.includes('read-only');
+  });
+  check('control needs the token', (await page.textContent('#access')) === 'control' && watching && refused
+    && (await viewer.textContent('#access')) === 'view only', { watching, refused });
+  await viewer.close();
+
   check('no page errors', consoleErrors.length === 0, consoleErrors);
   await page.screenshot({ path: join(artifacts, 'ui-final.png') });
 } catch (e) {

@@ -8,7 +8,7 @@ import { TimePlot, LatentView } from './charts.js';
 const $ = (id) => document.getElementById(id);
 
 /** What tests and the console can look at: `window.fame`. */
-const fame = { hello: null, state: null, connected: false, frames: 0, replies: [], events: [], view: null };
+const fame = { hello: null, state: null, connected: false, control: false, frames: 0, replies: [], events: [], view: null };
 window.fame = fame;
 
 let socket = null;
@@ -16,7 +16,11 @@ let nextId = 1;
 const pending = new Map();
 
 function connect() {
-  const url = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws`;
+  // The control token comes with the page's URL (fame serve prints it); without it the server
+  // lets this page watch but not drive.
+  const token = new URLSearchParams(location.search).get('token');
+  const query = token ? `?token=${encodeURIComponent(token)}` : '';
+  const url = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws${query}`;
   socket = new WebSocket(url);
   socket.onopen = () => setConnected(true);
   socket.onclose = () => {
@@ -29,7 +33,17 @@ function connect() {
     else if (msg.type === 'hello') onHello(msg);
     else if (msg.type === 'ack' || msg.type === 'error') onReply(msg);
     else if (msg.type === 'event') onEvent(msg);
+    else if (msg.type === 'access') onAccess(msg);
   };
+}
+
+/** Whether this page controls the robot or only watches (the server decides, by the token). */
+function onAccess(msg) {
+  fame.control = msg.control;
+  $('access').textContent = msg.control ? 'control' : 'view only';
+  $('access').className = msg.control ? 'access control' : 'access';
+  $('access').title = msg.why;
+  if (!msg.control) toast(msg.why, 'warning');
 }
 
 function setConnected(on) {

@@ -23,6 +23,57 @@ pub struct AppState {
     pub hello: Arc<str>,
     pub mesh_dir: Option<PathBuf>,
     pub recordings_dir: PathBuf,
+    pub access: Arc<Access>,
+}
+
+/// Who may reach the server and who may control the robot.
+#[derive(Debug)]
+pub struct Access {
+    /// `?token=` with this value gives control.
+    pub token: String,
+    /// `host:port` values the `Host` header (and a browser's `Origin`) may name.
+    pub hosts: Vec<String>,
+}
+
+impl Access {
+    fn host_allowed(&self, host: &str) -> bool {
+        self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host))
+    }
+
+    /// A browser's `Origin` (scheme://host:port) is the server's own.
+    fn origin_allowed(&self, origin: &str) -> bool {
+        let host = origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://"));
+        host.is_some_and(|h| self.host_allowed(h))
+    }
+
+    /// Constant-time comparison with the token: the time taken does not tell how much matched.
+    fn grants_control(&self, offered: Option<&str>) -> bool {
+        let Some(offered) = offered else { return false };
+        let (a, b) = (offered.as_bytes(), self.token.as_bytes());
+        let mut diff = u8::from(a.len() != b.len());
+        for (i, &x) in b.iter().enumerate() {
+            diff |= x ^ a.get(i).copied().unwrap_or(0);
+        }
+        diff == 0 && !b.is_empty()
+    }
+}
+
+/// Refuses every request whose `Host` is not the server's (a DNS-rebinding page would name its
+/// own domain).
+async fn check_host(
+    State(s): State<AppState>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let host = request.headers().get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
+    if !s.access.host_allowed(host) {
+        return (
+            StatusCode::FORBIDDEN,
+            format!("host `{host}` is not this server's: add it with `fame serve --allow-host NAME`"),
+        )
+            .into_response();
+    }
+    next.run(request).await
 }
 
 pub fn router(state: AppState) -> Router {
@@ -36,6 +87,7 @@ pub fn router(state: AppState) -> Router {
         .route("/meshes/{file}", get(mesh))
         .route("/recordings/{file}", get(recording))
         .fallback(get(static_file))
+        .layer(axum::middleware::from_fn_with_state(state.clone(), check_host))
         .with_state(state)
 }
 
@@ -78,9 +130,33 @@ async fn send_file(dir: &std::path::Path, file: &str, mime: &'static str) -> Res
     }
 }
 
-async fn websocket(State(s): State<AppState>, upgrade: WebSocketUpgrade) -> Response {
-    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| viewer(socket, s))
+#[derive(serde::Deserialize)]
+struct WebSocketQuery {
+    token: Option<String>,
 }
+
+/// The WebSocket: a browser from another origin is refused (cross-site WebSocket hijacking: any
+/// page the user visits could otherwise open it); with the token the viewer controls, without it
+/// the viewer only watches.
+async fn websocket(
+    State(s): State<AppState>,
+    headers: axum::http::HeaderMap,
+    axum::extract::Query(query): axum::extract::Query<WebSocketQuery>,
+    upgrade: WebSocketUpgrade,
+) -> Response {
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        if !s.access.origin_allowed(origin) {
+            return (StatusCode::FORBIDDEN, format!("cross-origin WebSocket from `{origin}` refused")).into_response();
+        }
+    }
+    let control = s.access.grants_control(query.token.as_deref());
+    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| viewer(socket, s, control))
+}
+
+/// Why a viewer without the token cannot change anything, and how to get control.
+const READ_ONLY: &str = "this viewer is read-only: open the control URL that `fame serve` printed \
+                         (it ends in ?token=...) to drive the robot";
 
 /// What the reader hands the writer: a reply, or the close frame that ends the connection.
 enum Outgoing {
@@ -110,7 +186,7 @@ fn close_for(error: &axum::Error) -> (u16, String) {
 /// One browser: a writer that forwards frames, events and replies, and a reader that turns
 /// messages into commands. When the reader ends, the writer sends what was queued (a close frame
 /// with its reason among it) and ends; when the writer ends, so does the reader.
-async fn viewer(socket: WebSocket, state: AppState) {
+async fn viewer(socket: WebSocket, state: AppState, control: bool) {
     let (mut sink, mut stream) = socket.split();
     let (reply_tx, mut reply_rx) = mpsc::channel::<Outgoing>(REPLY_QUEUE);
     let mut frames = state.robot.frames.clone();
@@ -118,6 +194,14 @@ async fn viewer(socket: WebSocket, state: AppState) {
     let hello = state.hello.clone();
     let writer = async move {
         if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
+            return;
+        }
+        let access = serde_json::json!({
+            "type": "access",
+            "control": control,
+            "why": if control { "this viewer controls the robot" } else { READ_ONLY },
+        });
+        if sink.send(Message::Text(access.to_string().into())).await.is_err() {
             return;
         }
         loop {
@@ -172,6 +256,7 @@ async fn viewer(socket: WebSocket, state: AppState) {
             };
             let reply = match protocol::parse(text.as_str()) {
                 Err((id, why)) => protocol::error_message(&id, &why),
+                Ok(request) if !control => protocol::error_message(&request.id, READ_ONLY),
                 Ok(request) => {
                     let (tx, rx) = oneshot::channel();
                     if commands.send(Envelope { message: request.message, reply: tx }).is_err() {

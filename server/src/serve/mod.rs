@@ -4,9 +4,14 @@
 //! the robot thread ([`robot_thread`]) applies them to the [`session::Session`] between ticks and
 //! publishes a state frame every 20 ms → every browser's WebSocket.
 //!
-//! Who may control: every connected browser. Commands from all of them are applied in arrival
-//! order and every browser sees the result in the next frame (one robot, one shared state, as in
-//! a lab: whoever holds the mouse drives).
+//! Who may see and who may control (as Jupyter does it): `fame serve` prints a URL carrying a random
+//! control token. A browser that opened that URL controls the robot; any other viewer sees
+//! everything and is read-only (its commands get an error that says how to get control). The
+//! WebSocket refuses a browser `Origin` other than the server's own, and every request whose
+//! `Host` is not the server's (DNS rebinding). Binding an address other than loopback needs a
+//! token chosen by the operator (`--token` or `FAME_TOKEN`), to share with the lab. Commands from
+//! every controlling viewer are applied in arrival order and every viewer sees the result in the
+//! next frame.
 
 pub mod assets;
 pub mod http;
@@ -35,6 +40,11 @@ pub struct ServeOptions {
     pub rerun: Option<crate::rerun_log::RerunTarget>,
     /// Where the UI's record button writes `.rrd` files.
     pub recordings: PathBuf,
+    /// The control token; none: a random one (loopback only).
+    pub token: Option<String>,
+    /// Host names besides the bound address, `localhost` and the loopback addresses under which
+    /// browsers may reach the server (the `Host` and `Origin` checks).
+    pub allowed_hosts: Vec<String>,
 }
 
 impl ServeOptions {
@@ -48,6 +58,8 @@ impl ServeOptions {
             seed: 1,
             rerun: None,
             recordings,
+            token: Some(LOOPBACK_TOKEN.to_string()),
+            allowed_hosts: Vec::new(),
         }
     }
 }
@@ -62,9 +74,14 @@ pub fn default_controller(available: &[String]) -> String {
     available.iter().find(|a| !crate::control::is_built_in(a)).cloned().unwrap_or_else(|| "com_balance".to_string())
 }
 
+/// The control token of [`ServeOptions::loopback`] (tests and benchmarks).
+pub const LOOPBACK_TOKEN: &str = "loopback-test-token";
+
 /// A running server (for tests and benchmarks; `fame serve` waits on it forever).
 pub struct Server {
     pub addr: SocketAddr,
+    /// The control token: `?token=` on the page and WebSocket URLs gives control.
+    pub token: String,
     pub controller: String,
     pub controllers: Vec<String>,
     pub robot: robot_thread::RobotHandle,
@@ -72,6 +89,11 @@ pub struct Server {
 }
 
 impl Server {
+    /// The page URL that gives control.
+    pub fn control_url(&self) -> String {
+        format!("http://{}/?token={}", self.addr, self.token)
+    }
+
     /// Serves until the process ends (or the server task fails).
     pub async fn wait(self) -> anyhow::Result<()> {
         self.task.await??;
@@ -81,6 +103,24 @@ impl Server {
 
 /// Loads the bundles, starts the robot thread and binds the HTTP server (inside a Tokio runtime).
 pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
+    let token = match &options.token {
+        Some(t) => {
+            anyhow::ensure!(
+                t.len() >= 8 && t.chars().all(|c| c.is_ascii_alphanumeric() || "-_".contains(c)),
+                "the control token needs at least 8 letters, digits, `-` or `_`"
+            );
+            t.clone()
+        }
+        None => {
+            anyhow::ensure!(
+                options.addr.ip().is_loopback(),
+                "binding {} opens the robot to the network: choose a control token to share with the people \
+                 who may drive it (`--token SECRET` or FAME_TOKEN=SECRET), or bind 127.0.0.1",
+                options.addr
+            );
+            random_token()?
+        }
+    };
     let available = crate::eval::runner::available_controllers(&options.policies);
     let mut bundles = Vec::new();
     let mut skipped = Vec::new();
@@ -124,9 +164,15 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         hello: hello.into(),
         mesh_dir: options.meshes.clone(),
         recordings_dir: options.recordings.clone(),
+        access: std::sync::Arc::new(http::Access { token: String::new(), hosts: Vec::new() }),
     };
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
     let addr = listener.local_addr()?;
+    let port = addr.port();
+    let mut hosts =
+        vec![addr.to_string(), format!("localhost:{port}"), format!("127.0.0.1:{port}"), format!("[::1]:{port}")];
+    hosts.extend(options.allowed_hosts.iter().map(|h| if h.contains(':') { h.clone() } else { format!("{h}:{port}") }));
+    let state = http::AppState { access: std::sync::Arc::new(http::Access { token: token.clone(), hosts }), ..state };
     let app = http::router(state);
     // Frames are small and sent at once: Nagle's algorithm would hold them back (measured: +40 ms
     // from command to reflecting frame) waiting for the viewer's delayed ACKs.
@@ -135,7 +181,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         let _ = tcp.set_nodelay(true);
     });
     let task = tokio::spawn(async move { axum::serve(listener, app).await });
-    Ok(Server { addr, controller, controllers, robot, task })
+    Ok(Server { addr, token, controller, controllers, robot, task })
 }
 
 /// The description a browser needs to draw and drive the robot.
@@ -216,13 +262,24 @@ pub fn hello(
     .to_string()
 }
 
+/// 128 random bits as hex, from the operating system's generator.
+fn random_token() -> anyhow::Result<String> {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .map_err(|e| anyhow::anyhow!("no random source for the control token ({e}); pass --token"))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// `fame serve`: blocks serving until interrupted.
 pub fn run(options: ServeOptions) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async move {
         let server = start(&options).await?;
         println!(
-            "fame serve: http://{} — controller {} (available: {})",
+            "fame serve: open {} to control the robot (http://{} without the token: view only) — controller {} (available: {})",
+            server.control_url(),
             server.addr,
             server.controller,
             server.controllers.join(", ")
