@@ -110,8 +110,12 @@ async fn the_record_button_saves_a_session() {
         }
         assert_ne!(m["event"], "recording_failed", "{m}");
     };
-    let path = PathBuf::from(saved["path"].as_str().unwrap());
-    assert!(path.starts_with(&recordings) && saved["bytes"].as_u64().unwrap() > 10_000, "{saved}");
+    // Viewers learn the file's name, not where the server keeps it.
+    assert!(saved.get("path").is_none(), "{saved}");
+    let file = saved["file"].as_str().unwrap();
+    assert!(!file.contains('/') && file.ends_with(".rrd"), "{saved}");
+    let path = recordings.join(file);
+    assert!(path.is_file() && saved["bytes"].as_u64().unwrap() > 10_000, "{saved}");
     // The file is also offered for download.
     let response = http_get(server.addr, saved["url"].as_str().unwrap()).await;
     let split = response.windows(4).position(|w| w == b"\r\n\r\n").expect("an HTTP response") + 4;

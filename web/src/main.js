@@ -254,7 +254,7 @@ function onEvent(msg) {
     toast(`probe failed: ${msg.message}`, 'error');
   } else if (msg.event === 'recording_saved') {
     const el = toast(`recording saved (${(msg.bytes / 1e6).toFixed(1)} MB): `, 'info');
-    const link = Object.assign(document.createElement('a'), { href: msg.url, textContent: msg.path, download: '' });
+    const link = Object.assign(document.createElement('a'), { href: msg.url, textContent: msg.file, download: '' });
     el.appendChild(link);
   } else if (msg.event === 'recording_failed') {
     toast(`recording failed: ${msg.message}`, 'error');

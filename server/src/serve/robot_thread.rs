@@ -225,10 +225,11 @@ fn announce_recording(
     let _ = std::thread::Builder::new().name("fame-recording".into()).spawn(move || {
         let message = match done.recv() {
             Ok(Ok((path, bytes))) => {
+                // The file's name only: where the server keeps it on its disk is not the viewers'.
                 let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
                 event(
                     "recording_saved",
-                    serde_json::json!({ "path": path, "bytes": bytes, "url": format!("/recordings/{file}") }),
+                    serde_json::json!({ "file": file, "bytes": bytes, "url": format!("/recordings/{file}") }),
                 )
             }
             Ok(Err(e)) => event("recording_failed", serde_json::json!({ "message": e })),

@@ -380,7 +380,8 @@ impl Session {
             ClientMessage::Record { enabled: true } => {
                 let logger = self.logger.as_ref().ok_or("this server has no Rerun logger")?;
                 if let Some(path) = &self.recording {
-                    return Err(format!("already recording to {}", path.display()));
+                    let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+                    return Err(format!("already recording to {file}"));
                 }
                 std::fs::create_dir_all(&self.recordings)
                     .map_err(|e| format!("cannot create {}: {e}", self.recordings.display()))?;
