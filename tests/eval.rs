@@ -189,3 +189,49 @@ fn probes_find_the_edges() {
     assert!(rig.stands("com_balance", "C4", hang(kg), 1.0, &protocol).unwrap());
     assert!(!rig.stands("com_balance", "C4", hang(kg + 2.0 * tolerance), 1.0, &protocol).unwrap());
 }
+
+/// `fame eval` killed (SIGKILL) ten times at arbitrary moments, then run to the end, writes the
+/// same trials as a run never interrupted: none lost, none counted twice.
+#[test]
+fn killed_and_rerun_evaluations_lose_nothing() {
+    let args = |out: &PathBuf| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_fame"));
+        cmd.args(["eval", "--controllers", "com_balance", "--configs", "C1,C3", "--trials", "10"])
+            .args(["--horizon", "2", "--jobs", "2", "--no-figures"])
+            .arg("--out")
+            .arg(out)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        cmd
+    };
+    let read = |out: &PathBuf| -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(out.join("trials.jsonl")).unwrap();
+        text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+    };
+    let clean = tmp("eval_clean");
+    assert!(args(&clean).status().unwrap().success());
+    let killed = tmp("eval_killed");
+    // Kill moments spread over start-up, the trials and the reports (a fixed pseudo-random draw).
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    for _ in 0..10 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let mut child = args(&killed).spawn().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(100 + x % 900));
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    assert!(args(&killed).status().unwrap().success());
+    let key = |r: &serde_json::Value| format!("{}/{}/{}", r["controller"], r["config"], r["trial"]);
+    let mut a = read(&clean);
+    let mut b = read(&killed);
+    let keys: std::collections::HashSet<String> = b.iter().map(key).collect();
+    assert_eq!(keys.len(), b.len(), "a trial was written twice");
+    a.sort_by_key(key);
+    b.sort_by_key(key);
+    assert_eq!(a.len(), 20);
+    assert_eq!(a, b, "the interrupted evaluation differs from the clean one");
+    let md = |out: &PathBuf| std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert_eq!(md(&clean), md(&killed));
+}

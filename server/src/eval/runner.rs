@@ -100,7 +100,10 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             request.out.display()
         );
     } else {
-        std::fs::write(&protocol_path, serde_json::to_string_pretty(&request.protocol)?)?;
+        // Written whole or not at all: a kill mid-write must not leave a torn protocol behind.
+        let temporary = request.out.join("protocol.json.tmp");
+        std::fs::write(&temporary, serde_json::to_string_pretty(&request.protocol)?)?;
+        std::fs::rename(&temporary, &protocol_path)?;
     }
     let trials_path = request.out.join("trials.jsonl");
     let previous = read_done(&trials_path)?;
@@ -127,6 +130,11 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
         None
     };
     let mut file = std::fs::OpenOptions::new().create(true).append(true).open(&trials_path)?;
+    // A run killed mid-line left a fragment without its newline: end it, so the next result
+    // starts a line of its own instead of being glued to the fragment (and lost with it).
+    if std::fs::read(&trials_path).is_ok_and(|bytes| bytes.last().is_some_and(|&b| b != b'\n')) {
+        writeln!(file)?;
+    }
     let start = Instant::now();
     let next = AtomicUsize::new(0);
     let (tx, rx) = mpsc::channel::<Result<TrialResult, String>>();
@@ -171,7 +179,8 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
         drop(tx);
         for result in rx {
             let result = result.map_err(|e| anyhow::anyhow!(e))?;
-            writeln!(file, "{}", serde_json::to_string(&result)?)?;
+            // One write per line: a kill leaves whole lines and at most one fragment.
+            file.write_all(format!("{}\n", serde_json::to_string(&result)?).as_bytes())?;
             file.flush()?;
             sim_s += result.sim_time_s;
             if let Some(bar) = &bar {

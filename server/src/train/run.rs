@@ -443,11 +443,15 @@ fn load_checkpoint(nets: &ActorCritic, path: &Path) -> anyhow::Result<()> {
 }
 
 fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> {
-    // Write then rename, so an interruption never leaves a half-written checkpoint.
+    // Both files written whole to temporaries first, then renamed (atomic on one file system), so
+    // an interruption never leaves a half-written checkpoint or state; the two renames follow
+    // each other at once, leaving no window in which the slow write could be cut.
     let tmp = out.join("checkpoint.safetensors.tmp");
+    let state_tmp = out.join("state.json.tmp");
     nets.vars.save(&tmp)?;
+    std::fs::write(&state_tmp, serde_json::to_string_pretty(state)?)?;
     std::fs::rename(&tmp, out.join("checkpoint.safetensors"))?;
-    std::fs::write(out.join("state.json"), serde_json::to_string_pretty(state)?)?;
+    std::fs::rename(&state_tmp, out.join("state.json"))?;
     Ok(())
 }
 
