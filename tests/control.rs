@@ -131,6 +131,42 @@ fn nan_actions_fall_back_to_com_balance() {
     assert!(!sim.fall_status().fallen);
 }
 
+/// A controller that panics mid-run is treated as one that failed: the loop reports it, falls
+/// back to com_balance and the robot keeps standing.
+#[test]
+fn a_panicking_controller_falls_back_to_com_balance() {
+    struct Exploding {
+        ticks: usize,
+    }
+    impl Controller for Exploding {
+        fn name(&self) -> &str {
+            "exploding"
+        }
+        fn reset(&mut self) {}
+        fn tick(
+            &mut self,
+            _: &fame::control::TickInput,
+        ) -> Result<fame::control::TickOutput, fame::control::ControlError> {
+            self.ticks += 1;
+            assert!(self.ticks < 3, "index out of range in a brought policy");
+            Err(fame::control::ControlError::NonFinite("never reached".into()))
+        }
+    }
+    let tables = JointTables::h12();
+    let mut control = ControlLoop::new(urdf::h12(), tables, vec![Box::new(Exploding { ticks: 2 })]);
+    control.switch_to("exploding").unwrap();
+    let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+    let (_, report) = tick(&mut control, &mut sim, &Targets::nominal(tables));
+    let why = report.fallback.as_deref().unwrap();
+    assert!(why.contains("exploding panicked") && why.contains("brought policy"), "{why}");
+    assert_eq!(report.controller, "com_balance");
+    while sim.time_s() < 2.0 {
+        let (_, r) = tick(&mut control, &mut sim, &Targets::nominal(tables));
+        assert!(r.fallback.is_none());
+    }
+    assert!(!sim.fall_status().fallen);
+}
+
 /// Switching controllers live blends the command over 0.25 s: no jump.
 #[test]
 fn switching_blends_without_a_jump() {

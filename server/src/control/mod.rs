@@ -106,6 +106,8 @@ pub enum ControlError {
     NonFinite(String),
     #[error(transparent)]
     Inference(#[from] crate::policy::BundleError),
+    #[error("{0} panicked: {1}")]
+    Panicked(String, String),
 }
 
 pub trait Controller: Send {
@@ -290,7 +292,19 @@ impl ControlLoop {
         let targets = self.safe_targets(targets);
         let input = TickInput { sensors: *sensors, targets: &targets, hand_forces_world_n: encoder_forces };
         let mut fallback = None;
-        let output = match self.controllers[self.active].tick(&input) {
+        // A controller that panics (a bug in a brought policy's code path, a library assertion)
+        // is treated as one that failed: the loop falls back instead of dying with it.
+        let active = &mut self.controllers[self.active];
+        let ticked =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| active.tick(&input))).unwrap_or_else(|panic| {
+                let why = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".into());
+                Err(ControlError::Panicked(active.name().to_string(), why))
+            });
+        let output = match ticked {
             Ok(out) if finite(&out) => out,
             failed => {
                 let why = match failed {

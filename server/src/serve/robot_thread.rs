@@ -174,8 +174,9 @@ fn start_probe(
     running: Arc<std::sync::atomic::AtomicBool>,
     events: broadcast::Sender<Arc<str>>,
 ) {
-    running.store(true, Ordering::SeqCst);
-    let _ = std::thread::Builder::new().name("fame-probe".into()).spawn(move || {
+    let events_for_job = events.clone();
+    background_job("fame-probe", running, events, "probe_failed", move || {
+        let events = events_for_job;
         let hands = match request.hands {
             super::protocol::Hands::Left => ProbeHands::Left,
             super::protocol::Hands::Right => ProbeHands::Right,
@@ -199,8 +200,8 @@ fn start_probe(
                 let _ = events.send(event("probe_progress", serde_json::json!({ "done": done, "total": total })));
             },
         );
-        let message = match result {
-            Ok(points) => event(
+        match result {
+            Ok(points) => Ok(event(
                 "probe_result",
                 serde_json::json!({
                     "controller": request.controller,
@@ -209,12 +210,52 @@ fn start_probe(
                     "max_force_n": request.max_force_n,
                     "points": points,
                 }),
-            ),
-            Err(e) => event("probe_failed", serde_json::json!({ "message": e })),
-        };
-        running.store(false, Ordering::SeqCst);
-        let _ = events.send(message);
+            )),
+            Err(e) => Err(e),
+        }
     });
+}
+
+/// Runs `job` on a thread of its own with `running` set, and broadcasts what it returns: its
+/// result message, or `failed_event` with the error — also when the job panics or the thread
+/// cannot start. `running` is cleared in every case (a panicking job must not leave the slot
+/// taken for good).
+fn background_job(
+    name: &str,
+    running: Arc<std::sync::atomic::AtomicBool>,
+    events: broadcast::Sender<Arc<str>>,
+    failed_event: &'static str,
+    job: impl FnOnce() -> Result<Arc<str>, String> + Send + 'static,
+) {
+    /// Clears the flag when dropped, unwinding included.
+    struct Slot(Arc<std::sync::atomic::AtomicBool>);
+    impl Drop for Slot {
+        fn drop(&mut self) {
+            self.0.store(false, Ordering::SeqCst);
+        }
+    }
+    running.store(true, Ordering::SeqCst);
+    let slot = Slot(running);
+    let thread_events = events.clone();
+    let spawned = std::thread::Builder::new().name(name.into()).spawn(move || {
+        let _slot = slot;
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)).unwrap_or_else(|panic| {
+            let why = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(format!("the job panicked: {why}"))
+        });
+        let message = outcome.unwrap_or_else(|e| event(failed_event, serde_json::json!({ "message": e })));
+        // The slot is free before viewers hear the outcome, so they may start the next job at once.
+        drop(_slot);
+        let _ = thread_events.send(message);
+    });
+    if let Err(e) = spawned {
+        // The closure (and the slot inside it) is gone with the failed spawn: the flag is clear.
+        let _ = events.send(event(failed_event, serde_json::json!({ "message": format!("cannot start {name}: {e}") })));
+    }
 }
 
 /// Waits (off the loop) for a stopped recording to be flushed and tells every viewer where it is.
@@ -237,4 +278,35 @@ fn announce_recording(
         };
         let _ = events.send(message);
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicBool;
+
+    fn outcome(job: impl FnOnce() -> Result<Arc<str>, String> + Send + 'static) -> (bool, String) {
+        let running = Arc::new(AtomicBool::new(false));
+        let (events, mut rx) = broadcast::channel(4);
+        background_job("fame-test-job", running.clone(), events, "job_failed", job);
+        let message = loop {
+            match rx.try_recv() {
+                Ok(m) => break m,
+                Err(_) => std::thread::sleep(std::time::Duration::from_millis(5)),
+            }
+        };
+        (running.load(Ordering::SeqCst), message.to_string())
+    }
+
+    /// A job that panics frees its slot and is reported as failed, with the panic's message.
+    #[test]
+    fn a_panicking_job_frees_its_slot_and_says_why() {
+        let (running, message) = outcome(|| panic!("probe worker exploded"));
+        assert!(!running, "the slot stayed taken");
+        assert!(message.contains("job_failed") && message.contains("probe worker exploded"), "{message}");
+        let (running, message) = outcome(|| Err("no such controller".into()));
+        assert!(!running && message.contains("no such controller"), "{message}");
+        let (running, message) = outcome(|| Ok(event("job_done", serde_json::json!({}))));
+        assert!(!running && message.contains("job_done"), "{message}");
+    }
 }
