@@ -348,3 +348,83 @@ async fn only_the_token_holder_drives_and_foreign_pages_are_refused() {
     let why = start(&open).await.err().expect("a non-loopback bind without a token is refused").to_string();
     assert!(why.contains("--token"), "{why}");
 }
+
+/// One client flooding 10,000 messages as fast as it can (ones the parser answers at once; commands
+/// are held to one in flight per connection by their round trip through the loop anyway): beyond
+/// the per-connection rate they get a rate error, every one gets a reply; another viewer keeps its
+/// 50 frames/s and the loop its period.
+/// The viewer count is capped: one past the cap is refused, and a seat frees when a viewer leaves.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn floods_are_rate_limited_and_viewers_capped() {
+    use fame::serve::session::limits;
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    let mut watcher = Client::connect_read_only(&srv).await;
+    let flooder = Client::connect(&srv).await;
+    let (mut sink, mut stream) = futures_util::StreamExt::split(flooder.socket);
+    let start = Instant::now();
+    let sender = tokio::spawn(async move {
+        for _ in 0..10_000 {
+            sink.send(Message::Text(r#"{"type":"nope"}"#.into())).await.unwrap();
+        }
+        sink
+    });
+    let counter = tokio::spawn(async move {
+        let (mut parsed, mut limited) = (0usize, 0usize);
+        while parsed + limited < 10_000 {
+            let Some(Ok(Message::Text(t))) = futures_util::StreamExt::next(&mut stream).await else { break };
+            let v: Value = serde_json::from_str(&t).unwrap();
+            let message = v["message"].as_str().unwrap_or("");
+            if message.contains("messages/s") {
+                limited += 1;
+            } else if message.contains("unknown message type") {
+                parsed += 1;
+            }
+        }
+        (parsed, limited)
+    });
+    // Meanwhile the watcher counts frames for a second and checks the loop's period.
+    let t0 = Instant::now();
+    let mut frames = 0;
+    let mut worst_period_us: f64 = 0.0;
+    while t0.elapsed() < Duration::from_secs(1) {
+        let m = watcher.next_message().await;
+        if m["type"] == "state" {
+            frames += 1;
+            worst_period_us = worst_period_us.max(f(&m["loop_period_us"]));
+        }
+    }
+    let _sink = sender.await.unwrap();
+    let (parsed, limited) = counter.await.unwrap();
+    let elapsed = start.elapsed().as_secs_f64();
+    eprintln!(
+        "flood: {parsed} parsed, {limited} rate-limited in {elapsed:.2} s; watcher {frames} frames/s, worst period {worst_period_us:.0} µs"
+    );
+    assert_eq!(parsed + limited, 10_000, "every message got a reply");
+    assert!(
+        parsed as f64 <= limits::MESSAGE_BURST + limits::MESSAGES_PER_S * elapsed + 1.0,
+        "{parsed} parsed in {elapsed} s"
+    );
+    assert!(limited > 5_000, "{limited}");
+    assert!(frames >= 40, "the watcher got {frames} frames in a second");
+    assert!(worst_period_us < 60_000.0, "a loop period of {worst_period_us} µs");
+
+    // The viewer cap: the watcher and the flooder hold two seats.
+    let mut held = Vec::new();
+    for _ in 2..limits::VIEWERS {
+        held.push(Client::connect_read_only(&srv).await);
+    }
+    let url = format!("ws://{}/ws", srv.addr);
+    match tokio_tungstenite::connect_async(url.as_str()).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(response)) => assert_eq!(response.status(), 503),
+        other => panic!("a viewer past the cap was let in: {:?}", other.map(|_| ())),
+    }
+    drop(held.pop());
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        match tokio_tungstenite::connect_async(url.as_str()).await {
+            Ok(_) => break,
+            Err(_) if Instant::now() < deadline => tokio::time::sleep(Duration::from_millis(20)).await,
+            Err(e) => panic!("the freed seat was not given back: {e}"),
+        }
+    }
+}

@@ -15,6 +15,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::protocol::{self, MAX_CLIENT_MESSAGE_BYTES};
 use super::robot_thread::{Envelope, RobotHandle};
+use super::session::limits;
 
 #[derive(Clone)]
 pub struct AppState {
@@ -24,6 +25,54 @@ pub struct AppState {
     pub mesh_dir: Option<PathBuf>,
     pub recordings_dir: PathBuf,
     pub access: Arc<Access>,
+    /// Viewers connected now.
+    pub viewers: Arc<std::sync::atomic::AtomicUsize>,
+}
+
+/// Holds one of the [`limits::VIEWERS`] seats while a viewer is connected.
+struct ViewerSeat(Arc<std::sync::atomic::AtomicUsize>);
+
+impl ViewerSeat {
+    fn take(count: &Arc<std::sync::atomic::AtomicUsize>) -> Option<ViewerSeat> {
+        use std::sync::atomic::Ordering;
+        let previous = count.fetch_add(1, Ordering::SeqCst);
+        if previous >= limits::VIEWERS {
+            count.fetch_sub(1, Ordering::SeqCst);
+            return None;
+        }
+        Some(ViewerSeat(count.clone()))
+    }
+}
+
+impl Drop for ViewerSeat {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+/// A token bucket: `MESSAGES_PER_S` sustained, `MESSAGE_BURST` at once.
+struct RateLimit {
+    tokens: f64,
+    last: std::time::Instant,
+}
+
+impl RateLimit {
+    fn new() -> RateLimit {
+        RateLimit { tokens: limits::MESSAGE_BURST, last: std::time::Instant::now() }
+    }
+
+    fn allow(&mut self) -> bool {
+        let now = std::time::Instant::now();
+        let refill = (now - self.last).as_secs_f64() * limits::MESSAGES_PER_S;
+        self.tokens = (self.tokens + refill).min(limits::MESSAGE_BURST);
+        self.last = now;
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
 }
 
 /// Who may reach the server and who may control the robot.
@@ -151,7 +200,17 @@ async fn websocket(
         }
     }
     let control = s.access.grants_control(query.token.as_deref());
-    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| viewer(socket, s, control))
+    let Some(seat) = ViewerSeat::take(&s.viewers) else {
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("{} viewers are connected, the most this server takes", limits::VIEWERS),
+        )
+            .into_response();
+    };
+    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| async move {
+        viewer(socket, s, control).await;
+        drop(seat);
+    })
 }
 
 /// Why a viewer without the token cannot change anything, and how to get control.
@@ -235,6 +294,7 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool) {
     };
     let commands = state.robot.commands.clone();
     let reader = async move {
+        let mut rate = RateLimit::new();
         while let Some(message) = stream.next().await {
             let text = match message {
                 Ok(Message::Text(text)) => text,
@@ -254,6 +314,14 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool) {
                     break;
                 }
             };
+            if !rate.allow() {
+                let why =
+                    format!("over {} messages/s from this connection: this one was dropped", limits::MESSAGES_PER_S);
+                if reply_tx.send(Outgoing::Text(protocol::error_message(&None, &why))).await.is_err() {
+                    break;
+                }
+                continue;
+            }
             let reply = match protocol::parse(text.as_str()) {
                 Err((id, why)) => protocol::error_message(&id, &why),
                 Ok(request) if !control => protocol::error_message(&request.id, READ_ONLY),

@@ -165,6 +165,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         mesh_dir: options.meshes.clone(),
         recordings_dir: options.recordings.clone(),
         access: std::sync::Arc::new(http::Access { token: String::new(), hosts: Vec::new() }),
+        viewers: Default::default(),
     };
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
     let addr = listener.local_addr()?;

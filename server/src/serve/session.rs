@@ -33,6 +33,12 @@ pub mod limits {
     pub const PUSH_MPS: f64 = 2.0;
     /// Farthest hand target from the torso, m (the arm reaches about 0.7 m).
     pub const HAND_TARGET_M: f64 = 2.0;
+    /// Most viewers connected at once (each costs 50 frames/s of bandwidth and a task).
+    pub const VIEWERS: usize = 32;
+    /// Messages per second one connection may send, sustained, and in a burst: a drag sends
+    /// about 60/s; a flood beyond gets errors and never reaches the robot's loop.
+    pub const MESSAGES_PER_S: f64 = 200.0;
+    pub const MESSAGE_BURST: f64 = 200.0;
     /// Most control ticks of one `step`.
     pub const STEP_TICKS: u32 = 500;
     /// Envelope probe: most directions, largest probe force, N.
