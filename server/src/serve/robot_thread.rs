@@ -37,7 +37,7 @@ pub struct TimingStats {
 }
 
 /// Recent wall periods and compute times, for percentiles.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct Recent {
     periods_us: Vec<f64>,
     compute_us: Vec<f64>,
@@ -93,7 +93,10 @@ pub struct RobotHandle {
 
 impl RobotHandle {
     pub fn timing(&self) -> TimingStats {
-        self.stats.lock().expect("stats lock").stats()
+        // Copy under the lock (a few µs), sort outside it: the 50 Hz loop takes the same lock to
+        // record every period and must not wait for the percentiles.
+        let recent = self.stats.lock().expect("stats lock").clone();
+        recent.stats()
     }
 }
 
