@@ -163,3 +163,26 @@ async fn a_client_that_never_reads_is_pushed_back() {
     .await
     .unwrap();
 }
+
+/// A viewer that connects and then never reads anything holds its seat only until the frames it
+/// does not take have filled the socket buffers and one has waited 10 s: then the server drops it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_viewer_is_let_go() {
+    use std::sync::atomic::Ordering;
+    let srv = server().await;
+    let addr = srv.addr;
+    let viewers = srv.viewers.clone();
+    let start = Instant::now();
+    let socket = tokio::task::spawn_blocking(move || connect(addr)).await.unwrap();
+    while viewers.load(Ordering::SeqCst) == 0 {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    // Never read; wait for the server to give up (the buffers take some seconds of frames).
+    while viewers.load(Ordering::SeqCst) != 0 {
+        assert!(start.elapsed() < Duration::from_secs(90), "the stalled viewer still holds its seat");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    eprintln!("stalled viewer dropped after {:.1} s", start.elapsed().as_secs_f64());
+    assert!(start.elapsed() >= Duration::from_secs(10), "dropped before it stalled");
+    drop(socket);
+}

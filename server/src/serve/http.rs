@@ -223,6 +223,9 @@ enum Outgoing {
     Close(u16, String),
 }
 
+/// How long one frame may wait to be taken by a viewer before the viewer is dropped.
+const STALLED_VIEWER: std::time::Duration = std::time::Duration::from_secs(10);
+
 /// Replies a connection may have queued: a client that sends without reading its replies stops
 /// being read once they are full (TCP pushes back on it) instead of growing the server's memory.
 const REPLY_QUEUE: usize = 64;
@@ -287,8 +290,11 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool) {
                     Err(_) => return,
                 },
             };
-            if sink.send(Message::Text(text.into())).await.is_err() {
-                return;
+            // A viewer that has taken nothing for STALLED_VIEWER (it stopped reading, or its
+            // network died without a FIN) is let go: it would hold a seat and a task for good.
+            match tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Text(text.into()))).await {
+                Ok(Ok(())) => {}
+                _ => return,
             }
         }
     };

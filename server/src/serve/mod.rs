@@ -85,6 +85,8 @@ pub struct Server {
     pub controller: String,
     pub controllers: Vec<String>,
     pub robot: robot_thread::RobotHandle,
+    /// Viewers connected now.
+    pub viewers: std::sync::Arc<std::sync::atomic::AtomicUsize>,
     task: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
@@ -167,6 +169,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         access: std::sync::Arc::new(http::Access { token: String::new(), hosts: Vec::new() }),
         viewers: Default::default(),
     };
+    let viewers = state.viewers.clone();
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
     let addr = listener.local_addr()?;
     let port = addr.port();
@@ -182,7 +185,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         let _ = tcp.set_nodelay(true);
     });
     let task = tokio::spawn(async move { axum::serve(listener, app).await });
-    Ok(Server { addr, token, controller, controllers, robot, task })
+    Ok(Server { addr, token, controller, controllers, robot, viewers, task })
 }
 
 /// The description a browser needs to draw and drive the robot.
