@@ -8,7 +8,8 @@
 
 use std::path::PathBuf;
 
-use fame::control::{ControlLoop, Controller, PolicyController, Sensors, Targets};
+use fame::closed_loop::control_period_observed;
+use fame::control::{ControlLoop, Controller, PolicyController, Targets};
 use fame::dynamics::{self, Data, KinematicChain, RootMotion};
 use fame::estimator::{EstimatorKind, HandForceEstimators, SensorSample};
 use fame::model::{JointTables, urdf};
@@ -152,23 +153,17 @@ fn standing_errors(
     let mut errors = [Errors::default(); 2];
     let dt = sim.config().physics_dt_s;
     while sim.time_s() < settle_s + measure_s {
-        let state = sim.state();
-        let report = control.tick(&Sensors::from_sim(&state), &targets);
-        sim.set_command(report.command.clone());
-        for _ in 0..fame::sim::DECIMATION {
-            sim.step();
-            let s = sim.state();
-            control.sense(&Sensors::from_sim(&s), dt);
-            sample(&mut estimators, &s, dt);
-            if sim.time_s() > settle_s {
+        control_period_observed(&mut sim, control, &targets, &mut |s| {
+            sample(&mut estimators, s, dt);
+            if s.time_s > settle_s {
                 for kind in EstimatorKind::ALL {
-                    let e = world_estimates(&estimators, &s, kind);
+                    let e = world_estimates(&estimators, s, kind);
                     for (estimate, truth) in e.iter().zip(&s.hand_forces_world_n) {
                         errors[kind as usize].add(&(estimate - truth));
                     }
                 }
             }
-        }
+        });
         if sim.fall_status().fallen {
             return (errors.map(Errors::finish), false);
         }
@@ -253,26 +248,20 @@ fn dynamic_estimate_follows_a_20_n_step() {
             if sim.time_s() >= onset - 1e-9 {
                 sim.set_hand_forces(step, Vector3::zeros());
             }
-            let state = sim.state();
-            let report = control.tick(&Sensors::from_sim(&state), &targets);
-            sim.set_command(report.command.clone());
-            for _ in 0..fame::sim::DECIMATION {
-                sim.step();
-                let s = sim.state();
-                control.sense(&Sensors::from_sim(&s), dt);
-                sample(&mut estimators, &s, dt);
-                if sim.time_s() <= onset {
-                    continue;
+            control_period_observed(&mut sim, &mut control, &targets, &mut |s| {
+                sample(&mut estimators, s, dt);
+                if s.time_s <= onset {
+                    return;
                 }
                 for kind in EstimatorKind::ALL {
-                    let along = world_estimates(&estimators, &s, kind)[0].dot(&step) / step.norm_squared();
+                    let along = world_estimates(&estimators, s, kind)[0].dot(&step) / step.norm_squared();
                     for (c, level) in crossings[kind as usize].iter_mut().zip([0.5, 0.9]) {
                         if c.is_none() && along >= level {
-                            *c = Some(sim.time_s() - onset);
+                            *c = Some(s.time_s - onset);
                         }
                     }
                 }
-            }
+            });
         }
         let ms = |t: Option<f64>| t.map(|t| format!("{:.0} ms", t * 1e3)).unwrap_or_else(|| "never".into());
         let noise = if config.torque_noise_nm > 0.0 { "with sensor noise" } else { "exact sensors" };

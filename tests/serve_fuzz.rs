@@ -24,26 +24,10 @@ mod ws;
 
 static PANICS: AtomicUsize = AtomicUsize::new(0);
 
-const TYPES: [&str; 18] = [
-    "hand_target",
-    "joint",
-    "upper_body",
-    "preset",
-    "force",
-    "load",
-    "random_forces",
-    "clear_forces",
-    "push",
-    "controller",
-    "base_height",
-    "pause",
-    "resume",
-    "step",
-    "speed",
-    "reset",
-    "oracle_forces",
-    "estimator",
-];
+/// Every message type but the two that start background work.
+fn types() -> Vec<&'static str> {
+    fame::serve::protocol::MESSAGE_TYPES.iter().copied().filter(|t| !["probe", "record"].contains(t)).collect()
+}
 
 fn number(rng: &mut StdRng) -> Value {
     match rng.random_range(0..8) {
@@ -79,7 +63,8 @@ fn value(rng: &mut StdRng, depth: usize) -> Value {
 
 /// One hostile message: text, or a binary frame.
 fn hostile(rng: &mut StdRng) -> Message {
-    let kind = TYPES[rng.random_range(0..TYPES.len())];
+    let types = types();
+    let kind = types[rng.random_range(0..types.len())];
     let text = match rng.random_range(0..10) {
         // Random JSON of any shape.
         0 => value(rng, 0).to_string(),

@@ -12,6 +12,17 @@ use crate::sim::{DECIMATION, SimState, Simulator};
 /// and the physics runs [`DECIMATION`] steps with the estimators sampling after each. Returns
 /// the sensors the controller saw and its report.
 pub fn control_period(sim: &mut Simulator, control: &mut ControlLoop, targets: &Targets) -> (SimState, TickReport) {
+    control_period_observed(sim, control, targets, &mut |_| {})
+}
+
+/// [`control_period`], handing `observe` the state after every physics step (tests that follow
+/// an estimate at the sensor rate).
+pub fn control_period_observed(
+    sim: &mut Simulator,
+    control: &mut ControlLoop,
+    targets: &Targets,
+    observe: &mut dyn FnMut(&SimState),
+) -> (SimState, TickReport) {
     let state = sim.state();
     let report = control.tick(&Sensors::from_sim(&state), targets);
     sim.set_command(report.command.clone());
@@ -20,6 +31,7 @@ pub fn control_period(sim: &mut Simulator, control: &mut ControlLoop, targets: &
         sim.step();
         let after = sim.state();
         control.sense(&Sensors::from_sim(&after), dt_s);
+        observe(&after);
     }
     (state, report)
 }

@@ -383,17 +383,20 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         summary.wall_s,
         summary.sim_seconds_per_wall_second()
     );
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&serde_json::json!({
-            "trials": summary.results.len(),
-            "new_trials": summary.new_trials,
-            "wall_s": summary.wall_s,
-            "sim_s": summary.sim_s,
-            "sim_seconds_per_wall_second": summary.sim_seconds_per_wall_second(),
-            "jobs": request.jobs,
-        }))?,
-    )?;
+    // The throughput of the run that did the work: a rerun that only redraws the reports keeps it.
+    if summary.new_trials > 0 {
+        std::fs::write(
+            out.join("summary.json"),
+            serde_json::to_string_pretty(&serde_json::json!({
+                "trials": summary.results.len(),
+                "new_trials": summary.new_trials,
+                "wall_s": summary.wall_s,
+                "sim_s": summary.sim_s,
+                "sim_seconds_per_wall_second": summary.sim_seconds_per_wall_second(),
+                "jobs": request.jobs,
+            }))?,
+        )?;
+    }
     Ok(())
 }
 
@@ -555,35 +558,31 @@ fn bundle_command(action: BundleAction) -> Result<()> {
     Ok(())
 }
 
+impl From<ServeArgs> for fame::serve::ServeOptions {
+    fn from(a: ServeArgs) -> Self {
+        fame::serve::ServeOptions {
+            addr: a.addr,
+            meshes: a.meshes,
+            policies: a.policies,
+            controller: a.controller,
+            seed: a.seed,
+            rerun: a.rerun,
+            recordings: a.recordings,
+            token: a.token,
+            allowed_hosts: a.allowed_hosts,
+        }
+    }
+}
+
 fn main() -> Result<()> {
     // No subcommand: `serve` with every default, exactly as `fame serve` parses it.
     let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
     match command {
-        Command::Serve(ServeArgs {
-            addr,
-            meshes,
-            policies,
-            controller,
-            seed,
-            rerun,
-            recordings,
-            token,
-            allowed_hosts,
-        }) => {
-            if let Some(dir) = &meshes {
+        Command::Serve(args) => {
+            if let Some(dir) = &args.meshes {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
-            fame::serve::run(fame::serve::ServeOptions {
-                addr,
-                meshes,
-                policies,
-                controller,
-                seed,
-                rerun,
-                recordings,
-                token,
-                allowed_hosts,
-            })
+            fame::serve::run(args.into())
         }
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),

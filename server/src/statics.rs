@@ -208,7 +208,6 @@ impl StanceModel {
         }
         let mut shift = Vector2::zeros();
         let mut clamped = false;
-        let mut ik_error = 0.0f64;
         let lean = UnitQuaternion::from_euler_angles(0.0, request.pelvis_pitch_rad, 0.0);
         let place = |shift: &Vector2<f64>| {
             Isometry3::from_parts(Translation3::new(shift.x, shift.y, request.pelvis_height_m), lean)
@@ -217,21 +216,7 @@ impl StanceModel {
         // Three passes: the legs' mass moves with the leg angles, which follow the shift.
         for _ in 0..3 {
             pelvis = place(&shift);
-            ik_error = 0.0;
-            for (leg, foot) in self.legs.iter_mut().zip(feet) {
-                let target = pelvis.inverse() * foot;
-                let goal = HandTarget {
-                    position_m: target.translation.vector,
-                    orientation: Some(target.rotation.to_rotation_matrix()),
-                };
-                let result = ik::solve(&leg.chain, &mut leg.data, &leg.q, &goal, &self.ik);
-                ik_error =
-                    ik_error.max(result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad);
-                leg.q.copy_from_slice(&result.q);
-                for (&j, &v) in leg.chain.joints.iter().zip(&leg.q) {
-                    q[j] = v;
-                }
-            }
+            self.place_legs(&pelvis, feet, &mut q);
             dynamics::forward_kinematics(&self.model, &mut self.data, &pelvis, &q);
             let (_, com) = dynamics::center_of_mass(&self.model, &self.data);
             let p = pelvis.translation.vector;
@@ -258,6 +243,15 @@ impl StanceModel {
         }
         // The final posture (the last pass solved the legs for the previous shift).
         pelvis = place(&shift);
+        let ik_error = self.place_legs(&pelvis, feet, &mut q);
+        self.hold(q, &pelvis, &forces, feet, ik_error, clamped)
+    }
+
+    /// Solves each leg's IK (warm-started from its last solution) for the feet at `feet` with the
+    /// pelvis at `pelvis`, writes the leg angles into `q`, and returns the worse leg's residual
+    /// (position plus weighted orientation).
+    fn place_legs(&mut self, pelvis: &Isometry3<f64>, feet: &[Isometry3<f64>; 2], q: &mut [f64]) -> f64 {
+        let mut worst = 0.0f64;
         for (leg, foot) in self.legs.iter_mut().zip(feet) {
             let target = pelvis.inverse() * foot;
             let goal = HandTarget {
@@ -265,13 +259,13 @@ impl StanceModel {
                 orientation: Some(target.rotation.to_rotation_matrix()),
             };
             let result = ik::solve(&leg.chain, &mut leg.data, &leg.q, &goal, &self.ik);
-            ik_error = result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad;
+            worst = worst.max(result.position_error_m + self.ik.orientation_weight_m * result.orientation_error_rad);
             leg.q.copy_from_slice(&result.q);
             for (&j, &v) in leg.chain.joints.iter().zip(&leg.q) {
                 q[j] = v;
             }
         }
-        self.hold(q, &pelvis, &forces, feet, ik_error, clamped)
+        worst
     }
 
     /// Centre of pressure, ground forces and holding torques of the posture `q` at `pelvis`.

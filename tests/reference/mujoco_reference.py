@@ -41,13 +41,18 @@ def short(name):
     return n
 
 
-def setup(path):
+def load_spec(path):
+    """Unitree's MJCF at the project's dt (5 ms) and armature (0.01 on every hinge)."""
     spec = mujoco.MjSpec.from_file(path)
     spec.option.timestep = 0.005
     for j in spec.joints:
         if j.type == mujoco.mjtJoint.mjJNT_HINGE:
             j.armature = 0.01
-    model = spec.compile()
+    return spec
+
+
+def setup(path):
+    model = load_spec(path).compile()
     data = mujoco.MjData(model)
     joints = [model.joint(i) for i in range(model.njnt) if model.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE]
     qadr = np.array([j.qposadr[0] for j in joints])
@@ -135,11 +140,7 @@ def bench(path, seconds):
 
 def servo_model(path):
     """Unitree's MJCF with the training PD as MuJoCo position servos (ctrl = the default pose)."""
-    spec = mujoco.MjSpec.from_file(path)
-    spec.option.timestep = 0.005
-    for j in spec.joints:
-        if j.type == mujoco.mjtJoint.mjJNT_HINGE:
-            j.armature = 0.01
+    spec = load_spec(path)
     model = spec.compile()
     for a in spec.actuators:
         joint = model.joint(a.target)

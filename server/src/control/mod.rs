@@ -110,6 +110,15 @@ pub enum ControlError {
     Panicked(String, String),
 }
 
+/// The message a panic carried (`panic!` with a literal or a formatted string), for reports.
+pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
 pub trait Controller: Send {
     fn name(&self) -> &str;
     /// Forget histories (after a reset, or when the controller takes over).
@@ -295,15 +304,8 @@ impl ControlLoop {
         // A controller that panics (a bug in a brought policy's code path, a library assertion)
         // is treated as one that failed: the loop falls back instead of dying with it.
         let active = &mut self.controllers[self.active];
-        let ticked =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| active.tick(&input))).unwrap_or_else(|panic| {
-                let why = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "unknown panic".into());
-                Err(ControlError::Panicked(active.name().to_string(), why))
-            });
+        let ticked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| active.tick(&input)))
+            .unwrap_or_else(|panic| Err(ControlError::Panicked(active.name().to_string(), panic_message(&*panic))));
         let output = match ticked {
             Ok(out) if finite(&out) => out,
             failed => {

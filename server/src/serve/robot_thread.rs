@@ -242,14 +242,8 @@ fn background_job(
     let thread_events = events.clone();
     let spawned = std::thread::Builder::new().name(name.into()).spawn(move || {
         let _slot = slot;
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)).unwrap_or_else(|panic| {
-            let why = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".into());
-            Err(format!("the job panicked: {why}"))
-        });
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
+            .unwrap_or_else(|panic| Err(format!("the job panicked: {}", crate::control::panic_message(&*panic))));
         let message = outcome.unwrap_or_else(|e| event(failed_event, serde_json::json!({ "message": e })));
         // The slot is free before viewers hear the outcome, so they may start the next job at once.
         drop(_slot);
