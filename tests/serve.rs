@@ -60,7 +60,7 @@ async fn streams_state_at_50_hz() {
     let mut c = Client::connect(&srv).await;
     let bodies = c.hello["bodies"].as_array().unwrap().len();
     assert_eq!(c.hello["upper_body"].as_array().unwrap().len(), 15);
-    assert_eq!(c.hello["presets"].as_array().unwrap().len(), 6);
+    assert_eq!(c.hello["presets"].as_array().unwrap().len(), 9, "nominal, C1-C5 and the held-out H1-H3");
     let first = c.frame().await;
     let start = Instant::now();
     let mut frames = 0;

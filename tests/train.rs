@@ -159,3 +159,177 @@ fn the_documented_config_is_the_default() {
     let documented = fame::train::run::load_config(Some(&path)).unwrap();
     assert_eq!(documented, TrainConfig::default());
 }
+
+/// Distillation (DAgger from force_balance): β falls from 1 to 0, the expert acts exactly as
+/// often as β says while it is 1 or 0, every row but the falls in progress joins the dataset, the
+/// run checkpoints a loadable FAME bundle and resumes.
+#[test]
+fn distillation_anneals_beta_checkpoints_and_resumes() {
+    use fame::train::distill::DistillConfig;
+    use fame::train::env::EncoderForces;
+    use fame::train::run::Recipe;
+    let out = tmp("distill");
+    let mut config = TrainConfig {
+        recipe: Recipe::Distill,
+        num_envs: 4,
+        steps_per_env: 24,
+        iterations: 6,
+        checkpoint_every: 3,
+        distill: DistillConfig {
+            beta_decay_iterations: 4,
+            updates_per_iteration: 16,
+            minibatch: 64,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    config.env.encoder_forces = EncoderForces::Dynamic;
+    train(Variant::Fame, &config, &out, false).unwrap();
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.len(), 6);
+    let d = |k: usize, f: &str| rows[k]["distill"][f].as_f64().unwrap();
+    let betas: Vec<f64> = (0..6).map(|k| d(k, "beta")).collect();
+    assert_eq!(betas, vec![1.0, 0.75, 0.5, 0.25, 0.0, 0.0]);
+    assert_eq!(d(0, "expert_share"), 1.0);
+    assert_eq!(d(5, "expert_share"), 0.0);
+    // Every row joins the dataset but the falls in progress (and non-finite ones).
+    let left_out: f64 = (0..6).map(|k| d(k, "unrecoverable_rows") + d(k, "dropped_rows")).sum();
+    assert_eq!(d(5, "dataset_samples"), 6.0 * 96.0 - left_out);
+    let bundle = PolicyBundle::load(&out.join("bundle")).unwrap();
+    assert!(bundle.encoder.is_some());
+    // Resume: two more iterations continue the count; the dataset refills from the student
+    // before updates resume (the first two iterations after a resume take no gradient step).
+    train(Variant::Fame, &TrainConfig { iterations: 8, ..config }, &out, false).unwrap();
+    let lines = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let last = rows.last().unwrap();
+    assert_eq!(last["iteration"], 8);
+    assert_eq!(last["distill"]["beta"], 0.0);
+    let left_out: u64 = rows[6..]
+        .iter()
+        .map(|r| r["distill"]["unrecoverable_rows"].as_u64().unwrap() + r["distill"]["dropped_rows"].as_u64().unwrap())
+        .sum();
+    assert_eq!(last["distill"]["dataset_samples"].as_u64().unwrap(), 2 * 96 - left_out, "the dataset restarts empty");
+    assert_eq!(last["distill"]["imitation_loss"], 0.0, "no update while it refills");
+}
+
+/// On the expert's own states (β near 1 throughout) the student's regression loss falls several
+/// times within a few iterations: the student fits the labels.
+#[test]
+fn the_student_fits_the_experts_labels() {
+    use fame::train::distill::DistillConfig;
+    use fame::train::run::Recipe;
+    let out = tmp("distill_fit");
+    let config = TrainConfig {
+        recipe: Recipe::Distill,
+        num_envs: 4,
+        steps_per_env: 24,
+        iterations: 5,
+        checkpoint_every: 5,
+        distill: DistillConfig {
+            beta_decay_iterations: 1000,
+            updates_per_iteration: 32,
+            minibatch: 128,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    train(Variant::Base, &config, &out, false).unwrap();
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let loss: Vec<f64> = rows.iter().map(|r| r["distill"]["imitation_loss"].as_f64().unwrap()).collect();
+    eprintln!("imitation loss per iteration: {loss:?}");
+    assert!(loss[4] < 0.35 * loss[0], "the student fits the expert's labels: {loss:?}");
+}
+
+/// assets/distill.toml is the default configuration but for the recipe, the iteration count, the
+/// encoder's force source, the input noise and β's decay (the distillation's other values are the
+/// built-in defaults).
+#[test]
+fn the_distillation_config_differs_from_the_default_only_where_it_says() {
+    use fame::train::env::EncoderForces;
+    use fame::train::run::Recipe;
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/distill.toml");
+    let distill = fame::train::run::load_config(Some(&path)).unwrap();
+    assert_eq!(distill.recipe, Recipe::Distill);
+    assert_eq!(distill.env.encoder_forces, EncoderForces::Dynamic);
+    let mut expected = TrainConfig { recipe: Recipe::Distill, iterations: 200, ..Default::default() };
+    expected.env.encoder_forces = EncoderForces::Dynamic;
+    expected.env.noise.level = 0.2;
+    expected.distill.beta_decay_iterations = 60;
+    assert_eq!(distill, expected);
+}
+
+/// PPO fine-tuning from a distilled run: the action noise starts at the fine-tuning's own std
+/// (distillation never trains it), the first iterations train the critic alone (the actor's
+/// actions do not move), then the expert term decays while PPO trains the actor.
+#[test]
+fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term() {
+    use fame::train::distill::DistillConfig;
+    use fame::train::ppo::PpoConfig;
+    use fame::train::run::Recipe;
+    let distilled = tmp("finetune_source");
+    let source = TrainConfig {
+        recipe: Recipe::Distill,
+        num_envs: 4,
+        steps_per_env: 12,
+        iterations: 2,
+        checkpoint_every: 2,
+        distill: DistillConfig {
+            beta_decay_iterations: 1,
+            updates_per_iteration: 4,
+            minibatch: 32,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    train(Variant::Base, &source, &distilled, false).unwrap();
+    let actor_actions = |dir: &std::path::Path| {
+        let bundle = PolicyBundle::load(&dir.join("bundle")).unwrap();
+        let Actor::OneGraph { mut net, .. } = bundle.actor else { panic!("one graph") };
+        let obs: Vec<f32> = (0..228).map(|k| ((k as f32) * 0.37).sin()).collect();
+        net.run(&obs).unwrap().remove(0)
+    };
+    let before = actor_actions(&distilled);
+    let out = tmp("finetune");
+    let config = |iterations| TrainConfig {
+        recipe: Recipe::Ppo,
+        num_envs: 4,
+        steps_per_env: 12,
+        iterations,
+        checkpoint_every: 1,
+        init_from: Some(distilled.clone()),
+        ppo: PpoConfig {
+            init_noise_std: 0.2,
+            critic_warmup_iterations: 1,
+            expert_coef: 1.0,
+            expert_decay_iterations: 2,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    // One iteration: the critic alone; the actor's actions are those of the distilled run.
+    train(Variant::Base, &config(3), &out, false).unwrap();
+    assert_eq!(actor_actions(&out), before, "a critic-only iteration leaves the actor as it was");
+    train(Variant::Base, &config(5), &out, false).unwrap();
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // The distilled run's two lines, then fine-tuning's three.
+    assert_eq!(rows.len(), 5);
+    let phase: Vec<(bool, f64)> =
+        rows[2..].iter().map(|r| (r["critic_only"].as_bool().unwrap(), r["expert_weight"].as_f64().unwrap())).collect();
+    assert_eq!(phase, vec![(true, 1.0), (false, 1.0), (false, 0.5)]);
+    assert!((rows[2]["noise_std"].as_f64().unwrap() - 0.2).abs() < 1e-6, "{}", rows[2]["noise_std"]);
+    assert!(rows[3]["expert_loss"].as_f64().unwrap() > 0.0);
+    assert_ne!(actor_actions(&out), before, "PPO moved the actor after the warm-up");
+}

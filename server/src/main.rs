@@ -58,6 +58,10 @@ enum Command {
         /// when --out already holds a checkpoint (then the run resumes).
         #[arg(long)]
         init_from: Option<PathBuf>,
+        /// Override the config's recipe: `ppo` (the paper's) or `distill` (DAgger from
+        /// force_balance; see assets/distill.toml).
+        #[arg(long)]
+        recipe: Option<String>,
     },
     /// Probes beyond the paper: the directional force envelope and step loads.
     Probe {
@@ -215,6 +219,25 @@ enum ProbeKind {
         #[arg(long, default_value_t = 0.02)]
         cop_margin: f64,
         /// Where to write feasibility.json and the per-trial verdicts.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// How each controller stands, unloaded and with a load in both hands: the feet's offset
+    /// from the default placement, the pelvis's RMS velocity, the feet's travel (shuffling).
+    Stance {
+        /// Controllers, comma-separated (built-in ones or bundle folders of --policies).
+        #[arg(long, value_delimiter = ',', default_values_t = ["force_balance".to_string()])]
+        controllers: Vec<String>,
+        #[arg(long, default_value = "nominal")]
+        config: String,
+        /// The loaded case's downward force on each hand, N.
+        #[arg(long, default_value_t = 20.0)]
+        load: f64,
+        #[arg(long, default_value_t = 10.0)]
+        horizon: f64,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+        /// Also write the figures as JSON here.
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -493,6 +516,44 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
                 println!("wrote {}", out.join("feasibility.json").display());
             }
         }
+        ProbeKind::Stance { controllers, config, load, horizon, policies, out } => {
+            let mut bundles = Vec::new();
+            for c in &controllers {
+                bundles.extend(bundle_dirs(c, &policies)?);
+            }
+            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
+            let mut rows = Vec::new();
+            println!(
+                "Stance on {config} (h_cmd 1.0, {horizon} s): feet against the default placement, relative to the pelvis\n"
+            );
+            println!(
+                "| controller | hand load | stood | foot offset L / R (cm) | pelvis RMS velocity, 2nd half (cm/s) | foot travel after 1 s L / R (cm) |"
+            );
+            println!("|---|---|---|---|---|---|");
+            for c in &controllers {
+                for (label, f) in [("none", 0.0), ("both hands", load)] {
+                    let q = probes::stance_quality(&mut rig, c, &config, [[0.0, 0.0, -f]; 2], &protocol)
+                        .map_err(|e| anyhow::anyhow!(e))?;
+                    let load_label = if f > 0.0 { format!("{f:.0} N {label}") } else { label.to_string() };
+                    println!(
+                        "| {c} | {load_label} | {} | {:.1} / {:.1} | {:.2} | {:.1} / {:.1} |",
+                        if q.stood { "yes" } else { "no" },
+                        100.0 * q.foot_offset_m[0],
+                        100.0 * q.foot_offset_m[1],
+                        100.0 * q.pelvis_velocity_rms_mps,
+                        100.0 * q.foot_travel_m[0],
+                        100.0 * q.foot_travel_m[1]
+                    );
+                    rows.push(q);
+                }
+            }
+            if let Some(out) = out {
+                std::fs::create_dir_all(&out)?;
+                std::fs::write(out.join("stance.json"), serde_json::to_string_pretty(&rows)?)?;
+                println!("\nwrote {}", out.join("stance.json").display());
+            }
+        }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
             let hands = parse_hands(&hands)?;
             let bundles = bundle_dirs(&controller, &policies)?;
@@ -589,9 +650,13 @@ fn main() -> Result<()> {
         Command::Bundle { action } => bundle_command(action),
         Command::Eval(args) => eval_command(args),
         Command::Probe { probe } => probe_command(probe),
-        Command::Train { variant, config, out, iterations, init_from } => {
+        Command::Train { variant, config, out, iterations, init_from, recipe } => {
             let variant = parse_variant(&variant)?;
             let mut config = fame::train::run::load_config(config.as_deref())?;
+            if let Some(recipe) = recipe {
+                config.recipe = serde_json::from_value(serde_json::Value::String(recipe.clone()))
+                    .map_err(|_| anyhow::anyhow!("--recipe {recipe}: expected ppo or distill"))?;
+            }
             if let Some(i) = iterations {
                 config.iterations = i;
             }

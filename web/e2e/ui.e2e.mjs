@@ -176,8 +176,10 @@ try {
     check('dynamic estimate near the truth', z1.raw_error_n < 5 && z1.encoder_error_n === z1.raw_error_n
       && (await state()).estimator === 'dynamic', { raw_error_n: z1.raw_error_n, encoder_error_n: z1.encoder_error_n });
     await page.screenshot({ path: join(artifacts, 'ui-latent.png') });
-    // 4c. The estimator menu: the paper's quasi-static estimate scatters more on the swaying
-    // robot, and the encoder then sees it through its 0.3 s low-pass, which is closer to the truth.
+    // 4c. The estimator menu: the paper's quasi-static estimate, which the encoder then sees
+    // through its 0.3 s low-pass. On the still robot (the distilled FAME stands without sway) it is
+    // as near the truth as the dynamic one; where they part, under motion, tests/estimator_dynamic.rs
+    // measures it.
     await page.selectOption('#estimator', 'quasi_static');
     const quasiOn = await waitState(() => window.fame.state.estimator === 'quasi_static'
       && Math.abs(window.fame.state.encoder_force_filter_s - 0.3) < 1e-6);
@@ -185,7 +187,7 @@ try {
     await page.waitForTimeout(1000);
     const zq = await sampleLatent();
     check('estimator menu switches to quasi_static', quasiOn && hud.includes('quasi_static estimator')
-      && zq.raw_error_n > z1.raw_error_n && zq.encoder_error_n < zq.raw_error_n,
+      && zq.raw_error_n < 5 && zq.encoder_error_n < 5 && zq.encoder_error_n !== zq.raw_error_n,
     { hud, quasi_raw_error_n: zq.raw_error_n, quasi_encoder_error_n: zq.encoder_error_n, dynamic_raw_error_n: z1.raw_error_n });
     await page.selectOption('#estimator', 'dynamic');
     check('estimator menu switches back', await waitState(() => window.fame.state.estimator === 'dynamic'), {});

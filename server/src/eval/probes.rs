@@ -197,3 +197,88 @@ pub fn largest_step_load(
     }
     Ok(lo)
 }
+
+/// How a controller stands (what a user sees in a demo): where the feet end up against the
+/// default pose's placement, how still the pelvis is, whether the feet shuffle.
+#[derive(Clone, Debug, Serialize)]
+pub struct StanceQuality {
+    pub controller: String,
+    pub config: String,
+    /// World-frame force on each hand, N.
+    pub forces_n: [[f64; 3]; 2],
+    pub stood: bool,
+    /// Each foot's (left, right) horizontal offset at the horizon from where the default pose
+    /// puts it, both relative to the pelvis (in the pelvis's heading frame), m.
+    pub foot_offset_m: [f64; 2],
+    /// RMS of the pelvis's linear velocity over the horizon's second half, m/s.
+    pub pelvis_velocity_rms_mps: f64,
+    /// Each foot's horizontal path in the world after the first second, m (shuffling; a foot
+    /// that holds its place travels millimetres).
+    pub foot_travel_m: [f64; 2],
+}
+
+/// Runs `controller` for the protocol's horizon on `config` (h_cmd 1.0) with `forces_n` from the
+/// start and measures [`StanceQuality`].
+pub fn stance_quality(
+    rig: &mut ProbeRig,
+    controller: &str,
+    config: &str,
+    forces_n: [[f64; 3]; 2],
+    protocol: &Protocol,
+) -> Result<StanceQuality, String> {
+    use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+    let model = urdf::h12();
+    let tables = JointTables::h12();
+    let feet = ["left_ankle_roll_link", "right_ankle_roll_link"]
+        .map(|n| model.body_index(n).ok_or_else(|| format!("the model has no {n}")));
+    let feet = [feet[0].clone()?, feet[1].clone()?];
+    // The default pose's feet relative to the pelvis (level, so the heading frame is the pelvis's).
+    let mut data = crate::dynamics::Data::new(model);
+    crate::dynamics::forward_kinematics(model, &mut data, &Isometry3::identity(), &tables.default_pose());
+    let nominal = feet.map(|f| data.world_from_body[f].translation.vector);
+    let horizon = protocol.horizon_s;
+    let mut last_feet: Option<[Vector3<f64>; 2]> = None;
+    let mut travel = [0.0f64; 2];
+    let (mut sum_v2, mut samples) = (0.0f64, 0usize);
+    let mut offsets = [f64::NAN; 2];
+    let spec = TrialSpec {
+        config: config.into(),
+        trial: 0,
+        forces_n,
+        base_height_m: 1.0,
+        force_onset_s: 0.0,
+        upper_body_rad: rig.pose_override.clone(),
+    };
+    let result = super::run_trial_observed(&mut rig.sim, &mut rig.control, controller, &spec, protocol, &mut |view| {
+        let t = view.sim.time_s();
+        let pelvis = view.state.base_pose;
+        let now = feet.map(|f| view.sim.body_pose(f).translation.vector);
+        if t > 1.0 {
+            if let Some(prev) = last_feet {
+                for k in 0..2 {
+                    travel[k] += (now[k] - prev[k]).xy().norm();
+                }
+            }
+            last_feet = Some(now);
+        }
+        if t >= 0.5 * horizon {
+            sum_v2 += view.state.base_linvel_world_mps.norm_squared();
+            samples += 1;
+        }
+        // The feet in the pelvis's heading frame (yaw only), against the default pose's.
+        let (_, _, yaw) = pelvis.rotation.euler_angles();
+        let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw).inverse();
+        for k in 0..2 {
+            offsets[k] = (heading * (now[k] - pelvis.translation.vector) - nominal[k]).xy().norm();
+        }
+    })?;
+    Ok(StanceQuality {
+        controller: controller.into(),
+        config: config.into(),
+        forces_n,
+        stood: result.success,
+        foot_offset_m: offsets,
+        pelvis_velocity_rms_mps: (sum_v2 / samples.max(1) as f64).sqrt(),
+        foot_travel_m: travel,
+    })
+}

@@ -1,6 +1,6 @@
 //! The H12's joint tables as data (`assets/h12.toml`): motor order, the policy's action joints,
 //! the paper's upper-body order, the default pose, training and real-robot gains, named frames
-//! and the upper-body presets (nominal, C1-C5). Limits stay in the URDF, read through the model.
+//! and the upper-body presets (nominal, the paper's C1-C5, the held-out H1-H3). Limits stay in the URDF, read through the model.
 
 use std::sync::OnceLock;
 

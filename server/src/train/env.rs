@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::curriculum::{self, CurriculumConfig, HandForceConfig, UpperBodyMotion};
 use super::rewards::{RewardConfig, RewardState, evaluate};
+use crate::control::{Controller, ForceBalanceController, Sensors, Targets, TickInput};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::policy::Manifest;
@@ -155,6 +156,18 @@ pub struct StandEnv {
     encoder: Option<EncoderInputs>,
     /// FAME fed by an estimator: it samples the simulated sensors every physics step.
     estimators: Option<crate::estimator::HandForceEstimators>,
+    /// Distillation: the force-aware expert, ticked on every state the environment visits
+    /// (whoever acts), so that its filters and held stance follow the episode.
+    expert: Option<ForceBalanceController>,
+    /// The expert's action for the current state, as the policy's raw output (12; empty without
+    /// an expert).
+    pub expert_action: Vec<f32>,
+    /// The last finite force estimate the encoder saw (world frame).
+    last_estimate_n: [Vector3<f64>; 2],
+    /// Non-finite values met since the environment was made: actions replaced by zero, and
+    /// simulator states that ended an episode.
+    pub nonfinite_actions: usize,
+    pub nonfinite_states: usize,
 }
 
 /// The context encoder's input history. The environment keeps the encoder's *inputs*, not z:
@@ -227,6 +240,11 @@ impl StandEnv {
             next_force_s: [0.0; 2],
             encoder,
             estimators,
+            expert: None,
+            expert_action: Vec::new(),
+            last_estimate_n: [Vector3::zeros(); 2],
+            nonfinite_actions: 0,
+            nonfinite_states: 0,
             model,
             tables,
             config,
@@ -293,6 +311,10 @@ impl StandEnv {
         if let Some(estimators) = &mut self.estimators {
             estimators.reset();
         }
+        if let Some(expert) = &mut self.expert {
+            expert.reset();
+        }
+        self.last_estimate_n = [Vector3::zeros(); 2];
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
         // Episodes start at the nominal arm pose; the first curriculum target comes after T_ub.
@@ -346,6 +368,7 @@ impl StandEnv {
     /// Builds the actor's (noisy) and the critic's (clean, privileged) observations.
     fn observe(&mut self) {
         let s = self.sim.state();
+        self.label(&s);
         let n = &self.config.noise.clone();
         let q: Vec<f64> = s.q_rad.iter().map(|v| v + self.noise(n.joint_position_rad)).collect();
         let dq: Vec<f64> = s.dq_radps.iter().map(|v| v + self.noise(n.joint_velocity_radps)).collect();
@@ -384,6 +407,15 @@ impl StandEnv {
                 }
                 estimators.latest(kind).map(|e| e.map(|e| s.imu.orientation * e.force_n))
             });
+            // A non-finite estimate (the estimator on a state gone wild) is not shown to the encoder:
+            // it keeps the last finite one, as the deployed loop's filter does.
+            let estimated = estimated.map(|forces| {
+                let finite = forces.iter().all(|f| f.iter().all(|v| v.is_finite()));
+                if finite {
+                    self.last_estimate_n = forces;
+                }
+                self.last_estimate_n
+            });
             let forces = match estimated {
                 Some(forces) => forces,
                 None => [0, 1].map(|h| Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n))),
@@ -396,6 +428,61 @@ impl StandEnv {
             e.history.push(x);
             e.flat.clear();
             e.history.extend_flat(&mut e.flat);
+        }
+    }
+
+    /// Whether the robot is still in a state a balance controller can hold: the torso within 20°
+    /// of upright and the pelvis above 0.55 m. Beyond that the expert's labels are those of a fall
+    /// in progress (clamped, switching), not a balance strategy, and distillation leaves them out.
+    pub fn recoverable(&self) -> bool {
+        let up = self.sim.torso_orientation() * Vector3::z();
+        up.z >= 20f64.to_radians().cos() && self.sim.body_pose(0).translation.z >= 0.55
+    }
+
+    fn sim_state_is_finite(&mut self) -> bool {
+        let s = self.sim.state();
+        s.q_rad.iter().chain(&s.dq_radps).chain(&s.tau_measured_nm).all(|v| v.is_finite())
+            && s.base_pose.translation.vector.iter().all(|v| v.is_finite())
+            && s.base_linvel_world_mps.iter().all(|v| v.is_finite())
+    }
+
+    /// Distillation: gives the environment the force-aware expert (`force_balance`) whose
+    /// action labels every state from now on (see [`StandEnv::expert_action`]).
+    pub fn enable_expert(&mut self) {
+        self.expert = Some(ForceBalanceController::new(&self.model, &self.tables));
+        let s = self.sim.state();
+        self.label(&s);
+    }
+
+    /// The expert's command for the current state as the policy's action. The expert is
+    /// privileged (the simulator's sensors without the actor's noise, the true hand forces: a
+    /// teacher may see what the student cannot). A policy commands position targets only, at the
+    /// same gains, so the expert's feed-forward torque on each leg joint becomes the target
+    /// offset that gives the same PD torque (`q* + tau_ff / kp`); on the arms the student's
+    /// environment drives the operator's targets without feed-forward, as it does for any policy.
+    fn label(&mut self, s: &crate::sim::SimState) {
+        let Some(expert) = &mut self.expert else { return };
+        let targets = Targets {
+            upper_body_rad: self.tables.upper_body_of(&self.command.q_target_rad),
+            base_height_m: self.base_height_command_m,
+            velocity_command: [0.0; 3],
+        };
+        let input =
+            TickInput { sensors: Sensors::from_sim(s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
+        let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
+        let scale = self.manifest.action.scale;
+        match expert.tick(&input) {
+            Ok(out) => {
+                let c = &out.command;
+                self.expert_action = (0..12)
+                    .map(|j| {
+                        let target = c.q_target_rad[j] + c.tau_ff_nm[j] / c.kp[j];
+                        ((target - self.tables.joints[j].default) / scale).clamp(-clip, clip) as f32
+                    })
+                    .collect();
+            }
+            // force_balance does not fail; should it, the student is told to hold its last action.
+            Err(_) => self.expert_action = self.action.iter().map(|a| *a as f32).collect(),
         }
     }
 
@@ -454,8 +541,14 @@ impl StandEnv {
         let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
         self.action_previous2.copy_from_slice(&self.action_previous);
         self.action_previous.copy_from_slice(&self.action);
+        // A non-finite action (a student gone wrong) commands the default pose on that joint.
         for (a, v) in self.action.iter_mut().zip(action) {
-            *a = (*v as f64).clamp(-clip, clip);
+            *a = if v.is_finite() {
+                (*v as f64).clamp(-clip, clip)
+            } else {
+                self.nonfinite_actions += 1;
+                0.0
+            };
         }
         self.dq_previous = self.sim.state().dq_true_radps;
         for j in 0..12 {
@@ -479,7 +572,17 @@ impl StandEnv {
             self.sim.push_base(push);
             self.next_push_s += self.ranges.push_interval_s;
         }
-        let breakdown = evaluate(&self.reward_state(), &self.config.rewards);
+        // A simulator state that is not finite ends the episode as a fall; its reward terms are
+        // not counted (they would poison the logs and the returns).
+        let broken = !self.sim_state_is_finite();
+        let mut breakdown = evaluate(&self.reward_state(), &self.config.rewards);
+        if broken {
+            self.nonfinite_states += 1;
+            breakdown.total = 0.0;
+            for (_, v) in &mut breakdown.terms {
+                *v = 0.0;
+            }
+        }
         // legged_gym (and so the paper's weights) scales every weight by the control period:
         // the reward is a rate, per second. Without it the returns are 50 times larger and the
         // critic's gradient swamps the actor's under the global gradient-norm clip.
@@ -491,7 +594,10 @@ impl StandEnv {
         if self.config.only_positive_rewards {
             reward = reward.max(0.0);
         }
-        let fallen = self.sim.fall_status().fallen;
+        if broken {
+            reward = 0.0;
+        }
+        let fallen = broken || self.sim.fall_status().fallen;
         let timeout = !fallen && self.sim.time_s() >= self.config.episode_s - 1e-9;
         // legged_gym's termination term: without it a negative per-step reward teaches the policy
         // to end episodes by falling (measured: episode length fell from 60 to 10 steps in 130
@@ -698,5 +804,39 @@ mod tests {
         }
         assert!(worst <= 3.0, "the estimate is within 3 N of the truth after its transient: {worst} N");
         assert!(exact < 10, "the encoder sees an estimate, not the truth ({exact} exact entries)");
+    }
+
+    /// The expert's labels, executed as the policy's actions (position targets only, no arm
+    /// feed-forward), stand under the full curriculum's poses and hand forces up to 45 N: the
+    /// label is realisable in the student's action space.
+    #[test]
+    fn the_experts_labels_stand_as_actions() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        // Without the domain randomization: with it (friction down to 0.1, the torso's centre of
+        // mass 10 cm off, pushes) the expert, which knows only the nominal model, falls about
+        // once per 13 s (3 falls in 40 s measured), and so will a student that only imitates it.
+        let config = EnvConfig {
+            curriculum: CurriculumConfig { enabled: true, ..Default::default() },
+            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
+            randomize: false,
+            ..Default::default()
+        };
+        let (mut falls, mut steps) = (0, 0);
+        let start = std::time::Instant::now();
+        for seed in 0..4 {
+            let mut env = StandEnv::new(&manifest, config.clone(), 100 + seed);
+            env.curriculum_ratio = 1.0;
+            env.enable_expert();
+            for _ in 0..500 {
+                let action = env.expert_action.clone();
+                let step = env.step(&action);
+                steps += 1;
+                if step.done && !step.timeout {
+                    falls += 1;
+                }
+            }
+        }
+        eprintln!("{falls} falls in {steps} steps ({:.0} steps/s)", steps as f64 / start.elapsed().as_secs_f64());
+        assert_eq!(falls, 0, "{falls} falls in 4 x 10 s");
     }
 }

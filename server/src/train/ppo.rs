@@ -34,6 +34,15 @@ pub struct PpoConfig {
     pub estimator_coef: f64,
     /// Not in the paper: the weight of HIM's contrastive (swap) loss.
     pub swap_coef: f64,
+    /// Fine-tuning a distilled policy (not in the paper): the first iterations of a run started
+    /// with `init_from` train the critic alone, on the student's own rollouts, so that the first
+    /// policy updates follow a critic that knows the policy instead of a random one.
+    pub critic_warmup_iterations: usize,
+    /// Fine-tuning: the weight of a regression of the action mean onto the force-aware expert's
+    /// label of each state (kickstarting), falling linearly to 0 over `expert_decay_iterations`
+    /// after the warm-up. 0: no expert (the paper's recipe).
+    pub expert_coef: f64,
+    pub expert_decay_iterations: usize,
 }
 
 impl Default for PpoConfig {
@@ -56,7 +65,34 @@ impl Default for PpoConfig {
             symmetry_coef: 1.0,
             estimator_coef: 1.0,
             swap_coef: 1.0,
+            critic_warmup_iterations: 0,
+            expert_coef: 0.0,
+            expert_decay_iterations: 0,
         }
+    }
+}
+
+/// What one update trains, by where the run stands (see [`PpoConfig::critic_warmup_iterations`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdatePhase {
+    /// Only the value loss: the actor and its noise stay as they are.
+    pub critic_only: bool,
+    /// The weight of the regression onto the expert's labels (0: none).
+    pub expert_weight: f64,
+}
+
+impl PpoConfig {
+    /// The phase of the update `iterations_into_run` iterations after the run's start (its warm
+    /// start, or 0).
+    pub fn phase(&self, iterations_into_run: usize) -> UpdatePhase {
+        let critic_only = iterations_into_run < self.critic_warmup_iterations;
+        let after = iterations_into_run.saturating_sub(self.critic_warmup_iterations) as f64;
+        let decay = if self.expert_decay_iterations == 0 {
+            0.0
+        } else {
+            (1.0 - after / self.expert_decay_iterations as f64).clamp(0.0, 1.0)
+        };
+        UpdatePhase { critic_only, expert_weight: self.expert_coef * decay }
     }
 }
 
@@ -81,6 +117,9 @@ pub struct Rollout {
     pub next_step_encoder: Vec<Vec<f32>>,
     /// The action noise's std while the rollout was collected.
     pub noise_std: Vec<f32>,
+    /// The force-aware expert's action for each sample (fine-tuning with an expert term; else
+    /// empty).
+    pub expert_labels: Vec<Vec<f32>>,
     pub envs: usize,
 }
 
@@ -130,6 +169,14 @@ pub struct UpdateStats {
     pub kl: f64,
     pub learning_rate: f64,
     pub noise_std: f64,
+    /// Fine-tuning: the regression onto the expert's labels, and its weight.
+    #[serde(default)]
+    pub expert_loss: f64,
+    #[serde(default)]
+    pub expert_weight: f64,
+    /// This update trained the critic alone.
+    #[serde(default)]
+    pub critic_only: bool,
 }
 
 pub struct Ppo {
@@ -168,9 +215,11 @@ impl Ppo {
         nets: &ActorCritic,
         rollout: &Rollout,
         last_values: &[f32],
+        phase: UpdatePhase,
         rng: &mut impl rand::Rng,
     ) -> Result<UpdateStats> {
         let c = self.config.clone();
+        let with_expert = phase.expert_weight > 0.0 && !rollout.expert_labels.is_empty();
         let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);
         // Normalise advantages over the whole rollout.
         let n = advantages.len();
@@ -240,22 +289,37 @@ impl Ppo {
                 let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;
                 let estimator_loss = (him.narrow(1, 0, 3)? - velocity_targets)?.sqr()?.mean_all()?;
                 let swap_loss = nets.swap_loss(&him, &next_step, &weights)?;
-                let loss = (&surrogate_loss
-                    + (&value_loss * c.value_loss_coef)?
-                    + (&entropy * -c.entropy_coef)?
-                    + (&symmetry_loss * c.symmetry_coef)?
-                    + (&estimator_loss * c.estimator_coef)?
-                    + (&swap_loss * c.swap_coef)?)?;
+                let expert_loss = if with_expert {
+                    (&means - nets.tensor(&pick(&rollout.expert_labels))?)?.sqr()?.mean_all()?
+                } else {
+                    Tensor::zeros((), candle_core::DType::F32, &nets.device)?
+                };
+                // The warm-up trains the critic alone: the value loss reaches no actor weight
+                // (the critic sees z detached).
+                let loss = if phase.critic_only {
+                    (&value_loss * c.value_loss_coef)?
+                } else {
+                    (&surrogate_loss
+                        + (&value_loss * c.value_loss_coef)?
+                        + (&entropy * -c.entropy_coef)?
+                        + (&symmetry_loss * c.symmetry_coef)?
+                        + (&estimator_loss * c.estimator_coef)?
+                        + (&swap_loss * c.swap_coef)?
+                        + (&expert_loss * phase.expert_weight)?)?
+                };
 
                 let mut grads = loss.backward()?;
-                clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
-                self.optimizer.step(&grads)?;
+                // A non-finite gradient would make every weight NaN for good: the step is dropped.
+                if clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?.is_finite() {
+                    self.optimizer.step(&grads)?;
+                }
 
                 // KL(old || new) for the adaptive learning rate.
                 let std_new = nets.std()?;
                 let std_old = Tensor::from_vec(rollout.noise_std.clone(), rollout.noise_std.len(), &nets.device)?;
                 let kl = kl_divergence(&old_means, &std_old, &means.detach(), &std_new.detach())?;
-                if c.adaptive_lr {
+                // (Not while the actor is frozen: its KL is zero and would only raise the rate.)
+                if c.adaptive_lr && !phase.critic_only {
                     if kl > 2.0 * c.desired_kl {
                         self.learning_rate = (self.learning_rate / 1.5).max(1e-5);
                     } else if kl < c.desired_kl / 2.0 && kl > 0.0 {
@@ -269,6 +333,7 @@ impl Ppo {
                 stats.symmetry_loss += symmetry_loss.to_scalar::<f32>()? as f64;
                 stats.estimator_loss += estimator_loss.to_scalar::<f32>()? as f64;
                 stats.swap_loss += swap_loss.to_scalar::<f32>()? as f64;
+                stats.expert_loss += expert_loss.to_scalar::<f32>()? as f64;
                 stats.kl += kl;
                 count += 1.0;
             }
@@ -280,22 +345,26 @@ impl Ppo {
             &mut stats.symmetry_loss,
             &mut stats.estimator_loss,
             &mut stats.swap_loss,
+            &mut stats.expert_loss,
             &mut stats.kl,
         ] {
             *v /= count;
         }
         stats.learning_rate = self.learning_rate;
+        stats.expert_weight = phase.expert_weight;
+        stats.critic_only = phase.critic_only;
         stats.noise_std = nets.std()?.mean_all()?.to_scalar::<f32>()? as f64;
         Ok(stats)
     }
 }
 
-/// Scales all gradients so their global norm is at most `max_norm`.
-fn clip_gradients(
+/// Scales all gradients so their global norm is at most `max_norm`; returns the norm before
+/// (not finite: the caller must not apply the step).
+pub(super) fn clip_gradients(
     grads: &mut candle_core::backprop::GradStore,
     vars: &[candle_core::Var],
     max_norm: f64,
-) -> Result<()> {
+) -> Result<f64> {
     let mut total = 0.0f64;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
@@ -311,7 +380,7 @@ fn clip_gradients(
             }
         }
     }
-    Ok(())
+    Ok(norm)
 }
 
 /// Mean KL(N(mu_old, s_old) || N(mu_new, s_new)) over the batch, diagonal Gaussians.
@@ -370,5 +439,31 @@ mod tests {
         // Dim 0: ln 2 + (1 + 0.25) / 8 - 0.5; dim 1: 0.
         let expected = 2f64.ln() + 1.25 / 8.0 - 0.5;
         assert!((kl - expected).abs() < 1e-6, "{kl} vs {expected}");
+    }
+
+    #[test]
+    fn fine_tuning_warms_the_critic_up_then_decays_the_expert_term() {
+        let c = PpoConfig {
+            critic_warmup_iterations: 2,
+            expert_coef: 0.5,
+            expert_decay_iterations: 4,
+            ..Default::default()
+        };
+        let phases: Vec<(bool, f64)> = (0..8).map(|i| c.phase(i)).map(|p| (p.critic_only, p.expert_weight)).collect();
+        assert_eq!(
+            phases,
+            vec![
+                (true, 0.5),
+                (true, 0.5),
+                (false, 0.5),
+                (false, 0.375),
+                (false, 0.25),
+                (false, 0.125),
+                (false, 0.0),
+                (false, 0.0)
+            ]
+        );
+        // The paper's recipe: neither.
+        assert_eq!(PpoConfig::default().phase(0), UpdatePhase { critic_only: false, expert_weight: 0.0 });
     }
 }

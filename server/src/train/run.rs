@@ -10,6 +10,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use super::distill::DistillConfig;
 use super::env::{EnvConfig, VecEnv};
 use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
@@ -38,8 +39,20 @@ pub struct TrainConfig {
     /// Base+Curr and FAME fine-tune the trained Base. Layers that FAME widens by z keep Base's
     /// weights with zero weights for z, so the run starts from exactly Base's policy.
     pub init_from: Option<PathBuf>,
+    /// How the policy learns: PPO from the paper's reward (the paper's recipe), or distillation
+    /// from the force-aware expert (DAgger, [`super::distill`]).
+    pub recipe: Recipe,
     pub env: EnvConfig,
     pub ppo: PpoConfig,
+    pub distill: DistillConfig,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recipe {
+    #[default]
+    Ppo,
+    Distill,
 }
 
 impl Default for TrainConfig {
@@ -54,8 +67,10 @@ impl Default for TrainConfig {
             history_order: HistoryOrder::NewestFirst,
             encoder_force_scale: 0.05,
             init_from: None,
+            recipe: Recipe::Ppo,
             env: EnvConfig::default(),
             ppo: PpoConfig::default(),
+            distill: DistillConfig::default(),
         }
     }
 }
@@ -84,6 +99,9 @@ pub struct IterationMetrics {
     /// The pose curriculum's ρ_a during this iteration.
     #[serde(default)]
     pub curriculum_ratio: f64,
+    /// Distillation's figures (β, the student's gap to the expert, the imitation loss).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distill: Option<super::distill::DistillStats>,
 }
 
 /// A run's progress (`state.json`, beside the checkpoint).
@@ -96,6 +114,10 @@ pub struct RunState {
     /// The pose curriculum's ρ_a.
     #[serde(default)]
     pub curriculum_ratio: f64,
+    /// The iteration this run started at (a warm start's source iteration, else 0): fine-tuning's
+    /// phases count from it.
+    #[serde(default)]
+    pub run_start_iteration: usize,
 }
 
 /// The mirrors for the symmetry loss: the proprioceptive history and, for FAME, the encoder's
@@ -198,7 +220,22 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
     } else if let Some(source) = &config.init_from {
         state = warm_start(&nets, source, out)?;
+        state.run_start_iteration = state.iteration;
         ppo.learning_rate = state.learning_rate;
+        // Distillation trains no action noise and no learning-rate schedule: a PPO run from a
+        // distilled policy starts both at its own configuration's values.
+        if config.recipe == Recipe::Ppo && source_recipe(source) == Some(Recipe::Distill) {
+            let actions = nets.log_std.as_tensor().dims1()?;
+            let log_std = vec![config.ppo.init_noise_std.ln() as f32; actions];
+            nets.log_std.set(&candle_core::Tensor::from_vec(log_std, actions, &nets.device)?)?;
+            ppo.learning_rate = config.ppo.learning_rate;
+            state.learning_rate = config.ppo.learning_rate;
+            // The distilled student already met the whole curriculum: it goes on from there.
+            state.curriculum_ratio = source_state(source)?.curriculum_ratio;
+            for env in &mut venv.envs {
+                env.curriculum_ratio = state.curriculum_ratio;
+            }
+        }
         eprintln!(
             "starting from {} at iteration {} ({} env-steps)",
             source.display(),
@@ -223,7 +260,29 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     let mut episode_returns = vec![0.0f64; n];
     let gamma = config.ppo.gamma;
     let already_done = state.iteration >= config.iterations;
-    while state.iteration < config.iterations {
+    if config.recipe == Recipe::Distill {
+        super::distill::run(
+            config,
+            &mut venv,
+            &nets,
+            mirrors(&manifest),
+            &mut state,
+            |state, metrics| {
+                writeln!(metrics_file, "{}", serde_json::to_string(metrics)?)?;
+                metrics_file.flush()?;
+                checkpoint_if_due(&nets, state, config, &manifest, out, threads)
+            },
+            bar.as_ref(),
+        )?;
+    }
+    // Fine-tuning with an expert term: the environments label every state with force_balance.
+    let with_expert = config.recipe == Recipe::Ppo && config.ppo.expert_coef > 0.0;
+    if with_expert {
+        for env in &mut venv.envs {
+            env.enable_expert();
+        }
+    }
+    while config.recipe == Recipe::Ppo && state.iteration < config.iterations {
         let start = Instant::now();
         let std: Vec<f32> = nets.std()?.to_vec1::<f32>()?;
         let mut rollout = Rollout { envs: n, noise_std: std.clone(), ..Default::default() };
@@ -250,6 +309,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
                 .collect();
             let log_probs = nets.log_prob(&means, &nets.tensor(&actions)?)?.to_vec1::<f32>()?;
             let velocities: Vec<[f32; 3]> = venv.envs.iter().map(|e| e.base_linvel).collect();
+            let labels: Vec<Vec<f32>> =
+                if with_expert { venv.envs.iter().map(|e| e.expert_action.clone()).collect() } else { Vec::new() };
             let steps = venv.step(&actions);
             for (k, s) in steps.iter().enumerate() {
                 // Time-outs are not failures: bootstrap with the value of the state.
@@ -276,6 +337,9 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             rollout.values.extend(values);
             rollout.means.extend(mean_rows);
             rollout.velocity_targets.extend(velocities);
+            if with_expert {
+                rollout.expert_labels.extend(labels);
+            }
             rollout.next_step_obs.extend(venv.envs.iter().map(|e| e.newest_step().to_vec()));
             if fame {
                 rollout.encoder_obs.extend(encoder_obs);
@@ -286,7 +350,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         let Observations { obs, critic_obs, encoder_obs } = Observations::of(&venv);
         let z = if fame { nets.actor_input(&nets.tensor(&obs)?, Some(&nets.tensor(&encoder_obs)?))?.1 } else { None };
         let last_values = nets.value(&nets.tensor(&critic_obs)?, z.as_ref())?.detach().to_vec1::<f32>()?;
-        let stats = ppo.update(&nets, &rollout, &last_values, &mut rng)?;
+        let phase = config.ppo.phase(state.iteration - state.run_start_iteration);
+        let stats = ppo.update(&nets, &rollout, &last_values, phase, &mut rng)?;
         let samples = rollout.len();
         state.iteration += 1;
         state.env_steps += samples as u64;
@@ -308,6 +373,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
             update: stats,
             curriculum_ratio: state.curriculum_ratio,
+            distill: None,
         };
         // The curriculum's raise rule on this iteration's mean height-tracking reward.
         if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
@@ -328,22 +394,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
                 metrics.env_steps_per_s
             ));
         }
-        if state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations {
-            save(&nets, &state, out)?;
-            let notes = serde_json::json!({
-                "trained_by": "fame train",
-                "iterations": state.iteration,
-                "env_steps": state.env_steps,
-                "wall_s": state.wall_s,
-                "machine": format!("{} cores", threads),
-                // Iterations, env-steps and wall time count from the start of that run.
-                "started_from": config.init_from.as_ref().map(|p| p.display().to_string()),
-            });
-            export_bundle(&nets, &manifest, &out.join("bundle"), notes)?;
-            if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
-                eprintln!("curve skipped: {e}");
-            }
-        }
+        checkpoint_if_due(&nets, &state, config, &manifest, out, threads)?;
     }
     if let Some(bar) = bar {
         bar.finish();
@@ -351,6 +402,36 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     // With nothing left to run the curve is still redrawn from the log (the loop draws it at
     // every checkpoint otherwise, the last iteration included).
     if already_done && let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
+        eprintln!("curve skipped: {e}");
+    }
+    Ok(())
+}
+
+/// At the checkpoint interval and at the last iteration: the checkpoint, the bundle and the curve.
+fn checkpoint_if_due(
+    nets: &ActorCritic,
+    state: &RunState,
+    config: &TrainConfig,
+    manifest: &Manifest,
+    out: &Path,
+    threads: usize,
+) -> anyhow::Result<()> {
+    if !(state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations) {
+        return Ok(());
+    }
+    save(nets, state, out)?;
+    let notes = serde_json::json!({
+        "trained_by": "fame train",
+        "recipe": config.recipe,
+        "iterations": state.iteration,
+        "env_steps": state.env_steps,
+        "wall_s": state.wall_s,
+        "machine": format!("{} cores", threads),
+        // Iterations, env-steps and wall time count from the start of that run.
+        "started_from": config.init_from.as_ref().map(|p| p.display().to_string()),
+    });
+    export_bundle(nets, manifest, &out.join("bundle"), notes)?;
+    if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
         eprintln!("curve skipped: {e}");
     }
     Ok(())
@@ -409,6 +490,18 @@ pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Resu
     Ok(state)
 }
 
+/// A run folder's `state.json`.
+fn source_state(source: &Path) -> anyhow::Result<RunState> {
+    let path = source.join("state.json");
+    Ok(serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| path.display().to_string())?)?)
+}
+
+/// The recipe a run folder was trained with (its `config.json`), if it says.
+fn source_recipe(source: &Path) -> Option<Recipe> {
+    let text = std::fs::read_to_string(source.join("config.json")).ok()?;
+    serde_json::from_str::<TrainConfig>(&text).ok().map(|c| c.recipe)
+}
+
 /// Writes to `to` the lines of the metrics log `from` up to `iteration` (none if `from` is absent).
 fn copy_metrics_up_to(from: &Path, to: &Path, iteration: usize) -> anyhow::Result<()> {
     if let Ok(text) = std::fs::read_to_string(from) {
@@ -455,7 +548,14 @@ fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// Mean reward and episode length per iteration, as a PNG.
+/// How many panels [`plot_curve`] draws for these rows.
+fn series_count(rows: &[IterationMetrics]) -> usize {
+    2 + usize::from(rows.iter().any(|r| r.curriculum_ratio > 0.0))
+        + 2 * usize::from(super::distill::is_distillation(rows))
+}
+
+/// Mean reward and episode length per iteration (and the curriculum and the distillation's
+/// figures where the run has them), as a PNG.
 pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
     use plotters::prelude::*;
     crate::eval::plots::ensure_font()?;
@@ -464,7 +564,7 @@ pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
     if rows.is_empty() {
         return Err("no metrics yet".into());
     }
-    let root = BitMapBackend::new(png, (1500, 500)).into_drawing_area();
+    let root = BitMapBackend::new(png, (500 * series_count(&rows) as u32, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let last = rows.last().map_or(1, |r| r.iteration) as f64;
     type Series = Box<dyn Fn(&IterationMetrics) -> f64>;
@@ -475,6 +575,14 @@ pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
     // Runs with the pose curriculum also show its ratio.
     if rows.iter().any(|r| r.curriculum_ratio > 0.0) {
         series.push(("curriculum ratio", Box::new(|r| r.curriculum_ratio)));
+    }
+    // Distillation: the student's gap to the expert on its own states, and β.
+    if super::distill::is_distillation(&rows) {
+        series.push((
+            "student's gap to the expert (log10 MSE)",
+            Box::new(|r| r.distill.as_ref().map_or(f64::NAN, |d| d.student_gap.max(1e-6).log10())),
+        ));
+        series.push(("β (expert's share)", Box::new(|r| r.distill.as_ref().map_or(f64::NAN, |d| d.beta))));
     }
     let panels = root.split_evenly((1, series.len()));
     for (panel, (label, pick)) in panels.iter().zip(series) {

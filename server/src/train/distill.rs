@@ -1,0 +1,491 @@
+//! Distillation of the force-aware expert (`force_balance`) into the paper's networks by DAgger
+//! (Ross, Gordon, Bagnell 2011): every iteration the environments run the mixture policy — each
+//! step, each environment, the expert's action with probability β, else the student's — the
+//! expert labels every visited state with its action, the labelled states join an aggregated
+//! dataset, and the student is fitted to it by supervised regression. β falls from 1 to 0 over
+//! `beta_decay_iterations`, so the student soon acts and the dataset holds the states *its own*
+//! mistakes lead to, with the expert's correction for each (what behaviour cloning lacks).
+//!
+//! The student sees only what it sees at deployment: its noisy observation history and, for FAME,
+//! the encoder's inputs as the environment builds them (with `env.encoder_forces = "dynamic"`:
+//! the dynamic estimator on the simulated sensors). HIM's losses (velocity regression, swapped
+//! prediction) stay on. The expert is privileged: exact sensors and the true hand forces.
+
+use std::time::Instant;
+
+use candle_core::Tensor;
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use super::env::VecEnv;
+use super::mirror::VectorMirror;
+use super::nets::ActorCritic;
+use super::run::{IterationMetrics, RunState, TrainConfig};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DistillConfig {
+    /// β (the expert's share of the actions) falls linearly from 1 to 0 over these iterations.
+    pub beta_decay_iterations: usize,
+    /// Capacity of the aggregated dataset, samples (the oldest go first beyond it).
+    pub dataset_samples: usize,
+    /// Gradient steps per iteration, and the minibatch of each (drawn from the whole dataset).
+    pub updates_per_iteration: usize,
+    pub minibatch: usize,
+    /// The learning rate falls linearly from `learning_rate` at the first iteration to
+    /// `learning_rate * final_learning_rate_ratio` at the last.
+    pub learning_rate: f64,
+    pub final_learning_rate_ratio: f64,
+    pub max_grad_norm: f64,
+    /// Gaussian noise on the student's executed action (raw action units): a little, so that
+    /// the dataset also holds states just beside the student's path.
+    pub student_noise_std: f64,
+    /// Weight of the mirrored samples (the left-right mirror of each state with the mirror of
+    /// its label): the paper's symmetry, as data.
+    pub symmetry_coef: f64,
+    /// HIM's velocity regression and swapped-prediction losses, as in PPO.
+    pub estimator_coef: f64,
+    pub swap_coef: f64,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        DistillConfig {
+            beta_decay_iterations: 80,
+            dataset_samples: 400_000,
+            updates_per_iteration: 64,
+            minibatch: 256,
+            learning_rate: 1e-3,
+            final_learning_rate_ratio: 0.1,
+            max_grad_norm: 1.0,
+            student_noise_std: 0.1,
+            symmetry_coef: 0.0,
+            estimator_coef: 1.0,
+            swap_coef: 1.0,
+        }
+    }
+}
+
+impl DistillConfig {
+    /// β at (0-based) `iteration`.
+    pub fn beta(&self, iteration: usize) -> f64 {
+        if self.beta_decay_iterations == 0 {
+            return 0.0;
+        }
+        (1.0 - iteration as f64 / self.beta_decay_iterations as f64).clamp(0.0, 1.0)
+    }
+}
+
+/// What a distillation iteration did (in `metrics.jsonl`, beside the shared fields).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct DistillStats {
+    pub beta: f64,
+    /// Share of the executed actions that were the expert's.
+    pub expert_share: f64,
+    /// Mean squared difference between the student's mean action and the expert's label over the
+    /// states of this rollout (before the update; raw action units): the student's gap.
+    pub student_gap: f64,
+    /// The regression loss of the update (mean over its minibatches).
+    pub imitation_loss: f64,
+    pub dataset_samples: usize,
+    /// Rollout rows left out of the dataset for a non-finite value, and gradient steps dropped
+    /// for a non-finite gradient (this iteration).
+    #[serde(default)]
+    pub dropped_rows: usize,
+    #[serde(default)]
+    pub dropped_steps: usize,
+    /// Rollout rows of falls in progress, left out of the dataset.
+    #[serde(default)]
+    pub unrecoverable_rows: usize,
+    /// Since the run (re)started: non-finite actions replaced by zero, and non-finite simulator
+    /// states that ended an episode.
+    #[serde(default)]
+    pub nonfinite_actions: usize,
+    #[serde(default)]
+    pub nonfinite_states: usize,
+}
+
+/// The aggregated dataset: fixed-width rows in flat ring buffers.
+struct Dataset {
+    capacity: usize,
+    len: usize,
+    next: usize,
+    columns: Vec<Column>,
+}
+
+struct Column {
+    width: usize,
+    data: Vec<f32>,
+}
+
+/// The dataset's columns, by position.
+const OBS: usize = 0;
+const ENCODER: usize = 1;
+const NEXT_STEP: usize = 2;
+const NEXT_ENCODER: usize = 3;
+const LABEL: usize = 4;
+const VELOCITY: usize = 5;
+const NEXT_VALID: usize = 6;
+
+impl Dataset {
+    fn new(capacity: usize, widths: [usize; 7]) -> Dataset {
+        Dataset {
+            capacity,
+            len: 0,
+            next: 0,
+            columns: widths.iter().map(|&width| Column { width, data: Vec::new() }).collect(),
+        }
+    }
+
+    fn push(&mut self, row: [&[f32]; 7]) {
+        for (c, values) in self.columns.iter_mut().zip(row) {
+            debug_assert_eq!(values.len(), c.width);
+            if self.len < self.capacity {
+                c.data.extend_from_slice(values);
+            } else {
+                c.data[self.next * c.width..(self.next + 1) * c.width].copy_from_slice(values);
+            }
+        }
+        self.len = (self.len + 1).min(self.capacity);
+        self.next = (self.next + 1) % self.capacity;
+    }
+
+    /// The rows `picks` of column `c` as a (rows, width) tensor (None for an empty column).
+    fn gather(&self, c: usize, picks: &[usize], nets: &ActorCritic) -> candle_core::Result<Option<Tensor>> {
+        let col = &self.columns[c];
+        if col.width == 0 {
+            return Ok(None);
+        }
+        let mut out = Vec::with_capacity(picks.len() * col.width);
+        for &i in picks {
+            out.extend_from_slice(&col.data[i * col.width..(i + 1) * col.width]);
+        }
+        Tensor::from_vec(out, (picks.len(), col.width), &nets.device).map(Some)
+    }
+}
+
+/// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
+pub struct Distiller {
+    pub config: DistillConfig,
+    optimizer: AdamW,
+    obs_mirror: VectorMirror,
+    encoder_mirror: Option<VectorMirror>,
+    action_mirror: VectorMirror,
+}
+
+impl Distiller {
+    pub fn new(
+        config: DistillConfig,
+        nets: &ActorCritic,
+        obs_mirror: VectorMirror,
+        encoder_mirror: Option<VectorMirror>,
+    ) -> candle_core::Result<Distiller> {
+        // The actor's variables only: the critic and the action noise are PPO's.
+        let actor_vars: Vec<_> = {
+            let data = nets.vars.data().lock().expect("var map");
+            data.iter()
+                .filter(|(name, _)| !name.starts_with("critic") && *name != "log_std")
+                .map(|(_, v)| v.clone())
+                .collect()
+        };
+        let params = ParamsAdamW { lr: config.learning_rate, weight_decay: 0.0, ..Default::default() };
+        Ok(Distiller {
+            optimizer: AdamW::new(actor_vars, params)?,
+            config,
+            obs_mirror,
+            encoder_mirror,
+            action_mirror: VectorMirror::actions(),
+        })
+    }
+
+    /// One gradient step on the rows `picks`; returns (imitation, symmetry, estimator, swap)
+    /// losses, or none when the gradient was not finite and the step was dropped.
+    fn step(&mut self, nets: &ActorCritic, data: &Dataset, picks: &[usize]) -> candle_core::Result<Option<[f64; 4]>> {
+        let c = &self.config;
+        let some = |t: candle_core::Result<Option<Tensor>>| t.map(|t| t.expect("a filled column"));
+        let obs = some(data.gather(OBS, picks, nets))?;
+        let encoder = data.gather(ENCODER, picks, nets)?;
+        let labels = some(data.gather(LABEL, picks, nets))?;
+        let velocity = some(data.gather(VELOCITY, picks, nets))?;
+        let next_valid = some(data.gather(NEXT_VALID, picks, nets))?.squeeze(1)?;
+        let next_step = some(data.gather(NEXT_STEP, picks, nets))?;
+        let next_encoder = data.gather(NEXT_ENCODER, picks, nets)?;
+        let next_step = nets.next_step_input(&next_step, next_encoder.as_ref())?;
+
+        let (means, him, _) = nets.actor(&obs, encoder.as_ref())?;
+        let imitation = (&means - &labels)?.sqr()?.mean_all()?;
+        let estimator = (him.narrow(1, 0, 3)? - velocity)?.sqr()?.mean_all()?;
+        let swap = nets.swap_loss(&him, &next_step, &next_valid)?;
+        let mut loss = (&imitation + (&estimator * c.estimator_coef)? + (&swap * c.swap_coef)?)?;
+        let mut symmetry_value = 0.0;
+        if c.symmetry_coef > 0.0 {
+            let rows = |t: &Tensor| t.to_vec2::<f32>();
+            let mirror_rows = |m: &VectorMirror, t: &Tensor| -> candle_core::Result<Tensor> {
+                let mirrored: Vec<Vec<f32>> = rows(t)?.iter().map(|r| m.apply(r)).collect();
+                nets.tensor(&mirrored)
+            };
+            let obs_m = mirror_rows(&self.obs_mirror, &obs)?;
+            let encoder_m = match (&self.encoder_mirror, &encoder) {
+                (Some(m), Some(x)) => Some(mirror_rows(m, x)?),
+                _ => None,
+            };
+            let labels_m = mirror_rows(&self.action_mirror, &labels)?;
+            let (means_m, _, _) = nets.actor(&obs_m, encoder_m.as_ref())?;
+            let symmetry = (means_m - labels_m)?.sqr()?.mean_all()?;
+            symmetry_value = symmetry.to_scalar::<f32>()? as f64;
+            loss = (loss + (symmetry * c.symmetry_coef)?)?;
+        }
+        let mut grads = loss.backward()?;
+        // A non-finite gradient would make every weight NaN for good: the step is dropped.
+        let norm = super::ppo::clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
+        if !norm.is_finite() {
+            return Ok(None);
+        }
+        self.optimizer.step(&grads)?;
+        Ok(Some([
+            imitation.to_scalar::<f32>()? as f64,
+            symmetry_value,
+            estimator.to_scalar::<f32>()? as f64,
+            swap.to_scalar::<f32>()? as f64,
+        ]))
+    }
+}
+
+/// Iterations without updates after a resume (the dataset is not checkpointed).
+pub const REFILL_ITERATIONS: usize = 16;
+
+/// The distillation loop (see the module's documentation), from `state` to `config.iterations`;
+/// `after_iteration` gets each iteration's metrics (it logs them, and saves and exports at the
+/// run's checkpoint interval).
+pub fn run(
+    config: &TrainConfig,
+    venv: &mut VecEnv,
+    nets: &ActorCritic,
+    mirrors: (VectorMirror, Option<VectorMirror>),
+    state: &mut RunState,
+    mut after_iteration: impl FnMut(&RunState, &IterationMetrics) -> anyhow::Result<()>,
+    progress: Option<&indicatif::ProgressBar>,
+) -> anyhow::Result<()> {
+    let d = config.distill.clone();
+    for env in &mut venv.envs {
+        env.enable_expert();
+    }
+    let mut learner = Distiller::new(d.clone(), nets, mirrors.0, mirrors.1)?;
+    let n = venv.len();
+    let fame = nets.encoder.is_some();
+    let e0 = &venv.envs[0];
+    let widths = [
+        e0.actor_obs.len(),
+        e0.encoder_obs().len(),
+        e0.newest_step().len(),
+        e0.newest_encoder_input().len(),
+        e0.expert_action.len(),
+        3,
+        1,
+    ];
+    // The dataset starts empty on a resume (it is not checkpointed: hundreds of megabytes); the
+    // first iterations refill it from the current student (see `REFILL_ITERATIONS`).
+    let mut data = Dataset::new(d.dataset_samples.max(config.num_envs), widths);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ 0xd15 ^ state.iteration as u64);
+    let mut episode_returns = vec![0.0f64; n];
+    // A resumed run refills the dataset from the current student for `REFILL_ITERATIONS` before
+    // it updates again: fitted to a few thousand fresh samples, the student would forget the rest.
+    let refill_until = if state.iteration > 0 { state.iteration + REFILL_ITERATIONS } else { 0 };
+    while state.iteration < config.iterations {
+        let start = Instant::now();
+        let beta = d.beta(state.iteration);
+        let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
+        let mut term_sums: Vec<(String, f64)> = Vec::new();
+        let (mut expert_steps, mut gap, mut rewards) = (0usize, 0.0f64, 0.0f64);
+        let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows) = (0usize, 0usize, 0usize);
+        for _ in 0..config.steps_per_env {
+            let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
+            let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
+            let labels: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.expert_action.clone()).collect();
+            let encoder_t = if fame { Some(nets.tensor(&encoder_obs)?) } else { None };
+            let (means, _, _) = nets.actor(&nets.tensor(&obs)?, encoder_t.as_ref())?;
+            let means = means.detach().to_vec2::<f32>()?;
+            let actions: Vec<Vec<f32>> = means
+                .iter()
+                .zip(&labels)
+                .map(|(mean, label)| {
+                    let error = mean.iter().zip(label).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>();
+                    if error.is_finite() {
+                        gap += error / mean.len() as f64;
+                        gap_rows += 1;
+                    }
+                    if rng.random::<f64>() < beta {
+                        expert_steps += 1;
+                        label.clone()
+                    } else {
+                        mean.iter()
+                            .map(|m| {
+                                let e: f32 = StandardNormal.sample(&mut rng);
+                                m + d.student_noise_std as f32 * e
+                            })
+                            .collect()
+                    }
+                })
+                .collect();
+            let velocities: Vec<[f32; 3]> = venv.envs.iter().map(|e| e.base_linvel).collect();
+            let recoverable: Vec<bool> = venv.envs.iter().map(|e| e.recoverable()).collect();
+            let steps = venv.step(&actions);
+            for (k, s) in steps.iter().enumerate() {
+                episode_returns[k] += s.reward;
+                rewards += s.reward;
+                if s.done {
+                    finished_lengths.push(s.episode_length as f64);
+                    finished_returns.push(episode_returns[k]);
+                    episode_returns[k] = 0.0;
+                }
+                if term_sums.is_empty() {
+                    term_sums = s.terms.iter().map(|(t, _)| (t.to_string(), 0.0)).collect();
+                }
+                for (sum, (_, v)) in term_sums.iter_mut().zip(&s.terms) {
+                    sum.1 += v;
+                }
+                let env = &venv.envs[k];
+                // The observation after a termination belongs to the next episode: not HIM's target.
+                let valid = [if s.done { 0.0f32 } else { 1.0 }];
+                let row: [&[f32]; 7] = [
+                    &obs[k],
+                    &encoder_obs[k],
+                    env.newest_step(),
+                    env.newest_encoder_input(),
+                    &labels[k],
+                    &velocities[k],
+                    &valid,
+                ];
+                // A row with a non-finite value (a state gone wild) would poison every later step.
+                if row.iter().any(|r| r.iter().any(|v| !v.is_finite())) {
+                    dropped_rows += 1;
+                    continue;
+                }
+                // A fall in progress teaches nothing about balance (see `StandEnv::recoverable`).
+                if !recoverable[k] {
+                    unrecoverable_rows += 1;
+                    continue;
+                }
+                data.push(row);
+            }
+        }
+        let rollout_s = start.elapsed().as_secs_f64();
+
+        let progress_ratio = state.iteration as f64 / config.iterations.max(1) as f64;
+        let learning_rate = d.learning_rate * (1.0 - (1.0 - d.final_learning_rate_ratio) * progress_ratio);
+        learner.optimizer.set_learning_rate(learning_rate);
+        let mut losses = [0.0f64; 4];
+        let (mut applied, mut dropped_steps) = (0usize, 0usize);
+        let updates = if state.iteration < refill_until { 0 } else { d.updates_per_iteration };
+        for _ in 0..updates {
+            let picks: Vec<usize> = (0..d.minibatch.min(data.len)).map(|_| rng.random_range(0..data.len)).collect();
+            match learner.step(nets, &data, &picks)? {
+                Some(step) => {
+                    applied += 1;
+                    for (sum, v) in losses.iter_mut().zip(step) {
+                        *sum += v;
+                    }
+                }
+                None => dropped_steps += 1,
+            }
+        }
+        for v in &mut losses {
+            *v /= applied.max(1) as f64;
+        }
+        let nonfinite_actions: usize = venv.envs.iter().map(|e| e.nonfinite_actions).sum();
+        let nonfinite_states: usize = venv.envs.iter().map(|e| e.nonfinite_states).sum();
+        let samples = n * config.steps_per_env;
+        state.iteration += 1;
+        state.env_steps += samples as u64;
+        let wall = start.elapsed().as_secs_f64();
+        state.wall_s += wall;
+        state.learning_rate = learning_rate;
+        let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
+        let metrics = IterationMetrics {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            wall_s: state.wall_s,
+            env_steps_per_s: samples as f64 / wall,
+            rollout_s,
+            update_s: wall - rollout_s,
+            mean_reward: rewards / samples as f64,
+            mean_episode_length: mean(&finished_lengths),
+            mean_episode_return: mean(&finished_returns),
+            episodes: finished_lengths.len(),
+            reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
+            update: super::ppo::UpdateStats {
+                symmetry_loss: losses[1],
+                estimator_loss: losses[2],
+                swap_loss: losses[3],
+                learning_rate,
+                noise_std: d.student_noise_std,
+                ..Default::default()
+            },
+            curriculum_ratio: state.curriculum_ratio,
+            distill: Some(DistillStats {
+                beta,
+                expert_share: expert_steps as f64 / samples as f64,
+                student_gap: gap / gap_rows.max(1) as f64,
+                imitation_loss: losses[0],
+                dataset_samples: data.len,
+                dropped_rows,
+                unrecoverable_rows,
+                dropped_steps,
+                nonfinite_actions,
+                nonfinite_states,
+            }),
+        };
+        if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
+            state.curriculum_ratio =
+                super::curriculum::next_ratio(state.curriculum_ratio, *height, &config.env.curriculum);
+            for env in &mut venv.envs {
+                env.curriculum_ratio = state.curriculum_ratio;
+            }
+        }
+        if let Some(bar) = progress {
+            bar.set_position(state.iteration as u64);
+            bar.set_message(format!(
+                "β {beta:.2}  gap {:.4}  imitation {:.4}  episode {:.0} steps  {:.0} steps/s",
+                gap / gap_rows.max(1) as f64,
+                losses[0],
+                metrics.mean_episode_length.unwrap_or(f64::NAN),
+                metrics.env_steps_per_s
+            ));
+        }
+        after_iteration(state, &metrics)?;
+    }
+    Ok(())
+}
+
+/// Whether a run folder's metrics come from distillation (for the curve).
+pub fn is_distillation(rows: &[IterationMetrics]) -> bool {
+    rows.iter().any(|r| r.distill.is_some())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beta_falls_linearly_to_zero_and_stays() {
+        let d = DistillConfig { beta_decay_iterations: 4, ..Default::default() };
+        let betas: Vec<f64> = (0..6).map(|i| d.beta(i)).collect();
+        assert_eq!(betas, vec![1.0, 0.75, 0.5, 0.25, 0.0, 0.0]);
+        assert_eq!(DistillConfig { beta_decay_iterations: 0, ..Default::default() }.beta(0), 0.0);
+    }
+
+    #[test]
+    fn the_dataset_is_a_ring_of_rows() {
+        let mut data = Dataset::new(3, [2, 0, 1, 0, 1, 3, 1]);
+        for k in 0..5 {
+            let v = k as f32;
+            data.push([&[v, v], &[], &[v], &[], &[v], &[v; 3], &[1.0]]);
+        }
+        assert_eq!(data.len, 3);
+        // Rows 3 and 4 overwrote rows 0 and 1.
+        assert_eq!(data.columns[OBS].data, vec![3.0, 3.0, 4.0, 4.0, 2.0, 2.0]);
+        assert_eq!(data.columns[LABEL].data, vec![3.0, 4.0, 2.0]);
+    }
+}

@@ -1,0 +1,46 @@
+//! `fame probe stance`: how a controller stands (issue 17's "a stance people expect"): each
+//! foot's offset from the default pose's placement relative to the pelvis after 10 s, the pelvis's
+//! RMS velocity, the feet's travel. The expert `force_balance` stands as people expect; the
+//! paper-recipe FAME bundle (PPO from scratch) stands in a lunge and steps, and the probe says so.
+
+use std::path::PathBuf;
+
+use fame::eval::Protocol;
+use fame::eval::probes::{ProbeRig, StanceQuality, stance_quality};
+
+fn measure(rig: &mut ProbeRig, controller: &str, load_n: f64) -> StanceQuality {
+    let q = stance_quality(rig, controller, "nominal", [[0.0, 0.0, -load_n]; 2], &Protocol::default()).unwrap();
+    eprintln!("{controller}, {load_n} N per hand: {q:?}");
+    assert!(q.stood, "{controller}, {load_n} N: fell");
+    q
+}
+
+#[test]
+fn force_balance_stands_with_the_feet_in_place_and_the_pelvis_still() {
+    let mut rig = ProbeRig::new(&[]).unwrap();
+    for load in [0.0, 20.0] {
+        let q = measure(&mut rig, "force_balance", load);
+        for k in 0..2 {
+            // Measured: 2.5 cm unloaded, 2.0 cm under 20 N (the feed-forward shift of the pelvis).
+            assert!(q.foot_offset_m[k] <= 0.05, "{load} N: foot {k} {:.3} m from its place", q.foot_offset_m[k]);
+            assert!(q.foot_travel_m[k] <= 0.01, "{load} N: foot {k} travelled {:.3} m", q.foot_travel_m[k]);
+        }
+        assert!(
+            q.pelvis_velocity_rms_mps <= 0.01,
+            "{load} N: pelvis RMS velocity {:.4} m/s",
+            q.pelvis_velocity_rms_mps
+        );
+    }
+}
+
+/// The probe sees what a user sees in the UI: the paper-recipe FAME lunges (feet 28-33 cm from
+/// the default placement, measured) and steps in place (1.7-2.0 m of foot travel in 10 s).
+#[test]
+fn the_probe_sees_the_paper_recipe_fames_lunge() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame_ppo");
+    let mut rig = ProbeRig::new(&[("fame_ppo".to_string(), dir)]).unwrap();
+    let q = measure(&mut rig, "fame_ppo", 0.0);
+    assert!(q.foot_offset_m.iter().all(|d| *d > 0.15), "{:?}", q.foot_offset_m);
+    assert!(q.foot_travel_m.iter().all(|d| *d > 0.5), "{:?}", q.foot_travel_m);
+    assert!(q.pelvis_velocity_rms_mps > 0.1, "{}", q.pelvis_velocity_rms_mps);
+}
