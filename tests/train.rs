@@ -201,8 +201,8 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
     assert_eq!(d(5, "dataset_samples"), 6.0 * 96.0 - left_out);
     let bundle = PolicyBundle::load(&out.join("bundle")).unwrap();
     assert!(bundle.encoder.is_some());
-    // Resume: two more iterations continue the count; the dataset refills from the student
-    // before updates resume (the first two iterations after a resume take no gradient step).
+    // Resume: two more iterations continue the count; the dataset refills from the student before
+    // updates resume (for `REFILL_ITERATIONS`, 16: neither of these two takes a gradient step).
     train(Variant::Fame, &TrainConfig { iterations: 8, ..config }, &out, false).unwrap();
     let lines = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
     let rows: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -328,7 +328,7 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
     assert_eq!(rows.len(), 5);
     let phase: Vec<(bool, f64)> =
         rows[2..].iter().map(|r| (r["critic_only"].as_bool().unwrap(), r["expert_weight"].as_f64().unwrap())).collect();
-    assert_eq!(phase, vec![(true, 1.0), (false, 1.0), (false, 0.5)]);
+    assert_eq!(phase, vec![(true, 0.0), (false, 1.0), (false, 0.5)]);
     assert!((rows[2]["noise_std"].as_f64().unwrap() - 0.2).abs() < 1e-6, "{}", rows[2]["noise_std"]);
     assert!(rows[3]["expert_loss"].as_f64().unwrap() > 0.0);
     assert_ne!(actor_actions(&out), before, "PPO moved the actor after the warm-up");

@@ -210,7 +210,8 @@ pub struct StanceQuality {
     /// Each foot's (left, right) horizontal offset at the horizon from where the default pose
     /// puts it, both relative to the pelvis (in the pelvis's heading frame), m.
     pub foot_offset_m: [f64; 2],
-    /// RMS of the pelvis's linear velocity over the horizon's second half, m/s.
+    /// RMS of the pelvis's linear velocity over the horizon's second half, m/s (NaN if the robot
+    /// fell before it).
     pub pelvis_velocity_rms_mps: f64,
     /// Each foot's horizontal path in the world after the first second, m (shuffling; a foot
     /// that holds its place travels millimetres).
@@ -278,7 +279,8 @@ pub fn stance_quality(
         forces_n,
         stood: result.success,
         foot_offset_m: offsets,
-        pelvis_velocity_rms_mps: (sum_v2 / samples.max(1) as f64).sqrt(),
+        // NaN when the robot fell before the second half: no figure, not a still pelvis.
+        pelvis_velocity_rms_mps: if samples > 0 { (sum_v2 / samples as f64).sqrt() } else { f64::NAN },
         foot_travel_m: travel,
     })
 }

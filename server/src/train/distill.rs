@@ -34,8 +34,9 @@ pub struct DistillConfig {
     /// Gradient steps per iteration, and the minibatch of each (drawn from the whole dataset).
     pub updates_per_iteration: usize,
     pub minibatch: usize,
-    /// The learning rate falls linearly from `learning_rate` at the first iteration to
-    /// `learning_rate * final_learning_rate_ratio` at the last.
+    /// The learning rate falls linearly from `learning_rate` at the run's first iteration to
+    /// `learning_rate * final_learning_rate_ratio` at its last (a run extended with a larger
+    /// iteration count follows the new count: its rate steps back up).
     pub learning_rate: f64,
     pub final_learning_rate_ratio: f64,
     pub max_grad_norm: f64,
@@ -295,7 +296,9 @@ pub fn run(
     let refill_until = if state.iteration > 0 { state.iteration + REFILL_ITERATIONS } else { 0 };
     while state.iteration < config.iterations {
         let start = Instant::now();
-        let beta = d.beta(state.iteration);
+        // β and the learning rate count from this run's start (a warm start's source iteration).
+        let into_run = state.iteration - state.run_start_iteration;
+        let beta = d.beta(into_run);
         let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
         let mut term_sums: Vec<(String, f64)> = Vec::new();
         let (mut expert_steps, mut gap, mut rewards) = (0usize, 0.0f64, 0.0f64);
@@ -373,7 +376,8 @@ pub fn run(
         }
         let rollout_s = start.elapsed().as_secs_f64();
 
-        let progress_ratio = state.iteration as f64 / config.iterations.max(1) as f64;
+        let span = config.iterations.saturating_sub(state.run_start_iteration + 1).max(1);
+        let progress_ratio = (into_run as f64 / span as f64).min(1.0);
         let learning_rate = d.learning_rate * (1.0 - (1.0 - d.final_learning_rate_ratio) * progress_ratio);
         learner.optimizer.set_learning_rate(learning_rate);
         let mut losses = [0.0f64; 4];

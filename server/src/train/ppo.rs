@@ -92,7 +92,9 @@ impl PpoConfig {
         } else {
             (1.0 - after / self.expert_decay_iterations as f64).clamp(0.0, 1.0)
         };
-        UpdatePhase { critic_only, expert_weight: self.expert_coef * decay }
+        // The expert term belongs to the actor's loss: none while the actor is frozen.
+        let expert_weight = if critic_only { 0.0 } else { self.expert_coef * decay };
+        UpdatePhase { critic_only, expert_weight }
     }
 }
 
@@ -177,6 +179,9 @@ pub struct UpdateStats {
     /// This update trained the critic alone.
     #[serde(default)]
     pub critic_only: bool,
+    /// Minibatch steps dropped for a non-finite gradient.
+    #[serde(default)]
+    pub dropped_steps: usize,
 }
 
 pub struct Ppo {
@@ -184,6 +189,8 @@ pub struct Ppo {
     pub optimizer: AdamW,
     pub learning_rate: f64,
     actor_mirror: VectorMirror,
+    /// Whether the last update trained the critic alone (the optimiser starts afresh after it).
+    last_critic_only: bool,
     /// FAME: mirrors the encoder's input history (z of the mirrored robot is recomputed).
     encoder_mirror: Option<VectorMirror>,
     action_mirror: VectorMirror,
@@ -203,6 +210,7 @@ impl Ppo {
             optimizer: AdamW::new(nets.vars.all_vars(), params)?,
             learning_rate: config.learning_rate,
             config,
+            last_critic_only: false,
             actor_mirror,
             encoder_mirror,
             action_mirror: VectorMirror::actions(),
@@ -220,6 +228,14 @@ impl Ppo {
     ) -> Result<UpdateStats> {
         let c = self.config.clone();
         let with_expert = phase.expert_weight > 0.0 && !rollout.expert_labels.is_empty();
+        // After the critic's warm-up the optimiser starts afresh: Adam's step count and the
+        // critic's moments would otherwise make the actor's first steps several times the rate
+        // (its moments are zero while the bias correction assumes hundreds of steps).
+        if self.last_critic_only && !phase.critic_only {
+            let params = ParamsAdamW { lr: self.learning_rate, weight_decay: 0.0, ..Default::default() };
+            self.optimizer = AdamW::new(nets.vars.all_vars(), params)?;
+        }
+        self.last_critic_only = phase.critic_only;
         let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);
         // Normalise advantages over the whole rollout.
         let n = advantages.len();
@@ -309,10 +325,13 @@ impl Ppo {
                 };
 
                 let mut grads = loss.backward()?;
-                // A non-finite gradient would make every weight NaN for good: the step is dropped.
-                if clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?.is_finite() {
-                    self.optimizer.step(&grads)?;
+                // A non-finite gradient would make every weight NaN for good: the step is dropped
+                // (and left out of the averages, which would be NaN too).
+                if !clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?.is_finite() {
+                    stats.dropped_steps += 1;
+                    continue;
                 }
+                self.optimizer.step(&grads)?;
 
                 // KL(old || new) for the adaptive learning rate.
                 let std_new = nets.std()?;
@@ -348,7 +367,7 @@ impl Ppo {
             &mut stats.expert_loss,
             &mut stats.kl,
         ] {
-            *v /= count;
+            *v /= f64::max(count, 1.0);
         }
         stats.learning_rate = self.learning_rate;
         stats.expert_weight = phase.expert_weight;
@@ -453,8 +472,8 @@ mod tests {
         assert_eq!(
             phases,
             vec![
-                (true, 0.5),
-                (true, 0.5),
+                (true, 0.0),
+                (true, 0.0),
                 (false, 0.5),
                 (false, 0.375),
                 (false, 0.25),
