@@ -58,6 +58,12 @@ fn training_runs_checkpoints_and_resumes() {
     assert!(last["reward_terms"].as_array().unwrap().len() == 28);
 }
 
+/// The lines of a run's `metrics.jsonl`.
+fn metrics_rows(run: &std::path::Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
 fn random_rows(rng: &mut impl Rng, rows: usize, width: usize) -> Vec<Vec<f32>> {
     (0..rows).map(|_| (0..width).map(|_| rng.random_range(-1.5..1.5)).collect()).collect()
 }
@@ -185,11 +191,7 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
     };
     config.env.encoder_forces = EncoderForces::Dynamic;
     train(Variant::Fame, &config, &out, false).unwrap();
-    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let rows = metrics_rows(&out);
     assert_eq!(rows.len(), 6);
     let d = |k: usize, f: &str| rows[k]["distill"][f].as_f64().unwrap();
     let betas: Vec<f64> = (0..6).map(|k| d(k, "beta")).collect();
@@ -204,8 +206,7 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
     // Resume: two more iterations continue the count; the dataset refills from the student before
     // updates resume (for `REFILL_ITERATIONS`, 16: neither of these two takes a gradient step).
     train(Variant::Fame, &TrainConfig { iterations: 8, ..config }, &out, false).unwrap();
-    let lines = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
-    let rows: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let rows = metrics_rows(&out);
     let last = rows.last().unwrap();
     assert_eq!(last["iteration"], 8);
     assert_eq!(last["distill"]["beta"], 0.0);
@@ -239,11 +240,7 @@ fn the_student_fits_the_experts_labels() {
         ..Default::default()
     };
     train(Variant::Base, &config, &out, false).unwrap();
-    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let rows = metrics_rows(&out);
     let loss: Vec<f64> = rows.iter().map(|r| r["distill"]["imitation_loss"].as_f64().unwrap()).collect();
     eprintln!("imitation loss per iteration: {loss:?}");
     assert!(loss[4] < 0.35 * loss[0], "the student fits the expert's labels: {loss:?}");
@@ -319,11 +316,7 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
     train(Variant::Base, &config(3), &out, false).unwrap();
     assert_eq!(actor_actions(&out), before, "a critic-only iteration leaves the actor as it was");
     train(Variant::Base, &config(5), &out, false).unwrap();
-    let rows: Vec<serde_json::Value> = std::fs::read_to_string(out.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let rows = metrics_rows(&out);
     // The distilled run's two lines, then fine-tuning's three.
     assert_eq!(rows.len(), 5);
     let phase: Vec<(bool, f64)> =

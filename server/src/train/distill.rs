@@ -290,7 +290,7 @@ pub fn run(
     // first iterations refill it from the current student (see `REFILL_ITERATIONS`).
     let mut data = Dataset::new(d.dataset_samples.max(config.num_envs), widths);
     let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ 0xd15 ^ state.iteration as u64);
-    let mut episode_returns = vec![0.0f64; n];
+    let mut tally = super::run::EpisodeTally::new(n);
     // A resumed run refills the dataset from the current student for `REFILL_ITERATIONS` before
     // it updates again: fitted to a few thousand fresh samples, the student would forget the rest.
     let refill_until = if state.iteration > 0 { state.iteration + REFILL_ITERATIONS } else { 0 };
@@ -299,9 +299,7 @@ pub fn run(
         // β and the learning rate count from this run's start (a warm start's source iteration).
         let into_run = state.iteration - state.run_start_iteration;
         let beta = d.beta(into_run);
-        let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
-        let mut term_sums: Vec<(String, f64)> = Vec::new();
-        let (mut expert_steps, mut gap, mut rewards) = (0usize, 0.0f64, 0.0f64);
+        let (mut expert_steps, mut gap) = (0usize, 0.0f64);
         let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows) = (0usize, 0usize, 0usize);
         for _ in 0..config.steps_per_env {
             let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
@@ -336,19 +334,7 @@ pub fn run(
             let recoverable: Vec<bool> = venv.envs.iter().map(|e| e.recoverable()).collect();
             let steps = venv.step(&actions);
             for (k, s) in steps.iter().enumerate() {
-                episode_returns[k] += s.reward;
-                rewards += s.reward;
-                if s.done {
-                    finished_lengths.push(s.episode_length as f64);
-                    finished_returns.push(episode_returns[k]);
-                    episode_returns[k] = 0.0;
-                }
-                if term_sums.is_empty() {
-                    term_sums = s.terms.iter().map(|(t, _)| (t.to_string(), 0.0)).collect();
-                }
-                for (sum, (_, v)) in term_sums.iter_mut().zip(&s.terms) {
-                    sum.1 += v;
-                }
+                tally.record(k, s, s.reward);
                 let env = &venv.envs[k];
                 // The observation after a termination belongs to the next episode: not HIM's target.
                 let valid = [if s.done { 0.0f32 } else { 1.0 }];
@@ -401,25 +387,15 @@ pub fn run(
         let nonfinite_actions: usize = venv.envs.iter().map(|e| e.nonfinite_actions).sum();
         let nonfinite_states: usize = venv.envs.iter().map(|e| e.nonfinite_states).sum();
         let samples = n * config.steps_per_env;
-        state.iteration += 1;
-        state.env_steps += samples as u64;
         let wall = start.elapsed().as_secs_f64();
-        state.wall_s += wall;
-        state.learning_rate = learning_rate;
-        let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
-        let metrics = IterationMetrics {
-            iteration: state.iteration,
-            env_steps: state.env_steps,
-            wall_s: state.wall_s,
-            env_steps_per_s: samples as f64 / wall,
-            rollout_s,
-            update_s: wall - rollout_s,
-            mean_reward: rewards / samples as f64,
-            mean_episode_length: mean(&finished_lengths),
-            mean_episode_return: mean(&finished_returns),
-            episodes: finished_lengths.len(),
-            reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
-            update: super::ppo::UpdateStats {
+        let metrics = tally.close_iteration(
+            state,
+            venv,
+            &config.env.curriculum,
+            samples,
+            (wall, rollout_s),
+            learning_rate,
+            super::ppo::UpdateStats {
                 symmetry_loss: losses[1],
                 estimator_loss: losses[2],
                 swap_loss: losses[3],
@@ -427,8 +403,7 @@ pub fn run(
                 noise_std: d.student_noise_std,
                 ..Default::default()
             },
-            curriculum_ratio: state.curriculum_ratio,
-            distill: Some(DistillStats {
+            Some(DistillStats {
                 beta,
                 expert_share: expert_steps as f64 / samples as f64,
                 student_gap: gap / gap_rows.max(1) as f64,
@@ -440,14 +415,7 @@ pub fn run(
                 nonfinite_actions,
                 nonfinite_states,
             }),
-        };
-        if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
-            state.curriculum_ratio =
-                super::curriculum::next_ratio(state.curriculum_ratio, *height, &config.env.curriculum);
-            for env in &mut venv.envs {
-                env.curriculum_ratio = state.curriculum_ratio;
-            }
-        }
+        );
         if let Some(bar) = progress {
             bar.set_position(state.iteration as u64);
             bar.set_message(format!(

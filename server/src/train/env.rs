@@ -439,13 +439,6 @@ impl StandEnv {
         up.z >= 20f64.to_radians().cos() && self.sim.body_pose(0).translation.z >= 0.55
     }
 
-    fn sim_state_is_finite(&mut self) -> bool {
-        let s = self.sim.state();
-        s.q_rad.iter().chain(&s.dq_radps).chain(&s.tau_measured_nm).all(|v| v.is_finite())
-            && s.base_pose.translation.vector.iter().all(|v| v.is_finite())
-            && s.base_linvel_world_mps.iter().all(|v| v.is_finite())
-    }
-
     /// Distillation: gives the environment the force-aware expert (`force_balance`) whose
     /// action labels every state from now on (see [`StandEnv::expert_action`]).
     pub fn enable_expert(&mut self) {
@@ -574,8 +567,9 @@ impl StandEnv {
         }
         // A simulator state that is not finite ends the episode as a fall; its reward terms are
         // not counted (they would poison the logs and the returns).
-        let broken = !self.sim_state_is_finite();
-        let mut breakdown = evaluate(&self.reward_state(), &self.config.rewards);
+        let reward_state = self.reward_state();
+        let broken = !reward_state.is_finite();
+        let mut breakdown = evaluate(&reward_state, &self.config.rewards);
         if broken {
             self.nonfinite_states += 1;
             breakdown.total = 0.0;

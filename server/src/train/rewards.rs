@@ -79,6 +79,13 @@ fn band(d: f64, b: LateralBand) -> f64 {
 }
 
 impl RewardState {
+    /// Whether the simulator state behind it is finite (a diverged simulation is not).
+    pub fn is_finite(&self) -> bool {
+        self.base_height_m.is_finite()
+            && self.base_linvel_mps.iter().chain(&self.base_angvel_radps).all(|v| v.is_finite())
+            && self.q_rad.iter().chain(&self.dq_radps).chain(&self.tau_nm).all(|v| v.is_finite())
+    }
+
     fn in_contact(&self, foot: usize) -> bool {
         self.foot_force_n[foot].z > CONTACT_FORCE_N
     }

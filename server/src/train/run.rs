@@ -120,6 +120,99 @@ pub struct RunState {
     pub run_start_iteration: usize,
 }
 
+/// What one iteration's steps did, for its metrics line: the episodes that ended and the reward
+/// terms (both recipes). Episode returns run on across iterations (`EpisodeTally::returns`).
+pub(super) struct EpisodeTally {
+    /// The running return of each environment's episode.
+    returns: Vec<f64>,
+    lengths: Vec<f64>,
+    finished_returns: Vec<f64>,
+    term_sums: Vec<(String, f64)>,
+    logged_reward: f64,
+}
+
+impl EpisodeTally {
+    pub(super) fn new(envs: usize) -> EpisodeTally {
+        EpisodeTally {
+            returns: vec![0.0; envs],
+            lengths: Vec::new(),
+            finished_returns: Vec::new(),
+            term_sums: Vec::new(),
+            logged_reward: 0.0,
+        }
+    }
+
+    /// Environment `k`'s step; `logged_reward` is what the iteration's mean reward counts for it
+    /// (PPO: with the time-out's bootstrap).
+    pub(super) fn record(&mut self, k: usize, step: &super::env::Step, logged_reward: f64) {
+        self.returns[k] += step.reward;
+        self.logged_reward += logged_reward;
+        if step.done {
+            self.lengths.push(step.episode_length as f64);
+            self.finished_returns.push(self.returns[k]);
+            self.returns[k] = 0.0;
+        }
+        if self.term_sums.is_empty() {
+            self.term_sums = step.terms.iter().map(|(t, _)| (t.to_string(), 0.0)).collect();
+        }
+        for (sum, (_, v)) in self.term_sums.iter_mut().zip(&step.terms) {
+            sum.1 += v;
+        }
+    }
+
+    /// Closes an iteration of `samples` steps that took `wall_s` (`rollout_s` of it collecting):
+    /// advances the run's state, builds the metrics line, applies the curriculum's raise rule to
+    /// the state and the environments, and clears the iteration's figures.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn close_iteration(
+        &mut self,
+        state: &mut RunState,
+        venv: &mut VecEnv,
+        curriculum: &super::curriculum::CurriculumConfig,
+        samples: usize,
+        (wall_s, rollout_s): (f64, f64),
+        learning_rate: f64,
+        update: super::ppo::UpdateStats,
+        distill: Option<super::distill::DistillStats>,
+    ) -> IterationMetrics {
+        state.iteration += 1;
+        state.env_steps += samples as u64;
+        state.wall_s += wall_s;
+        state.learning_rate = learning_rate;
+        let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
+        let metrics = IterationMetrics {
+            iteration: state.iteration,
+            env_steps: state.env_steps,
+            wall_s: state.wall_s,
+            env_steps_per_s: samples as f64 / wall_s,
+            rollout_s,
+            update_s: wall_s - rollout_s,
+            mean_reward: self.logged_reward / samples as f64,
+            mean_episode_length: mean(&self.lengths),
+            mean_episode_return: mean(&self.finished_returns),
+            episodes: self.lengths.len(),
+            reward_terms: std::mem::take(&mut self.term_sums)
+                .into_iter()
+                .map(|(t, s)| (t, s / samples as f64))
+                .collect(),
+            update,
+            curriculum_ratio: state.curriculum_ratio,
+            distill,
+        };
+        self.lengths.clear();
+        self.finished_returns.clear();
+        self.logged_reward = 0.0;
+        // The curriculum's raise rule on this iteration's mean height-tracking reward.
+        if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
+            state.curriculum_ratio = super::curriculum::next_ratio(state.curriculum_ratio, *height, curriculum);
+            for env in &mut venv.envs {
+                env.curriculum_ratio = state.curriculum_ratio;
+            }
+        }
+        metrics
+    }
+}
+
 /// The mirrors for the symmetry loss: the proprioceptive history and, for FAME, the encoder's
 /// input history (the mirrored z is recomputed from the mirrored input).
 fn mirrors(manifest: &Manifest) -> (VectorMirror, Option<VectorMirror>) {
@@ -257,7 +350,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     });
     let n = venv.len();
     let fame = nets.encoder.is_some();
-    let mut episode_returns = vec![0.0f64; n];
+    let mut tally = EpisodeTally::new(n);
     let gamma = config.ppo.gamma;
     let already_done = state.iteration >= config.iterations;
     if config.recipe == Recipe::Distill {
@@ -286,8 +379,6 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         let start = Instant::now();
         let std: Vec<f32> = nets.std()?.to_vec1::<f32>()?;
         let mut rollout = Rollout { envs: n, noise_std: std.clone(), ..Default::default() };
-        let (mut finished_lengths, mut finished_returns) = (Vec::new(), Vec::new());
-        let mut term_sums: Vec<(String, f64)> = Vec::new();
         for _ in 0..config.steps_per_env {
             let Observations { obs, critic_obs, encoder_obs } = Observations::of(&venv);
             let encoder_t = if fame { Some(nets.tensor(&encoder_obs)?) } else { None };
@@ -315,20 +406,10 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             for (k, s) in steps.iter().enumerate() {
                 // Time-outs are not failures: bootstrap with the value of the state.
                 let reward = s.reward + if s.timeout { gamma * values[k] as f64 } else { 0.0 };
-                episode_returns[k] += s.reward;
-                if s.done {
-                    finished_lengths.push(s.episode_length as f64);
-                    finished_returns.push(episode_returns[k]);
-                    episode_returns[k] = 0.0;
-                }
+                // The mean reward logs what the rollout stores (f32, with the bootstrap).
+                tally.record(k, s, reward as f32 as f64);
                 rollout.rewards.push(reward as f32);
                 rollout.dones.push(s.done);
-                if term_sums.is_empty() {
-                    term_sums = s.terms.iter().map(|(t, _)| (t.to_string(), 0.0)).collect();
-                }
-                for (sum, (_, v)) in term_sums.iter_mut().zip(&s.terms) {
-                    sum.1 += v;
-                }
             }
             rollout.actor_obs.extend(obs);
             rollout.critic_obs.extend(critic_obs);
@@ -353,36 +434,17 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         let phase = config.ppo.phase(state.iteration - state.run_start_iteration);
         let stats = ppo.update(&nets, &rollout, &last_values, phase, &mut rng)?;
         let samples = rollout.len();
-        state.iteration += 1;
-        state.env_steps += samples as u64;
         let wall = start.elapsed().as_secs_f64();
-        state.wall_s += wall;
-        state.learning_rate = ppo.learning_rate;
-        let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
-        let metrics = IterationMetrics {
-            iteration: state.iteration,
-            env_steps: state.env_steps,
-            wall_s: state.wall_s,
-            env_steps_per_s: samples as f64 / wall,
-            rollout_s,
-            update_s: wall - rollout_s,
-            mean_reward: rollout.rewards.iter().map(|r| *r as f64).sum::<f64>() / samples as f64,
-            mean_episode_length: mean(&finished_lengths),
-            mean_episode_return: mean(&finished_returns),
-            episodes: finished_lengths.len(),
-            reward_terms: term_sums.into_iter().map(|(t, s)| (t, s / samples as f64)).collect(),
-            update: stats,
-            curriculum_ratio: state.curriculum_ratio,
-            distill: None,
-        };
-        // The curriculum's raise rule on this iteration's mean height-tracking reward.
-        if let Some((_, height)) = metrics.reward_terms.iter().find(|(t, _)| t == "base_height") {
-            state.curriculum_ratio =
-                super::curriculum::next_ratio(state.curriculum_ratio, *height, &config.env.curriculum);
-            for env in &mut venv.envs {
-                env.curriculum_ratio = state.curriculum_ratio;
-            }
-        }
+        let metrics = tally.close_iteration(
+            &mut state,
+            &mut venv,
+            &config.env.curriculum,
+            samples,
+            (wall, rollout_s),
+            ppo.learning_rate,
+            stats,
+            None,
+        );
         writeln!(metrics_file, "{}", serde_json::to_string(&metrics)?)?;
         metrics_file.flush()?;
         if let Some(bar) = &bar {
@@ -548,12 +610,6 @@ fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// How many panels [`plot_curve`] draws for these rows.
-fn series_count(rows: &[IterationMetrics]) -> usize {
-    2 + usize::from(rows.iter().any(|r| r.curriculum_ratio > 0.0))
-        + 2 * usize::from(super::distill::is_distillation(rows))
-}
-
 /// Mean reward and episode length per iteration (and the curriculum and the distillation's
 /// figures where the run has them), as a PNG.
 pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
@@ -564,8 +620,6 @@ pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
     if rows.is_empty() {
         return Err("no metrics yet".into());
     }
-    let root = BitMapBackend::new(png, (500 * series_count(&rows) as u32, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
     let last = rows.last().map_or(1, |r| r.iteration) as f64;
     type Series = Box<dyn Fn(&IterationMetrics) -> f64>;
     let mut series: Vec<(&str, Series)> = vec![
@@ -584,6 +638,8 @@ pub fn plot_curve(metrics: &Path, png: &Path) -> Result<(), String> {
         ));
         series.push(("β (expert's share)", Box::new(|r| r.distill.as_ref().map_or(f64::NAN, |d| d.beta))));
     }
+    let root = BitMapBackend::new(png, (500 * series.len() as u32, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
     let panels = root.split_evenly((1, series.len()));
     for (panel, (label, pick)) in panels.iter().zip(series) {
         let values: Vec<(f64, f64)> =
