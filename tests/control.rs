@@ -12,8 +12,12 @@ use fame::sim::{SimConfig, SimState, Simulator};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 
+/// One control period; the simulator's full state the controller saw (no sensor noise here, so
+/// a second reading is the same).
 fn tick(control: &mut ControlLoop, sim: &mut Simulator, targets: &Targets) -> (SimState, TickReport) {
-    fame::closed_loop::control_period(sim, control, targets)
+    let state = sim.state();
+    let (_, report) = fame::closed_loop::control_period(sim, control, targets);
+    (state, report)
 }
 
 fn fixture_bundle(name: &str, variant: Variant, seed: u64, scale_weights: f32) -> PathBuf {
@@ -180,7 +184,7 @@ fn switching_blends_without_a_jump() {
     // What the fixture alone would command at the switch, from the same state.
     let mut solo = PolicyController::new("solo", PolicyBundle::load(&dir).unwrap(), tables);
     let state = sim.state();
-    let sensors = Sensors { true_hand_forces_world_n: None, ..Sensors::from_sim(&state) };
+    let sensors = Sensors { true_hand_forces_world_n: None, ..state.sensors() };
     let input = fame::control::TickInput { sensors, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     let alone = solo.tick(&input).unwrap().command;
     control.switch_to("fixture").unwrap();

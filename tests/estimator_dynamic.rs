@@ -14,7 +14,8 @@ use fame::dynamics::{self, Data, KinematicChain, RootMotion};
 use fame::estimator::{EstimatorKind, HandForceEstimators, SensorSample};
 use fame::model::{JointTables, urdf};
 use fame::policy::PolicyBundle;
-use fame::sim::{SensorNoise, SimConfig, SimState, Simulator};
+use fame::robot::RobotState;
+use fame::sim::{SensorNoise, SimConfig, Simulator};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -158,7 +159,7 @@ fn standing_errors(
             if s.time_s > settle_s {
                 for kind in EstimatorKind::ALL {
                     let e = world_estimates(&estimators, s, kind);
-                    for (estimate, truth) in e.iter().zip(&s.hand_forces_world_n) {
+                    for (estimate, truth) in e.iter().zip(&s.true_hand_forces_world_n.expect("simulated")) {
                         errors[kind as usize].add(&(estimate - truth));
                     }
                 }
@@ -171,12 +172,12 @@ fn standing_errors(
     (errors.map(Errors::finish), true)
 }
 
-fn sample(estimators: &mut HandForceEstimators, s: &SimState, dt: f64) {
-    let sample = SensorSample { q_rad: &s.q_rad, dq_radps: &s.dq_radps, tau_nm: &s.tau_measured_nm, imu: &s.imu };
+fn sample(estimators: &mut HandForceEstimators, s: &RobotState, dt: f64) {
+    let sample = SensorSample { q_rad: &s.q_rad, dq_radps: &s.dq_radps, tau_nm: &s.tau_est_nm, imu: &s.imu };
     estimators.sample(&sample, dt);
 }
 
-fn world_estimates(estimators: &HandForceEstimators, s: &SimState, kind: EstimatorKind) -> [Vector3<f64>; 2] {
+fn world_estimates(estimators: &HandForceEstimators, s: &RobotState, kind: EstimatorKind) -> [Vector3<f64>; 2] {
     estimators.latest(kind).unwrap().map(|e| s.imu.orientation * e.force_n)
 }
 

@@ -47,7 +47,8 @@ fn run(controller: &str, preset: &str, forces: [Vector3<f64>; 2], height: f64, d
     let targets = Targets { upper_body_rad: q_ub, base_height_m: height, velocity_command: [0.0; 3] };
     let mut last = None;
     while sim.time_s() < duration_s - 1e-9 {
-        let (state, report) = control_period(&mut sim, &mut control, &targets);
+        let state = sim.state();
+        let (_, report) = control_period(&mut sim, &mut control, &targets);
         assert!(report.fallback.is_none(), "{controller} failed: {:?}", report.fallback);
         last = Some((state, report));
         if sim.fall_status().fallen {

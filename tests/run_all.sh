@@ -7,6 +7,8 @@ cd "$(dirname "$0")/.."
 
 venv="${FAME_VENV:-$PWD/target/pyref}"
 requirements=tests/reference/requirements.txt
+# Unitree's SDK pins a cyclonedds that conflicts with the one above: installed without its deps.
+requirements_nodeps=tests/reference/requirements-nodeps.txt
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
 fi
@@ -14,7 +16,8 @@ fi
 stamp="$venv/.requirements.sha256"
 if ! sha256sum --status -c "$stamp" 2>/dev/null; then
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
-  sha256sum "$requirements" > "$stamp"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps -r "$requirements_nodeps"
+  sha256sum "$requirements" "$requirements_nodeps" > "$stamp"
 fi
 export FAME_PYTHON="$venv/bin/python"
 

@@ -1,37 +1,36 @@
-//! The simulated robot under the control loop: one control period, the way every user of the
-//! two drives them (the server's session, the evaluation, the tests).
+//! A robot under the control loop: one control period, the way every user of the two drives
+//! them (the server's session on either backend, the evaluation, the tests).
 //!
-//! The controllers tick at 50 Hz, the estimators sample at the physics rate: the command of a
-//! tick drives [`DECIMATION`] physics steps, and the sensors after each step go to the
-//! estimators, so the next tick uses an estimate as fresh as the last physics step.
+//! The controllers tick at 50 Hz, the estimators sample at the sensor rate: the command of a
+//! tick goes to the motors, the robot moves one control period on (in simulation
+//! [`crate::sim::DECIMATION`] physics steps, on a real robot the state messages of 20 ms), and
+//! every sensor sample on the way goes to the estimators, so the next tick uses an estimate as
+//! fresh as the last sample.
 
 use crate::control::{ControlLoop, Sensors, Targets, TickReport};
-use crate::sim::{DECIMATION, SimState, Simulator};
+use crate::robot::{Robot, RobotState};
 
 /// One control period: the controller ticks on the sensors now, its command goes to the motors,
-/// and the physics runs [`DECIMATION`] steps with the estimators sampling after each. Returns
-/// the sensors the controller saw and its report.
-pub fn control_period(sim: &mut Simulator, control: &mut ControlLoop, targets: &Targets) -> (SimState, TickReport) {
-    control_period_observed(sim, control, targets, &mut |_| {})
+/// and the robot advances with the estimators sampling every sensor reading. Returns the state
+/// the controller saw and its report.
+pub fn control_period(robot: &mut dyn Robot, control: &mut ControlLoop, targets: &Targets) -> (RobotState, TickReport) {
+    control_period_observed(robot, control, targets, &mut |_| {})
 }
 
-/// [`control_period`], handing `observe` the state after every physics step (tests that follow
-/// an estimate at the sensor rate).
+/// [`control_period`], handing `observe` every sensor sample of the period (tests that follow an
+/// estimate at the sensor rate).
 pub fn control_period_observed(
-    sim: &mut Simulator,
+    robot: &mut dyn Robot,
     control: &mut ControlLoop,
     targets: &Targets,
-    observe: &mut dyn FnMut(&SimState),
-) -> (SimState, TickReport) {
-    let state = sim.state();
-    let report = control.tick(&Sensors::from_sim(&state), targets);
-    sim.set_command(report.command.clone());
-    let dt_s = sim.config().physics_dt_s;
-    for _ in 0..DECIMATION {
-        sim.step();
-        let after = sim.state();
-        control.sense(&Sensors::from_sim(&after), dt_s);
-        observe(&after);
-    }
+    observe: &mut dyn FnMut(&RobotState),
+) -> (RobotState, TickReport) {
+    let state = robot.state();
+    let report = control.tick(&Sensors::from_state(&state), targets);
+    robot.command(&report.command);
+    robot.advance(&mut |sample, dt_s| {
+        control.sense(&Sensors::from_state(sample), dt_s);
+        observe(sample);
+    });
     (state, report)
 }

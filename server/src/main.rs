@@ -19,8 +19,29 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The simulated H12 under a controller, with the browser UI (http://127.0.0.1:8080).
+    /// The simulated H12 under a controller, with the browser UI (http://127.0.0.1:8080);
+    /// `--robot dds` drives a real (or virtual) one instead.
     Serve(ServeArgs),
+    /// The simulator behind Unitree's DDS interface (rt/lowstate at 500 Hz, rt/lowcmd applied as
+    /// the motors do), for `fame serve --robot dds --iface lo --domain 1`.
+    VirtualH12 {
+        #[arg(long, default_value_t = 1)]
+        domain: u16,
+        #[arg(long, default_value = "lo")]
+        iface: String,
+        /// Stop after this many seconds and print what was measured (JSON).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Hand forces, world frame, N: `lx,ly,lz,rx,ry,rz`.
+        #[arg(long, value_delimiter = ',', num_args = 6)]
+        hand_forces: Option<Vec<f64>>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// `on`: the robot hangs still until the controller runs; `off`: the physics runs from the
+        /// first command (a position hold topples it); `fixed`: the pelvis fixed in the air.
+        #[arg(long, default_value = "on", value_parser = ["on", "off", "fixed"])]
+        gantry: String,
+    },
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
         /// A URDF of the H1_2 (Unitree's official one, or the FAME authors'); default: the project's.
@@ -131,6 +152,16 @@ struct ServeArgs {
     /// (e.g. the machine's name on a lab network).
     #[arg(long = "allow-host", value_delimiter = ',')]
     allowed_hosts: Vec<String>,
+    /// `sim`: the simulated H1_2; `dds`: a real H1_2 (or `fame virtual-h12`) over Unitree's DDS
+    /// interface, under the safety supervisor (see the README's real-robot section).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "dds"])]
+    robot: String,
+    /// With `--robot dds`: the network interface wired to the robot (`lo` for the virtual one).
+    #[arg(long)]
+    iface: Option<String>,
+    /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
+    #[arg(long, default_value_t = 0)]
+    domain: u16,
 }
 
 #[derive(clap::Args)]
@@ -631,6 +662,12 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             recordings: a.recordings,
             token: a.token,
             allowed_hosts: a.allowed_hosts,
+            robot: match a.robot.as_str() {
+                "dds" => {
+                    fame::robot::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
+                }
+                _ => fame::robot::RobotChoice::Simulated,
+            },
         }
     }
 }
@@ -644,6 +681,32 @@ fn main() -> Result<()> {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
             fame::serve::run(args.into())
+        }
+        Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry } => {
+            let f = hand_forces.unwrap_or_else(|| vec![0.0; 6]);
+            let options = fame::unitree::virtual_h12::VirtualOptions {
+                dds: fame::unitree::DdsConfig { domain, interface: Some(iface.clone()) },
+                duration_s: duration,
+                hand_forces_n: [[f[0], f[1], f[2]], [f[3], f[4], f[5]]],
+                seed,
+                gantry: match gantry.as_str() {
+                    "off" => fame::unitree::virtual_h12::Gantry::Off,
+                    "fixed" => fame::unitree::virtual_h12::Gantry::Fixed,
+                    _ => fame::unitree::virtual_h12::Gantry::UntilRunning,
+                },
+            };
+            eprintln!(
+                "fame virtual-h12: rt/lowstate at 500 Hz on domain {domain}, {iface}{}",
+                match options.gantry {
+                    fame::unitree::virtual_h12::Gantry::UntilRunning =>
+                        "; the robot hangs in its gantry until the controller runs",
+                    fame::unitree::virtual_h12::Gantry::Fixed => "; the pelvis is fixed in the air",
+                    fame::unitree::virtual_h12::Gantry::Off => "",
+                }
+            );
+            let report = fame::unitree::virtual_h12::run(&options)?;
+            println!("{}", serde_json::to_string(&report)?);
+            Ok(())
         }
         Command::Model { urdf: path, meshes, json } => model_summary(path, meshes, json),
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),

@@ -22,7 +22,7 @@ use rerun::{RecordingStream, RecordingStreamBuilder};
 
 use crate::control::{Targets, TickReport};
 use crate::model::{Geometry, RobotModel};
-use crate::sim::{SimState, Simulator};
+use crate::robot::{RobotState, RobotView};
 
 /// Where the live log goes.
 #[derive(Clone, Debug, PartialEq)]
@@ -84,48 +84,50 @@ pub struct Sample {
     pub dq_radps: Vec<f32>,
     pub tau_nm: Vec<f32>,
     pub hand_points_m: [[f32; 3]; 2],
-    pub hand_forces_true_n: [[f32; 3]; 2],
+    /// Simulation only (a real robot has no ground truth).
+    pub hand_forces_true_n: Option<[[f32; 3]; 2]>,
     pub hand_forces_estimated_n: [[f32; 3]; 2],
     pub latent: Vec<f32>,
     /// Î_t: the estimated pelvis velocity (3, pelvis frame) and the HIM latent.
     pub him: Vec<f32>,
-    pub base_velocity_true_mps: [f32; 3],
+    pub base_velocity_true_mps: Option<[f32; 3]>,
     pub base_height_m: f32,
     pub base_height_command_m: f32,
     pub torso_tilt_deg: f32,
-    pub foot_forces_n: [[f32; 3]; 2],
+    pub foot_forces_n: Option<[[f32; 3]; 2]>,
 }
 
 impl Sample {
-    /// The sample of a tick: `state` was the controller's input, `report` its output; `sim` is
-    /// after the step (its body poses are drawn).
-    pub fn from_tick(sim: &Simulator, state: &SimState, report: &TickReport, targets: &Targets) -> Sample {
+    /// The sample of a tick: `state` was the controller's input, `report` its output; `view`
+    /// is the robot after the period (its bodies are drawn; the truth where there is one).
+    pub fn from_tick(view: &RobotView, state: &RobotState, report: &TickReport, targets: &Targets) -> Sample {
         let f = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
-        let pelvis = sim.body_pose(0);
-        let torso_up = sim.torso_orientation() * Vector3::z();
+        let pelvis = view.bodies[0];
+        let truth = view.truth.as_ref();
         Sample {
             time_s: state.time_s,
             controller: format!("{} ({} estimator)", report.controller, report.estimator),
-            bodies: (0..sim.model().bodies.len())
-                .map(|b| {
-                    let p = sim.body_pose(b);
+            bodies: view
+                .bodies
+                .iter()
+                .map(|p| {
                     let r = p.rotation;
                     (f(&p.translation.vector), [r.i as f32, r.j as f32, r.k as f32, r.w as f32])
                 })
                 .collect(),
             q_rad: state.q_rad.iter().map(|v| *v as f32).collect(),
             dq_radps: state.dq_radps.iter().map(|v| *v as f32).collect(),
-            tau_nm: state.tau_measured_nm.iter().map(|v| *v as f32).collect(),
-            hand_points_m: state.hand_points_world_m.map(|p| f(&p)),
-            hand_forces_true_n: state.hand_forces_world_n.map(|v| f(&v)),
+            tau_nm: state.tau_est_nm.iter().map(|v| *v as f32).collect(),
+            hand_points_m: view.hand_points_world_m.map(|p| f(&p)),
+            hand_forces_true_n: truth.map(|t| t.hand_forces_world_n.map(|v| f(&v))),
             hand_forces_estimated_n: report.estimated_forces_world_n.map(|v| f(&v)),
             latent: report.output.latent.clone(),
             him: report.output.him.clone(),
-            base_velocity_true_mps: f(&(pelvis.rotation.inverse() * state.base_linvel_world_mps)),
+            base_velocity_true_mps: truth.map(|t| f(&(pelvis.rotation.inverse() * t.base_linvel_world_mps))),
             base_height_m: pelvis.translation.vector.z as f32,
             base_height_command_m: targets.base_height_m as f32,
-            torso_tilt_deg: torso_up.z.clamp(-1.0, 1.0).acos().to_degrees() as f32,
-            foot_forces_n: state.foot_forces_world_n.map(|v| f(&v)),
+            torso_tilt_deg: view.torso_tilt_deg() as f32,
+            foot_forces_n: truth.map(|t| t.foot_forces_world_n.map(|v| f(&v))),
         }
     }
 }
@@ -427,9 +429,10 @@ fn log_sample(rec: &RecordingStream, statics: &Statics, s: &Sample, controller_c
     };
     let hands = ["left", "right"];
     for (which, forces, color) in [
-        ("true", &s.hand_forces_true_n, rerun::Color::from_rgb(245, 158, 11)),
-        ("estimated", &s.hand_forces_estimated_n, rerun::Color::from_rgb(6, 182, 212)),
+        ("true", s.hand_forces_true_n.as_ref(), rerun::Color::from_rgb(245, 158, 11)),
+        ("estimated", Some(&s.hand_forces_estimated_n), rerun::Color::from_rgb(6, 182, 212)),
     ] {
+        let Some(forces) = forces else { continue };
         // 1 cm per newton, as in the browser UI.
         let vectors: Vec<[f32; 3]> = forces.iter().map(|f| f.map(|c| c * 0.01)).collect();
         let _ = rec.log(
@@ -454,11 +457,15 @@ fn log_sample(rec: &RecordingStream, statics: &Statics, s: &Sample, controller_c
         series("plots/base_velocity/estimated".into(), &s.him[..3]);
         series("plots/him_latent".into(), &s.him[3..]);
     }
-    series("plots/base_velocity/true".into(), &s.base_velocity_true_mps);
+    if let Some(v) = &s.base_velocity_true_mps {
+        series("plots/base_velocity/true".into(), v);
+    }
     series("plots/base/height".into(), &[s.base_height_m]);
     series("plots/base/h_cmd".into(), &[s.base_height_command_m]);
     series("plots/base/tilt_deg".into(), &[s.torso_tilt_deg]);
-    series("plots/contact_fz".into(), &[s.foot_forces_n[0][2], s.foot_forces_n[1][2]]);
+    if let Some(f) = &s.foot_forces_n {
+        series("plots/contact_fz".into(), &[f[0][2], f[1][2]]);
+    }
     if controller_changed {
         let _ = rec.log("controller", &rerun::TextDocument::new(s.controller.clone()));
     }

@@ -141,6 +141,9 @@ function refreshControllers(hello) {
 function buildSimulationControls(hello) {
   $('controller').onchange = (e) => send({ type: 'controller', name: e.target.value });
   $('pause').onclick = () => send({ type: fame.state?.paused ? 'resume' : 'pause' });
+  $('safety-start').onclick = () => send({ type: 'safety', action: 'start' });
+  $('safety-damp').onclick = () => send({ type: 'safety', action: 'damp' });
+  $('safety-rearm').onclick = () => send({ type: 'safety', action: 'rearm' });
   $('step').onclick = () => send({ type: 'step', ticks: 1 });
   $('speed').onchange = (e) => send({ type: 'speed', value: Number(e.target.value) });
   const presetSelect = $('reset-preset');
@@ -276,8 +279,9 @@ function onState(s) {
   if (!view) return;
   view.update(s, $('show-estimate').checked);
   const t = s.time_s;
-  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...h.force_true_n, ...h.force_estimated_n, ...h.force_encoder_n]));
-  plots.velocity.push(t, [...s.base_velocity_true_mps, ...(s.base_velocity_estimated_mps ?? [null, null, null])]);
+  const none = [null, null, null];
+  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...(h.force_true_n ?? none), ...h.force_estimated_n, ...h.force_encoder_n]));
+  plots.velocity.push(t, [...(s.base_velocity_true_mps ?? none), ...(s.base_velocity_estimated_mps ?? none)]);
   plots.height.push(t, [s.base_height_m, s.base_height_command_m]);
   latent.push(s.latent);
 }
@@ -299,12 +303,13 @@ function drawPanels() {
     $('step').disabled = !s.paused;
     if (document.activeElement !== $('controller')) $('controller').value = s.controller;
     $('force-errors').textContent = s.hands
-      .map((h, i) => `${i ? 'R' : 'L'}: |F̂−F| ${h.error_n.toFixed(2)} N, σmin ${(h.sigma_min_m * 100).toFixed(1)} cm${h.near_singular ? ' ⚠ near singular' : ''}`)
+      .map((h, i) => `${i ? 'R' : 'L'}: ${h.error_n == null ? 'no ground truth' : `|F̂−F| ${h.error_n.toFixed(2)} N`}, σmin ${(h.sigma_min_m * 100).toFixed(1)} cm${h.near_singular ? ' ⚠ near singular' : ''}`)
       .join('   ');
+    showRobotKind(s);
     $('tilt').textContent = `${s.torso_tilt_deg.toFixed(1)}°`;
     $('tick').textContent = `${(s.tick_compute_us / 1000).toFixed(2)} ms / ${(s.loop_period_us / 1000).toFixed(1)} ms`;
-    $('foot-left').className = `foot ${s.feet[0].contact ? 'on' : ''}`;
-    $('foot-right').className = `foot ${s.feet[1].contact ? 'on' : ''}`;
+    $('foot-left').className = `foot ${s.feet?.[0].contact ? 'on' : ''}`;
+    $('foot-right').className = `foot ${s.feet?.[1].contact ? 'on' : ''}`;
     $('latent-note').textContent = s.latent ? '8 values from the encoder; heat map: last 7 s' : `${s.controller} has no latent context (FAME bundles do)`;
     s.upper_body_target_rad.forEach((q, k) => {
       const j = jointSliders[k];
@@ -315,13 +320,31 @@ function drawPanels() {
       }
     });
     s.hands.forEach((h, i) => forceFields[i].forEach((f, a) => {
-      if (!f.dataset.dirty && document.activeElement !== f) f.value = Math.round(h.force_true_n[a] * 10) / 10;
+      if (h.force_true_n && !f.dataset.dirty && document.activeElement !== f) f.value = Math.round(h.force_true_n[a] * 10) / 10;
     }));
     $('probe').disabled = s.probe_running;
     for (const p of Object.values(plots)) p.draw();
     latent.draw();
   }
   requestAnimationFrame(drawPanels);
+}
+
+/** A real robot: the safety panel shows, the simulator's controls (forces, pushes, resets, pause,
+ * oracle forces) are disabled, and the panels say there is no ground truth. */
+function showRobotKind(s) {
+  const real = s.robot !== 'simulation';
+  $('safety-panel').hidden = !real;
+  $('simulation-title').textContent = real ? 'Controller' : 'Simulation';
+  for (const id of ['pause', 'step', 'speed', 'reset', 'reset-preset', 'reset-clear', 'oracle', 'push']) $(id).disabled = real || (id === 'step' && !s.paused);
+  document.body.classList.toggle('no-truth', !s.ground_truth);
+  if (!real || !s.safety) return;
+  const f = s.safety;
+  $('safety-state').textContent = f.state;
+  $('safety-state').className = `badge safety-${f.state}`;
+  $('safety-detail').textContent = f.detail;
+  $('safety-start').disabled = f.state !== 'hold';
+  $('safety-rearm').disabled = f.state !== 'damping';
+  $('safety-link').textContent = `${f.states} states, ${f.crc_errors} bad CRC, last ${f.state_age_ms.toFixed(1)} ms ago`;
 }
 
 connect();

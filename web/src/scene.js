@@ -138,7 +138,7 @@ export class RobotView {
       const hand = this.hands[i];
       const point = new THREE.Vector3(...h.point_m);
       if (!(this.drag && this.drag.hand === i && this.drag.mode === 'pose')) hand.handle.position.copy(point);
-      setArrow(hand.truth, point, h.force_true_n);
+      setArrow(hand.truth, point, h.force_true_n ?? [0, 0, 0]);
       setArrow(hand.estimate, point, showEstimate ? h.force_estimated_n : [0, 0, 0]);
     });
     if (this.follow) {

@@ -145,7 +145,7 @@ impl AnkleStrategy {
 pub struct ComBalanceController {
     com: ComEstimator,
     ankle: AnkleStrategy,
-    base: crate::sim::JointCommand,
+    base: crate::robot::JointCommand,
     upper_body: Vec<usize>,
     ankles: [[usize; 2]; 2],
 }
@@ -156,7 +156,7 @@ impl ComBalanceController {
         ComBalanceController {
             com: ComEstimator::new(model, tables),
             ankle: AnkleStrategy::new(ComBalanceGains::for_mass(model.total_mass_kg())),
-            base: crate::sim::JointCommand::default_pose(tables),
+            base: crate::robot::JointCommand::default_pose(tables),
             upper_body: tables.groups.upper_body.clone(),
             ankles: [
                 [index("left_ankle_pitch_joint"), index("left_ankle_roll_joint")],

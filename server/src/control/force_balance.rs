@@ -26,7 +26,7 @@ use crate::dynamics::{self, Data};
 use crate::model::STANDARD_GRAVITY_MPS2;
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
-use crate::sim::JointCommand;
+use crate::robot::JointCommand;
 use crate::statics::{self, StanceModel, StanceRequest};
 
 /// Tuning that the physics does not fix.

@@ -11,7 +11,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::estimator::{EstimatorKind, ForceEstimate, HandForceEstimators, SensorSample};
 use crate::model::{JointTables, RobotModel};
-use crate::sim::{ImuReading, JointCommand};
+use crate::robot::{ImuReading, JointCommand, RobotState};
 pub use com_balance::ComBalanceController;
 pub use force_balance::ForceBalanceController;
 pub use policy_controller::{PolicyController, encoder_input_into};
@@ -63,14 +63,14 @@ pub struct Sensors<'a> {
 }
 
 impl<'a> Sensors<'a> {
-    /// The simulated robot's sensors, with its ground-truth hand forces.
-    pub fn from_sim(state: &'a crate::sim::SimState) -> Sensors<'a> {
+    /// A measured state's sensors (with its true hand forces where the backend has them).
+    pub fn from_state(state: &'a RobotState) -> Sensors<'a> {
         Sensors {
             q_rad: &state.q_rad,
             dq_radps: &state.dq_radps,
-            tau_nm: &state.tau_measured_nm,
+            tau_nm: &state.tau_est_nm,
             imu: &state.imu,
-            true_hand_forces_world_n: Some(state.hand_forces_world_n),
+            true_hand_forces_world_n: state.true_hand_forces_world_n,
         }
     }
 }

@@ -8,7 +8,7 @@ use crate::model::JointTables;
 use crate::policy::manifest::EncoderSpec;
 use crate::policy::observation::{ObservationBuilder, ObservationInput};
 use crate::policy::{Actor, ForceFrame, PolicyBundle};
-use crate::sim::JointCommand;
+use crate::robot::JointCommand;
 
 pub struct PolicyController {
     name: String,

@@ -30,7 +30,7 @@ use nalgebra::{Isometry3, Vector3};
 use super::{EstimatorConfig, ForceEstimate, force_from_joint_residual};
 use crate::dynamics::{ChainData, KinematicChain, RootMotion};
 use crate::model::{JointTables, ModelError, RobotModel};
-use crate::sim::ImuReading;
+use crate::robot::ImuReading;
 
 /// Tuning of the dynamic estimator.
 #[derive(Clone, Copy, Debug, PartialEq)]

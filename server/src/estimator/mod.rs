@@ -21,7 +21,7 @@ pub use quasi_static::{
 };
 
 use crate::model::{JointTables, RobotModel, STANDARD_GRAVITY_MPS2};
-use crate::sim::ImuReading;
+use crate::robot::ImuReading;
 
 /// Which estimator feeds the controllers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]

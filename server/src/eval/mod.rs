@@ -196,7 +196,10 @@ pub fn run_trial_observed(
             sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
             forces_on = true;
         }
-        let (state, report) = crate::closed_loop::control_period(sim, control, &targets);
+        // The state the controller sees, with the simulator's truth for observers (sensor noise
+        // is off in the evaluation, so this reading and the controller's are the same).
+        let state = sim.state();
+        let (_, report) = crate::closed_loop::control_period(sim, control, &targets);
         fell_back |= report.fallback.is_some();
         observe(&TickView { sim, state: &state, report: &report, targets: &targets });
         let status = sim.fall_status();

@@ -208,7 +208,14 @@ async fn websocket(
             .into_response();
     };
     upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| async move {
+        let controlling = s.robot.controlling.clone();
+        if control {
+            controlling.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
         viewer(socket, s, control).await;
+        if control {
+            controlling.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+        }
         drop(seat);
     })
 }

@@ -33,6 +33,8 @@ pub struct ServeOptions {
     /// Unitree's STL folder: the browser draws the links with those meshes.
     pub meshes: Option<PathBuf>,
     pub policies: PathBuf,
+    /// The simulated robot, or a real one over DDS.
+    pub robot: crate::robot::RobotChoice,
     /// The controller at start; default: [`default_controller`].
     pub controller: Option<String>,
     pub seed: u64,
@@ -54,6 +56,7 @@ impl ServeOptions {
             addr: ([127, 0, 0, 1], 0).into(),
             meshes: None,
             policies,
+            robot: crate::robot::RobotChoice::Simulated,
             controller: None,
             seed: 1,
             rerun: None,
@@ -144,12 +147,15 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         Some(c) => anyhow::bail!("no controller `{c}` (available: {})", names.join(", ")),
         None => default_controller(&names),
     };
-    let mut session = Session::new(&SessionOptions {
-        bundles,
-        controller: controller.clone(),
-        seed: options.seed,
-        recordings: options.recordings.clone(),
-    })?;
+    let mut session = Session::new(
+        &SessionOptions {
+            bundles,
+            controller: controller.clone(),
+            seed: options.seed,
+            recordings: options.recordings.clone(),
+        },
+        crate::robot::open(&options.robot, options.seed)?,
+    )?;
     let controllers = session.controller_names();
     let model = urdf::h12_with(&urdf::LoadOptions { base_dir: None, mesh_dir: options.meshes.clone() })?;
     let live = match &options.rerun {
@@ -288,9 +294,17 @@ pub fn run(options: ServeOptions) -> anyhow::Result<()> {
             server.controller,
             server.controllers.join(", ")
         );
+        let robot = server.robot.clone();
         tokio::select! {
             r = server.wait() => r,
-            _ = tokio::signal::ctrl_c() => Ok(()),
+            _ = tokio::signal::ctrl_c() => {
+                // A real robot goes to damping before the server ends: the robot thread tells the
+                // supervisor at its next period, which keeps sending damping until the process is
+                // gone. Nothing happens in simulation.
+                robot.stopping.store(true, std::sync::atomic::Ordering::SeqCst);
+                tokio::time::sleep(std::time::Duration::from_millis(150)).await;
+                Ok(())
+            }
         }
     })
 }

@@ -116,6 +116,19 @@ pub enum ClientMessage {
         directions: Option<usize>,
         max_force: Option<f64>,
     },
+    /// A real robot's safety supervisor: `start` hands the motors to the controller (from
+    /// `hold`), `damp` is the e-stop (latched), `rearm` goes from damping to the soft move.
+    Safety {
+        action: SafetyAction,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyAction {
+    Start,
+    Damp,
+    Rearm,
 }
 
 /// A client message with the client's optional correlation id.
@@ -160,7 +173,7 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
 }
 
 /// The `type`s of [`ClientMessage`], as they are spelled on the wire.
-pub const MESSAGE_TYPES: [&str; 20] = [
+pub const MESSAGE_TYPES: [&str; 21] = [
     "hand_target",
     "joint",
     "upper_body",
@@ -181,6 +194,7 @@ pub const MESSAGE_TYPES: [&str; 20] = [
     "estimator",
     "record",
     "probe",
+    "safety",
 ];
 
 /// JSON has no NaN or infinity, but a number too large for f64 parses as infinite, and `null`
@@ -260,6 +274,7 @@ mod tests {
             r#"{"type":"estimator","name":"quasi_static"}"#,
             r#"{"type":"record","enabled":true}"#,
             r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
+            r#"{"type":"safety","action":"rearm"}"#,
         ];
         assert_eq!(samples.len(), MESSAGE_TYPES.len());
         for (sample, kind) in samples.iter().zip(MESSAGE_TYPES) {

@@ -89,6 +89,10 @@ pub struct RobotHandle {
     pub frames: watch::Receiver<Arc<str>>,
     pub events: broadcast::Sender<Arc<str>>,
     stats: Arc<Mutex<Recent>>,
+    /// Viewers connected with control now: when the last one goes, a real robot goes to damping.
+    pub controlling: Arc<std::sync::atomic::AtomicUsize>,
+    /// Set when the server stops (Ctrl-C): a real robot goes to damping at the next period.
+    pub stopping: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl RobotHandle {
@@ -107,13 +111,32 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
     let (frame_tx, frame_rx) = watch::channel::<Arc<str>>(first.into());
     let (event_tx, _) = broadcast::channel::<Arc<str>>(64);
     let stats = Arc::new(Mutex::new(Recent::default()));
-    let handle = RobotHandle { commands: command_tx, frames: frame_rx, events: event_tx.clone(), stats: stats.clone() };
+    let controlling = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let stopping = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let handle = RobotHandle {
+        commands: command_tx,
+        frames: frame_rx,
+        events: event_tx.clone(),
+        stats: stats.clone(),
+        controlling: controlling.clone(),
+        stopping: stopping.clone(),
+    };
     let thread = std::thread::Builder::new()
         .name("fame-robot".into())
         .spawn(move || {
             let mut next = Instant::now();
             let mut last_wake = Instant::now();
+            let mut had_controller = false;
             loop {
+                // A real robot is driven only while someone can stop it from a browser.
+                let controllers = controlling.load(Ordering::SeqCst);
+                if had_controller && controllers == 0 {
+                    session.damp("the last controlling viewer disconnected");
+                }
+                had_controller = controllers > 0;
+                if stopping.load(Ordering::SeqCst) {
+                    session.damp("the server is stopping");
+                }
                 let wake = Instant::now();
                 let period_us = (wake - last_wake).as_secs_f64() * 1e6;
                 last_wake = wake;

@@ -1,6 +1,9 @@
-//! One simulated robot under the control loop, driven by operator commands: what the server's
-//! physics thread owns. Nothing here is asynchronous or knows about the network, so it is tested
-//! (and benchmarked) directly.
+//! One robot (simulated, or real over DDS) under the control loop, driven by operator commands:
+//! what the server's control thread owns. Nothing here is asynchronous or knows about the
+//! network, so it is tested (and benchmarked) directly. Which robot it drives it learns only
+//! through [`Robot`]: simulator-only commands (forces, pushes, resets, pause) ask for
+//! [`Robot::simulated`] and are refused on a real robot; the safety commands go to
+//! [`Robot::supervisor`].
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -8,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
-use super::protocol::{Ack, ClientMessage, Hands};
+use super::protocol::{Ack, ClientMessage, Hands, SafetyAction};
 use crate::control::{ControlLoop, Controller, PolicyController, Targets, TickReport};
 use crate::dynamics::{ChainData, KinematicChain};
 use crate::eval::Protocol;
@@ -16,7 +19,7 @@ use crate::ik::{self, HandTarget, IkConfig};
 use crate::model::{JointTables, STANDARD_GRAVITY_MPS2, urdf};
 use crate::policy::PolicyBundle;
 use crate::rerun_log::{Event, RerunLogger, Sample};
-use crate::sim::{SimConfig, SimState, Simulator};
+use crate::robot::{OperatorRequest, Robot, RobotState, RobotView, SafetyStatus};
 
 /// Operator limits: values beyond them are clamped, with a warning.
 pub mod limits {
@@ -80,7 +83,7 @@ pub struct ProbeRequest {
 
 pub struct Session {
     tables: &'static JointTables,
-    sim: Simulator,
+    robot: Box<dyn Robot>,
     control: ControlLoop,
     targets: Targets,
     forces_world_n: [Vector3<f64>; 2],
@@ -105,7 +108,9 @@ pub struct Session {
     fallen_at_s: Option<f64>,
     fall_reason: Option<String>,
     random_draws: usize,
-    last: Option<(SimState, TickReport)>,
+    last: Option<(RobotState, TickReport, RobotView)>,
+    /// The robot's clock at the last tick, s.
+    time_s: f64,
     /// Compute time of the last control tick (control + physics), s.
     pub last_tick_compute_s: f64,
     pub probe_running: Arc<AtomicBool>,
@@ -126,7 +131,8 @@ pub enum Effect {
 }
 
 impl Session {
-    pub fn new(options: &SessionOptions) -> anyhow::Result<Session> {
+    /// A session driving `robot` (see [`crate::robot::open`]).
+    pub fn new(options: &SessionOptions, robot: Box<dyn Robot>) -> anyhow::Result<Session> {
         let model = urdf::h12();
         let tables = JointTables::h12();
         let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
@@ -136,7 +142,6 @@ impl Session {
         }
         let mut control = ControlLoop::new(model, tables, controllers);
         control.switch_to(&options.controller).map_err(|e| anyhow::anyhow!(e))?;
-        let sim = Simulator::h12(SimConfig { seed: options.seed, ..SimConfig::default() })?;
         let arm = |hand_frame: &str| -> anyhow::Result<Arm> {
             let chain = KinematicChain::new(model, &tables.frames.torso, hand_frame)?;
             let slots = chain
@@ -160,7 +165,7 @@ impl Session {
             upper_body_names: tables.groups.upper_body.iter().map(|&j| model.joints[j].name.clone()).collect(),
             lower_rad: tables.groups.upper_body.iter().map(|&j| model.joints[j].limits.lower_rad).collect(),
             upper_rad: tables.groups.upper_body.iter().map(|&j| model.joints[j].limits.upper_rad).collect(),
-            sim,
+            robot,
             control,
             paused: false,
             speed: 1.0,
@@ -172,6 +177,7 @@ impl Session {
             fall_reason: None,
             random_draws: 0,
             last: None,
+            time_s: 0.0,
             last_tick_compute_s: 0.0,
             probe_running: Arc::new(AtomicBool::new(false)),
             notices: Vec::new(),
@@ -179,7 +185,12 @@ impl Session {
             recordings: options.recordings.clone(),
             recording: None,
         };
-        session.reset_to(&session.targets.upper_body_rad.clone());
+        if session.robot.simulated().is_some() {
+            session.reset_to(&session.targets.upper_body_rad.clone());
+        } else {
+            // A real robot is where it is: no reset, the supervisor brings it to the default pose.
+            session.tick();
+        }
         Ok(session)
     }
 
@@ -190,7 +201,7 @@ impl Session {
 
     fn log_event(&self, event: Event) {
         if let Some(logger) = &self.logger {
-            logger.event(self.sim.time_s(), event);
+            logger.event(self.time_s, event);
         }
     }
 
@@ -211,7 +222,24 @@ impl Session {
     }
 
     pub fn time_s(&self) -> f64 {
-        self.sim.time_s()
+        self.time_s
+    }
+
+    /// Whether this session drives a simulator (with ground truth and its extra controls).
+    pub fn is_simulated(&mut self) -> bool {
+        self.robot.simulated().is_some()
+    }
+
+    /// The real robot's safety supervisor state (none in simulation).
+    pub fn safety(&mut self) -> Option<SafetyStatus> {
+        self.robot.supervisor().map(|s| s.status())
+    }
+
+    /// Damping now on a real robot (the last controlling viewer left, the server stops).
+    pub fn damp(&mut self, why: &str) {
+        if let Some(supervisor) = self.robot.supervisor() {
+            let _ = supervisor.request(OperatorRequest::Damp(why.to_string()));
+        }
     }
 
     /// One wall-clock period (20 ms) of the server: runs as many control ticks as the speed,
@@ -234,25 +262,43 @@ impl Session {
         ticks
     }
 
-    /// One control tick: sensors, control loop, 4 physics steps.
+    /// One control tick: sensors, control loop, one control period of the robot.
     pub fn tick(&mut self) {
         let start = std::time::Instant::now();
-        self.sim.set_hand_forces(self.forces_world_n[0], self.forces_world_n[1]);
-        let (state, report) = crate::closed_loop::control_period(&mut self.sim, &mut self.control, &self.targets);
+        if let Some(sim) = self.robot.simulated() {
+            sim.set_hand_forces(self.forces_world_n);
+        }
+        let (state, report) = crate::closed_loop::control_period(&mut *self.robot, &mut self.control, &self.targets);
         if let Some(why) = &report.fallback {
             self.notices.push(why.clone());
+            // On a real robot a failing controller means damping, not a stand-in controller.
+            self.damp(&format!("controller fault: {why}"));
         }
-        let status = self.sim.fall_status();
-        if status.fallen && self.fallen_at_s.is_none() {
-            self.fallen_at_s = Some(self.sim.time_s());
-            self.fall_reason = status.reason.map(|r| format!("{r:?}"));
-            self.log_event(Event::Fall { reason: self.fall_reason.clone().unwrap_or_default() });
+        let measured_now = self.robot.state();
+        let view = crate::robot::view_of(&mut *self.robot, &measured_now);
+        self.time_s = measured_now.time_s;
+        let fall_reason = match &view.truth {
+            Some(truth) => truth.fall_reason.clone(),
+            // A real robot: the evaluation's tilt criterion on the estimated torso.
+            None => (view.torso_tilt_deg() > 60.0).then(|| "TorsoTilt".to_string()),
+        };
+        if let (Some(reason), None) = (&fall_reason, self.fallen_at_s) {
+            self.fallen_at_s = Some(self.time_s);
+            self.fall_reason = Some(reason.clone());
+            self.log_event(Event::Fall { reason: reason.clone() });
         }
         if let Some(logger) = self.logger.as_ref().filter(|l| l.is_active()) {
-            logger.sample(Sample::from_tick(&self.sim, &state, &report, &self.targets));
+            logger.sample(Sample::from_tick(&view, &state, &report, &self.targets));
         }
-        self.last = Some((state, report));
+        self.last = Some((state, report, view));
         self.last_tick_compute_s = start.elapsed().as_secs_f64();
+    }
+
+    /// The simulator, or the error a simulator-only command gets on a real robot.
+    fn simulator_only(&mut self, what: &str) -> Result<&mut dyn crate::robot::SimulatedRobot, String> {
+        self.robot
+            .simulated()
+            .ok_or_else(|| format!("`{what}` needs the simulated robot; this server drives a real one"))
     }
 
     /// Applies one operator command; the error is for the client, the state is unchanged then.
@@ -261,7 +307,7 @@ impl Session {
         let mut effect = Effect::None;
         match message {
             ClientMessage::HandTarget { hand, position } => {
-                let torso = self.sim.body_pose(self.torso_body);
+                let torso = self.last.as_ref().map_or_else(Default::default, |l| l.2.bodies[self.torso_body]);
                 // A target far out of reach is pulled in along its direction first: a point at
                 // 1e308 m would overflow the frame change and put NaN into the arm targets.
                 let from_torso = clamp_norm(
@@ -308,10 +354,12 @@ impl Session {
                 self.log_event(Event::Preset { name: name.clone() });
             }
             ClientMessage::Force { hand, force } => {
+                self.simulator_only("force")?;
                 self.forces_world_n[hand.index()] = clamp_force(Vector3::from(*force), &mut warnings);
                 self.log_forces();
             }
             ClientMessage::Load { hands, mass_kg } => {
+                self.simulator_only("load")?;
                 let mass = clamp(*mass_kg, 0.0, limits::MASS_KG, "mass (kg)", &mut warnings);
                 let down = Vector3::new(0.0, 0.0, -mass * STANDARD_GRAVITY_MPS2);
                 for (i, on) in hand_mask(*hands).into_iter().enumerate() {
@@ -322,6 +370,7 @@ impl Session {
                 self.log_forces();
             }
             ClientMessage::RandomForces {} => {
+                self.simulator_only("random_forces")?;
                 // The evaluation's draw for trial k of a "live" configuration: each press the next.
                 let spec = Protocol::default().trial("live", self.random_draws);
                 self.random_draws += 1;
@@ -329,13 +378,14 @@ impl Session {
                 self.log_forces();
             }
             ClientMessage::ClearForces {} => {
+                self.simulator_only("clear_forces")?;
                 self.forces_world_n = [Vector3::zeros(); 2];
                 self.log_forces();
             }
             ClientMessage::Push { velocity } => {
                 let v = Vector3::from(*velocity);
                 let v = clamp_norm(v, limits::PUSH_MPS, "push", "m/s", &mut warnings);
-                self.sim.push_base(v);
+                self.simulator_only("push")?.push(v);
             }
             ClientMessage::Controller { name } => {
                 self.control.switch_to(name)?;
@@ -345,7 +395,10 @@ impl Session {
                 let [lo, hi] = limits::BASE_HEIGHT_M;
                 self.targets.base_height_m = clamp(*value, lo, hi, "h_cmd (m)", &mut warnings);
             }
-            ClientMessage::Pause {} => self.paused = true,
+            ClientMessage::Pause {} => {
+                self.simulator_only("pause")?;
+                self.paused = true
+            }
             ClientMessage::Resume {} => {
                 self.paused = false;
                 self.pending_steps = 0;
@@ -361,10 +414,12 @@ impl Session {
                 self.pending_steps = (self.pending_steps + n.min(limits::STEP_TICKS)).min(limits::STEP_TICKS);
             }
             ClientMessage::Speed { value } => {
+                self.simulator_only("speed")?;
                 let [lo, hi] = limits::SPEED;
                 self.speed = clamp(*value, lo, hi, "speed", &mut warnings);
             }
             ClientMessage::Reset { preset, clear_forces } => {
+                self.simulator_only("reset")?;
                 let q_ub = match preset {
                     Some(name) => self.preset(name)?,
                     None => self.targets.upper_body_rad.clone(),
@@ -375,7 +430,25 @@ impl Session {
                 self.reset_to(&q_ub);
                 self.log_event(Event::Reset { preset: preset.clone() });
             }
-            ClientMessage::OracleForces { enabled } => self.control.oracle_forces = *enabled,
+            ClientMessage::OracleForces { enabled } => {
+                if *enabled {
+                    self.simulator_only("oracle_forces")?;
+                }
+                self.control.oracle_forces = *enabled
+            }
+            ClientMessage::Safety { action } => {
+                let request = match action {
+                    SafetyAction::Start => OperatorRequest::Start,
+                    SafetyAction::Damp => OperatorRequest::Damp("e-stop from the UI".into()),
+                    SafetyAction::Rearm => OperatorRequest::Rearm,
+                };
+                let supervisor = self
+                    .robot
+                    .supervisor()
+                    .ok_or("`safety` is for a real robot; the simulated one has no supervisor")?;
+                supervisor.request(request)?;
+                self.log_event(Event::Note(format!("safety: {action:?}")));
+            }
             ClientMessage::Estimator { name } => {
                 let kind = crate::estimator::EstimatorKind::from_name(name)?;
                 if kind != self.control.estimator {
@@ -415,7 +488,7 @@ impl Session {
                 }
                 let max_force_n =
                     clamp(max_force.unwrap_or(120.0), 5.0, limits::PROBE_FORCE_N, "probe force (N)", &mut warnings);
-                let points = self.last.as_ref().map_or([[0.0; 3]; 2], |(s, _)| s.hand_points_world_m.map(|p| p.into()));
+                let points = self.last.as_ref().map_or([[0.0; 3]; 2], |l| l.2.hand_points_world_m.map(|p| p.into()));
                 effect = Effect::StartProbe(ProbeRequest {
                     bundles: self.bundles.clone(),
                     controller: self.active_controller().to_string(),
@@ -446,11 +519,13 @@ impl Session {
     /// Restarts standing at the given upper-body pose, at rest; forces stay as they are.
     fn reset_to(&mut self, q_ub: &[f64]) {
         let q = self.tables.pose_with_upper_body(q_ub);
-        let base = crate::sim::standing_base(self.sim.model(), &q, 0.0);
-        self.sim.reset(Some((&base, &q)));
+        if let Some(sim) = self.robot.simulated() {
+            sim.reset_standing(&q);
+        }
         self.control.reset();
         self.targets.upper_body_rad = q_ub.to_vec();
-        self.standing_since_s = self.sim.time_s();
+        self.time_s = self.robot.state().time_s;
+        self.standing_since_s = self.time_s;
         self.fallen_at_s = None;
         self.fall_reason = None;
         self.tick_credit = 0.0;
@@ -460,39 +535,45 @@ impl Session {
     }
 
     /// The state frame the browsers draw (world frame unless said otherwise).
-    pub fn frame(&self, loop_stats: LoopStats) -> StateFrame {
-        let (state, report) = self.last.as_ref().expect("a tick ran at construction");
-        let model = self.sim.model();
-        let bodies = (0..model.bodies.len())
-            .map(|b| {
-                let p = self.sim.body_pose(b);
+    pub fn frame(&mut self, loop_stats: LoopStats) -> StateFrame {
+        let safety = self.safety();
+        let robot = self.robot.kind();
+        let (state, report, view) = self.last.as_ref().expect("a tick ran at construction");
+        let truth = view.truth.as_ref();
+        let bodies = view
+            .bodies
+            .iter()
+            .map(|p| {
                 let (t, r) = (p.translation.vector, p.rotation);
                 [t.x, t.y, t.z, r.i, r.j, r.k, r.w].map(|v| v as f32)
             })
             .collect();
         let hands = [0, 1].map(|i| {
-            let truth = state.hand_forces_world_n[i];
             let est = report.estimated_forces_world_n[i];
+            let truth = truth.map(|t| t.hand_forces_world_n[i]);
             HandFrame {
-                point_m: v3(&state.hand_points_world_m[i]),
-                force_true_n: v3(&truth),
+                point_m: v3(&view.hand_points_world_m[i]),
+                force_true_n: truth.map(|t| v3(&t)),
                 force_estimated_n: v3(&est),
                 force_encoder_n: v3(&report.encoder_forces_world_n[i]),
-                error_n: (est - truth).norm() as f32,
+                error_n: truth.map(|t| (est - t).norm() as f32),
                 sigma_min_m: report.estimates[i].sigma_min_m as f32,
                 near_singular: report.estimates[i].near_singular,
             }
         });
-        let pelvis = self.sim.body_pose(self.pelvis_body);
-        let base_velocity_true = pelvis.rotation.inverse() * state.base_linvel_world_mps;
-        let torso_up = self.sim.torso_orientation() * Vector3::z();
-        let feet = [0, 1].map(|i| {
-            let f = state.foot_forces_world_n[i];
-            FootFrame { force_n: v3(&f), contact: f.z > 5.0 }
+        let pelvis = view.bodies[self.pelvis_body];
+        let feet = truth.map(|t| {
+            [0, 1].map(|i| {
+                let f = t.foot_forces_world_n[i];
+                FootFrame { force_n: v3(&f), contact: f.z > 5.0 }
+            })
         });
         let fallen = self.fallen_at_s.is_some();
         StateFrame {
             kind: "state",
+            robot,
+            ground_truth: truth.is_some(),
+            safety,
             time_s: state.time_s as f32,
             command_seq: self.command_seq,
             paused: self.paused,
@@ -503,7 +584,7 @@ impl Session {
             encoder_force_filter_s: self.control.effective_encoder_force_filter_s() as f32,
             fallen,
             fall_reason: self.fall_reason.clone(),
-            standing_s: (self.fallen_at_s.unwrap_or(self.sim.time_s()) - self.standing_since_s) as f32,
+            standing_s: (self.fallen_at_s.unwrap_or(self.time_s) - self.standing_since_s) as f32,
             bodies,
             q_rad: state.q_rad.iter().map(|v| *v as f32).collect(),
             upper_body_target_rad: self.targets.upper_body_rad.iter().map(|v| *v as f32).collect(),
@@ -511,10 +592,10 @@ impl Session {
             latent: (!report.output.latent.is_empty()).then(|| report.output.latent.clone()),
             base_velocity_estimated_mps: (report.output.him.len() >= 3)
                 .then(|| [0, 1, 2].map(|i| report.output.him[i])),
-            base_velocity_true_mps: v3(&base_velocity_true),
+            base_velocity_true_mps: truth.map(|t| v3(&(pelvis.rotation.inverse() * t.base_linvel_world_mps))),
             base_height_m: pelvis.translation.vector.z as f32,
             base_height_command_m: self.targets.base_height_m as f32,
-            torso_tilt_deg: torso_up.z.clamp(-1.0, 1.0).acos().to_degrees() as f32,
+            torso_tilt_deg: view.torso_tilt_deg() as f32,
             feet,
             blend_remaining_s: report.blend_remaining_s as f32,
             tick_compute_us: (self.last_tick_compute_s * 1e6) as f32,
@@ -577,11 +658,12 @@ pub struct LoopStats {
 #[derive(Clone, Debug, Serialize)]
 pub struct HandFrame {
     pub point_m: [f32; 3],
-    pub force_true_n: [f32; 3],
+    /// Simulation only.
+    pub force_true_n: Option<[f32; 3]>,
     pub force_estimated_n: [f32; 3],
     /// What FAME's encoder is given: the low-passed estimate (or the truth with oracle forces).
     pub force_encoder_n: [f32; 3],
-    pub error_n: f32,
+    pub error_n: Option<f32>,
     pub sigma_min_m: f32,
     pub near_singular: bool,
 }
@@ -597,6 +679,12 @@ pub struct FootFrame {
 pub struct StateFrame {
     #[serde(rename = "type")]
     pub kind: &'static str,
+    /// `simulation` or `unitree-dds`.
+    pub robot: &'static str,
+    /// Whether the truth fields are filled (simulation only).
+    pub ground_truth: bool,
+    /// A real robot's safety supervisor.
+    pub safety: Option<SafetyStatus>,
     pub time_s: f32,
     pub command_seq: u64,
     pub paused: bool,
@@ -620,11 +708,12 @@ pub struct StateFrame {
     pub latent: Option<Vec<f32>>,
     /// The HIM estimate of the pelvis velocity, pelvis frame (policies with an estimator).
     pub base_velocity_estimated_mps: Option<[f32; 3]>,
-    pub base_velocity_true_mps: [f32; 3],
+    pub base_velocity_true_mps: Option<[f32; 3]>,
     pub base_height_m: f32,
     pub base_height_command_m: f32,
     pub torso_tilt_deg: f32,
-    pub feet: [FootFrame; 2],
+    /// Ground reaction forces (simulation only).
+    pub feet: Option<[FootFrame; 2]>,
     pub blend_remaining_s: f32,
     pub tick_compute_us: f32,
     pub loop_period_us: f32,

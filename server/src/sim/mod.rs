@@ -29,10 +29,11 @@ use rapier::prelude::*;
 /// The rapier flavour: one line to switch precision (`rapier3d` is f32, `rapier3d_f64` f64).
 pub(crate) use rapier3d_f64 as rapier;
 
-use crate::model::tables::{GainSet, Gains};
 use crate::model::{JointTables, ModelError, RobotModel};
+pub use crate::robot::kinematics::standing_base;
+pub use crate::robot::{ImuReading, JointCommand};
 pub use randomization::Randomization;
-pub use sensors::{FallReason, FallStatus, ImuReading, SimState};
+pub use sensors::{FallReason, FallStatus, SimState};
 
 /// Physics time step of the paper, s.
 pub const PHYSICS_DT_S: f64 = 0.005;
@@ -41,43 +42,6 @@ pub const PHYSICS_DT_S: f64 = 0.005;
 const LIMIT_MARGIN_RAD: f64 = 0.05;
 /// Physics steps per control step (50 Hz control).
 pub const DECIMATION: usize = 4;
-
-/// The upright pelvis pose (at heading `yaw_rad`) that puts the lowest point of the feet's
-/// collision shapes on the ground, for joint angles `q`.
-pub fn standing_base(model: &RobotModel, q: &[f64], yaw_rad: f64) -> Isometry3<f64> {
-    let mut data = crate::dynamics::Data::new(model);
-    let upright = Isometry3::from_parts(Default::default(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad));
-    crate::dynamics::forward_kinematics(model, &mut data, &upright, q);
-    let lowest = model
-        .bodies
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| b.name.ends_with("ankle_roll_link"))
-        .flat_map(|(i, b)| b.collisions.iter().map(move |s| (i, s)))
-        .map(|(i, shape)| lowest_point(&(data.world_from_body[i] * shape.origin), &shape.geometry))
-        .fold(f64::INFINITY, f64::min);
-    let height = if lowest.is_finite() { -lowest } else { 1.0 };
-    Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, height), upright.rotation)
-}
-
-/// The lowest world z of a shape placed at `pose`.
-fn lowest_point(pose: &Isometry3<f64>, geometry: &crate::model::Geometry) -> f64 {
-    use crate::model::Geometry;
-    let z = pose.translation.vector.z;
-    let axes = pose.rotation.to_rotation_matrix();
-    // The world z components of the shape's local axes.
-    let zc = |i: usize| axes.matrix()[(2, i)];
-    match geometry {
-        Geometry::Box { size_m } => z - (0..3).map(|i| 0.5 * size_m[i] * zc(i).abs()).sum::<f64>(),
-        Geometry::Cylinder { radius_m, length_m } => {
-            let a = zc(2).abs();
-            z - 0.5 * length_m * a - radius_m * (1.0 - a * a).max(0.0).sqrt()
-        }
-        Geometry::Capsule { radius_m, length_m } => z - 0.5 * length_m * zc(2).abs() - radius_m,
-        Geometry::Sphere { radius_m } => z - radius_m,
-        Geometry::Mesh { .. } => f64::INFINITY,
-    }
-}
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
@@ -154,35 +118,6 @@ impl SensorNoise {
             accelerometer_noise_mps2: self.accelerometer_mps2,
             ..config
         }
-    }
-}
-
-/// What the joints are told each physics step: PD targets, gains and a feed-forward torque
-/// (motor order, the same fields as Unitree's LowCmd motor command).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct JointCommand {
-    pub q_target_rad: Vec<f64>,
-    pub dq_target_radps: Vec<f64>,
-    pub kp: Vec<f64>,
-    pub kd: Vec<f64>,
-    pub tau_ff_nm: Vec<f64>,
-}
-
-impl JointCommand {
-    /// Hold `q` with the given gains.
-    pub fn hold(q: &[f64], gains: &[Gains]) -> JointCommand {
-        JointCommand {
-            q_target_rad: q.to_vec(),
-            dq_target_radps: vec![0.0; q.len()],
-            kp: gains.iter().map(|g| g.kp).collect(),
-            kd: gains.iter().map(|g| g.kd).collect(),
-            tau_ff_nm: vec![0.0; q.len()],
-        }
-    }
-
-    /// The default pose at the paper's training gains.
-    pub fn default_pose(tables: &JointTables) -> JointCommand {
-        JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training))
     }
 }
 
@@ -538,6 +473,103 @@ fn add_noise<'v>(rng: &mut SmallRng, sigma: f64, values: impl Iterator<Item = &'
         let noise = rand_distr::Normal::new(0.0, sigma).expect("finite noise level");
         for v in values {
             *v += rng.sample(noise);
+        }
+    }
+}
+
+impl SimState {
+    /// What a real robot would report of this state (with the true hand forces beside it).
+    pub fn measured(&self) -> crate::robot::RobotState {
+        crate::robot::RobotState {
+            time_s: self.time_s,
+            q_rad: self.q_rad.clone(),
+            dq_radps: self.dq_radps.clone(),
+            tau_est_nm: self.tau_measured_nm.clone(),
+            imu: self.imu,
+            true_hand_forces_world_n: Some(self.hand_forces_world_n),
+        }
+    }
+
+    /// The sensors as the control side reads them, with the true hand forces.
+    pub fn sensors(&self) -> crate::control::Sensors<'_> {
+        crate::control::Sensors {
+            q_rad: &self.q_rad,
+            dq_radps: &self.dq_radps,
+            tau_nm: &self.tau_measured_nm,
+            imu: &self.imu,
+            true_hand_forces_world_n: Some(self.hand_forces_world_n),
+        }
+    }
+}
+
+/// The simulator as a robot: a control period is [`DECIMATION`] physics steps, the sensors
+/// sampled after each.
+impl crate::robot::Robot for Simulator {
+    fn kind(&self) -> &'static str {
+        "simulation"
+    }
+
+    fn state(&mut self) -> crate::robot::RobotState {
+        Simulator::state(self).measured()
+    }
+
+    fn command(&mut self, command: &JointCommand) {
+        self.set_command(command.clone());
+    }
+
+    fn advance(&mut self, on_sample: &mut dyn FnMut(&crate::robot::RobotState, f64)) {
+        for _ in 0..DECIMATION {
+            self.step();
+            let after = Simulator::state(self).measured();
+            on_sample(&after, self.config.physics_dt_s);
+        }
+    }
+
+    fn simulated(&mut self) -> Option<&mut dyn crate::robot::SimulatedRobot> {
+        Some(self)
+    }
+}
+
+impl crate::robot::SimulatedRobot for Simulator {
+    fn set_hand_forces(&mut self, forces_world_n: [Vector3<f64>; 2]) {
+        Simulator::set_hand_forces(self, forces_world_n[0], forces_world_n[1]);
+    }
+
+    fn push(&mut self, delta_mps: Vector3<f64>) {
+        self.push_base(delta_mps);
+    }
+
+    fn reset_standing(&mut self, q: &[f64]) {
+        let base = standing_base(&self.model, q, 0.0);
+        self.reset(Some((&base, q)));
+    }
+
+    fn truth(&mut self) -> crate::robot::GroundTruth {
+        let s = Simulator::state(self);
+        self.truth_of(&s)
+    }
+}
+
+impl Simulator {
+    /// The ground truth of state `s` (taken of this simulator now), as the UI and Rerun show it.
+    pub fn truth_of(&self, s: &SimState) -> crate::robot::GroundTruth {
+        crate::robot::GroundTruth {
+            body_poses: (0..self.model.bodies.len()).map(|b| self.body_pose(b)).collect(),
+            base_linvel_world_mps: s.base_linvel_world_mps,
+            hand_forces_world_n: s.hand_forces_world_n,
+            hand_points_world_m: s.hand_points_world_m,
+            foot_forces_world_n: s.foot_forces_world_n,
+            fall_reason: s.fall.reason.map(|r| format!("{r:?}")),
+        }
+    }
+
+    /// What the UI and Rerun draw: the bodies now, with the truth of `s`.
+    pub fn view_of(&self, s: &SimState) -> crate::robot::RobotView {
+        let truth = self.truth_of(s);
+        crate::robot::RobotView {
+            bodies: truth.body_poses.clone(),
+            hand_points_world_m: truth.hand_points_world_m,
+            truth: Some(truth),
         }
     }
 }

@@ -4,17 +4,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 use super::build::{Links, World};
 use crate::model::Frame;
-
-/// The torso IMU (`imu_link`), as Unitree's LowState reports it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ImuReading {
-    /// Orientation of the IMU frame in the world.
-    pub orientation: UnitQuaternion<f64>,
-    /// Angular velocity in the IMU frame, rad/s.
-    pub gyroscope_radps: Vector3<f64>,
-    /// Specific force in the IMU frame, m/s^2 (at rest: +9.81 along the frame's up).
-    pub accelerometer_mps2: Vector3<f64>,
-}
+use crate::robot::ImuReading;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FallReason {

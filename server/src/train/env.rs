@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::curriculum::{self, CurriculumConfig, HandForceConfig, UpperBodyMotion};
 use super::rewards::{RewardConfig, RewardState, evaluate};
-use crate::control::{Controller, ForceBalanceController, Sensors, Targets, TickInput};
+use crate::control::{Controller, ForceBalanceController, Targets, TickInput};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::policy::Manifest;
@@ -460,8 +460,7 @@ impl StandEnv {
             base_height_m: self.base_height_command_m,
             velocity_command: [0.0; 3],
         };
-        let input =
-            TickInput { sensors: Sensors::from_sim(s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
+        let input = TickInput { sensors: s.sensors(), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
         let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
         let scale = self.manifest.action.scale;
         match expert.tick(&input) {

@@ -1,0 +1,210 @@
+//! The real-robot path over DDS, tested offline: each test moves its thread into a network
+//! namespace of its own (only `lo`, multicast on), so everything it sends stays inside, and every
+//! process it starts inherits that. Unitree's own Python SDK (PyPI `unitree_sdk2` on
+//! `cyclonedds`, see tests/reference/unitree_sdk_peer.py) is the independent peer.
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fame::robot::{JointCommand, OperatorRequest, Robot, Supervised};
+use fame::unitree::client::{H12_MOTORS, state_from_message};
+use fame::unitree::dds::{DdsConfig, RobotLink};
+use fame::unitree::messages::{LowState, MOTOR_ENABLED};
+
+/// This thread (and what it starts) in a fresh network namespace with loopback up.
+fn isolated_network() {
+    // SAFETY: unshare(2) with CLONE_NEWNET affects the calling thread only; nothing is shared.
+    let rc = unsafe { libc::unshare(libc::CLONE_NEWNET) };
+    assert_eq!(
+        rc,
+        0,
+        "unshare(CLONE_NEWNET) failed: {} (the DDS tests need root or CAP_SYS_ADMIN)",
+        std::io::Error::last_os_error()
+    );
+    for args in [
+        &["link", "set", "lo", "up"][..],
+        &["link", "set", "lo", "multicast", "on"],
+        &["route", "add", "224.0.0.0/4", "dev", "lo"],
+    ] {
+        let status = Command::new("ip").args(args).status().expect("ip (iproute2)");
+        assert!(status.success(), "ip {args:?}");
+    }
+}
+
+fn fame() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fame"))
+}
+
+/// Runs the SDK peer; its JSON report.
+fn sdk_peer(args: &[&str], timeout: Duration) -> serde_json::Value {
+    let mut child = Command::new(common::python())
+        .arg("tests/reference/unitree_sdk_peer.py")
+        .args(args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python");
+    let start = Instant::now();
+    while child.try_wait().expect("wait").is_none() {
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            panic!("the SDK peer ran past {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().expect("output");
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().unwrap_or("")).unwrap_or_else(|e| panic!("peer said `{text}`: {e}"))
+}
+
+/// Unitree's SDK reads `fame virtual-h12`'s rt/lowstate (every CRC checks on its side) and holds
+/// a pose with rt/lowcmd: every joint within 0.02 rad, the robot counting no bad command.
+#[test]
+fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
+    isolated_network();
+    let virtual_robot = fame()
+        .args(["virtual-h12", "--gantry", "fixed", "--duration", "7"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fame virtual-h12");
+    let peer = sdk_peer(&["drive", "5"], Duration::from_secs(30));
+    let out = virtual_robot.wait_with_output().expect("virtual-h12 ends by itself");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("virtual-h12 report");
+    println!("SDK: {peer}\nvirtual H1_2: {report}");
+    assert_eq!(peer["bad_crc"], 0, "{peer}");
+    assert!(peer["states"].as_u64().unwrap() > 500, "{peer}");
+    assert_eq!(peer["mode_machine"], 6);
+    assert!((peer["quaternion_norm"].as_f64().unwrap() - 1.0).abs() < 1e-5);
+    // 500 Hz: the robot's tick advances 2 ms per state over the ~4 s the peer watched.
+    assert!(peer["ticks"].as_u64().unwrap() > 3000, "{peer}");
+    assert!(peer["max_joint_error_rad"].as_f64().unwrap() < 0.02, "{peer}");
+    assert_eq!(report["commands_bad_crc"], 0);
+    assert!(report["commands_applied"].as_u64().unwrap() > 200, "{report}");
+}
+
+/// `fame serve --robot dds` against a robot played by Unitree's SDK: limp first, then a soft move
+/// that ends on the default pose, every command sealed with a CRC the SDK side accepts and echoing
+/// the robot's `mode_machine`; the robot falls silent for 0.4 s and damping comes within the
+/// deadline (seen from Python, so with its latency) and stays latched.
+#[test]
+fn fame_serve_commands_an_sdk_robot_through_the_safety_sequence() {
+    isolated_network();
+    let mut server = fame()
+        .args(["serve", "--robot", "dds", "--iface", "lo", "--domain", "1", "--addr", "127.0.0.1:0"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fame serve");
+    let peer = sdk_peer(&["robot", "5", "3.5", "0.4"], Duration::from_secs(40));
+    let _ = server.kill();
+    let _ = server.wait();
+    println!("SDK robot: {peer}");
+    assert!(peer["commands"].as_u64().unwrap() > 500, "{peer}");
+    assert_eq!(peer["bad_crc"], 0, "{peer}");
+    assert_eq!(peer["mode_machine_echoed"], true);
+    assert_eq!(peer["enabled_slots"], H12_MOTORS);
+    assert!(peer["zero_torque_commands"].as_u64().unwrap() > 20, "{peer}");
+    let stiff = peer["first_stiff_s"].as_f64().expect("the soft move began");
+    assert!((0.3..2.0).contains(&stiff), "{peer}");
+    assert!(peer["hold_target_error_rad"].as_f64().unwrap() < 1e-4, "{peer}");
+    let damping = peer["damping_after_silence_s"].as_f64().expect("damping after the silence");
+    assert!((0.09..0.16).contains(&damping), "damping {damping} s after the last state: {peer}");
+    assert_eq!(peer["damping_at_end"], true, "damping is latched: {peer}");
+}
+
+/// A valid state of a robot standing in the default pose.
+fn standing_state(tick: u32) -> LowState {
+    let q0 = fame::model::JointTables::h12().default_pose();
+    let mut m = LowState { tick, mode_machine: 6, ..LowState::default() };
+    m.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0];
+    m.imu_state.accelerometer = [0.0, 0.0, 9.81];
+    for (j, q) in q0.iter().enumerate() {
+        m.motor_state[j].mode = MOTOR_ENABLED;
+        m.motor_state[j].q = *q as f32;
+    }
+    m.seal();
+    m
+}
+
+/// The watchdog, measured in one process against a Rust robot peer: bad-CRC states are dropped
+/// and counted without a fault; when the states stop, the first damping command leaves between
+/// 100 ms (the deadline) and 120 ms after the last state.
+#[test]
+fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
+    isolated_network();
+    let config = DdsConfig::loopback();
+    let mut peer = RobotLink::robot(&config).expect("robot side");
+    let mut robot = fame::unitree::DdsRobot::connect(&config).expect("controller side");
+    let q0 = fame::model::JointTables::h12().default_pose();
+    let controller = JointCommand::default_pose(fame::model::JointTables::h12());
+    let mut tick = 0u32;
+    let start = Instant::now();
+    let publish = |peer: &mut RobotLink, tick: &mut u32, bad: bool| {
+        *tick += 2;
+        let mut m = standing_state(*tick);
+        if bad {
+            m.crc ^= 1;
+        }
+        peer.write(m).expect("write");
+    };
+    // Up to hold (0.5 s limp + 2 s soft move), the control loop posting at 50 Hz meanwhile.
+    while start.elapsed() < Duration::from_secs(10) && robot.status().state != "hold" {
+        publish(&mut peer, &mut tick, false);
+        robot.advance(&mut |_, _| {});
+        robot.command(&controller);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert_eq!(robot.status().state, "hold", "{:?}", robot.status());
+    robot.request(OperatorRequest::Start).unwrap();
+    // Three bad states among good ones: counted, dropped, no fault.
+    let t_bad = Instant::now();
+    let mut k = 0;
+    while t_bad.elapsed() < Duration::from_millis(300) {
+        publish(&mut peer, &mut tick, k % 20 == 5 && k < 60);
+        if k % 10 == 0 {
+            robot.command(&controller);
+        }
+        robot.advance(&mut |s, _| assert!(s.q_rad.iter().zip(&q0).all(|(a, b)| (a - b).abs() < 1e-6)));
+        k += 1;
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let status = robot.status();
+    assert_eq!(status.crc_errors, 3, "{status:?}");
+    assert_eq!(status.state, "running", "{status:?}");
+    // The states stop: watch the commands until damping.
+    let _ = peer.take_all();
+    publish(&mut peer, &mut tick, false);
+    let last_state = Instant::now();
+    let damping_after = loop {
+        robot.command(&controller); // the control loop keeps posting: only the states are gone
+        let damped = peer.take_all().iter().any(|c| {
+            (0..H12_MOTORS).all(|j| c.motor_cmd[j].kp == 0.0 && c.motor_cmd[j].kd == 8.0) && c.crc == c.compute_crc()
+        });
+        if damped {
+            break last_state.elapsed();
+        }
+        assert!(last_state.elapsed() < Duration::from_secs(1), "no damping within 1 s of the last state");
+        std::thread::sleep(Duration::from_micros(200));
+    };
+    println!("damping {:.1} ms after the last state (deadline 100 ms)", damping_after.as_secs_f64() * 1e3);
+    assert!(damping_after >= Duration::from_millis(100), "{damping_after:?}: damping before the deadline");
+    assert!(damping_after <= Duration::from_millis(120), "{damping_after:?}: more than 20 ms past the deadline");
+    assert_eq!(robot.status().state, "damping");
+}
+
+/// The message's slots map to the project's motor order, the IMU quaternion is w-first, the tick
+/// is ms.
+#[test]
+fn a_state_message_reads_in_the_projects_motor_order() {
+    let mut m = standing_state(1234);
+    m.motor_state[16].q = 1.25;
+    m.motor_state[30].q = 9.0; // a slot the H1_2 does not use
+    m.imu_state.quaternion = [0.0, 1.0, 0.0, 0.0];
+    let s = state_from_message(&m);
+    assert_eq!(s.q_rad.len(), H12_MOTORS);
+    assert_eq!(s.q_rad[16], 1.25);
+    assert!((s.time_s - 1.234).abs() < 1e-12);
+    assert!((s.imu.orientation.angle() - std::f64::consts::PI).abs() < 1e-9, "180° about x");
+}
