@@ -13,8 +13,14 @@ use fame::unitree::client::{H12_MOTORS, state_from_message};
 use fame::unitree::dds::{DdsConfig, RobotLink};
 use fame::unitree::messages::{LowState, MOTOR_ENABLED};
 
-/// This thread (and what it starts) in a fresh network namespace with loopback up.
-fn isolated_network() {
+/// One DDS test at a time: their timing figures are measured, and two at once on 2 cores would
+/// measure each other.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// This thread (and what it starts) in a fresh network namespace with loopback up; holds the
+/// one-at-a-time lock until the test ends.
+fn isolated_network() -> std::sync::MutexGuard<'static, ()> {
+    let guard = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     // SAFETY: unshare(2) with CLONE_NEWNET affects the calling thread only; nothing is shared.
     let rc = unsafe { libc::unshare(libc::CLONE_NEWNET) };
     assert_eq!(
@@ -31,6 +37,7 @@ fn isolated_network() {
         let status = Command::new("ip").args(args).status().expect("ip (iproute2)");
         assert!(status.success(), "ip {args:?}");
     }
+    guard
 }
 
 fn fame() -> Command {
@@ -62,7 +69,7 @@ fn sdk_peer(args: &[&str], timeout: Duration) -> serde_json::Value {
 /// a pose with rt/lowcmd: every joint within 0.02 rad, the robot counting no bad command.
 #[test]
 fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
-    isolated_network();
+    let _network = isolated_network();
     let virtual_robot = fame()
         .args(["virtual-h12", "--gantry", "fixed", "--duration", "7"])
         .stdout(Stdio::piped())
@@ -74,6 +81,8 @@ fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("virtual-h12 report");
     println!("SDK: {peer}\nvirtual H1_2: {report}");
     assert_eq!(peer["bad_crc"], 0, "{peer}");
+    assert_eq!(peer["sdk_crc_bad"], 0, "Unitree's own CRC disagrees: {peer}");
+    assert!(peer["sdk_crc_checked"].as_u64().unwrap() > 10, "{peer}");
     assert!(peer["states"].as_u64().unwrap() > 500, "{peer}");
     assert_eq!(peer["mode_machine"], 6);
     assert!((peer["quaternion_norm"].as_f64().unwrap() - 1.0).abs() < 1e-5);
@@ -90,7 +99,7 @@ fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
 /// deadline (seen from Python, so with its latency) and stays latched.
 #[test]
 fn fame_serve_commands_an_sdk_robot_through_the_safety_sequence() {
-    isolated_network();
+    let _network = isolated_network();
     let mut server = fame()
         .args(["serve", "--robot", "dds", "--iface", "lo", "--domain", "1", "--addr", "127.0.0.1:0"])
         .stdout(Stdio::null())
@@ -103,6 +112,8 @@ fn fame_serve_commands_an_sdk_robot_through_the_safety_sequence() {
     println!("SDK robot: {peer}");
     assert!(peer["commands"].as_u64().unwrap() > 500, "{peer}");
     assert_eq!(peer["bad_crc"], 0, "{peer}");
+    assert_eq!(peer["sdk_crc_bad"], 0, "Unitree's own CRC disagrees: {peer}");
+    assert!(peer["sdk_crc_checked"].as_u64().unwrap() > 10, "{peer}");
     assert_eq!(peer["mode_machine_echoed"], true);
     assert_eq!(peer["enabled_slots"], H12_MOTORS);
     assert!(peer["zero_torque_commands"].as_u64().unwrap() > 20, "{peer}");
@@ -110,7 +121,8 @@ fn fame_serve_commands_an_sdk_robot_through_the_safety_sequence() {
     assert!((0.3..2.0).contains(&stiff), "{peer}");
     assert!(peer["hold_target_error_rad"].as_f64().unwrap() < 1e-4, "{peer}");
     let damping = peer["damping_after_silence_s"].as_f64().expect("damping after the silence");
-    assert!((0.09..0.16).contains(&damping), "damping {damping} s after the last state: {peer}");
+    // Python's clock and scheduling are in this figure; the precise one is the watchdog test's.
+    assert!((0.09..0.2).contains(&damping), "damping {damping} s after the last state: {peer}");
     assert_eq!(peer["damping_at_end"], true, "damping is latched: {peer}");
 }
 
@@ -133,7 +145,7 @@ fn standing_state(tick: u32) -> LowState {
 /// 100 ms (the deadline) and 120 ms after the last state.
 #[test]
 fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
-    isolated_network();
+    let _network = isolated_network();
     let config = DdsConfig::loopback();
     let mut peer = RobotLink::robot(&config).expect("robot side");
     let mut robot = fame::unitree::DdsRobot::connect(&config).expect("controller side");
@@ -171,7 +183,9 @@ fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
         std::thread::sleep(Duration::from_millis(2));
     }
     let status = robot.status();
-    assert_eq!(status.crc_errors, 3, "{status:?}");
+    // Three were sent; the reader keeps the last sample only, so one overwritten before the
+    // thread read it is not seen at all.
+    assert!((1..=3).contains(&status.crc_errors), "{status:?}");
     assert_eq!(status.state, "running", "{status:?}");
     // The states stop: watch the commands until damping.
     let _ = peer.take_all();
@@ -201,10 +215,78 @@ fn a_state_message_reads_in_the_projects_motor_order() {
     let mut m = standing_state(1234);
     m.motor_state[16].q = 1.25;
     m.motor_state[30].q = 9.0; // a slot the H1_2 does not use
-    m.imu_state.quaternion = [0.0, 1.0, 0.0, 0.0];
+    // w first: 90° about x (read x-first it would be a different rotation about another axis).
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    m.imu_state.quaternion = [h, h, 0.0, 0.0];
     let s = state_from_message(&m);
     assert_eq!(s.q_rad.len(), H12_MOTORS);
     assert_eq!(s.q_rad[16], 1.25);
     assert!((s.time_s - 1.234).abs() < 1e-12);
-    assert!((s.imu.orientation.angle() - std::f64::consts::PI).abs() < 1e-9, "180° about x");
+    let (axis, angle) = s.imu.orientation.axis_angle().expect("a rotation");
+    assert!((angle - std::f64::consts::FRAC_PI_2).abs() < 1e-6, "{angle}");
+    assert!((axis.x - 1.0).abs() < 1e-6, "{axis:?}");
+}
+
+/// The browser UI on the real-robot path, in Debian's Chromium (web/e2e/dds.e2e.mjs): the safety
+/// panel reaches hold, the simulator's controls are disabled and no truth is shown, Start runs
+/// FAME and the virtual H1_2 stands 3 s, E-stop damps.
+#[test]
+fn the_ui_drives_the_virtual_h12_through_the_safety_sequence() {
+    let _network = isolated_network();
+    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    assert!(std::path::Path::new(&chromium).exists(), "no Chromium at {chromium}: `apt-get install chromium`");
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    // Chromium's software rendering takes a core: the robot and its server are given the CPU
+    // first (as a real robot's link has its own), so that its 100 ms watchdog measures the link.
+    let niced = || {
+        let mut c = Command::new("nice");
+        c.args(["-n", "-10", env!("CARGO_BIN_EXE_fame")]);
+        c
+    };
+    let mut virtual_robot = niced()
+        .args(["virtual-h12", "--duration", "60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fame virtual-h12");
+    let mut server = niced()
+        .args(["serve", "--robot", "dds", "--iface", "lo", "--domain", "1", "--addr", "127.0.0.1:8093"])
+        .args(["--token", "dds-e2e-token", "--policies"])
+        .arg(root.join("policies"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fame serve");
+    // The server is up once its port answers.
+    let start = Instant::now();
+    while std::net::TcpStream::connect("127.0.0.1:8093").is_err() {
+        assert!(start.elapsed() < Duration::from_secs(20), "fame serve did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let artifacts = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dds-e2e");
+    let output = Command::new("node")
+        .arg(root.join("web/e2e/dds.e2e.mjs"))
+        .current_dir(root.join("web"))
+        .env("FAME_URL", "http://127.0.0.1:8093/?token=dds-e2e-token")
+        .env("FAME_ARTIFACTS", &artifacts)
+        .env("CHROMIUM", chromium)
+        .output()
+        .expect("node");
+    let _ = server.kill();
+    let _ = virtual_robot.kill();
+    let _ = (server.wait(), virtual_robot.wait());
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    for check in [
+        "real robot panel reaches hold",
+        "simulator controls disabled",
+        "no ground truth shown",
+        "start runs the controller",
+        "the virtual robot stands",
+        "e-stop damps",
+        "no page errors",
+    ] {
+        assert!(stdout.contains(&format!("ok   {check}")), "`{check}` did not pass:\n{stdout}");
+    }
+    assert!(output.status.success(), "{stdout}");
 }

@@ -798,6 +798,73 @@ fn model_summary(path: Option<PathBuf>, meshes: Option<PathBuf>, json: bool) -> 
     Ok(())
 }
 
+/// The real-robot path on loopback: `fame virtual-h12` (in a thread) and the DDS client under
+/// `com_balance` through the whole safety sequence to `running`; the virtual robot measures the
+/// time from publishing a state to receiving the command that answers it.
+fn dds_bench(seconds: f64, json: bool) -> Result<()> {
+    use fame::robot::{OperatorRequest, Supervised};
+    use fame::unitree::virtual_h12::{self, Gantry, VirtualOptions};
+    // The supervisor needs 2.5 s to reach hold; the measurement covers the whole run.
+    let duration_s = seconds.max(1.0) + 3.0;
+    let dds = fame::unitree::DdsConfig::loopback();
+    let options = VirtualOptions {
+        dds: dds.clone(),
+        duration_s: Some(duration_s),
+        hand_forces_n: [[0.0; 3]; 2],
+        seed: 1,
+        gantry: Gantry::UntilRunning,
+    };
+    let virtual_robot = std::thread::spawn(move || virtual_h12::run(&options).map_err(|e| e.to_string()));
+    let mut robot = fame::unitree::DdsRobot::connect(&dds)?;
+    let mut control = fame::control::ControlLoop::with_bundles(&[]).map_err(|e| anyhow::anyhow!(e))?;
+    let targets = fame::control::Targets::nominal(JointTables::h12());
+    let start = std::time::Instant::now();
+    let mut next = start;
+    let mut ticks = 0u64;
+    let mut tick_us = Vec::new();
+    while !virtual_robot.is_finished() {
+        let t = std::time::Instant::now();
+        fame::closed_loop::control_period(&mut robot, &mut control, &targets);
+        tick_us.push(t.elapsed().as_secs_f64() * 1e6);
+        ticks += 1;
+        if robot.status().state == "hold" {
+            let _ = robot.request(OperatorRequest::Start);
+        }
+        next += Duration::from_millis(20);
+        if let Some(wait) = next.checked_duration_since(std::time::Instant::now()) {
+            std::thread::sleep(wait);
+        }
+    }
+    let status = robot.status();
+    let report = virtual_robot
+        .join()
+        .map_err(|_| anyhow::anyhow!("the virtual robot panicked"))?
+        .map_err(|e| anyhow::anyhow!(e))?;
+    tick_us.sort_by(f64::total_cmp);
+    let tick_p50 = tick_us.get(tick_us.len() / 2).copied().unwrap_or(f64::NAN);
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "virtual": report, "supervisor": status, "control_ticks": ticks, "control_tick_p50_us": tick_p50 })
+            )?
+        );
+    } else {
+        println!(
+            "rt/lowstate -> rt/lowcmd answering it, through fame virtual-h12 and the DDS client on lo ({} pairs over {duration_s:.1} s):\n  p50 {:.2} ms   p99 {:.2} ms\n  states published {}, commands applied {}, bad CRC {}; supervisor {} after {ticks} control ticks (p50 {tick_p50:.0} µs); robot {}\n",
+            report.latency_samples,
+            report.latency_p50_ms,
+            report.latency_p99_ms,
+            report.states_published,
+            report.commands_applied,
+            report.commands_bad_crc,
+            status.state,
+            if report.fallen { "fell" } else { "standing" },
+        );
+    }
+    Ok(())
+}
+
 fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>, json: bool) -> Result<()> {
     let budget = Duration::from_secs_f64(seconds.max(0.05));
     match which {
@@ -805,7 +872,8 @@ fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>,
         "sim" => return sim_bench(budget, reference, python, json),
         "control" => return control_bench(budget, reference, python, json),
         "train" => return train_bench(json),
-        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control, train)"),
+        "dds" => return dds_bench(seconds, json),
+        other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control, train, dds)"),
     }
     let rows = bench::dynamics_benchmarks(budget);
     let reference = if reference { pinocchio_reference(python, seconds) } else { Err(anyhow::anyhow!("skipped")) };

@@ -7,8 +7,10 @@ project's DDS peer, for tests/dds.rs. Run inside a network namespace with `lo` u
                    500 Hz (CRC sealed here), records every rt/lowcmd, stops publishing for a while
                    and reports what the server commanded before, during and after.
 
-Prints one JSON object. The CRC is this file's own code (the wheel lacks Unitree's compiled CRC):
-Unitree's CRC-32 over the message's C struct image, every 32-bit word but the crc itself.
+Prints one JSON object. Every message's CRC is checked with this file's own code (fast enough for
+500 Hz): Unitree's CRC-32 over the message's C struct image, every 32-bit word but the crc itself.
+Every 25th is checked with Unitree's own CRC as well (`unitree_sdk2py.utils.crc.CRC` on its
+pure-Python path: the wheel lacks the compiled library its Linux path loads).
 """
 
 import json
@@ -26,6 +28,29 @@ from unitree_sdk2py.idl.default import (  # noqa: E402
     unitree_hg_msg_dds__LowState_,
 )
 from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_  # noqa: E402
+
+def unitree_crc():
+    """Unitree's own CRC object, on its pure-Python path (`_crc_py` over its pack formats)."""
+    import ctypes
+
+    class _NoLibrary:
+        def __getattr__(self, name):
+            return self
+
+    load = ctypes.CDLL
+    ctypes.CDLL = lambda *args, **kwargs: _NoLibrary()
+    try:
+        from unitree_sdk2py.utils.crc import CRC
+
+        crc = CRC()
+    finally:
+        ctypes.CDLL = load
+    crc.platform = "pure-python"  # anything but Linux selects _crc_py
+    return crc
+
+
+SDK_CRC = unitree_crc()
+SDK_CHECK_EVERY = 25
 
 MOTORS = 27
 # The project's default pose (assets/h12.toml), motor order.
@@ -72,10 +97,13 @@ def drive(duration: float) -> dict:
     """Hold a pose (the legs hanging straight with the knees bent 0.3 rad, the elbows 0.3 rad
     past the default) in the fixed-pelvis virtual robot; report the tracking."""
     latest = {}
-    counts = {"states": 0, "bad_crc": 0}
+    counts = {"states": 0, "bad_crc": 0, "sdk_crc_checked": 0, "sdk_crc_bad": 0}
 
     def on_state(m):
         counts["states"] += 1
+        if counts["states"] % SDK_CHECK_EVERY == 0:
+            counts["sdk_crc_checked"] += 1
+            counts["sdk_crc_bad"] += SDK_CRC.Crc(m) != m.crc
         if low_state_crc(m) != m.crc:
             counts["bad_crc"] += 1
             return
@@ -114,6 +142,8 @@ def drive(duration: float) -> dict:
     return {
         "states": counts["states"],
         "bad_crc": counts["bad_crc"],
+        "sdk_crc_checked": counts["sdk_crc_checked"],
+        "sdk_crc_bad": counts["sdk_crc_bad"],
         "ticks": last.tick - first_tick,
         "mode_machine": last.mode_machine,
         "max_joint_error_rad": max(max(e) for e in errors),
@@ -164,6 +194,8 @@ def robot(duration: float, silence_at: float, silence_s: float) -> dict:
     with lock:
         commands = list(received)
     bad = sum(1 for _, m in commands if low_cmd_crc(m) != m.crc)
+    sdk_checked = commands[::SDK_CHECK_EVERY]
+    sdk_bad = sum(1 for _, m in sdk_checked if SDK_CRC.Crc(m) != m.crc)
     kp_legs = [(t - start, sum(m.motor_cmd[j].kp for j in range(12)), m) for t, m in commands]
     first_stiff = next((t for t, kp, _ in kp_legs if kp > 0), None)
     zero_before = sum(1 for t, kp, _ in kp_legs if first_stiff is not None and t < first_stiff and kp == 0)
@@ -184,6 +216,8 @@ def robot(duration: float, silence_at: float, silence_s: float) -> dict:
     return {
         "commands": len(commands),
         "bad_crc": bad,
+        "sdk_crc_checked": len(sdk_checked),
+        "sdk_crc_bad": sdk_bad,
         "mode_machine_echoed": all(m.mode_machine == 6 for _, m in commands),
         "enabled_slots": sum(1 for c in commands[-1][1].motor_cmd if c.mode == 1) if commands else 0,
         "zero_torque_commands": zero_before,

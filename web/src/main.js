@@ -287,6 +287,8 @@ function onState(s) {
 }
 
 function drawPanels() {
+  // The next frame is asked for first: one bad field must not freeze every panel for good.
+  requestAnimationFrame(drawPanels);
   const s = fame.state;
   if (s) {
     const badge = $('status-badge');
@@ -326,7 +328,6 @@ function drawPanels() {
     for (const p of Object.values(plots)) p.draw();
     latent.draw();
   }
-  requestAnimationFrame(drawPanels);
 }
 
 /** A real robot: the safety panel shows, the simulator's controls (forces, pushes, resets, pause,
@@ -344,7 +345,8 @@ function showRobotKind(s) {
   $('safety-detail').textContent = f.detail;
   $('safety-start').disabled = f.state !== 'hold';
   $('safety-rearm').disabled = f.state !== 'damping';
-  $('safety-link').textContent = `${f.states} states, ${f.crc_errors} bad CRC, last ${f.state_age_ms.toFixed(1)} ms ago`;
+  const age = f.state_age_ms == null ? 'none yet' : `last ${f.state_age_ms.toFixed(1)} ms ago`;
+  $('safety-link').textContent = `${f.states} states, ${f.crc_errors} bad CRC, ${age}`;
 }
 
 connect();

@@ -206,6 +206,19 @@ impl ControlLoop {
         }
     }
 
+    /// The one way every user builds its loop from policy bundles (name, folder) on the H12:
+    /// `com_balance`, `force_balance` and a [`PolicyController`] per bundle; the error names the
+    /// bundle that did not load.
+    pub fn with_bundles(bundles: &[(String, std::path::PathBuf)]) -> Result<ControlLoop, String> {
+        let tables = JointTables::h12();
+        let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
+        for (name, dir) in bundles {
+            let bundle = crate::policy::PolicyBundle::load(dir).map_err(|e| format!("bundle `{name}`: {e}"))?;
+            controllers.push(Box::new(PolicyController::new(name, bundle, tables)));
+        }
+        Ok(ControlLoop::new(crate::model::urdf::h12(), tables, controllers))
+    }
+
     pub fn controller_names(&self) -> Vec<String> {
         self.controllers.iter().map(|c| c.name().to_string()).collect()
     }

@@ -7,9 +7,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use serde::Serialize;
 
 use super::{Protocol, TrialSpec, run_trial};
-use crate::control::{ControlLoop, Controller, PolicyController};
+use crate::control::ControlLoop;
 use crate::model::{JointTables, urdf};
-use crate::policy::PolicyBundle;
 use crate::sim::{SimConfig, Simulator};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -54,15 +53,9 @@ pub struct ProbeRig {
 impl ProbeRig {
     /// A rig with `com_balance` and the bundles at `bundles` (name, folder).
     pub fn new(bundles: &[(String, std::path::PathBuf)]) -> Result<ProbeRig, String> {
-        let tables = JointTables::h12();
-        let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
-        for (name, dir) in bundles {
-            let bundle = PolicyBundle::load(dir).map_err(|e| e.to_string())?;
-            controllers.push(Box::new(PolicyController::new(name, bundle, tables)));
-        }
         Ok(ProbeRig {
             sim: Simulator::h12(SimConfig::default()).map_err(|e| e.to_string())?,
-            control: ControlLoop::new(urdf::h12(), tables, controllers),
+            control: ControlLoop::with_bundles(bundles)?,
             pose_override: None,
         })
     }

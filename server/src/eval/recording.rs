@@ -4,9 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use super::{Protocol, TrialResult, TrialSpec, run_trial_observed};
-use crate::control::{ControlLoop, Controller, PolicyController};
-use crate::model::{JointTables, urdf};
-use crate::policy::PolicyBundle;
+use crate::control::ControlLoop;
+use crate::model::urdf;
 use crate::rerun_log::{Event, Sample, write_file};
 use crate::sim::{SimConfig, Simulator};
 
@@ -32,15 +31,13 @@ pub fn record_trial(
     protocol: &Protocol,
     path: &Path,
 ) -> anyhow::Result<TrialResult> {
-    let tables = JointTables::h12();
-    let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
-    if !crate::control::is_built_in(controller) {
-        let bundle =
-            PolicyBundle::load(&policies.join(controller)).map_err(|e| anyhow::anyhow!("{controller}: {e}"))?;
-        controllers.push(Box::new(PolicyController::new(controller, bundle, tables)));
-    }
+    let bundles: Vec<(String, std::path::PathBuf)> = if crate::control::is_built_in(controller) {
+        Vec::new()
+    } else {
+        vec![(controller.to_string(), policies.join(controller))]
+    };
     let mut sim = Simulator::h12(SimConfig::default())?;
-    let mut control = ControlLoop::new(urdf::h12(), tables, controllers);
+    let mut control = ControlLoop::with_bundles(&bundles).map_err(|e| anyhow::anyhow!(e))?;
     let mut samples = Vec::new();
     let result = run_trial_observed(&mut sim, &mut control, controller, spec, protocol, &mut |tick| {
         samples.push(Sample::from_tick(

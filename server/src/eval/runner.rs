@@ -9,8 +9,8 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use super::{Protocol, TrialResult, run_trial};
-use crate::control::{ControlLoop, Controller, PolicyController};
-use crate::model::{JointTables, urdf};
+use crate::control::ControlLoop;
+use crate::model::JointTables;
 use crate::policy::PolicyBundle;
 use crate::sim::{SimConfig, Simulator};
 
@@ -156,17 +156,13 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
                 };
                 // Each worker loads its own copy (tract's run state is per thread); the main
                 // thread has already loaded each once, so errors were reported there.
-                let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
-                for (name, dir) in &dirs {
-                    match PolicyBundle::load(dir) {
-                        Ok(b) => controllers.push(Box::new(PolicyController::new(name, b, tables))),
-                        Err(e) => {
-                            let _ = tx.send(Err(e.to_string()));
-                            return;
-                        }
+                let mut control = match ControlLoop::with_bundles(&dirs) {
+                    Ok(control) => control,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
                     }
-                }
-                let mut control = ControlLoop::new(urdf::h12(), tables, controllers);
+                };
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some((controller, spec)) = jobs.get(i) else { break };

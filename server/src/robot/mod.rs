@@ -187,8 +187,8 @@ pub struct SafetyStatus {
     /// Valid states received, and those dropped for a bad CRC.
     pub states: u64,
     pub crc_errors: u64,
-    /// Time since the last valid state, ms.
-    pub state_age_ms: f64,
+    /// Time since the last valid state, ms (none before the first).
+    pub state_age_ms: Option<f64>,
 }
 
 /// A robot whose motors a safety supervisor guards.

@@ -208,16 +208,27 @@ async fn websocket(
             .into_response();
     };
     upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| async move {
-        let controlling = s.robot.controlling.clone();
-        if control {
-            controlling.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        }
+        // Counted while connected, released however the connection ends (a panic included).
+        let _controlling = control.then(|| ControllingSeat::take(&s.robot.controlling));
         viewer(socket, s, control).await;
-        if control {
-            controlling.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
-        }
         drop(seat);
     })
+}
+
+/// One controlling viewer, counted for the real robot's "someone can stop it" check.
+struct ControllingSeat(Arc<std::sync::atomic::AtomicUsize>);
+
+impl ControllingSeat {
+    fn take(count: &Arc<std::sync::atomic::AtomicUsize>) -> ControllingSeat {
+        count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        ControllingSeat(count.clone())
+    }
+}
+
+impl Drop for ControllingSeat {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
 }
 
 /// Why a viewer without the token cannot change anything, and how to get control.

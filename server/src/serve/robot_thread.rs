@@ -126,14 +126,13 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
         .spawn(move || {
             let mut next = Instant::now();
             let mut last_wake = Instant::now();
-            let mut had_controller = false;
             loop {
-                // A real robot is driven only while someone can stop it from a browser.
-                let controllers = controlling.load(Ordering::SeqCst);
-                if had_controller && controllers == 0 {
-                    session.damp("the last controlling viewer disconnected");
+                // A real robot runs its controller only while someone can stop it from a browser:
+                // checked every period, not only on the last disconnect (a viewer that starts
+                // the robot and leaves within one period is caught too).
+                if controlling.load(Ordering::SeqCst) == 0 {
+                    session.damp_if_running("no controlling viewer is connected");
                 }
-                had_controller = controllers > 0;
                 if stopping.load(Ordering::SeqCst) {
                     session.damp("the server is stopping");
                 }

@@ -12,12 +12,11 @@ use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
 use super::protocol::{Ack, ClientMessage, Hands, SafetyAction};
-use crate::control::{ControlLoop, Controller, PolicyController, Targets, TickReport};
+use crate::control::{ControlLoop, Targets, TickReport};
 use crate::dynamics::{ChainData, KinematicChain};
 use crate::eval::Protocol;
 use crate::ik::{self, HandTarget, IkConfig};
 use crate::model::{JointTables, STANDARD_GRAVITY_MPS2, urdf};
-use crate::policy::PolicyBundle;
 use crate::rerun_log::{Event, RerunLogger, Sample};
 use crate::robot::{OperatorRequest, Robot, RobotState, RobotView, SafetyStatus};
 
@@ -135,12 +134,7 @@ impl Session {
     pub fn new(options: &SessionOptions, robot: Box<dyn Robot>) -> anyhow::Result<Session> {
         let model = urdf::h12();
         let tables = JointTables::h12();
-        let mut controllers: Vec<Box<dyn Controller>> = Vec::new();
-        for (name, dir) in &options.bundles {
-            let bundle = PolicyBundle::load(dir).map_err(|e| anyhow::anyhow!("bundle `{name}`: {e}"))?;
-            controllers.push(Box::new(PolicyController::new(name, bundle, tables)));
-        }
-        let mut control = ControlLoop::new(model, tables, controllers);
+        let mut control = ControlLoop::with_bundles(&options.bundles).map_err(|e| anyhow::anyhow!(e))?;
         control.switch_to(&options.controller).map_err(|e| anyhow::anyhow!(e))?;
         let arm = |hand_frame: &str| -> anyhow::Result<Arm> {
             let chain = KinematicChain::new(model, &tables.frames.torso, hand_frame)?;
@@ -235,6 +229,13 @@ impl Session {
         self.robot.supervisor().map(|s| s.status())
     }
 
+    /// Damping now on a real robot whose controller is running (nobody could stop it otherwise).
+    pub fn damp_if_running(&mut self, why: &str) {
+        if self.safety().is_some_and(|s| s.state == "running") {
+            self.damp(why);
+        }
+    }
+
     /// Damping now on a real robot (the last controlling viewer left, the server stops).
     pub fn damp(&mut self, why: &str) {
         if let Some(supervisor) = self.robot.supervisor() {
@@ -286,6 +287,8 @@ impl Session {
             self.fallen_at_s = Some(self.time_s);
             self.fall_reason = Some(reason.clone());
             self.log_event(Event::Fall { reason: reason.clone() });
+            // A real robot that fell is put to damping (in simulation nothing happens).
+            self.damp(&format!("fallen ({reason})"));
         }
         if let Some(logger) = self.logger.as_ref().filter(|l| l.is_active()) {
             logger.sample(Sample::from_tick(&view, &state, &report, &self.targets));
@@ -447,6 +450,17 @@ impl Session {
                     .supervisor()
                     .ok_or("`safety` is for a real robot; the simulated one has no supervisor")?;
                 supervisor.request(request)?;
+                match action {
+                    // The controller takes over from a fresh history (it ran on the hold meanwhile).
+                    SafetyAction::Start => self.control.reset(),
+                    // A new start: the standing clock and the fall start over.
+                    SafetyAction::Rearm => {
+                        self.standing_since_s = self.time_s;
+                        self.fallen_at_s = None;
+                        self.fall_reason = None;
+                    }
+                    SafetyAction::Damp => {}
+                }
                 self.log_event(Event::Note(format!("safety: {action:?}")));
             }
             ClientMessage::Estimator { name } => {

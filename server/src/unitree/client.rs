@@ -6,8 +6,9 @@
 //! only through [`Robot`]: it reads the states that arrived since its last tick and posts its
 //! command, which reaches the motors only while the supervisor is `running`.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -23,8 +24,8 @@ pub const H12_MOTORS: usize = 27;
 const RESEND_S: f64 = 0.002;
 /// The DDS thread looks for new states this often.
 const POLL: Duration = Duration::from_micros(250);
-/// States the control loop may have waiting (two control periods at 500 Hz; more are dropped).
-const SAMPLE_QUEUE: usize = 32;
+/// States the control loop may have waiting (three control periods at 500 Hz; the oldest go).
+const SAMPLE_QUEUE: usize = 30;
 
 /// The project's measured state from a LowState (the first [`H12_MOTORS`] slots).
 pub fn state_from_message(m: &LowState) -> RobotState {
@@ -67,14 +68,17 @@ pub fn phase_code(phase: &str) -> u32 {
 /// latency benchmark) and the supervisor's phase (`reserve[1]`, see [`phase_code`]).
 pub fn command_message(command: &JointCommand, mode_machine: u8, answers_tick: u32, phase: u32) -> LowCmd {
     let mut m = LowCmd { mode_pr: 0, mode_machine, ..LowCmd::default() };
+    // A short vector leaves its motors at zero (limp) rather than panicking the 500 Hz thread;
+    // the supervisor damps such a command before it gets here.
+    let at = |v: &[f64], j: usize| v.get(j).copied().unwrap_or(0.0) as f32;
     for (j, slot) in m.motor_cmd.iter_mut().enumerate().take(command.q_target_rad.len().min(H12_MOTORS)) {
         *slot = MotorCmd {
             mode: MOTOR_ENABLED,
-            q: command.q_target_rad[j] as f32,
-            dq: command.dq_target_radps[j] as f32,
-            tau: command.tau_ff_nm[j] as f32,
-            kp: command.kp[j] as f32,
-            kd: command.kd[j] as f32,
+            q: at(&command.q_target_rad, j),
+            dq: at(&command.dq_target_radps, j),
+            tau: at(&command.tau_ff_nm, j),
+            kp: at(&command.kp, j),
+            kd: at(&command.kd, j),
             reserve: 0,
         };
     }
@@ -84,16 +88,19 @@ pub fn command_message(command: &JointCommand, mode_machine: u8, answers_tick: u
     m
 }
 
-/// What the DDS thread and the control loop share.
+/// What the DDS thread and the control loop share. The lock is held only to update or copy
+/// these: no I/O under it (a blocked write or log must not stop the other side).
 struct Shared {
     supervisor: Supervisor,
     /// The control loop's latest command and when it was posted (the thread's clock, s).
     controller: Option<(JointCommand, f64)>,
+    /// States the control loop has not taken yet, with the time since the previous one; the
+    /// oldest go first when the loop falls behind.
+    samples: VecDeque<(RobotState, f64)>,
 }
 
 pub struct DdsRobot {
     shared: Arc<Mutex<Shared>>,
-    samples: Receiver<(RobotState, f64)>,
     latest: RobotState,
     clock: Instant,
     stop: Arc<AtomicBool>,
@@ -106,15 +113,26 @@ impl DdsRobot {
         let tables = JointTables::h12();
         let model = crate::model::urdf::h12();
         let mut link = ControllerLink::controller(config)?;
-        let shared = Arc::new(Mutex::new(Shared { supervisor: Supervisor::new(model, tables), controller: None }));
-        let (sample_tx, samples) = sync_channel(SAMPLE_QUEUE);
+        let shared = Arc::new(Mutex::new(Shared {
+            supervisor: Supervisor::new(model, tables),
+            controller: None,
+            samples: VecDeque::with_capacity(SAMPLE_QUEUE),
+        }));
         let stop = Arc::new(AtomicBool::new(false));
         let clock = Instant::now();
+        // Phase changes go to stderr from a thread of their own: a blocked terminal must not
+        // hold up the 500 Hz loop.
+        let (log_tx, log_rx) = sync_channel::<String>(64);
+        std::thread::Builder::new().name("fame-dds-log".into()).spawn(move || {
+            for line in log_rx {
+                eprintln!("{line}");
+            }
+        })?;
         let thread = {
             let (shared, stop) = (shared.clone(), stop.clone());
             std::thread::Builder::new()
                 .name("fame-dds".into())
-                .spawn(move || dds_loop(&mut link, &shared, &sample_tx, &stop, clock))?
+                .spawn(move || dds_loop(&mut link, &shared, &stop, clock, &log_tx))?
         };
         let q0 = tables.default_pose();
         let n = q0.len();
@@ -126,7 +144,7 @@ impl DdsRobot {
             imu: ImuReading::level(),
             true_hand_forces_world_n: None,
         };
-        Ok(DdsRobot { shared, samples, latest, clock, stop, thread: Some(thread) })
+        Ok(DdsRobot { shared, latest, clock, stop, thread: Some(thread) })
     }
 
     fn now_s(&self) -> f64 {
@@ -138,9 +156,9 @@ impl DdsRobot {
 fn dds_loop(
     link: &mut ControllerLink,
     shared: &Mutex<Shared>,
-    samples: &SyncSender<(RobotState, f64)>,
     stop: &AtomicBool,
     clock: Instant,
+    log: &SyncSender<String>,
 ) {
     let mut last_sent_s = f64::NEG_INFINITY;
     let mut previous_tick: Option<u32> = None;
@@ -149,51 +167,60 @@ fn dds_loop(
         let stopping = stop.load(Ordering::SeqCst);
         let messages = link.take_all();
         let now_s = clock.elapsed().as_secs_f64();
-        let mut guard = shared.lock().expect("dds lock");
-        let shared = &mut *guard;
-        let mut fresh = false;
-        for m in messages {
-            if !m.crc_ok() || m.tick == 0 {
-                shared.supervisor.bad_crc(now_s);
-                continue;
+        let (outgoing, transitions) = {
+            let mut guard = shared.lock().expect("dds lock");
+            let shared = &mut *guard;
+            let mut fresh = false;
+            for m in messages {
+                if !m.crc_ok() || m.tick == 0 {
+                    shared.supervisor.bad_crc(now_s);
+                    continue;
+                }
+                // A state whose tick did not move on is a robot (or a bridge) that froze: it
+                // must not keep the watchdog fed.
+                if previous_tick == Some(m.tick) {
+                    continue;
+                }
+                let state = state_from_message(&m);
+                // The time since the previous state, from the robot's own tick (ms).
+                let dt_s =
+                    previous_tick.map_or(0.002, |p| f64::from(m.tick.wrapping_sub(p)) * 1e-3).clamp(0.0005, 0.02);
+                previous_tick = Some(m.tick);
+                shared.supervisor.valid_state(now_s, &state);
+                (mode_machine, answers_tick) = (m.mode_machine, m.tick);
+                fresh = true;
+                if shared.samples.len() == SAMPLE_QUEUE {
+                    shared.samples.pop_front();
+                }
+                shared.samples.push_back((state, dt_s));
             }
-            let state = state_from_message(&m);
-            // The time since the previous state, from the robot's own tick (ms).
-            let dt_s = previous_tick.map_or(0.002, |p| f64::from(m.tick.wrapping_sub(p)) * 1e-3).clamp(0.0005, 0.02);
-            previous_tick = Some(m.tick);
-            shared.supervisor.valid_state(now_s, &state);
-            (mode_machine, answers_tick) = (m.mode_machine, m.tick);
-            fresh = true;
-            // A control loop that fell behind loses the oldest samples, never blocks this thread.
-            if let Err(TrySendError::Disconnected(_)) = samples.try_send((state, dt_s)) {
-                return;
+            if stopping {
+                shared.supervisor.damp(now_s, "the server is stopping");
             }
+            let mut outgoing = None;
+            if fresh || now_s - last_sent_s >= RESEND_S {
+                let controller = shared.controller.as_ref().map(|(c, t)| (c, *t));
+                if let Some(command) = shared.supervisor.command(now_s, controller) {
+                    let phase = phase_code(shared.supervisor.phase.name());
+                    outgoing = Some(command_message(&command, mode_machine, answers_tick, phase));
+                }
+            }
+            (outgoing, std::mem::take(&mut shared.supervisor.transitions))
+        };
+        if let Some(message) = outgoing {
+            let _ = link.write(message);
+            last_sent_s = now_s;
+        }
+        for (t, phase, detail) in transitions {
+            let why = if detail.is_empty() { String::new() } else { format!(": {detail}") };
+            let _ = log.try_send(format!("fame serve: safety -> {phase} at {t:.3} s{why}"));
         }
         if stopping {
-            shared.supervisor.damp(now_s, "the server is stopping");
-        }
-        if fresh || now_s - last_sent_s >= RESEND_S {
-            let controller = shared.controller.as_ref().map(|(c, t)| (c, *t));
-            if let Some(command) = shared.supervisor.command(now_s, controller) {
-                let phase = phase_code(shared.supervisor.phase.name());
-                let _ = link.write(command_message(&command, mode_machine, answers_tick, phase));
-                last_sent_s = now_s;
-            }
-        }
-        // Every phase change goes to the server's log as it happens.
-        for (t, phase, detail) in shared.supervisor.transitions.drain(..) {
-            eprintln!(
-                "fame serve: safety -> {phase} at {t:.3} s{}",
-                if detail.is_empty() { String::new() } else { format!(": {detail}") }
-            );
-        }
-        drop(guard);
-        if stopping {
-            // A few more damping commands, then the link closes (best effort: none may be lost
-            // for good, each is a fresh full command).
+            // A few more damping commands, then the link closes (best effort: each is a fresh
+            // full command, none depends on another arriving).
             for _ in 0..10 {
                 std::thread::sleep(Duration::from_millis(2));
-                let command = JointCommand::damping(&vec![0.0; H12_MOTORS], super::safety::DAMPING_KD);
+                let command = JointCommand::damping(&[0.0; H12_MOTORS], super::safety::DAMPING_KD);
                 let _ = link.write(command_message(&command, mode_machine, answers_tick, phase_code("damping")));
             }
             return;
@@ -217,7 +244,8 @@ impl Robot for DdsRobot {
     }
 
     fn advance(&mut self, on_sample: &mut dyn FnMut(&RobotState, f64)) {
-        while let Ok((state, dt_s)) = self.samples.try_recv() {
+        let samples = std::mem::take(&mut self.shared.lock().expect("dds lock").samples);
+        for (state, dt_s) in samples {
             on_sample(&state, dt_s);
             self.latest = state;
         }
@@ -235,7 +263,8 @@ impl Supervised for DdsRobot {
     }
 
     fn status(&self) -> SafetyStatus {
-        self.shared.lock().expect("dds lock").supervisor.status(self.now_s())
+        let now = self.now_s();
+        self.shared.lock().expect("dds lock").supervisor.status(now)
     }
 }
 

@@ -247,6 +247,64 @@ mod tests {
         assert_eq!(LowState::default().compute_crc(), 0xd64b_b04a);
     }
 
+    /// A message with a distinct value in every field (so a field out of place changes the CRC),
+    /// against Unitree's own CRC: `unitree_sdk2py.utils.crc.CRC` 1.0.1 on its pure-Python path
+    /// (`_crc_py` over its own pack formats), with these values, gave 0x80db5e29 and 0xe4bbbe50.
+    #[test]
+    fn crcs_of_filled_messages_match_unitrees() {
+        let mut cmd = LowCmd { mode_pr: 1, mode_machine: 6, reserve: [7, 8, 9, 10], ..LowCmd::default() };
+        for (j, c) in cmd.motor_cmd.iter_mut().enumerate() {
+            // Computed in f64 and rounded once, as Python does before packing.
+            let k = j as f64;
+            let f = |v: f64| v as f32;
+            *c = MotorCmd {
+                mode: (j % 2) as u8,
+                q: f(0.01 * k),
+                dq: f(-0.02 * k),
+                tau: f(0.5 * k),
+                kp: f(10.0 + k),
+                kd: f(0.25 * k),
+                reserve: 1000 + j as u32,
+            };
+        }
+        assert_eq!(cmd.compute_crc(), 0x80db_5e29);
+        let mut state = LowState {
+            version: [3, 4],
+            mode_pr: 1,
+            mode_machine: 6,
+            tick: 123_456,
+            imu_state: ImuState {
+                quaternion: [0.9, 0.1, -0.2, 0.3],
+                gyroscope: [0.01, -0.02, 0.03],
+                accelerometer: [0.1, 0.2, 9.8],
+                rpy: [0.4, -0.5, 0.6],
+                temperature: -12,
+            },
+            reserve: [11, 12, 13, 14],
+            ..LowState::default()
+        };
+        for (j, m) in state.motor_state.iter_mut().enumerate() {
+            let (k, u) = (j as f64, j as u32);
+            let f = |v: f64| v as f32;
+            *m = MotorState {
+                mode: 1,
+                q: f(0.03 * k),
+                dq: f(-0.01 * k),
+                ddq: 0.5,
+                tau_est: f(0.2 * k),
+                temperature: [30 + j as i16, -(j as i16)],
+                vol: 50.5,
+                sensor: [u, 2 * u],
+                motorstate: 77 + u,
+                reserve: [u, u + 1, u + 2, u + 3],
+            };
+        }
+        for (k, w) in state.wireless_remote.iter_mut().enumerate() {
+            *w = k as u8;
+        }
+        assert_eq!(state.compute_crc(), 0xe4bb_be50);
+    }
+
     /// The crc field itself is not covered; any other field is, padding excluded.
     #[test]
     fn the_crc_covers_every_field_but_itself() {

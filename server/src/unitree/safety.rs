@@ -29,6 +29,9 @@ pub const ZERO_TORQUE_S: f64 = 0.5;
 pub const SOFT_MOVE_S: f64 = 2.0;
 /// Damping gain on every motor, N m s/rad.
 pub const DAMPING_KD: f64 = 8.0;
+/// The hand-over from the hold command to the controller's at start, s: the controller's first
+/// targets and gains may differ from the hold's.
+pub const START_BLEND_S: f64 = 0.5;
 /// How far past a URDF limit a joint may be before it counts as a fault, rad (the limits are the
 /// mechanical ones; a controller's targets are clamped inside them).
 pub const JOINT_LIMIT_MARGIN_RAD: f64 = 0.1;
@@ -36,11 +39,21 @@ pub const JOINT_LIMIT_MARGIN_RAD: f64 = 0.1;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Phase {
     WaitingForState,
-    ZeroTorque { since_s: f64 },
-    SoftMove { since_s: f64, from_rad: Vec<f64> },
+    ZeroTorque {
+        since_s: f64,
+    },
+    SoftMove {
+        since_s: f64,
+        from_rad: Vec<f64>,
+    },
     Hold,
-    Running,
-    Damping { reason: String },
+    /// The controller's commands, blended in from the hold command over [`START_BLEND_S`].
+    Running {
+        since_s: f64,
+    },
+    Damping {
+        reason: String,
+    },
 }
 
 impl Phase {
@@ -50,7 +63,7 @@ impl Phase {
             Phase::ZeroTorque { .. } => "zero_torque",
             Phase::SoftMove { .. } => "soft_move",
             Phase::Hold => "hold",
-            Phase::Running => "running",
+            Phase::Running { .. } => "running",
             Phase::Damping { .. } => "damping",
         }
     }
@@ -106,7 +119,7 @@ impl Supervisor {
         }
     }
 
-    /// A state message whose CRC did not match.
+    /// A state message whose CRC did not match (or that was unusable).
     pub fn bad_crc(&mut self, now_s: f64) {
         self.crc_errors += 1;
         self.crc_errors_in_a_row += 1;
@@ -116,7 +129,16 @@ impl Supervisor {
     }
 
     /// A valid state message.
+    /// A state message with a good CRC and a tick that moved on. A state with a non-finite
+    /// value counts as a bad one (it is not kept: a soft move starting from it would command
+    /// NaN targets with stiff gains).
     pub fn valid_state(&mut self, now_s: f64, state: &RobotState) {
+        let finite = state.q_rad.len() == self.default_rad.len()
+            && state.q_rad.iter().chain(&state.dq_radps).chain(&state.tau_est_nm).all(|v| v.is_finite());
+        if !finite {
+            self.bad_crc(now_s);
+            return;
+        }
         self.states += 1;
         self.crc_errors_in_a_row = 0;
         self.last_valid_s = Some(now_s);
@@ -124,11 +146,9 @@ impl Supervisor {
         if self.phase == Phase::WaitingForState {
             self.enter(now_s, Phase::ZeroTorque { since_s: now_s });
         }
-        if matches!(self.phase, Phase::SoftMove { .. } | Phase::Hold | Phase::Running) {
+        if matches!(self.phase, Phase::SoftMove { .. } | Phase::Hold | Phase::Running { .. }) {
             let beyond = state.q_rad.iter().enumerate().find(|&(j, q)| {
-                !q.is_finite()
-                    || *q < self.lower_rad[j] - JOINT_LIMIT_MARGIN_RAD
-                    || *q > self.upper_rad[j] + JOINT_LIMIT_MARGIN_RAD
+                *q < self.lower_rad[j] - JOINT_LIMIT_MARGIN_RAD || *q > self.upper_rad[j] + JOINT_LIMIT_MARGIN_RAD
             });
             if let Some((j, q)) = beyond {
                 self.damp(now_s, &format!("joint {j} at {q:.3} rad is beyond its limit"));
@@ -144,10 +164,10 @@ impl Supervisor {
             }
             OperatorRequest::Start => match self.phase {
                 Phase::Hold => {
-                    self.enter(now_s, Phase::Running);
+                    self.enter(now_s, Phase::Running { since_s: now_s });
                     Ok(())
                 }
-                Phase::Running => Ok(()),
+                Phase::Running { .. } => Ok(()),
                 _ => Err(format!("`start` works from `hold`; the robot is in `{}`", self.phase.name())),
             },
             OperatorRequest::Rearm => match self.phase {
@@ -184,17 +204,25 @@ impl Supervisor {
         {
             self.enter(now_s, Phase::Hold);
         }
-        if self.phase == Phase::Running {
+        if matches!(self.phase, Phase::Running { .. }) {
+            let n = self.default_rad.len();
             match controller {
                 Some((_, made_s)) if now_s - made_s > STALE_AFTER_S => {
                     self.damp(now_s, &format!("the controller's command is {:.0} ms old", (now_s - made_s) * 1e3))
                 }
                 Some((c, _)) if !c.is_finite() => self.damp(now_s, "the controller's command is not finite"),
+                Some((c, _))
+                    if [&c.q_target_rad, &c.dq_target_radps, &c.kp, &c.kd, &c.tau_ff_nm]
+                        .iter()
+                        .any(|v| v.len() != n) =>
+                {
+                    self.damp(now_s, "the controller's command has the wrong number of motors")
+                }
                 Some(_) => {}
                 None => self.damp(now_s, "no command from the controller"),
             }
         }
-        match &self.phase {
+        let command = match &self.phase {
             Phase::WaitingForState => None,
             Phase::ZeroTorque { .. } => Some(JointCommand::zero_torque(&self.last_q_rad)),
             Phase::SoftMove { since_s, from_rad } => {
@@ -208,9 +236,24 @@ impl Supervisor {
                 Some(c)
             }
             Phase::Hold => Some(self.hold_gains.clone()),
-            Phase::Running => controller.map(|(c, _)| c.clone()),
+            Phase::Running { since_s } => controller.map(|(c, _)| {
+                let w = ((now_s - since_s) / START_BLEND_S).clamp(0.0, 1.0);
+                blend(&self.hold_gains, c, w)
+            }),
             Phase::Damping { .. } => Some(JointCommand::damping(&self.last_q_rad, DAMPING_KD)),
+        };
+        // The last gate: nothing non-finite leaves, whatever the phase.
+        match command {
+            Some(c) if !c.is_finite() => {
+                self.damp(now_s, "a non-finite command was about to be sent");
+                Some(JointCommand::damping(&vec![0.0; self.default_rad.len()], DAMPING_KD))
+            }
+            other => other,
         }
+    }
+
+    pub fn is_running(&self) -> bool {
+        matches!(self.phase, Phase::Running { .. })
     }
 
     pub fn status(&self, now_s: f64) -> SafetyStatus {
@@ -225,8 +268,20 @@ impl Supervisor {
             detail,
             states: self.states,
             crc_errors: self.crc_errors,
-            state_age_ms: self.last_valid_s.map_or(f64::INFINITY, |t| (now_s - t) * 1e3),
+            state_age_ms: self.last_valid_s.map(|t| (now_s - t) * 1e3),
         }
+    }
+}
+
+/// `(1 - w) from + w to`, field by field.
+fn blend(from: &JointCommand, to: &JointCommand, w: f64) -> JointCommand {
+    let mix = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (1.0 - w) * x + w * y).collect();
+    JointCommand {
+        q_target_rad: mix(&from.q_target_rad, &to.q_target_rad),
+        dq_target_radps: mix(&from.dq_target_radps, &to.dq_target_radps),
+        kp: mix(&from.kp, &to.kp),
+        kd: mix(&from.kd, &to.kd),
+        tau_ff_nm: mix(&from.tau_ff_nm, &to.tau_ff_nm),
     }
 }
 
@@ -279,6 +334,12 @@ mod tests {
         assert_eq!(hold.q_target_rad, q0);
         assert!(hold.kp.iter().all(|k| *k > 0.0));
         s.request(t, OperatorRequest::Start).unwrap();
+        // The hand-over blends from the hold command: halfway at 0.25 s, the controller's at 0.5 s.
+        s.valid_state(t + 0.25, &state(q0.clone()));
+        let half = s.command(t + 0.25, Some((&controller, t + 0.25))).unwrap();
+        assert!((half.kp[0] - 0.5 * (hold.kp[0] + 1.0)).abs() < 1e-9, "{}", half.kp[0]);
+        let t = t + START_BLEND_S;
+        s.valid_state(t, &state(q0.clone()));
         assert_eq!(s.command(t, Some((&controller, t))).unwrap(), controller);
         // The state stops at `t`: still running at 98 ms, damping by 102 ms.
         let last = t;
@@ -330,6 +391,23 @@ mod tests {
         s.request(t, OperatorRequest::Start).unwrap();
         s.command(t, Some((&JointCommand::zero_torque(&q0), t - 0.15)));
         assert!(matches!(&s.phase, Phase::Damping { reason } if reason.contains("ms old")));
+
+        let (mut s, q0, t) = run_to_hold();
+        s.request(t, OperatorRequest::Start).unwrap();
+        s.command(t, Some((&JointCommand::zero_torque(&q0[..12]), t)));
+        assert!(matches!(&s.phase, Phase::Damping { reason } if reason.contains("number of motors")));
+
+        // A state with NaN is not kept: the soft move after a rearm starts from the last good one.
+        let (mut s, q0, t) = run_to_hold();
+        s.request(t, OperatorRequest::Damp("test".into())).unwrap();
+        let mut broken = q0.clone();
+        broken[5] = f64::NAN;
+        s.valid_state(t, &state(broken));
+        assert_eq!(s.crc_errors, 1);
+        s.request(t, OperatorRequest::Rearm).unwrap();
+        let c = s.command(t + 0.05, None).unwrap();
+        assert_eq!(s.phase.name(), "soft_move");
+        assert!(c.is_finite() && c.kp[5] > 0.0);
 
         let (mut s, _, t) = run_to_hold();
         s.request(t, OperatorRequest::Damp("e-stop".into())).unwrap();

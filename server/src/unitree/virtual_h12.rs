@@ -146,8 +146,13 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
     let start = Instant::now();
     let mut next = start;
     let mut tick: u32 = 0;
+    // Commands with the instant they were read: the loop looks for them every 200 µs while it
+    // waits for the next state, so the latency is not rounded up to the 2 ms period.
+    let mut received: Vec<(LowCmd, Instant)> = Vec::new();
     loop {
-        for m in link.take_all() {
+        let now = Instant::now();
+        received.extend(link.take_all().into_iter().map(|m| (m, now)));
+        for (m, received_at) in received.drain(..) {
             if m.crc != m.compute_crc() {
                 report.commands_bad_crc += 1;
                 continue;
@@ -158,7 +163,7 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
                 continue;
             }
             if let Some((_, at)) = published.iter().find(|(t, _)| *t == m.reserve[0]) {
-                latencies_ms.push(at.elapsed().as_secs_f64() * 1e3);
+                latencies_ms.push((received_at - *at).as_secs_f64() * 1e3);
             }
             let lowered = options.gantry != Gantry::UntilRunning || m.reserve[1] == super::client::PHASE_CODE_RUNNING;
             sim.set_command(command);
@@ -192,8 +197,15 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
         let now = Instant::now();
         if now > next + Duration::from_millis(20) {
             next = now; // far behind (the machine stalled): no burst to catch up
-        } else if next > now {
-            std::thread::sleep(next - now);
+        }
+        loop {
+            let now = Instant::now();
+            if now >= next {
+                break;
+            }
+            std::thread::sleep((next - now).min(Duration::from_micros(200)));
+            let at = Instant::now();
+            received.extend(link.take_all().into_iter().map(|m| (m, at)));
         }
     }
     latencies_ms.sort_by(f64::total_cmp);
