@@ -183,8 +183,8 @@ fn switching_blends_without_a_jump() {
     let before = tick(&mut control, &mut sim, &targets).1.command;
     // What the fixture alone would command at the switch, from the same state.
     let mut solo = PolicyController::new("solo", PolicyBundle::load(&dir).unwrap(), tables);
-    let state = sim.state();
-    let sensors = Sensors { true_hand_forces_world_n: None, ..state.sensors() };
+    let measured = sim.state().measured();
+    let sensors = Sensors { true_hand_forces_world_n: None, ..Sensors::from_state(&measured) };
     let input = fame::control::TickInput { sensors, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     let alone = solo.tick(&input).unwrap().command;
     control.switch_to("fixture").unwrap();

@@ -4,6 +4,7 @@
 //! Data flows top to bottom: [`model`] (the description) → [`dynamics`] (kinematics, Jacobians,
 //! RNEA) → [`estimator`] (hand forces from joint torques) and [`ik`] (hand targets → arm angles).
 
+pub mod backends;
 pub mod bench;
 pub mod closed_loop;
 pub mod control;

@@ -664,9 +664,9 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             allowed_hosts: a.allowed_hosts,
             robot: match a.robot.as_str() {
                 "dds" => {
-                    fame::robot::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
+                    fame::backends::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
                 }
-                _ => fame::robot::RobotChoice::Simulated,
+                _ => fame::backends::RobotChoice::Simulated,
             },
         }
     }

@@ -229,22 +229,3 @@ pub fn view_of(robot: &mut dyn Robot, measured: &RobotState) -> RobotView {
         }
     }
 }
-
-/// Which robot a server drives.
-#[derive(Clone, Debug, PartialEq)]
-pub enum RobotChoice {
-    /// The simulator (with ground truth, forces, pushes).
-    Simulated,
-    /// A real H1_2 (or `fame virtual-h12`) over Unitree's DDS interface.
-    Dds(crate::unitree::DdsConfig),
-}
-
-/// Opens the chosen robot (`seed`: the simulator's).
-pub fn open(choice: &RobotChoice, seed: u64) -> anyhow::Result<Box<dyn Robot>> {
-    Ok(match choice {
-        RobotChoice::Simulated => {
-            Box::new(crate::sim::Simulator::h12(crate::sim::SimConfig { seed, ..Default::default() })?)
-        }
-        RobotChoice::Dds(config) => Box::new(crate::unitree::DdsRobot::connect(config)?),
-    })
-}

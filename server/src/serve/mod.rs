@@ -34,7 +34,7 @@ pub struct ServeOptions {
     pub meshes: Option<PathBuf>,
     pub policies: PathBuf,
     /// The simulated robot, or a real one over DDS.
-    pub robot: crate::robot::RobotChoice,
+    pub robot: crate::backends::RobotChoice,
     /// The controller at start; default: [`default_controller`].
     pub controller: Option<String>,
     pub seed: u64,
@@ -56,7 +56,7 @@ impl ServeOptions {
             addr: ([127, 0, 0, 1], 0).into(),
             meshes: None,
             policies,
-            robot: crate::robot::RobotChoice::Simulated,
+            robot: crate::backends::RobotChoice::Simulated,
             controller: None,
             seed: 1,
             rerun: None,
@@ -154,7 +154,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
             seed: options.seed,
             recordings: options.recordings.clone(),
         },
-        crate::robot::open(&options.robot, options.seed)?,
+        crate::backends::open(&options.robot, options.seed)?,
     )?;
     let controllers = session.controller_names();
     let model = urdf::h12_with(&urdf::LoadOptions { base_dir: None, mesh_dir: options.meshes.clone() })?;

@@ -489,17 +489,6 @@ impl SimState {
             true_hand_forces_world_n: Some(self.hand_forces_world_n),
         }
     }
-
-    /// The sensors as the control side reads them, with the true hand forces.
-    pub fn sensors(&self) -> crate::control::Sensors<'_> {
-        crate::control::Sensors {
-            q_rad: &self.q_rad,
-            dq_radps: &self.dq_radps,
-            tau_nm: &self.tau_measured_nm,
-            imu: &self.imu,
-            true_hand_forces_world_n: Some(self.hand_forces_world_n),
-        }
-    }
 }
 
 /// The simulator as a robot: a control period is [`DECIMATION`] physics steps, the sensors

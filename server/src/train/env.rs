@@ -460,7 +460,8 @@ impl StandEnv {
             base_height_m: self.base_height_command_m,
             velocity_command: [0.0; 3],
         };
-        let input = TickInput { sensors: s.sensors(), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
+        let input =
+            TickInput { sensors: sim_sensors(s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
         let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
         let scale = self.manifest.action.scale;
         match expert.tick(&input) {
@@ -648,6 +649,18 @@ impl VecEnv {
             results = handles.into_iter().map(|h| h.join().expect("env thread")).collect();
         });
         results.into_iter().flatten().collect()
+    }
+}
+
+/// The simulator's sensors as the control side reads them, with the true hand forces (the
+/// expert is privileged), without copying the state.
+fn sim_sensors(s: &crate::sim::SimState) -> crate::control::Sensors<'_> {
+    crate::control::Sensors {
+        q_rad: &s.q_rad,
+        dq_radps: &s.dq_radps,
+        tau_nm: &s.tau_measured_nm,
+        imu: &s.imu,
+        true_hand_forces_world_n: Some(s.hand_forces_world_n),
     }
 }
 
