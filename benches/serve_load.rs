@@ -45,6 +45,10 @@ fn main() {
                     tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/ws?token={token}"), None, true)
                         .await
                         .unwrap();
+                // Viewer 0 drives: it takes the one controlling seat from whoever connected first.
+                if v == 0 {
+                    ws.send(Message::Text(r#"{"type":"take_over"}"#.into())).await.unwrap();
+                }
                 let start = Instant::now();
                 let mut frames = 0usize;
                 let mut latencies = Vec::new();

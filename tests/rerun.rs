@@ -185,3 +185,45 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
     assert_eq!(e["/world/robot/pelvis/visual_0"]["static"], true, "geometry arrived");
     assert!(rows(e, "/events") >= 1, "the load event arrived");
 }
+
+/// A recording stops by itself at its cap (here 1.5 s; by default 10 min or 500 MB): every viewer
+/// is told why, the file is announced once flushed, and it holds about the capped time.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_stops_at_its_cap() {
+    let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-capped");
+    let _ = std::fs::remove_dir_all(&recordings);
+    let options = fame::serve::ServeOptions {
+        recording_cap: (1.5, 500_000_000),
+        ..fame::serve::ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone())
+    };
+    let server = fame::serve::start(&options).await.unwrap();
+    let mut c = ws::Client::connect(&server).await;
+    let start = c.apply(json!({"type": "record", "enabled": true})).await;
+    assert!(start["recording"].as_str().unwrap().starts_with("session-"));
+    let began = std::time::Instant::now();
+    let (mut notice, mut saved) = (None, None);
+    while saved.is_none() {
+        assert!(began.elapsed() < Duration::from_secs(10), "the recording did not stop at its cap");
+        let m = c.next_message().await;
+        if m["type"] == "event" && m["event"] == "notice" {
+            notice = m["message"].as_str().map(str::to_string);
+        }
+        if m["type"] == "event" && m["event"] == "recording_saved" {
+            saved = Some(m);
+        }
+    }
+    let stopped_after = began.elapsed().as_secs_f64();
+    let notice = notice.expect("a notice says why");
+    assert!(notice.contains("time cap"), "{notice}");
+    assert!((1.4..4.0).contains(&stopped_after), "stopped {stopped_after:.2} s after it began");
+    let frame = c.frame_after(Duration::from_millis(100)).await;
+    assert!(frame["recording"].is_null(), "the frame still shows a recording: {}", frame["recording"]);
+    let saved = saved.unwrap();
+    let recording = read(&recordings.join(saved["file"].as_str().unwrap()));
+    let pelvis = rows(&recording["entities"], "/world/robot/pelvis");
+    // 1.5 s at 50 Hz, give or take the ticks around the start and the stop.
+    assert!((60..=90).contains(&pelvis), "{pelvis} ticks recorded");
+    // Stopping again is refused: nothing is recording.
+    let again = c.request(json!({"type": "record", "enabled": false})).await;
+    assert!(again["message"].as_str().unwrap().contains("not recording"), "{again}");
+}

@@ -428,3 +428,37 @@ async fn floods_are_rate_limited_and_viewers_capped() {
         }
     }
 }
+
+/// One controlling seat: of two viewers with the token the first drives and the second is told
+/// how to take over; after `take_over` the roles swap and both hear of it; when the holder leaves,
+/// the other's next command takes the free seat.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_viewer_controls_at_a_time_and_another_may_take_over() {
+    let srv = server(PathBuf::from("no-such-policies"), None).await;
+    let mut first = Client::connect(&srv).await;
+    let mut second = Client::connect(&srv).await;
+    first.ok(json!({"type": "base_height", "value": 0.9})).await;
+    let refused = second.request(json!({"type": "base_height", "value": 0.8})).await;
+    assert_eq!(refused["type"], "error", "{refused}");
+    assert!(refused["message"].as_str().unwrap().contains("take_over"), "{refused}");
+    let frame = second.frame_after(Duration::from_millis(100)).await;
+    assert!((f(&frame["base_height_command_m"]) - 0.9).abs() < 1e-6, "the refused command changed h_cmd");
+
+    second.ok(json!({"type": "take_over"})).await;
+    // The previous holder hears who took over.
+    let told = loop {
+        let m = first.next_message().await;
+        if m["type"] == "event" && m["event"] == "control" {
+            break m;
+        }
+    };
+    assert!(told["holder"].is_u64() && told["previous"].is_u64() && told["holder"] != told["previous"], "{told}");
+    second.ok(json!({"type": "base_height", "value": 0.8})).await;
+    let now_refused = first.request(json!({"type": "base_height", "value": 1.0})).await;
+    assert!(now_refused["message"].as_str().unwrap().contains("take_over"), "{now_refused}");
+
+    // The holder leaves: the seat is free, and the other viewer's next command takes it.
+    drop(second);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    first.ok(json!({"type": "base_height", "value": 1.0})).await;
+}

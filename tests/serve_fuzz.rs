@@ -63,6 +63,11 @@ fn value(rng: &mut StdRng, depth: usize) -> Value {
 
 /// One hostile message: text, or a binary frame.
 fn hostile(rng: &mut StdRng) -> Message {
+    // One in twenty takes the controlling seat: the ten fuzzers pass it around, so each one's
+    // commands reach the robot part of the time and are refused (with a clear error) otherwise.
+    if rng.random_range(0..20) == 0 {
+        return Message::Text(r#"{"type":"take_over"}"#.into());
+    }
     let types = types();
     let kind = types[rng.random_range(0..types.len())];
     let text = match rng.random_range(0..10) {

@@ -144,6 +144,12 @@ struct ServeArgs {
     /// Folder for the UI's recordings (record button).
     #[arg(long, default_value = "recordings")]
     recordings: PathBuf,
+    /// A recording stops by itself after this many seconds ...
+    #[arg(long, default_value_t = 600.0)]
+    recording_max_s: f64,
+    /// ... or once its file is this large, MB.
+    #[arg(long, default_value_t = 500.0)]
+    recording_max_mb: f64,
     /// The control token (default: a random one, printed in the control URL; required to bind an
     /// address other than loopback). Viewers without it only watch.
     #[arg(long, env = "FAME_TOKEN", hide_env_values = true)]
@@ -660,6 +666,7 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             seed: a.seed,
             rerun: a.rerun,
             recordings: a.recordings,
+            recording_cap: (a.recording_max_s, (a.recording_max_mb * 1e6) as u64),
             token: a.token,
             allowed_hosts: a.allowed_hosts,
             robot: match a.robot.as_str() {

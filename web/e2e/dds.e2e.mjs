@@ -43,7 +43,10 @@ try {
   const panelShown = await until(() => !document.getElementById('safety-panel').hidden);
   const held = await until(() => document.getElementById('safety-state').textContent === 'hold', 15000);
   const s = await state();
-  const disabled = await page.evaluate(() => ['pause', 'reset', 'push', 'oracle'].map((id) => document.getElementById(id).disabled));
+  const disabled = await page.evaluate(() => [
+    ...['pause', 'reset', 'push', 'oracle'].map((id) => document.getElementById(id).disabled),
+    [...document.querySelectorAll('#hand-forces-panel button')].every((b) => b.disabled),
+  ]);
   const noTruth = await page.evaluate(() => document.getElementById('force-errors').textContent);
   check('real robot panel reaches hold', panelShown && held, { robot: s.robot, safety: s.safety?.state });
   check('simulator controls disabled', disabled.every(Boolean), disabled);

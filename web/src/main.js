@@ -37,13 +37,23 @@ function connect() {
   };
 }
 
-/** Whether this page controls the robot or only watches (the server decides, by the token). */
+/** Whether this page controls the robot or only watches (the server decides, by the token), and
+ * who holds the one controlling seat. */
 function onAccess(msg) {
   fame.control = msg.control;
-  $('access').textContent = msg.control ? 'control' : 'view only';
-  $('access').className = msg.control ? 'access control' : 'access';
+  fame.viewer = msg.viewer;
   $('access').title = msg.why;
+  showSeat(msg.holder);
   if (!msg.control) toast(msg.why, 'warning');
+}
+
+/** The header's access badge: control, another viewer controls (with Take over), or view only. */
+function showSeat(holder) {
+  fame.holder = holder;
+  const mine = fame.control && holder === fame.viewer;
+  $('access').textContent = !fame.control ? 'view only' : mine ? 'control' : `viewer ${holder ?? '–'} controls`;
+  $('access').className = mine ? 'access control' : 'access';
+  $('take-over').hidden = !fame.control || mine;
 }
 
 function setConnected(on) {
@@ -142,6 +152,7 @@ function buildSimulationControls(hello) {
   $('controller').onchange = (e) => send({ type: 'controller', name: e.target.value });
   $('pause').onclick = () => send({ type: fame.state?.paused ? 'resume' : 'pause' });
   $('safety-start').onclick = () => send({ type: 'safety', action: 'start' });
+  $('take-over').onclick = () => send({ type: 'take_over' });
   $('safety-damp').onclick = () => send({ type: 'safety', action: 'damp' });
   $('safety-rearm').onclick = () => send({ type: 'safety', action: 'rearm' });
   $('step').onclick = () => send({ type: 'step', ticks: 1 });
@@ -261,6 +272,10 @@ function onEvent(msg) {
     el.appendChild(link);
   } else if (msg.event === 'recording_failed') {
     toast(`recording failed: ${msg.message}`, 'error');
+  } else if (msg.event === 'control') {
+    const was = fame.holder === fame.viewer;
+    showSeat(msg.holder);
+    if (was && msg.holder !== fame.viewer && msg.holder != null) toast(`viewer ${msg.holder} took over control`, 'warning');
   } else if (msg.event === 'notice') {
     toast(msg.message, 'warning');
   }
@@ -337,6 +352,8 @@ function showRobotKind(s) {
   $('safety-panel').hidden = !real;
   $('simulation-title').textContent = real ? 'Controller' : 'Simulation';
   for (const id of ['pause', 'step', 'speed', 'reset', 'reset-preset', 'reset-clear', 'oracle', 'push']) $(id).disabled = real || (id === 'step' && !s.paused);
+  // Forces are applied by the simulator: on a real robot the whole panel is off.
+  for (const el of document.querySelectorAll('#hand-forces-panel input, #hand-forces-panel button')) el.disabled = real;
   document.body.classList.toggle('no-truth', !s.ground_truth);
   if (!real || !s.safety) return;
   const f = s.safety;

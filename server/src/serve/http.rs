@@ -208,27 +208,43 @@ async fn websocket(
             .into_response();
     };
     upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| async move {
-        // Counted while connected, released however the connection ends (a panic included).
-        let _controlling = control.then(|| ControllingSeat::take(&s.robot.controlling));
-        viewer(socket, s, control).await;
+        // A token viewer holds the controlling seat if it is free; the seat is let go however the
+        // connection ends (a panic included).
+        let id = s.robot.seat.new_viewer();
+        let _holding = control.then(|| {
+            s.robot.seat.claim(id);
+            HeldSeat { seat: s.robot.seat.clone(), viewer: id, events: s.robot.events.clone() }
+        });
+        viewer(socket, s, control, id).await;
         drop(seat);
     })
 }
 
-/// One controlling viewer, counted for the real robot's "someone can stop it" check.
-struct ControllingSeat(Arc<std::sync::atomic::AtomicUsize>);
+/// A token viewer's claim on the controlling seat, let go when its connection ends.
+struct HeldSeat {
+    seat: Arc<super::robot_thread::ControlSeat>,
+    viewer: u64,
+    events: tokio::sync::broadcast::Sender<Arc<str>>,
+}
 
-impl ControllingSeat {
-    fn take(count: &Arc<std::sync::atomic::AtomicUsize>) -> ControllingSeat {
-        count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        ControllingSeat(count.clone())
+impl Drop for HeldSeat {
+    fn drop(&mut self) {
+        if self.seat.release(self.viewer) {
+            let _ = self.events.send(seat_event(None, Some(self.viewer)));
+        }
     }
 }
 
-impl Drop for ControllingSeat {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
-    }
+/// The `control` event every viewer gets when the seat changes hands.
+fn seat_event(holder: Option<u64>, previous: Option<u64>) -> Arc<str> {
+    super::robot_thread::event("control", serde_json::json!({ "holder": holder, "previous": previous }))
+}
+
+/// What a token viewer that does not hold the seat is told.
+fn not_holding(holder: u64) -> String {
+    format!(
+        "viewer {holder} controls the robot now; send {{\"type\":\"take_over\"}} (the UI's Take over button) to take control"
+    )
 }
 
 /// Why a viewer without the token cannot change anything, and how to get control.
@@ -266,12 +282,13 @@ fn close_for(error: &axum::Error) -> (u16, String) {
 /// One browser: a writer that forwards frames, events and replies, and a reader that turns
 /// messages into commands. When the reader ends, the writer sends what was queued (a close frame
 /// with its reason among it) and ends; when the writer ends, so does the reader.
-async fn viewer(socket: WebSocket, state: AppState, control: bool) {
+async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
     let (mut sink, mut stream) = socket.split();
     let (reply_tx, mut reply_rx) = mpsc::channel::<Outgoing>(REPLY_QUEUE);
     let mut frames = state.robot.frames.clone();
     let mut events = state.robot.events.subscribe();
     let hello = state.hello.clone();
+    let seat_holder = state.robot.seat.holder();
     let writer = async move {
         if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
             return;
@@ -279,7 +296,9 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool) {
         let access = serde_json::json!({
             "type": "access",
             "control": control,
-            "why": if control { "this viewer controls the robot" } else { READ_ONLY },
+            "viewer": id,
+            "holder": seat_holder,
+            "why": if control { "this viewer may control the robot (one at a time)" } else { READ_ONLY },
         });
         if sink.send(Message::Text(access.to_string().into())).await.is_err() {
             return;
@@ -346,9 +365,20 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool) {
                 }
                 continue;
             }
+            let seat = &state.robot.seat;
             let reply = match protocol::parse(text.as_str()) {
                 Err((id, why)) => protocol::error_message(&id, &why),
                 Ok(request) if !control => protocol::error_message(&request.id, READ_ONLY),
+                Ok(request) if request.message == protocol::ClientMessage::TakeOver {} => {
+                    let previous = seat.take_over(id);
+                    if previous != Some(id) {
+                        let _ = state.robot.events.send(seat_event(Some(id), previous));
+                    }
+                    protocol::ack_message(&request.id, &protocol::Ack { warnings: Vec::new(), seq: 0 })
+                }
+                Ok(request) if seat.claim(id) != Some(id) => {
+                    protocol::error_message(&request.id, &not_holding(seat.holder().unwrap_or(0)))
+                }
                 Ok(request) => {
                     let (tx, rx) = oneshot::channel();
                     if commands.send(Envelope { message: request.message, reply: tx }).is_err() {

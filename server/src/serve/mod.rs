@@ -9,9 +9,11 @@
 //! everything and is read-only (its commands get an error that says how to get control). The
 //! WebSocket refuses a browser `Origin` other than the server's own, and every request whose
 //! `Host` is not the server's (DNS rebinding). Binding an address other than loopback needs a
-//! token chosen by the operator (`--token` or `FAME_TOKEN`), to share with the lab. Commands from
-//! every controlling viewer are applied in arrival order and every viewer sees the result in the
-//! next frame.
+//! token chosen by the operator (`--token` or `FAME_TOKEN`), to share with the lab. Of the viewers
+//! with the token one holds the controlling seat at a time (the first to connect; another sends
+//! `take_over`, and every viewer is told); its commands are applied in arrival order and every
+//! viewer sees the result in the next frame. On a real robot, the seat passing or emptying while
+//! the controller runs means damping.
 
 pub mod assets;
 pub mod http;
@@ -42,6 +44,8 @@ pub struct ServeOptions {
     pub rerun: Option<crate::rerun_log::RerunTarget>,
     /// Where the UI's record button writes `.rrd` files.
     pub recordings: PathBuf,
+    /// When a recording stops by itself: (seconds, bytes).
+    pub recording_cap: (f64, u64),
     /// The control token; none: a random one (loopback only).
     pub token: Option<String>,
     /// Host names besides the bound address, `localhost` and the loopback addresses under which
@@ -57,6 +61,7 @@ impl ServeOptions {
             meshes: None,
             policies,
             robot: crate::backends::RobotChoice::Simulated,
+            recording_cap: (session::limits::RECORDING_S, session::limits::RECORDING_BYTES),
             controller: None,
             seed: 1,
             rerun: None,
@@ -153,6 +158,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
             controller: controller.clone(),
             seed: options.seed,
             recordings: options.recordings.clone(),
+            recording_cap: options.recording_cap,
         },
         crate::backends::open(&options.robot, options.seed)?,
     )?;

@@ -121,6 +121,9 @@ pub enum ClientMessage {
     Safety {
         action: SafetyAction,
     },
+    /// Take the controlling seat from the viewer that holds it (handled by the connection, not
+    /// the robot; every viewer gets a `control` event).
+    TakeOver {},
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
@@ -173,7 +176,7 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
 }
 
 /// The `type`s of [`ClientMessage`], as they are spelled on the wire.
-pub const MESSAGE_TYPES: [&str; 21] = [
+pub const MESSAGE_TYPES: [&str; 22] = [
     "hand_target",
     "joint",
     "upper_body",
@@ -195,6 +198,7 @@ pub const MESSAGE_TYPES: [&str; 21] = [
     "record",
     "probe",
     "safety",
+    "take_over",
 ];
 
 /// JSON has no NaN or infinity, but a number too large for f64 parses as infinite, and `null`

@@ -82,6 +82,61 @@ impl Recent {
     }
 }
 
+/// One controlling seat at a time: of the viewers with the token, one drives (the first to
+/// connect, or the one that last took over); the others see everything and may take over, which
+/// every viewer is told. On a real robot, the seat passing or emptying while the controller runs
+/// means damping (see `spawn`).
+#[derive(Default)]
+pub struct ControlSeat {
+    /// (holder, take-overs so far).
+    state: Mutex<(Option<u64>, u64)>,
+    next_viewer: std::sync::atomic::AtomicU64,
+}
+
+impl ControlSeat {
+    /// A fresh id for a connecting viewer.
+    pub fn new_viewer(&self) -> u64 {
+        self.next_viewer.fetch_add(1, Ordering::SeqCst) + 1
+    }
+
+    /// Takes the seat if it is free; the holder after the call.
+    pub fn claim(&self, viewer: u64) -> Option<u64> {
+        let mut s = self.state.lock().expect("seat lock");
+        if s.0.is_none() {
+            s.0 = Some(viewer);
+        }
+        s.0
+    }
+
+    /// Takes the seat from whoever holds it; the previous holder.
+    pub fn take_over(&self, viewer: u64) -> Option<u64> {
+        let mut s = self.state.lock().expect("seat lock");
+        let previous = s.0.replace(viewer);
+        if previous.is_some_and(|p| p != viewer) {
+            s.1 += 1;
+        }
+        previous
+    }
+
+    /// Frees the seat if `viewer` holds it (it disconnected); whether it did.
+    pub fn release(&self, viewer: u64) -> bool {
+        let mut s = self.state.lock().expect("seat lock");
+        let held = s.0 == Some(viewer);
+        if held {
+            s.0 = None;
+        }
+        held
+    }
+
+    pub fn holder(&self) -> Option<u64> {
+        self.state.lock().expect("seat lock").0
+    }
+
+    fn holder_and_handovers(&self) -> (Option<u64>, u64) {
+        *self.state.lock().expect("seat lock")
+    }
+}
+
 /// What the network side holds to talk to the robot thread.
 #[derive(Clone)]
 pub struct RobotHandle {
@@ -89,8 +144,8 @@ pub struct RobotHandle {
     pub frames: watch::Receiver<Arc<str>>,
     pub events: broadcast::Sender<Arc<str>>,
     stats: Arc<Mutex<Recent>>,
-    /// Viewers connected with control now: when the last one goes, a real robot goes to damping.
-    pub controlling: Arc<std::sync::atomic::AtomicUsize>,
+    /// The one controlling seat: which token-holding viewer drives now.
+    pub seat: Arc<ControlSeat>,
     /// Set when the server stops (Ctrl-C): a real robot goes to damping at the next period.
     pub stopping: Arc<std::sync::atomic::AtomicBool>,
 }
@@ -111,14 +166,14 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
     let (frame_tx, frame_rx) = watch::channel::<Arc<str>>(first.into());
     let (event_tx, _) = broadcast::channel::<Arc<str>>(64);
     let stats = Arc::new(Mutex::new(Recent::default()));
-    let controlling = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let seat = Arc::new(ControlSeat::default());
     let stopping = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let handle = RobotHandle {
         commands: command_tx,
         frames: frame_rx,
         events: event_tx.clone(),
         stats: stats.clone(),
-        controlling: controlling.clone(),
+        seat: seat.clone(),
         stopping: stopping.clone(),
     };
     let thread = std::thread::Builder::new()
@@ -126,12 +181,19 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
         .spawn(move || {
             let mut next = Instant::now();
             let mut last_wake = Instant::now();
+            let mut seen_handovers = 0u64;
             loop {
                 // A real robot runs its controller only while someone can stop it from a browser:
                 // checked every period, not only on the last disconnect (a viewer that starts
                 // the robot and leaves within one period is caught too).
-                if controlling.load(Ordering::SeqCst) == 0 {
-                    session.damp_if_running("no controlling viewer is connected");
+                let (holder, handovers) = seat.holder_and_handovers();
+                if holder.is_none() {
+                    session.damp_if_running("no viewer holds the controlling seat");
+                }
+                // Whoever takes over a running real robot starts it again themselves.
+                if handovers != seen_handovers {
+                    seen_handovers = handovers;
+                    session.damp_if_running("the controlling seat passed to another viewer");
                 }
                 if stopping.load(Ordering::SeqCst) {
                     session.damp("the server is stopping");
@@ -162,6 +224,9 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                 }
                 let compute = Instant::now();
                 session.advance_wall_period();
+                if let Some(done) = session.capped_recording.take() {
+                    announce_recording(done, event_tx.clone());
+                }
                 for notice in session.notices.drain(..) {
                     let _ = event_tx.send(event("notice", serde_json::json!({ "message": notice })));
                 }

@@ -43,6 +43,10 @@ pub mod limits {
     pub const MESSAGE_BURST: f64 = 200.0;
     /// Most control ticks of one `step`.
     pub const STEP_TICKS: u32 = 500;
+    /// A recording stops by itself after this long, s, or once its file is this large, bytes
+    /// (the logger writes about 0.75 MB/s: 10 min is about 450 MB).
+    pub const RECORDING_S: f64 = 600.0;
+    pub const RECORDING_BYTES: u64 = 500_000_000;
     /// Envelope probe: most directions, largest probe force, N.
     pub const PROBE_DIRECTIONS: usize = 64;
     pub const PROBE_FORCE_N: f64 = 200.0;
@@ -58,6 +62,9 @@ pub struct SessionOptions {
     pub seed: u64,
     /// Where the record button writes its `.rrd` files.
     pub recordings: std::path::PathBuf,
+    /// When a recording stops by itself: (seconds, bytes); default [`limits::RECORDING_S`],
+    /// [`limits::RECORDING_BYTES`].
+    pub recording_cap: (f64, u64),
 }
 
 /// Per hand: IK chain and workspace.
@@ -117,8 +124,12 @@ pub struct Session {
     pub notices: Vec<String>,
     logger: Option<RerunLogger>,
     recordings: std::path::PathBuf,
-    /// The session file being written by the record button.
+    /// The session file being written by the record button, and since when.
     pub recording: Option<std::path::PathBuf>,
+    recording_since: Option<std::time::Instant>,
+    recording_cap: (f64, u64),
+    /// A recording that stopped at its cap: the robot thread announces it when flushed.
+    pub capped_recording: Option<std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>>,
 }
 
 /// What a command asks beyond the session's state change.
@@ -178,6 +189,9 @@ impl Session {
             logger: None,
             recordings: options.recordings.clone(),
             recording: None,
+            recording_since: None,
+            recording_cap: options.recording_cap,
+            capped_recording: None,
         };
         if session.robot.simulated().is_some() {
             session.reset_to(&session.targets.upper_body_rad.clone());
@@ -294,7 +308,32 @@ impl Session {
             logger.sample(Sample::from_tick(&view, &state, &report, &self.targets));
         }
         self.last = Some((state, report, view));
+        self.cap_recording();
         self.last_tick_compute_s = start.elapsed().as_secs_f64();
+    }
+
+    /// Stops the recording once it has run or grown past its cap (default [`limits::RECORDING_S`],
+    /// [`limits::RECORDING_BYTES`]); every viewer is told, and the file is announced once flushed.
+    fn cap_recording(&mut self) {
+        let (Some(path), Some(since), Some(logger)) = (&self.recording, self.recording_since, &self.logger) else {
+            return;
+        };
+        let (cap_s, cap_bytes) = self.recording_cap;
+        let elapsed_s = since.elapsed().as_secs_f64();
+        // One stat a tick: a few µs.
+        let bytes = std::fs::metadata(path).map_or(0, |m| m.len());
+        if elapsed_s < cap_s && bytes < cap_bytes {
+            return;
+        }
+        let why = if elapsed_s >= cap_s {
+            format!("the recording stopped at its time cap ({cap_s:.0} s)")
+        } else {
+            format!("the recording stopped at its size cap ({} MB)", cap_bytes / 1_000_000)
+        };
+        self.capped_recording = Some(logger.stop_file());
+        self.recording = None;
+        self.recording_since = None;
+        self.notices.push(why);
     }
 
     /// The simulator, or the error a simulator-only command gets on a real robot.
@@ -439,6 +478,8 @@ impl Session {
                 }
                 self.control.oracle_forces = *enabled
             }
+            // The connection handles it before a command gets here.
+            ClientMessage::TakeOver {} => {}
             ClientMessage::Safety { action } => {
                 let request = match action {
                     SafetyAction::Start => OperatorRequest::Start,
@@ -484,12 +525,14 @@ impl Session {
                 logger.start_file(path.clone())?;
                 self.log_forces();
                 self.recording = Some(path);
+                self.recording_since = Some(std::time::Instant::now());
             }
             ClientMessage::Record { enabled: false } => {
                 let logger = self.logger.as_ref().ok_or("this server has no Rerun logger")?;
                 if self.recording.take().is_none() {
                     return Err("not recording".into());
                 }
+                self.recording_since = None;
                 effect = Effect::RecordingStopping(logger.stop_file());
             }
             ClientMessage::Probe { hands, directions, max_force } => {
