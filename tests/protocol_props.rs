@@ -19,16 +19,32 @@ fn json_value() -> impl Strategy<Value = Value> {
         any::<bool>().prop_map(Value::Bool),
         number,
         ".{0,40}".prop_map(Value::String),
-        prop::sample::select(vec!["left", "right", "both", "C1", "nominal", "NaN", "Infinity"])
-            .prop_map(|s| json!(s)),
+        prop::sample::select(vec!["left", "right", "both", "C1", "nominal", "NaN", "Infinity"]).prop_map(|s| json!(s)),
     ];
     leaf.prop_recursive(4, 64, 8, |inner| {
         prop_oneof![
             prop::collection::vec(inner.clone(), 0..6).prop_map(Value::Array),
             prop::collection::btree_map(
                 prop::sample::select(vec![
-                    "type", "hand", "hands", "force", "position", "value", "velocity", "q", "name", "ticks",
-                    "mass_kg", "enabled", "preset", "clear_forces", "directions", "max_force", "action", "id", "x",
+                    "type",
+                    "hand",
+                    "hands",
+                    "force",
+                    "position",
+                    "value",
+                    "velocity",
+                    "q",
+                    "name",
+                    "ticks",
+                    "mass_kg",
+                    "enabled",
+                    "preset",
+                    "clear_forces",
+                    "directions",
+                    "max_force",
+                    "action",
+                    "id",
+                    "x",
                 ])
                 .prop_map(str::to_string),
                 inner,

@@ -326,3 +326,70 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
     assert!(rows[3]["expert_loss"].as_f64().unwrap() > 0.0);
     assert_ne!(actor_actions(&out), before, "PPO moved the actor after the warm-up");
 }
+
+/// `fame train` killed with SIGKILL at five random moments, rerun each time, loses nothing: it
+/// resumes from its last checkpoint (written to temporaries and renamed, so never torn), and
+/// the finished run has every iteration's metrics exactly once, in order, with the env-steps of
+/// an uninterrupted run, and a bundle that loads.
+#[test]
+fn training_killed_at_random_moments_resumes_and_loses_nothing() {
+    let out = tmp("train_sigkill");
+    std::fs::create_dir_all(&out).unwrap();
+    let config = out.join("tiny.toml");
+    std::fs::write(&config, "num_envs = 4\nsteps_per_env = 6\ncheckpoint_every = 1\nseed = 3\n").unwrap();
+    let iterations = 20;
+    let run = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_fame"))
+            .args(["train", "--variant", "base", "--iterations", &iterations.to_string(), "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&out)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("fame train")
+    };
+    let done = |out: &std::path::Path| {
+        std::fs::read_to_string(out.join("state.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|s| s["iteration"].as_u64())
+            .unwrap_or(0)
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(19);
+    let mut kills = 0;
+    let mut previous = 0;
+    let mut progress = Vec::new();
+    while kills < 5 {
+        let mut child = run();
+        std::thread::sleep(std::time::Duration::from_millis(rng.random_range(300..1500)));
+        let finished = child.try_wait().unwrap().is_some();
+        let _ = child.kill(); // SIGKILL
+        let _ = child.wait();
+        let now = done(&out);
+        assert!(now >= previous, "the checkpoint went back from {previous} to {now}");
+        previous = now;
+        progress.push(now);
+        if finished || now >= iterations {
+            break;
+        }
+        kills += 1;
+    }
+    assert!(kills >= 3, "the run finished before it could be killed three times");
+    // Killed in the middle of the run, not only before it started: the checkpoint moved between kills.
+    let mut distinct = progress.clone();
+    distinct.dedup();
+    assert!(
+        distinct.iter().filter(|&&i| i > 0 && i < iterations).count() >= 2,
+        "checkpoints at the kills: {progress:?}"
+    );
+    let status = run().wait().unwrap();
+    assert!(status.success());
+    let rows = metrics_rows(&out);
+    let seen: Vec<u64> = rows.iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
+    assert_eq!(seen, (1..=iterations).collect::<Vec<_>>(), "every iteration once, in order");
+    assert_eq!(rows.last().unwrap()["env_steps"], iterations * 4 * 6);
+    assert!(!out.join("checkpoint.safetensors.tmp").exists() || done(&out) == iterations);
+    PolicyBundle::load(&out.join("bundle")).unwrap();
+    println!("killed {kills} times (checkpoints then: {progress:?}); resumed to iteration {iterations}");
+}
