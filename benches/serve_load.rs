@@ -3,7 +3,11 @@
 //! from the server's own clock), state frames per second per viewer, and the end-to-end latency
 //! from sending a command to the first state frame that reflects it.
 //!
-//!   cargo bench --bench serve_load [-- --viewers 20 --seconds 10]
+//! As a soak (issue 19: 10 viewers, a command every 100 ms, for an hour) it also reports the
+//! process's resident memory over the run:
+//!
+//!   cargo bench --bench serve_load [-- --viewers 20 --seconds 10 --command-ms 500]
+//!   cargo bench --bench serve_load -- --viewers 10 --seconds 3600 --command-ms 100
 
 use std::time::{Duration, Instant};
 
@@ -22,9 +26,30 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.get(((v.len() as f64 - 1.0) * p).round() as usize).copied().unwrap_or(f64::NAN)
 }
 
+/// This process's resident memory, MB (Linux `/proc/self/statm`, 4 KiB pages).
+fn resident_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|t| t.split_whitespace().nth(1).and_then(|p| p.parse::<f64>().ok()))
+        .map_or(f64::NAN, |pages| pages * 4096.0 / 1e6)
+}
+
 fn main() {
     let viewers = arg("--viewers", 20.0) as usize;
     let seconds = arg("--seconds", 10.0);
+    let command_ms = arg("--command-ms", 500.0) as u64;
+    // Resident memory every 10 s, from a thread of its own.
+    let samples = std::sync::Arc::new(std::sync::Mutex::new(Vec::<(f64, f64)>::new()));
+    {
+        let samples = samples.clone();
+        let began = Instant::now();
+        std::thread::spawn(move || {
+            loop {
+                samples.lock().unwrap().push((began.elapsed().as_secs_f64(), resident_mb()));
+                std::thread::sleep(Duration::from_secs(10));
+            }
+        });
+    }
     // The server on its own runtime (as `fame serve` runs it), the viewers on another.
     let server_rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let server = server_rt
@@ -57,7 +82,7 @@ fn main() {
                 // so the first frame with a larger command_seq reflects the command.
                 let mut pending: Option<(Instant, u64)> = None;
                 let mut last_seq = 0u64;
-                let mut next_command = start + Duration::from_millis(500);
+                let mut next_command = start + Duration::from_millis(command_ms);
                 let mut height = 1.0;
                 while start.elapsed().as_secs_f64() < seconds {
                     if v == 0 && pending.is_none() && Instant::now() >= next_command {
@@ -66,7 +91,7 @@ fn main() {
                             .await
                             .unwrap();
                         pending = Some((Instant::now(), last_seq));
-                        next_command += Duration::from_millis(500);
+                        next_command += Duration::from_millis(command_ms);
                     }
                     let Ok(Some(Ok(Message::Text(text)))) =
                         tokio::time::timeout(Duration::from_millis(100), ws.next()).await
@@ -123,10 +148,24 @@ fn main() {
         percentile(&mut latencies, 1.0),
         latencies.len()
     );
+    let samples = samples.lock().unwrap().clone();
+    // Growth from the first sample after the warm-up (10 s) to the last.
+    let (warm, end) = (samples.get(1).copied(), samples.last().copied());
+    let growth_mb = match (warm, end) {
+        (Some(a), Some(b)) if b.0 > a.0 => b.1 - a.1,
+        _ => f64::NAN,
+    };
+    println!(
+        "resident memory: {:.1} MB at 10 s, {:.1} MB at {:.0} s ({growth_mb:+.1} MB); samples every 10 s: {:?}",
+        warm.map_or(f64::NAN, |w| w.1),
+        end.map_or(f64::NAN, |e| e.1),
+        end.map_or(0.0, |e| e.0),
+        samples.iter().map(|(_, mb)| (mb * 10.0).round() / 10.0).collect::<Vec<_>>()
+    );
     println!(
         "{}",
         json!({
-            "viewers": viewers, "seconds": seconds,
+            "viewers": viewers, "seconds": seconds, "command_ms": command_ms, "rss_growth_mb": growth_mb,
             "period_p50_ms": after.period_p50_us / 1e3, "period_p99_ms": after.period_p99_us / 1e3,
             "frames_per_viewer_min": min_rate, "frames_per_viewer_mean": mean_rate,
             "latency_p50_ms": percentile(&mut latencies, 0.5), "latency_p99_ms": percentile(&mut latencies, 0.99),
