@@ -279,6 +279,7 @@ mod tests {
             r#"{"type":"record","enabled":true}"#,
             r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
             r#"{"type":"safety","action":"rearm"}"#,
+            r#"{"type":"take_over"}"#,
         ];
         assert_eq!(samples.len(), MESSAGE_TYPES.len());
         for (sample, kind) in samples.iter().zip(MESSAGE_TYPES) {
