@@ -44,7 +44,8 @@ async fn ten_viewers_and_a_command_every_100_ms_hold_pace_and_memory() {
                     ws.send(Message::Text(m.to_string().into())).await.unwrap();
                     next_command += Duration::from_millis(100);
                 }
-                let Ok(Some(Ok(Message::Text(text)))) = tokio::time::timeout(Duration::from_millis(20), ws.next()).await
+                let Ok(Some(Ok(Message::Text(text)))) =
+                    tokio::time::timeout(Duration::from_millis(20), ws.next()).await
                 else {
                     continue;
                 };
