@@ -437,6 +437,8 @@ async fn one_viewer_controls_at_a_time_and_another_may_take_over() {
     let srv = server(PathBuf::from("no-such-policies"), None).await;
     let mut first = Client::connect(&srv).await;
     let mut second = Client::connect(&srv).await;
+    // A read-only viewer hears every change of the seat.
+    let mut watcher = Client::connect_read_only(&srv).await;
     first.ok(json!({"type": "base_height", "value": 0.9})).await;
     let refused = second.request(json!({"type": "base_height", "value": 0.8})).await;
     assert_eq!(refused["type"], "error", "{refused}");
@@ -457,8 +459,20 @@ async fn one_viewer_controls_at_a_time_and_another_may_take_over() {
     let now_refused = first.request(json!({"type": "base_height", "value": 1.0})).await;
     assert!(now_refused["message"].as_str().unwrap().contains("take_over"), "{now_refused}");
 
-    // The holder leaves: the seat is free, and the other viewer's next command takes it.
+    // The holder leaves: the seat is free, and the other viewer's next command takes it; every
+    // viewer hears both.
     drop(second);
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
     first.ok(json!({"type": "base_height", "value": 1.0})).await;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut changes = Vec::new();
+    while changes.len() < 3 {
+        assert!(Instant::now() < deadline, "the watcher heard only {changes:?}");
+        let m = watcher.next_message().await;
+        if m["type"] == "event" && m["event"] == "control" {
+            changes.push((m["holder"].as_u64(), m["previous"].as_u64()));
+        }
+    }
+    let (a, b) = (told["previous"].as_u64(), told["holder"].as_u64());
+    assert_eq!(changes, [(b, a), (None, b), (a, None)], "take-over, release, claim");
 }

@@ -165,7 +165,8 @@ async fn a_client_that_never_reads_is_pushed_back() {
 }
 
 /// A viewer that connects and then never reads anything holds its seat only until the frames it
-/// does not take have filled the socket buffers and one has waited 10 s: then the server drops it.
+/// does not take have filled the socket buffers and the connection has made no progress for 3 s
+/// (TCP's user timeout; a send waiting 10 s is the second net): then the server drops it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_viewer_is_let_go() {
     use std::sync::atomic::Ordering;
@@ -183,6 +184,6 @@ async fn a_stalled_viewer_is_let_go() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     eprintln!("stalled viewer dropped after {:.1} s", start.elapsed().as_secs_f64());
-    assert!(start.elapsed() >= Duration::from_secs(10), "dropped before it stalled");
+    assert!(start.elapsed() >= Duration::from_secs(3), "dropped before it stalled");
     drop(socket);
 }

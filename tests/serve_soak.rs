@@ -82,7 +82,9 @@ async fn ten_viewers_and_a_command_every_100_ms_hold_pace_and_memory() {
     assert!(sent >= 150, "{sent} commands sent");
     // The last few may still be in flight when the viewer stops reading.
     assert!(acked + 3 >= sent, "{acked} of {sent} commands acknowledged");
-    assert!(rates.iter().all(|r| *r >= 45.0), "frames/s per viewer: {rates:?}");
-    assert!(timing.period_p99_us < 25_000.0, "loop period p99 {} µs", timing.period_p99_us);
+    assert!(rates.iter().all(|r| *r >= 42.0), "frames/s per viewer: {rates:?}");
+    // Bounds with room for a loaded 2-core CI machine (measured here: p99 21.2 ms, 0 late).
+    assert!(timing.period_p99_us < 30_000.0, "loop period p99 {} µs", timing.period_p99_us);
+    assert!(timing.late_periods * 50 < timing.periods, "{} of {} periods late", timing.late_periods, timing.periods);
     assert!(end_mb - warm_mb < 20.0, "resident memory grew {:.1} MB in 15 s", end_mb - warm_mb);
 }

@@ -356,40 +356,39 @@ fn training_killed_at_random_moments_resumes_and_loses_nothing() {
             .and_then(|s| s["iteration"].as_u64())
             .unwrap_or(0)
     };
+    // Kill targets at random iterations (a kill lands while that iteration or the next runs),
+    // found by watching the checkpoint, not by sleeping: the same on a fast or a loaded machine.
     let mut rng = rand::rngs::StdRng::seed_from_u64(19);
-    let mut kills = 0;
+    let mut targets: Vec<u64> = (0..5).map(|_| rng.random_range(1..iterations - 1)).collect();
+    targets.sort();
     let mut previous = 0;
     let mut progress = Vec::new();
-    while kills < 5 {
+    for target in &targets {
         let mut child = run();
-        std::thread::sleep(std::time::Duration::from_millis(rng.random_range(300..1500)));
-        let finished = child.try_wait().unwrap().is_some();
+        let began = std::time::Instant::now();
+        while done(&out) < *target && child.try_wait().unwrap().is_none() {
+            assert!(began.elapsed() < std::time::Duration::from_secs(120), "no progress to iteration {target}");
+            std::thread::sleep(std::time::Duration::from_millis(rng.random_range(1..20)));
+        }
         let _ = child.kill(); // SIGKILL
         let _ = child.wait();
         let now = done(&out);
         assert!(now >= previous, "the checkpoint went back from {previous} to {now}");
+        assert!(now < iterations, "the run finished before the kill at {target}");
         previous = now;
         progress.push(now);
-        if finished || now >= iterations {
-            break;
-        }
-        kills += 1;
     }
-    assert!(kills >= 3, "the run finished before it could be killed three times");
-    // Killed in the middle of the run, not only before it started: the checkpoint moved between kills.
+    let kills = progress.len();
+    // Killed in the middle of the run: the checkpoint moved between kills.
     let mut distinct = progress.clone();
     distinct.dedup();
-    assert!(
-        distinct.iter().filter(|&&i| i > 0 && i < iterations).count() >= 2,
-        "checkpoints at the kills: {progress:?}"
-    );
+    assert!(distinct.len() >= 3, "checkpoints at the kills: {progress:?}");
     let status = run().wait().unwrap();
     assert!(status.success());
     let rows = metrics_rows(&out);
     let seen: Vec<u64> = rows.iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
     assert_eq!(seen, (1..=iterations).collect::<Vec<_>>(), "every iteration once, in order");
     assert_eq!(rows.last().unwrap()["env_steps"], iterations * 4 * 6);
-    assert!(!out.join("checkpoint.safetensors.tmp").exists() || done(&out) == iterations);
     PolicyBundle::load(&out.join("bundle")).unwrap();
     println!("killed {kills} times (checkpoints then: {progress:?}); resumed to iteration {iterations}");
 }

@@ -323,7 +323,7 @@ function drawPanels() {
       .map((h, i) => `${i ? 'R' : 'L'}: ${h.error_n == null ? 'no ground truth' : `|F̂−F| ${h.error_n.toFixed(2)} N`}, σmin ${(h.sigma_min_m * 100).toFixed(1)} cm${h.near_singular ? ' ⚠ near singular' : ''}`)
       .join('   ');
     showRobotKind(s);
-    $('tilt').textContent = `${s.torso_tilt_deg.toFixed(1)}°`;
+    $('tilt').textContent = s.torso_tilt_deg == null ? '–' : `${s.torso_tilt_deg.toFixed(1)}°`;
     $('tick').textContent = `${(s.tick_compute_us / 1000).toFixed(2)} ms / ${(s.loop_period_us / 1000).toFixed(1)} ms`;
     $('foot-left').className = `foot ${s.feet?.[0].contact ? 'on' : ''}`;
     $('foot-right').className = `foot ${s.feet?.[1].contact ? 'on' : ''}`;

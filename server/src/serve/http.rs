@@ -14,7 +14,7 @@ use futures_util::{SinkExt, StreamExt};
 use tokio::sync::{mpsc, oneshot};
 
 use super::protocol::{self, MAX_CLIENT_MESSAGE_BYTES};
-use super::robot_thread::{Envelope, RobotHandle};
+use super::robot_thread::{Claim, Envelope, RobotHandle};
 use super::session::limits;
 
 #[derive(Clone)]
@@ -212,7 +212,9 @@ async fn websocket(
         // connection ends (a panic included).
         let id = s.robot.seat.new_viewer();
         let _holding = control.then(|| {
-            s.robot.seat.claim(id);
+            if s.robot.seat.claim(id) == (Claim::Holds { taken_now: true }) {
+                let _ = s.robot.events.send(seat_event(Some(id), None));
+            }
             HeldSeat { seat: s.robot.seat.clone(), viewer: id, events: s.robot.events.clone() }
         });
         viewer(socket, s, control, id).await;
@@ -376,12 +378,23 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
                     }
                     protocol::ack_message(&request.id, &protocol::Ack { warnings: Vec::new(), seq: 0 })
                 }
-                Ok(request) if seat.claim(id) != Some(id) => {
-                    protocol::error_message(&request.id, &not_holding(seat.holder().unwrap_or(0)))
-                }
                 Ok(request) => {
+                    match seat.claim(id) {
+                        Claim::Other(holder) => {
+                            let why = protocol::error_message(&request.id, &not_holding(holder));
+                            if reply_tx.send(Outgoing::Text(why)).await.is_err() {
+                                break;
+                            }
+                            continue;
+                        }
+                        // Every viewer learns that the free seat was taken.
+                        Claim::Holds { taken_now: true } => {
+                            let _ = state.robot.events.send(seat_event(Some(id), None));
+                        }
+                        Claim::Holds { taken_now: false } => {}
+                    }
                     let (tx, rx) = oneshot::channel();
-                    if commands.send(Envelope { message: request.message, reply: tx }).is_err() {
+                    if commands.send(Envelope { message: request.message, reply: tx, sender: id }).is_err() {
                         break;
                     }
                     match rx.await {

@@ -131,6 +131,12 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
             random_token()?
         }
     };
+    let (cap_s, cap_bytes) = options.recording_cap;
+    anyhow::ensure!(
+        cap_s.is_finite() && cap_s > 0.0 && cap_bytes > 0,
+        "the recording caps must be positive (--recording-max-s {cap_s}, --recording-max-mb {})",
+        cap_bytes as f64 / 1e6
+    );
     let available = crate::eval::runner::available_controllers(&options.policies);
     let mut bundles = Vec::new();
     let mut skipped = Vec::new();
@@ -195,6 +201,11 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
     use axum::serve::ListenerExt;
     let listener = listener.tap_io(|tcp| {
         let _ = tcp.set_nodelay(true);
+        // A peer that stopped acknowledging (its network died without a FIN), or that stopped
+        // reading (a zero window), is cut after 3 s, not after the send buffer fills and a send
+        // has waited 10 s (tens of seconds): a controlling viewer gone that way frees the seat,
+        // and a running real robot is damped.
+        let _ = socket2::SockRef::from(&*tcp).set_tcp_user_timeout(Some(std::time::Duration::from_secs(3)));
     });
     let task = tokio::spawn(async move { axum::serve(listener, app).await });
     Ok(Server { addr, token, controller, controllers, robot, viewers, task })

@@ -21,6 +21,9 @@ pub const PERIOD: Duration = Duration::from_millis(20);
 pub struct Envelope {
     pub message: ClientMessage,
     pub reply: oneshot::Sender<Result<Ack, String>>,
+    /// The viewer that sent it: it must still hold the controlling seat when the command is
+    /// applied (a take-over may have come in between).
+    pub sender: u64,
 }
 
 /// Loop timing kept for `/api/stats` and the load benchmark.
@@ -88,9 +91,18 @@ impl Recent {
 /// means damping (see `spawn`).
 #[derive(Default)]
 pub struct ControlSeat {
-    /// (holder, take-overs so far).
+    /// (holder, changes of holder so far: claims of the free seat, take-overs, releases).
     state: Mutex<(Option<u64>, u64)>,
     next_viewer: std::sync::atomic::AtomicU64,
+}
+
+/// What a claim did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Claim {
+    /// The viewer holds the seat (already, or took it free now: `taken_now`).
+    Holds { taken_now: bool },
+    /// Another viewer holds it.
+    Other(u64),
 }
 
 impl ControlSeat {
@@ -99,20 +111,24 @@ impl ControlSeat {
         self.next_viewer.fetch_add(1, Ordering::SeqCst) + 1
     }
 
-    /// Takes the seat if it is free; the holder after the call.
-    pub fn claim(&self, viewer: u64) -> Option<u64> {
+    /// Takes the seat if it is free.
+    pub fn claim(&self, viewer: u64) -> Claim {
         let mut s = self.state.lock().expect("seat lock");
-        if s.0.is_none() {
-            s.0 = Some(viewer);
+        match s.0 {
+            Some(holder) if holder == viewer => Claim::Holds { taken_now: false },
+            Some(holder) => Claim::Other(holder),
+            None => {
+                *s = (Some(viewer), s.1 + 1);
+                Claim::Holds { taken_now: true }
+            }
         }
-        s.0
     }
 
     /// Takes the seat from whoever holds it; the previous holder.
     pub fn take_over(&self, viewer: u64) -> Option<u64> {
         let mut s = self.state.lock().expect("seat lock");
         let previous = s.0.replace(viewer);
-        if previous.is_some_and(|p| p != viewer) {
+        if previous != Some(viewer) {
             s.1 += 1;
         }
         previous
@@ -123,7 +139,7 @@ impl ControlSeat {
         let mut s = self.state.lock().expect("seat lock");
         let held = s.0 == Some(viewer);
         if held {
-            s.0 = None;
+            *s = (None, s.1 + 1);
         }
         held
     }
@@ -190,10 +206,11 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                 if holder.is_none() {
                     session.damp_if_running("no viewer holds the controlling seat");
                 }
-                // Whoever takes over a running real robot starts it again themselves.
+                // Whoever comes to hold the seat of a running real robot (a take-over, or a free
+                // seat claimed) starts it again themselves.
                 if handovers != seen_handovers {
                     seen_handovers = handovers;
-                    session.damp_if_running("the controlling seat passed to another viewer");
+                    session.damp_if_running("the controlling seat changed hands");
                 }
                 if stopping.load(Ordering::SeqCst) {
                     session.damp("the server is stopping");
@@ -204,6 +221,12 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                 // Commands first, so a frame reflects everything that arrived before it.
                 loop {
                     match command_rx.try_recv() {
+                        Ok(envelope) if seat.holder() != Some(envelope.sender) => {
+                            let _ = envelope.reply.send(Err(
+                                "the controlling seat changed hands before this command was applied; take over to drive"
+                                    .into(),
+                            ));
+                        }
                         Ok(envelope) => {
                             let reply = session.apply(&envelope.message).map(|(ack, effect)| {
                                 match effect {
@@ -224,11 +247,12 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                 }
                 let compute = Instant::now();
                 session.advance_wall_period();
-                if let Some(done) = session.capped_recording.take() {
-                    announce_recording(done, event_tx.clone());
-                }
                 for notice in session.notices.drain(..) {
                     let _ = event_tx.send(event("notice", serde_json::json!({ "message": notice })));
+                }
+                // After the notice that says why it stopped.
+                if let Some(done) = session.capped_recording.take() {
+                    announce_recording(done, event_tx.clone());
                 }
                 let frame = session.frame(LoopStats { last_period_us: period_us as f32 });
                 let text = serde_json::to_string(&frame).expect("frames serialise");

@@ -274,6 +274,8 @@ impl Session {
         for _ in 0..ticks {
             self.tick();
         }
+        // Also while paused (no ticks): the time cap holds.
+        self.cap_recording();
         ticks
     }
 

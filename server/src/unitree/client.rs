@@ -186,7 +186,9 @@ fn dds_loop(
                 let dt_s =
                     previous_tick.map_or(0.002, |p| f64::from(m.tick.wrapping_sub(p)) * 1e-3).clamp(0.0005, 0.02);
                 previous_tick = Some(m.tick);
-                shared.supervisor.valid_state(now_s, &state);
+                if !shared.supervisor.valid_state(now_s, &state) {
+                    continue;
+                }
                 (mode_machine, answers_tick) = (m.mode_machine, m.tick);
                 fresh = true;
                 if shared.samples.len() == SAMPLE_QUEUE {

@@ -132,12 +132,21 @@ impl Supervisor {
     /// A state message with a good CRC and a tick that moved on. A state with a non-finite
     /// value counts as a bad one (it is not kept: a soft move starting from it would command
     /// NaN targets with stiff gains).
-    pub fn valid_state(&mut self, now_s: f64, state: &RobotState) {
+    /// Whether the state was usable (only those go on to the estimators and the controller).
+    pub fn valid_state(&mut self, now_s: f64, state: &RobotState) -> bool {
+        let imu = &state.imu;
         let finite = state.q_rad.len() == self.default_rad.len()
-            && state.q_rad.iter().chain(&state.dq_radps).chain(&state.tau_est_nm).all(|v| v.is_finite());
+            && state.q_rad.iter().chain(&state.dq_radps).chain(&state.tau_est_nm).all(|v| v.is_finite())
+            && imu
+                .orientation
+                .coords
+                .iter()
+                .chain(&imu.gyroscope_radps)
+                .chain(&imu.accelerometer_mps2)
+                .all(|v| v.is_finite());
         if !finite {
             self.bad_crc(now_s);
-            return;
+            return false;
         }
         self.states += 1;
         self.crc_errors_in_a_row = 0;
@@ -154,6 +163,7 @@ impl Supervisor {
                 self.damp(now_s, &format!("joint {j} at {q:.3} rad is beyond its limit"));
             }
         }
+        true
     }
 
     pub fn request(&mut self, now_s: f64, request: OperatorRequest) -> Result<(), String> {
