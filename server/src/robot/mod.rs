@@ -109,6 +109,21 @@ pub struct RobotState {
     pub true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
 
+impl RobotState {
+    /// A robot at rest with joint angles `q`, level, at time 0 (before any measurement arrives).
+    pub fn at_rest(q: Vec<f64>) -> RobotState {
+        let n = q.len();
+        RobotState {
+            time_s: 0.0,
+            q_rad: q,
+            dq_radps: vec![0.0; n],
+            tau_est_nm: vec![0.0; n],
+            imu: ImuReading::level(),
+            true_hand_forces_world_n: None,
+        }
+    }
+}
+
 /// What only a simulator knows: where everything really is, for the UI's truth panels.
 #[derive(Clone, Debug)]
 pub struct GroundTruth {

@@ -134,16 +134,7 @@ impl DdsRobot {
                 .name("fame-dds".into())
                 .spawn(move || dds_loop(&mut link, &shared, &stop, clock, &log_tx))?
         };
-        let q0 = tables.default_pose();
-        let n = q0.len();
-        let latest = RobotState {
-            time_s: 0.0,
-            q_rad: q0,
-            dq_radps: vec![0.0; n],
-            tau_est_nm: vec![0.0; n],
-            imu: ImuReading::level(),
-            true_hand_forces_world_n: None,
-        };
+        let latest = RobotState::at_rest(tables.default_pose());
         Ok(DdsRobot { shared, latest, clock, stop, thread: Some(thread) })
     }
 

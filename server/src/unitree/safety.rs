@@ -298,18 +298,9 @@ fn blend(from: &JointCommand, to: &JointCommand, w: f64) -> JointCommand {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::ImuReading;
 
     fn state(q: Vec<f64>) -> RobotState {
-        let n = q.len();
-        RobotState {
-            time_s: 0.0,
-            q_rad: q,
-            dq_radps: vec![0.0; n],
-            tau_est_nm: vec![0.0; n],
-            imu: ImuReading::level(),
-            true_hand_forces_world_n: None,
-        }
+        RobotState::at_rest(q)
     }
 
     fn supervisor() -> (Supervisor, Vec<f64>) {
