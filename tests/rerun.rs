@@ -227,3 +227,41 @@ async fn a_recording_stops_at_its_cap() {
     let again = c.request(json!({"type": "record", "enabled": false})).await;
     assert!(again["message"].as_str().unwrap().contains("not recording"), "{again}");
 }
+
+/// The size cap (here 300 kB, about half a second of a session): the recording stops with a
+/// notice that names it, and the saved file is readable and not much past the cap (the cap is
+/// checked every tick against what has reached the disk).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_stops_at_its_size_cap() {
+    let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-size-capped");
+    let _ = std::fs::remove_dir_all(&recordings);
+    let cap_bytes = 300_000;
+    let options = fame::serve::ServeOptions {
+        recording_cap: (600.0, cap_bytes),
+        ..fame::serve::ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone())
+    };
+    let server = fame::serve::start(&options).await.unwrap();
+    let mut c = ws::Client::connect(&server).await;
+    c.apply(json!({"type": "record", "enabled": true})).await;
+    let began = std::time::Instant::now();
+    let (mut notice, mut saved) = (None, None);
+    while saved.is_none() {
+        assert!(began.elapsed() < Duration::from_secs(20), "the recording did not stop at its size cap");
+        let m = c.next_message().await;
+        if m["type"] == "event" && m["event"] == "notice" {
+            notice = m["message"].as_str().map(str::to_string);
+        }
+        if m["type"] == "event" && m["event"] == "recording_saved" {
+            saved = Some(m);
+        }
+    }
+    let notice = notice.expect("a notice says why");
+    assert!(notice.contains("size cap"), "{notice}");
+    let file = recordings.join(saved.unwrap()["file"].as_str().unwrap());
+    let bytes = std::fs::metadata(&file).unwrap().len();
+    println!("stopped after {:.2} s at {bytes} bytes (cap {cap_bytes})", began.elapsed().as_secs_f64());
+    assert!(bytes >= cap_bytes, "{bytes} bytes: stopped before the cap");
+    assert!(bytes < 4 * cap_bytes, "{bytes} bytes: far past the cap");
+    let recording = read(&file);
+    assert!(rows(&recording["entities"], "/world/robot/pelvis") >= 10, "the capped file is readable");
+}

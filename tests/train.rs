@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use fame::policy::onnx_writer::HistoryOrder;
 use fame::policy::{Actor, Manifest, PolicyBundle, Variant};
 use fame::train::nets::ActorCritic;
-use fame::train::run::{TrainConfig, actions_of, export_bundle, run_manifest, train, warm_start};
+use fame::train::run::{TrainConfig, actions_of, export_bundle, intact_checkpoint, run_manifest, train, warm_start};
 use rand::{Rng, SeedableRng};
 
 fn tmp(name: &str) -> PathBuf {
@@ -56,6 +56,41 @@ fn training_runs_checkpoints_and_resumes() {
     assert_eq!(last["env_steps"], 3 * 4 * 6);
     PolicyBundle::load(&out.join("bundle")).unwrap();
     assert!(last["reward_terms"].as_array().unwrap().len() == 28);
+}
+
+/// A torn newest checkpoint (cut in half, as a full disk or a copy cut short leaves it) is
+/// detected by its checksum and the run resumes from the previous one, each lost iteration run
+/// again and logged once; with both torn, the run refuses to start and says why.
+#[test]
+fn a_torn_checkpoint_is_detected_and_the_previous_one_used() {
+    let out = tmp("train_torn");
+    let config =
+        TrainConfig { num_envs: 4, steps_per_env: 6, iterations: 3, checkpoint_every: 1, ..Default::default() };
+    train(Variant::Base, &config, &out, false).unwrap();
+    let newest = out.join("checkpoint.safetensors");
+    let previous = out.join("checkpoint.prev.safetensors");
+    assert!(previous.is_file(), "the save keeps the previous checkpoint");
+    let (path, state) = intact_checkpoint(&out).unwrap().unwrap();
+    assert_eq!((path, state.iteration), (newest.clone(), 3));
+    let bytes = std::fs::read(&newest).unwrap();
+    std::fs::write(&newest, &bytes[..bytes.len() / 2]).unwrap();
+    let (path, state) = intact_checkpoint(&out).unwrap().unwrap();
+    assert_eq!((path, state.iteration), (previous.clone(), 2), "the previous checkpoint, iteration 2");
+    // The run resumes from iteration 2: iteration 3 runs again, every iteration logged once.
+    train(Variant::Base, &TrainConfig { iterations: 4, ..config.clone() }, &out, false).unwrap();
+    let seen: Vec<u64> = metrics_rows(&out).iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
+    assert_eq!(seen, vec![1, 2, 3, 4]);
+    assert_eq!(metrics_rows(&out).last().unwrap()["env_steps"], 4 * 4 * 6);
+    // Both slots torn (a flipped byte in each): a clear refusal, nothing overwritten.
+    for path in [&newest, &previous] {
+        let mut bytes = std::fs::read(path).unwrap();
+        let middle = bytes.len() / 2;
+        bytes[middle] ^= 0xff;
+        std::fs::write(path, &bytes).unwrap();
+    }
+    let error = train(Variant::Base, &TrainConfig { iterations: 5, ..config }, &out, false).unwrap_err().to_string();
+    assert!(error.contains("every checkpoint is torn"), "{error}");
+    assert_eq!(metrics_rows(&out).len(), 4, "the log is untouched");
 }
 
 /// The lines of a run's `metrics.jsonl`.
@@ -349,11 +384,15 @@ fn training_killed_at_random_moments_resumes_and_loses_nothing() {
             .spawn()
             .expect("fame train")
     };
+    // The iteration a resume would start from (a kill between a save's renames leaves the
+    // newest state in the previous slot).
     let done = |out: &std::path::Path| {
-        std::fs::read_to_string(out.join("state.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|s| s["iteration"].as_u64())
+        ["state.json", "state.prev.json"]
+            .iter()
+            .filter_map(|name| std::fs::read_to_string(out.join(name)).ok())
+            .filter_map(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .filter_map(|s| s["iteration"].as_u64())
+            .max()
             .unwrap_or(0)
     };
     // Kill targets at random iterations (a kill lands while that iteration or the next runs),

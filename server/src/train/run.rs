@@ -118,6 +118,10 @@ pub struct RunState {
     /// phases count from it.
     #[serde(default)]
     pub run_start_iteration: usize,
+    /// CRC-32 of the checkpoint file written with this state: a resume takes only a checkpoint
+    /// that matches (absent in runs from before it: then the checkpoint only has to load).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_crc32: Option<u32>,
 }
 
 /// What one iteration's steps did, for its metrics line: the episodes that ended and the reward
@@ -298,12 +302,10 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     nets.scale_action_layer(config.ppo.action_init_scale)?;
     let (obs_mirror, encoder_mirror) = mirrors(&manifest);
     let mut ppo = Ppo::new(config.ppo.clone(), &nets, obs_mirror, encoder_mirror)?;
-    let checkpoint = out.join("checkpoint.safetensors");
-    let state_path = out.join("state.json");
     let mut state = RunState { learning_rate: config.ppo.learning_rate, ..Default::default() };
-    if checkpoint.is_file() && state_path.is_file() {
+    if let Some((checkpoint, saved)) = intact_checkpoint(out)? {
         load_checkpoint(&nets, &checkpoint)?;
-        state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)?;
+        state = saved;
         ppo.learning_rate = state.learning_rate;
         for env in &mut venv.envs {
             env.curriculum_ratio = state.curriculum_ratio;
@@ -503,7 +505,8 @@ fn checkpoint_if_due(
 /// with FAME's widened first layers embedded; its iteration count, env-steps, wall time and
 /// learning rate; its metrics log (so the curve shows the whole history). ρ_a starts at 0.
 pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Result<RunState> {
-    let path = source.join("checkpoint.safetensors");
+    let (path, mut state) = intact_checkpoint(source)?
+        .with_context(|| format!("{}: no checkpoint to start from", source.display()))?;
     let saved =
         candle_core::safetensors::load(&path, &nets.device).with_context(|| format!("loading {}", path.display()))?;
     let o = nets.step_size - nets.latent_size;
@@ -543,19 +546,95 @@ pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Resu
         var.set(&candle_core::Tensor::from_vec(new, (rows, new_cols), &nets.device)?)?;
     }
     drop(data);
-    let mut state: RunState = serde_json::from_str(
-        &std::fs::read_to_string(source.join("state.json"))
-            .with_context(|| format!("{}/state.json", source.display()))?,
-    )?;
     state.curriculum_ratio = 0.0;
+    state.checkpoint_crc32 = None;
     copy_metrics_up_to(&source.join("metrics.jsonl"), &out.join("metrics.jsonl"), state.iteration)?;
     Ok(state)
 }
 
-/// A run folder's `state.json`.
+/// The state of a run folder's newest intact checkpoint.
 fn source_state(source: &Path) -> anyhow::Result<RunState> {
-    let path = source.join("state.json");
-    Ok(serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| path.display().to_string())?)?)
+    let (_, state) =
+        intact_checkpoint(source)?.with_context(|| format!("{}: no checkpoint to start from", source.display()))?;
+    Ok(state)
+}
+
+/// The two checkpoints a run folder keeps, each a weights file and its state: the newest and the
+/// one before it, so that a torn newest one (a full disk, a crash on a file system that does not
+/// order renames after writes, a copy cut short) still leaves a good one to resume from.
+const CHECKPOINT_FILES: [&str; 2] = ["checkpoint.safetensors", "checkpoint.prev.safetensors"];
+const STATE_FILES: [&str; 2] = ["state.json", "state.prev.json"];
+
+/// The newest intact checkpoint in `run`: the weights file and its state, the pair whose
+/// recorded CRC-32 matches (any of the two weights files: a crash between the renames of a save
+/// leaves a state beside the other slot's weights). `None` when the folder holds no checkpoint
+/// at all; an error naming what was found when it holds only torn ones.
+pub fn intact_checkpoint(run: &Path) -> anyhow::Result<Option<(PathBuf, RunState)>> {
+    let weights: Vec<(PathBuf, Option<u32>)> = CHECKPOINT_FILES
+        .iter()
+        .map(|name| run.join(name))
+        .filter(|path| path.is_file())
+        .map(|path| {
+            let crc = std::fs::read(&path).ok().map(|bytes| crc32fast::hash(&bytes));
+            (path, crc)
+        })
+        .collect();
+    let states: Vec<(PathBuf, Option<RunState>)> = STATE_FILES
+        .iter()
+        .map(|name| run.join(name))
+        .filter(|path| path.is_file())
+        .map(|path| {
+            let state = std::fs::read_to_string(&path).ok().and_then(|text| serde_json::from_str(&text).ok());
+            (path, state)
+        })
+        .collect();
+    if weights.is_empty() && states.is_empty() {
+        return Ok(None);
+    }
+    let mut best: Option<(PathBuf, RunState)> = None;
+    for (slot, (state_path, state)) in states.iter().enumerate() {
+        let Some(state) = state else {
+            eprintln!("{}: unreadable, skipped", state_path.display());
+            continue;
+        };
+        let matching = match state.checkpoint_crc32 {
+            Some(crc) => weights.iter().find(|(_, c)| *c == Some(crc)).map(|(p, _)| p.clone()),
+            // A run from before the checksum: its own slot's weights, if they load.
+            None => {
+                let path = run.join(CHECKPOINT_FILES[slot]);
+                candle_core::safetensors::load(&path, &candle_core::Device::Cpu).is_ok().then_some(path)
+            }
+        };
+        match matching {
+            Some(path) if best.as_ref().is_none_or(|(_, b)| state.iteration > b.iteration) => {
+                best = Some((path, state.clone()))
+            }
+            Some(_) => {}
+            None => eprintln!(
+                "{}: iteration {}, but no checkpoint file matches its checksum (torn), skipped",
+                state_path.display(),
+                state.iteration
+            ),
+        }
+    }
+    match best {
+        Some((path, state)) => {
+            if path.file_name() != Some(std::ffi::OsStr::new(CHECKPOINT_FILES[0])) {
+                eprintln!("the newest checkpoint is torn: using {} (iteration {})", path.display(), state.iteration);
+            }
+            Ok(Some((path, state)))
+        }
+        None => anyhow::bail!(
+            "{}: every checkpoint is torn or unreadable ({}); move the folder aside to start afresh",
+            run.display(),
+            weights
+                .iter()
+                .map(|(p, _)| p.display().to_string())
+                .chain(states.iter().map(|(p, _)| p.display().to_string()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
 }
 
 /// The recipe a run folder was trained with (its `config.json`), if it says.
@@ -598,15 +677,26 @@ fn load_checkpoint(nets: &ActorCritic, path: &Path) -> anyhow::Result<()> {
 }
 
 fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> {
-    // Both files written whole to temporaries first, then renamed (atomic on one file system), so
-    // an interruption never leaves a half-written checkpoint or state; the two renames follow
-    // each other at once, leaving no window in which the slow write could be cut.
+    // Both files written whole to temporaries and flushed to the disk first, then the newest
+    // checkpoint moved to the previous slot and the temporaries renamed into place (atomic on one
+    // file system). The state records the weights' CRC-32, so that whatever a crash or a bad disk
+    // leaves, a resume finds a matching pair (see `intact_checkpoint`).
     let tmp = out.join("checkpoint.safetensors.tmp");
     let state_tmp = out.join("state.json.tmp");
     nets.vars.save(&tmp)?;
-    std::fs::write(&state_tmp, serde_json::to_string_pretty(state)?)?;
-    std::fs::rename(&tmp, out.join("checkpoint.safetensors"))?;
-    std::fs::rename(&state_tmp, out.join("state.json"))?;
+    let crc = crc32fast::hash(&std::fs::read(&tmp)?);
+    std::fs::File::open(&tmp)?.sync_all()?;
+    let state = RunState { checkpoint_crc32: Some(crc), ..state.clone() };
+    let mut file = std::fs::File::create(&state_tmp)?;
+    file.write_all(serde_json::to_string_pretty(&state)?.as_bytes())?;
+    file.sync_all()?;
+    for pair in [CHECKPOINT_FILES, STATE_FILES] {
+        if out.join(pair[0]).is_file() {
+            std::fs::rename(out.join(pair[0]), out.join(pair[1]))?;
+        }
+    }
+    std::fs::rename(&tmp, out.join(CHECKPOINT_FILES[0]))?;
+    std::fs::rename(&state_tmp, out.join(STATE_FILES[0]))?;
     Ok(())
 }
 
