@@ -88,7 +88,7 @@ fn request(out: PathBuf, jobs: usize) -> EvalRequest {
         trials: 3,
         jobs,
         out,
-        policies_dir: PathBuf::from("policies"),
+        policies: fame::eval::runner::PolicySource::folder("policies"),
         protocol: Protocol { horizon_s: 2.0, ..Default::default() },
         progress: false,
     }

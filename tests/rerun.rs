@@ -43,7 +43,9 @@ fn an_evaluation_trial_recording_reads_back() {
     let _ = std::fs::remove_file(&path);
     let protocol = Protocol { horizon_s: 3.0, ..Default::default() };
     let spec = protocol.trial("C2", 0);
-    let result = record_trial(Path::new("policies"), "com_balance", &spec, &protocol, &path).unwrap();
+    let result =
+        record_trial(&fame::eval::runner::PolicySource::folder("policies"), "com_balance", &spec, &protocol, &path)
+            .unwrap();
     let ticks = (result.sim_time_s / 0.02).round() as u64;
     let recording = read(&path);
     println!(

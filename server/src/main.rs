@@ -172,7 +172,8 @@ struct ServeArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Controllers, comma-separated: the built-in `com_balance`, `force_balance` and bundle folders of --policies.
+    /// Controllers, comma-separated: the built-in `com_balance`, `force_balance`, bundle folders of
+    /// --policies by name, and bundles anywhere as `NAME=DIR` or a path (`../mine/h12_him`).
     /// Default: the built-in ones and every bundle present.
     #[arg(long, value_delimiter = ',')]
     controllers: Vec<String>,
@@ -216,6 +217,13 @@ struct EvalArgs {
     /// Range of the commanded base height h_cmd, m (the paper: 0.7,1.0; 1.0,1.0 for nominal).
     #[arg(long, value_delimiter = ',', default_values_t = [0.7, 1.0])]
     heights: Vec<f64>,
+    /// The same hand forces in every trial instead of the draws: FX,FY,FZ of the left hand, then
+    /// of the right, world frame, N (e.g. 0,0,-49,0,0,-49 for 5 kg in each hand).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    fixed_forces: Vec<f64>,
+    /// When the forces start, s (the paper: 0, from the first step).
+    #[arg(long, default_value_t = 0.0)]
+    force_onset: f64,
 }
 
 #[derive(Subcommand)]
@@ -299,19 +307,33 @@ enum ProbeKind {
 
 #[derive(Subcommand)]
 enum BundleAction {
-    /// Load a bundle as `fame serve` would and report what it holds, or exactly what is wrong.
-    Check { dir: PathBuf },
-    /// Print the paper's manifest for a variant (a starting point for your own bundle).
+    /// Load a bundle as `fame serve` would and report what it holds, or exactly what is wrong;
+    /// print the observation it builds, entry by entry, and the action it would command on a
+    /// state (the simulated H12 standing still under `com_balance`, or --state).
+    Check {
+        dir: PathBuf,
+        /// A state to run the tick on: JSON with `q_rad` (27, motor order) and optionally
+        /// `dq_radps` (27), `imu_orientation_wxyz` (4), `gyroscope_radps` (3).
+        #[arg(long)]
+        state: Option<PathBuf>,
+    },
+    /// Print a manifest: the paper's for a variant, or a common layout of other code bases (a
+    /// starting point for your own bundle).
     Template {
+        /// `paper` or `legged_gym-him` (a legged_gym / HIMLoco-style H1_2 HIM policy).
+        #[arg(long, default_value = "paper")]
+        layout: String,
         #[arg(long, default_value = "fame")]
         variant: String,
         /// `newest_first` (the paper's [o_t, o_t-1, o_t-2]) or `newest_last`.
         #[arg(long, default_value = "newest_first")]
         history_order: String,
     },
-    /// Write a bundle of the paper's networks with random weights (it will not balance).
+    /// Write a bundle of the layout's networks with random weights (it will not balance).
     Fixture {
         dir: PathBuf,
+        #[arg(long, default_value = "paper")]
+        layout: String,
         #[arg(long, default_value = "fame")]
         variant: String,
         #[arg(long, default_value_t = 0)]
@@ -340,6 +362,8 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         record,
         forces,
         heights,
+        fixed_forces,
+        force_onset,
     } = args;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
     else {
@@ -347,7 +371,18 @@ fn eval_command(args: EvalArgs) -> Result<()> {
     };
     use fame::eval::{Protocol, plots, recording, report, runner};
     let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
-    let controllers = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
+    let entries = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
+    let (controllers, policies) =
+        runner::PolicySource::with_entries(&policies, &entries).map_err(|e| anyhow::anyhow!(e))?;
+    let fixed_forces_n = match fixed_forces.as_slice() {
+        [] => None,
+        [a, b, c, d, e, f] if [a, b, c, d, e, f].iter().all(|v| v.is_finite()) => Some([[*a, *b, *c], [*d, *e, *f]]),
+        _ => anyhow::bail!("--fixed-forces takes six finite numbers: FX,FY,FZ of the left hand, then of the right (N)"),
+    };
+    anyhow::ensure!(
+        force_onset.is_finite() && (0.0..horizon).contains(&force_onset),
+        "--force-onset takes a time in [0, horizon) s"
+    );
     anyhow::ensure!(
         encoder_force_filter.is_none_or(|s| s.is_finite() && s >= 0.0),
         "--encoder-force-filter takes a time constant >= 0 s"
@@ -360,6 +395,8 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         encoder_force_filter_s: encoder_force_filter,
         force_range_n,
         base_height_range_m,
+        fixed_forces_n,
+        force_onset_s: force_onset,
     };
     let request = runner::EvalRequest {
         controllers: controllers.clone(),
@@ -367,7 +404,7 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         trials,
         jobs: default_jobs(jobs),
         out: out.clone(),
-        policies_dir: policies.clone(),
+        policies: policies.clone(),
         protocol: protocol.clone(),
         progress: true,
     };
@@ -465,10 +502,13 @@ fn parse_hands(h: &str) -> Result<fame::eval::probes::Hands> {
         .map_err(|_| anyhow::anyhow!("unknown hands `{h}` (left, right, both)"))
 }
 
-/// The bundle folder behind `controller` (none for a built-in controller), checked by loading it once.
-fn bundle_dirs(controller: &str, policies: &std::path::Path) -> Result<Vec<(String, PathBuf)>> {
-    let loaded = fame::eval::runner::load_bundles(&[controller.to_string()], policies)?;
-    Ok(loaded.into_iter().map(|(n, b)| (n, b.dir)).collect())
+/// The controller's name and its bundle folder (none for a built-in controller), checked by
+/// loading it once; `controller` as `fame eval --controllers` reads it (a name, `NAME=DIR`, a path).
+fn bundle_dirs(controller: &str, policies: &std::path::Path) -> Result<(String, Vec<(String, PathBuf)>)> {
+    let (names, source) = fame::eval::runner::PolicySource::with_entries(policies, &[controller.to_string()])
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let loaded = fame::eval::runner::load_bundles(&names, &source)?;
+    Ok((names[0].clone(), loaded.into_iter().map(|(n, b)| (n, b.dir)).collect()))
 }
 
 fn probe_command(probe: ProbeKind) -> Result<()> {
@@ -487,7 +527,7 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
             policies,
         } => {
             let hands = parse_hands(&hands)?;
-            let bundles = bundle_dirs(&controller, &policies)?;
+            let (controller, bundles) = bundle_dirs(&controller, &policies)?;
             let protocol = Protocol { horizon_s: horizon, ..Default::default() };
             let bar = indicatif::ProgressBar::new(directions as u64);
             let points = probes::directional_envelope(
@@ -555,9 +595,13 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
         }
         ProbeKind::Stance { controllers, config, load, horizon, policies, out } => {
             let mut bundles = Vec::new();
+            let mut names = Vec::new();
             for c in &controllers {
-                bundles.extend(bundle_dirs(c, &policies)?);
+                let (name, dirs) = bundle_dirs(c, &policies)?;
+                names.push(name);
+                bundles.extend(dirs);
             }
+            let controllers = names;
             let protocol = Protocol { horizon_s: horizon, ..Default::default() };
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let mut rows = Vec::new();
@@ -593,7 +637,7 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
         }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
             let hands = parse_hands(&hands)?;
-            let bundles = bundle_dirs(&controller, &policies)?;
+            let (controller, bundles) = bundle_dirs(&controller, &policies)?;
             let protocol = Protocol { horizon_s: horizon, ..Default::default() };
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let kg =
@@ -609,25 +653,90 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
 
 fn parse_variant(v: &str) -> Result<fame::policy::Variant> {
     serde_json::from_value(serde_json::Value::String(v.to_string()))
-        .map_err(|_| anyhow::anyhow!("unknown variant `{v}` (base, base_curr, fame)"))
+        .map_err(|_| anyhow::anyhow!("unknown variant `{v}` (base, base_curr, fame, custom)"))
+}
+
+/// A state for `fame bundle check`'s tick, from a JSON file (see `BundleAction::Check`).
+fn read_state_file(path: &std::path::Path) -> Result<fame::robot::RobotState> {
+    #[derive(serde::Deserialize)]
+    struct StateFile {
+        q_rad: Vec<f64>,
+        #[serde(default)]
+        dq_radps: Option<Vec<f64>>,
+        #[serde(default)]
+        imu_orientation_wxyz: Option<[f64; 4]>,
+        #[serde(default)]
+        gyroscope_radps: Option<[f64; 3]>,
+    }
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let file: StateFile = serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
+    let n = fame::model::JointTables::h12().len();
+    anyhow::ensure!(file.q_rad.len() == n, "{}: `q_rad` has {} angles, the H12 {n}", path.display(), file.q_rad.len());
+    let mut state = fame::robot::RobotState::at_rest(file.q_rad);
+    if let Some(dq) = file.dq_radps {
+        anyhow::ensure!(dq.len() == n, "{}: `dq_radps` has {} rates, the H12 {n}", path.display(), dq.len());
+        state.dq_radps = dq;
+    }
+    if let Some([w, x, y, z]) = file.imu_orientation_wxyz {
+        state.imu.orientation = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    }
+    if let Some(g) = file.gyroscope_radps {
+        state.imu.gyroscope_radps = g.into();
+    }
+    anyhow::ensure!(
+        state.q_rad.iter().chain(&state.dq_radps).all(|v| v.is_finite()),
+        "{}: non-finite values",
+        path.display()
+    );
+    Ok(state)
+}
+
+/// The simulated H12 after one second standing at its default pose under `com_balance`.
+fn standing_state() -> fame::robot::RobotState {
+    let mut sim = fame::sim::Simulator::h12(Default::default()).expect("the project's H12");
+    let tables = fame::model::JointTables::h12();
+    let q = tables.default_pose();
+    fame::robot::SimulatedRobot::reset_standing(&mut sim, &q);
+    let mut control = fame::control::ControlLoop::with_bundles(&[]).expect("built-in controllers");
+    let targets = fame::control::Targets {
+        upper_body_rad: tables.groups.upper_body.iter().map(|&j| q[j]).collect(),
+        base_height_m: 1.0,
+        velocity_command: [0.0; 3],
+    };
+    for _ in 0..50 {
+        fame::closed_loop::control_period(&mut sim, &mut control, &targets);
+    }
+    fame::robot::Robot::state(&mut sim)
 }
 
 fn bundle_command(action: BundleAction) -> Result<()> {
     use fame::policy::onnx_writer::HistoryOrder;
-    use fame::policy::{Manifest, PaperNetworks, PolicyBundle, write_bundle};
+    use fame::policy::{Manifest, PolicyBundle, write_bundle};
     match action {
-        BundleAction::Check { dir } => {
+        BundleAction::Check { dir, state } => {
             let bundle = PolicyBundle::load(&dir)?;
             let m = &bundle.manifest;
-            println!("bundle `{}` ({}): {}", m.name, dir.display(), m.variant.label());
             println!(
-                "  actor input {} = {} steps x {} ({:?})",
-                m.actor_input_size(),
-                m.observation.history_length,
-                m.step_size(),
-                m.observation.history_order
+                "bundle `{}` ({}): variant {}, {} Hz",
+                m.name,
+                dir.display(),
+                m.variant.label(),
+                m.control_rate_hz
             );
-            println!("  action: {} joints, scale {}", m.action.joints.len(), m.action.scale);
+            println!("  observation step, entry by entry:");
+            for line in fame::policy::inspect::observation_layout(m) {
+                println!("{line}");
+            }
+            let scale = match &m.action.scale {
+                fame::policy::manifest::Scale::Uniform(v) => format!("{v}"),
+                fame::policy::manifest::Scale::PerEntry(v) => format!("{v:?}"),
+            };
+            println!(
+                "  action: {} joints, target q0 + {scale} x a{}{}",
+                m.action.joints.len(),
+                m.action.clip.map_or(String::new(), |c| format!(", a clipped to ±{c}")),
+                if m.action.scaled_clip_rad.is_some() { ", scaled action clipped per joint" } else { "" }
+            );
             match &m.encoder {
                 Some(e) => println!(
                     "  encoder: {} -> {} latents, forces in the {:?} frame",
@@ -636,21 +745,42 @@ fn bundle_command(action: BundleAction) -> Result<()> {
                 None => println!("  no encoder"),
             }
             println!("  loads and matches the H12: ok");
+            let (state, source) = match state {
+                Some(path) => (read_state_file(&path)?, path.display().to_string()),
+                None => (standing_state(), "the simulated H12 after 1 s standing under com_balance".to_string()),
+            };
+            let report = fame::policy::inspect::dry_run(&dir, &state).map_err(|e| anyhow::anyhow!(e))?;
+            println!("  one tick on {source}:");
+            println!("    {:<28} {:>9} {:>11} {:>11}", "action joint", "a", "q0 (rad)", "target (rad)");
+            for (k, (joint, &motor)) in m.action.joints.iter().zip(&bundle.action_motors).enumerate() {
+                println!(
+                    "    {joint:<28} {:>9.4} {:>11.4} {:>11.4}",
+                    report.output.action[k], m.default_pose_rad[motor], report.command.q_target_rad[motor]
+                );
+            }
         }
-        BundleAction::Template { variant, history_order } => {
+        BundleAction::Template { layout, variant, history_order } => {
             let order: HistoryOrder = serde_json::from_value(serde_json::Value::String(history_order.clone()))
                 .map_err(|_| anyhow::anyhow!("unknown history order `{history_order}`"))?;
-            let manifest = Manifest::paper(parse_variant(&variant)?, &variant, order);
+            let name = if layout == "paper" { &variant } else { &layout };
+            let manifest =
+                Manifest::layout(&layout, parse_variant(&variant)?, name, order).map_err(|e| anyhow::anyhow!(e))?;
             println!("{}", serde_json::to_string_pretty(&manifest)?);
         }
-        BundleAction::Fixture { dir, variant, seed } => {
+        BundleAction::Fixture { dir, layout, variant, seed } => {
             use rand::SeedableRng;
-            let manifest =
-                Manifest::paper(parse_variant(&variant)?, &format!("{variant}-fixture"), HistoryOrder::NewestFirst);
-            let nets = PaperNetworks::random(&manifest, &mut rand::rngs::StdRng::seed_from_u64(seed));
-            write_bundle(&dir, &manifest, &nets.graphs(&manifest))?;
+            let manifest = Manifest::layout(
+                &layout,
+                parse_variant(&variant)?,
+                &format!("{variant}-fixture"),
+                HistoryOrder::NewestFirst,
+            )
+            .map_err(|e| anyhow::anyhow!(e))?;
+            let graphs = fame::policy::fixture_graphs(&manifest, &mut rand::rngs::StdRng::seed_from_u64(seed));
+            let graphs: Vec<(&str, Vec<u8>)> = graphs.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+            write_bundle(&dir, &manifest, &graphs)?;
             PolicyBundle::load(&dir)?;
-            println!("wrote a random-weight {variant} bundle to {}", dir.display());
+            println!("wrote a random-weight {layout} bundle to {}", dir.display());
         }
     }
     Ok(())
@@ -722,6 +852,10 @@ fn main() -> Result<()> {
         Command::Probe { probe } => probe_command(probe),
         Command::Train { variant, config, out, iterations, init_from, recipe } => {
             let variant = parse_variant(&variant)?;
+            anyhow::ensure!(
+                variant != fame::policy::Variant::Custom,
+                "fame train trains the paper's variants: base, base_curr or fame"
+            );
             let mut config = fame::train::run::load_config(config.as_deref())?;
             if let Some(recipe) = recipe {
                 config.recipe = serde_json::from_value(serde_json::Value::String(recipe.clone()))

@@ -124,6 +124,11 @@ pub trait Controller: Send {
     /// Forget histories (after a reset, or when the controller takes over).
     fn reset(&mut self);
     fn tick(&mut self, input: &TickInput) -> Result<TickOutput, ControlError>;
+    /// Ticks per 20 ms control period ([`CONTROL_DT_S`]): 1, or 2 and 4 for policies that run
+    /// at 100 and 200 Hz (the period's physics steps split evenly between the ticks).
+    fn ticks_per_period(&self) -> usize {
+        1
+    }
 }
 
 /// Everything the loop did in one tick, for the UI, logs and tests.
@@ -227,6 +232,17 @@ impl ControlLoop {
         self.controllers[self.active].name()
     }
 
+    /// How many ticks the active controller takes per control period (see
+    /// [`Controller::ticks_per_period`]).
+    pub fn ticks_per_period(&self) -> usize {
+        self.controllers[self.active].ticks_per_period()
+    }
+
+    /// The ticks per period of the controller `name`, if there is one.
+    pub fn ticks_per_period_of(&self, name: &str) -> Option<usize> {
+        self.controllers.iter().find(|c| c.name() == name).map(|c| c.ticks_per_period())
+    }
+
     /// Makes `name` the active controller; the command blends from the current one.
     pub fn switch_to(&mut self, name: &str) -> Result<(), String> {
         let index = self
@@ -277,8 +293,8 @@ impl ControlLoop {
 
     /// The low-passed estimate (see [`ControlLoop::encoder_force_filter_s`]); a non-finite
     /// estimate is skipped so that it cannot poison the filter.
-    fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2]) -> [Vector3<f64>; 2] {
-        let alpha = CONTROL_DT_S / (self.effective_encoder_force_filter_s().max(0.0) + CONTROL_DT_S);
+    fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2], dt_s: f64) -> [Vector3<f64>; 2] {
+        let alpha = dt_s / (self.effective_encoder_force_filter_s().max(0.0) + dt_s);
         let finite = |f: &Vector3<f64>| f.iter().all(|v| v.is_finite());
         let filtered = match self.filtered_forces_world_n {
             None => estimated.map(|f| if finite(&f) { f } else { Vector3::zeros() }),
@@ -299,14 +315,16 @@ impl ControlLoop {
     /// should be `sensors`; a caller that does not sense between ticks gets the estimators run
     /// here, once per tick.
     pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
+        // The time since the previous tick: a period, or its share for a faster policy.
+        let dt_s = CONTROL_DT_S / self.ticks_per_period() as f64;
         if self.samples_since_tick == 0 {
-            self.sense(sensors, CONTROL_DT_S);
+            self.sense(sensors, dt_s);
         }
         self.samples_since_tick = 0;
         let torso = sensors.imu.orientation;
         let estimates = self.estimators.latest(self.estimator).expect("sensed above");
         let estimated = estimates.map(|e| torso * e.force_n);
-        let filtered = self.filter_estimate(estimated);
+        let filtered = self.filter_estimate(estimated, dt_s);
         let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
             (true, Some(truth)) => truth,
             _ => filtered,
@@ -335,7 +353,7 @@ impl ControlLoop {
         self.clamp(&mut command);
         let mut blend_remaining_s = 0.0;
         if let Some(blend) = &mut self.blend {
-            blend.remaining_s -= CONTROL_DT_S;
+            blend.remaining_s -= dt_s;
             let w = (blend.remaining_s / SWITCH_BLEND_S).clamp(0.0, 1.0);
             mix(&mut command, &blend.from, w);
             blend_remaining_s = blend.remaining_s.max(0.0);

@@ -5,7 +5,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::{ControlError, Controller, TickInput, TickOutput, pelvis_yaw};
 use crate::model::JointTables;
-use crate::policy::manifest::EncoderSpec;
+use crate::policy::manifest::{EncoderSpec, ImuSource};
 use crate::policy::observation::{ObservationBuilder, ObservationInput};
 use crate::policy::{Actor, ForceFrame, PolicyBundle};
 use crate::robot::JointCommand;
@@ -102,9 +102,27 @@ pub fn encoder_input_into(
     }
 }
 
+/// The pelvis's orientation and angular velocity (its own frame) from the torso IMU and the torso
+/// (waist yaw) joint between them: R_pelvis = R_torso Rz(q)^T, ω_pelvis = Rz(q) ω_torso − q̇ z.
+pub fn pelvis_imu(
+    torso_orientation: &UnitQuaternion<f64>,
+    torso_gyroscope_radps: &Vector3<f64>,
+    torso_joint_rad: f64,
+    torso_joint_radps: f64,
+) -> (UnitQuaternion<f64>, Vector3<f64>) {
+    let waist = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), torso_joint_rad);
+    let orientation = torso_orientation * waist.inverse();
+    let gyroscope = waist * torso_gyroscope_radps - Vector3::new(0.0, 0.0, torso_joint_radps);
+    (orientation, gyroscope)
+}
+
 impl Controller for PolicyController {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn ticks_per_period(&self) -> usize {
+        (self.bundle.manifest.control_rate_hz * super::CONTROL_DT_S).round().max(1.0) as usize
     }
 
     fn reset(&mut self) {
@@ -119,11 +137,20 @@ impl Controller for PolicyController {
             encoder.run_into(&x, &mut [&mut self.latent])?;
         }
         let s = &input.sensors;
+        let (orientation, gyroscope_radps) = match self.bundle.manifest.observation.imu {
+            ImuSource::Torso => (s.imu.orientation, s.imu.gyroscope_radps),
+            ImuSource::Pelvis => pelvis_imu(
+                &s.imu.orientation,
+                &s.imu.gyroscope_radps,
+                s.q_rad[self.torso_joint],
+                s.dq_radps[self.torso_joint],
+            ),
+        };
         let observation = ObservationInput {
             command: input.targets.velocity_command,
             base_height_command_m: input.targets.base_height_m,
-            gyroscope_radps: s.imu.gyroscope_radps,
-            projected_gravity: s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
+            gyroscope_radps,
+            projected_gravity: orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
             q_rad: s.q_rad,
             dq_radps: s.dq_radps,
             last_action: &self.last_action,
@@ -160,8 +187,12 @@ impl Controller for PolicyController {
         }
         self.last_action.copy_from_slice(&self.action);
         let mut command = self.base.clone();
-        for (&motor, a) in self.bundle.action_motors.iter().zip(&self.action) {
-            command.q_target_rad[motor] = self.base.q_target_rad[motor] + spec.scale * *a as f64;
+        for (k, (&motor, a)) in self.bundle.action_motors.iter().zip(&self.action).enumerate() {
+            let mut offset = spec.scale.at(k) * *a as f64;
+            if let Some(ranges) = &spec.scaled_clip_rad {
+                offset = offset.clamp(ranges[k][0], ranges[k][1]);
+            }
+            command.q_target_rad[motor] = self.base.q_target_rad[motor] + offset;
         }
         for (&j, &q) in self.upper_body.iter().zip(&input.targets.upper_body_rad) {
             command.q_target_rad[j] = q;

@@ -43,6 +43,17 @@ pub struct Protocol {
     /// `None`: the estimator's own. Results written before the estimator was selectable used 0.3 s.
     #[serde(default = "quasi_static_filter")]
     pub encoder_force_filter_s: Option<f64>,
+    /// The same forces in every trial (left, right hand; world frame, N) instead of the
+    /// uniform draws (h_cmd is still drawn).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fixed_forces_n: Option<[[f64; 3]; 2]>,
+    /// When the forces start, s (the paper: from the first step).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub force_onset_s: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn quasi_static() -> EstimatorKind {
@@ -63,6 +74,8 @@ impl Default for Protocol {
             oracle_forces: false,
             estimator: EstimatorKind::default(),
             encoder_force_filter_s: None,
+            fixed_forces_n: None,
+            force_onset_s: 0.0,
         }
     }
 }
@@ -103,14 +116,16 @@ impl Protocol {
             let r = self.force_range_n;
             [rng.random_range(-r[0]..=r[0]), rng.random_range(-r[1]..=r[1]), rng.random_range(-r[2]..=r[2])]
         };
-        let forces_n = [force(), force()];
+        // Drawn even when fixed, so that h_cmd is the same draw either way.
+        let drawn = [force(), force()];
+        let forces_n = self.fixed_forces_n.unwrap_or(drawn);
         let [lo, hi] = self.base_height_range_m;
         TrialSpec {
             config: config.to_string(),
             trial,
             forces_n,
             base_height_m: rng.random_range(lo..=hi),
-            force_onset_s: 0.0,
+            force_onset_s: self.force_onset_s,
             upper_body_rad: None,
         }
     }
@@ -122,13 +137,15 @@ pub struct TrialResult {
     pub controller: String,
     #[serde(flatten)]
     pub spec: TrialSpec,
+    /// Stood the horizon under the controller under test: a trial in which it failed and
+    /// `com_balance` took over is a failure whether or not the robot then stood (`fell_back`).
     pub success: bool,
     /// When the robot fell, s (none if it stood).
     pub time_of_fall_s: Option<f64>,
     pub fall_reason: Option<String>,
     /// Simulated time, s.
     pub sim_time_s: f64,
-    /// Whether the controller failed and `com_balance` finished the trial.
+    /// Whether the controller failed and `com_balance` finished the trial (reported apart).
     pub fell_back: bool,
     /// The pelvis height above the ground at the end, m (h_cmd tracking; results written before
     /// it was recorded have none).
@@ -211,7 +228,7 @@ pub fn run_trial_observed(
     Ok(TrialResult {
         controller: controller.to_string(),
         spec: spec.clone(),
-        success: fall.is_none(),
+        success: fall.is_none() && !fell_back,
         time_of_fall_s: fall.as_ref().map(|f| f.0),
         fall_reason: fall.and_then(|f| f.1),
         sim_time_s: sim.time_s(),

@@ -22,10 +22,10 @@ pub fn parse_choices(text: &str) -> Result<Vec<(String, usize)>, String> {
         .collect()
 }
 
-/// Runs `spec` with `controller` (a bundle folder in `policies`, or `com_balance`) and writes its
-/// recording to `path`.
+/// Runs `spec` with `controller` (a bundle of `policies`, or a built-in controller) and writes
+/// its recording to `path`.
 pub fn record_trial(
-    policies: &Path,
+    policies: &super::runner::PolicySource,
     controller: &str,
     spec: &TrialSpec,
     protocol: &Protocol,
@@ -34,7 +34,7 @@ pub fn record_trial(
     let bundles: Vec<(String, std::path::PathBuf)> = if crate::control::is_built_in(controller) {
         Vec::new()
     } else {
-        vec![(controller.to_string(), policies.join(controller))]
+        vec![(controller.to_string(), policies.dir_of(controller))]
     };
     let mut sim = Simulator::h12(SimConfig::default())?;
     let mut control = ControlLoop::with_bundles(&bundles).map_err(|e| anyhow::anyhow!(e))?;

@@ -8,17 +8,14 @@ use super::TrialResult;
 use super::feasibility::Ceiling;
 use crate::policy::Variant;
 
-/// The paper's success rates (%), Table "success rates per configuration".
+/// The paper's success rates (%), Table "success rates per configuration" (none for a policy
+/// of another recipe).
 pub fn paper_success_pct(variant: Variant, config: &str) -> Option<f64> {
-    let row = match variant {
-        Variant::Base => [0.0, 0.0, 31.8, 44.2, 71.2],
-        Variant::BaseCurr => [61.2, 30.2, 52.4, 57.2, 56.0],
-        Variant::Fame => [81.6, 50.0, 72.6, 79.6, 85.4],
-    };
-    let mean = match variant {
-        Variant::Base => 29.44,
-        Variant::BaseCurr => 51.40,
-        Variant::Fame => 73.84,
+    let (row, mean) = match variant {
+        Variant::Base => ([0.0, 0.0, 31.8, 44.2, 71.2], 29.44),
+        Variant::BaseCurr => ([61.2, 30.2, 52.4, 57.2, 56.0], 51.40),
+        Variant::Fame => ([81.6, 50.0, 72.6, 79.6, 85.4], 73.84),
+        Variant::Custom => return None,
     };
     match config {
         "mean" => Some(mean),
@@ -59,7 +56,8 @@ pub fn table(results: &[TrialResult], controllers: &[String], configs: &[String]
             let cell: Vec<&TrialResult> =
                 results.iter().filter(|r| &r.controller == c && &r.spec.config == cfg).collect();
             let n = cell.len();
-            let s = cell.iter().filter(|r| r.success).count();
+            // Results written before a fallback counted as a failure may say otherwise.
+            let s = cell.iter().filter(|r| r.success && !r.fell_back).count();
             if n > 0 {
                 rates.push(100.0 * s as f64 / n as f64);
             }
@@ -97,6 +95,7 @@ pub fn markdown(
     title: &str,
     ceiling: Option<&BTreeMap<String, Ceiling>>,
 ) -> String {
+    let controllers = &with_paper_figures(controllers);
     let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
     let cells = table(results, &names, configs);
     let mut s = format!(
@@ -146,6 +145,18 @@ pub fn markdown(
         }
         s += "\n";
     }
+    let fallbacks: Vec<String> = names
+        .iter()
+        .filter_map(|c| {
+            let n = results.iter().filter(|r| &r.controller == c && r.fell_back).count();
+            (n > 0).then(|| format!("{c} {n}"))
+        })
+        .collect();
+    if !fallbacks.is_empty() {
+        s += "\nTrials in which the controller failed and `com_balance` took over (counted as failures): ";
+        s += &fallbacks.join("; ");
+        s += ".\n";
+    }
     let tracking: Vec<String> = names.iter().filter_map(|c| height_tracking(results, c)).collect();
     if !tracking.is_empty() {
         s += "\nh_cmd tracking at the end, trials that stood: ";
@@ -175,17 +186,29 @@ pub fn height_tracking(results: &[TrialResult], controller: &str) -> Option<Stri
     ))
 }
 
+/// The controllers with the variant kept only where the paper has figures for it.
+fn with_paper_figures(controllers: &[(String, Option<Variant>)]) -> Vec<(String, Option<Variant>)> {
+    controllers.iter().map(|(name, v)| (name.clone(), v.filter(|v| *v != Variant::Custom))).collect()
+}
+
 pub fn csv(results: &[TrialResult], controllers: &[(String, Option<Variant>)], configs: &[String]) -> String {
+    let controllers = &with_paper_figures(controllers);
     let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
     let cells = table(results, &names, configs);
-    let mut s = String::from("config,controller,trials,successes,success_pct,ci95_low_pct,ci95_high_pct,paper_pct\n");
+    let mut s =
+        String::from("config,controller,trials,successes,success_pct,ci95_low_pct,ci95_high_pct,paper_pct,fallbacks\n");
     for cfg in configs.iter().map(String::as_str).chain(std::iter::once("mean")) {
         for (name, variant) in controllers {
             let c = &cells[&(name.clone(), cfg.to_string())];
             let paper = variant.and_then(|v| paper_success_pct(v, cfg)).map(|p| format!("{p:.2}")).unwrap_or_default();
+            let fallbacks = results
+                .iter()
+                .filter(|r| &r.controller == name && (cfg == "mean" || r.spec.config == cfg) && r.fell_back)
+                .filter(|r| cfg != "mean" || configs.contains(&r.spec.config))
+                .count();
             let _ = writeln!(
                 s,
-                "{cfg},{name},{},{},{:.2},{:.2},{:.2},{paper}",
+                "{cfg},{name},{},{},{:.2},{:.2},{:.2},{paper},{fallbacks}",
                 c.trials, c.successes, c.success_pct, c.ci_pct.0, c.ci_pct.1
             );
         }

@@ -21,8 +21,8 @@ pub struct EvalRequest {
     pub trials: usize,
     pub jobs: usize,
     pub out: PathBuf,
-    /// Where bundles are looked up by controller name (`policies/`).
-    pub policies_dir: PathBuf,
+    /// Where bundles are looked up by controller name (`policies/`, and bundles named by path).
+    pub policies: PolicySource,
     pub protocol: Protocol,
     pub progress: bool,
 }
@@ -58,12 +58,66 @@ pub fn available_controllers(policies_dir: &Path) -> Vec<String> {
     names
 }
 
+/// Where the bundles of policy controllers are: a folder of bundle folders (the folder's name is
+/// the controller's), and bundles named on the command line by their own path.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PolicySource {
+    pub folder: PathBuf,
+    /// (controller name, bundle folder) for bundles outside `folder`.
+    pub named: Vec<(String, PathBuf)>,
+}
+
+impl PolicySource {
+    pub fn folder(folder: impl Into<PathBuf>) -> PolicySource {
+        PolicySource { folder: folder.into(), named: Vec::new() }
+    }
+
+    /// The bundle folder of controller `name`.
+    pub fn dir_of(&self, name: &str) -> PathBuf {
+        self.named.iter().find(|(n, _)| n == name).map_or_else(|| self.folder.join(name), |(_, d)| d.clone())
+    }
+
+    /// Reads controller entries as a user writes them: a built-in name or a bundle folder of
+    /// `folder` by its name, `NAME=DIR` for a bundle anywhere, or a path (one with a `/`) whose
+    /// last component names it. Returns the names, in order, and the source that finds them.
+    pub fn with_entries(folder: impl Into<PathBuf>, entries: &[String]) -> Result<(Vec<String>, PolicySource), String> {
+        let mut source = PolicySource::folder(folder);
+        let mut names = Vec::new();
+        for entry in entries {
+            let (name, dir) = match entry.split_once('=') {
+                Some((name, dir)) => (name.trim().to_string(), Some(PathBuf::from(dir))),
+                None if entry.contains('/') => {
+                    let dir = PathBuf::from(entry);
+                    let name = dir
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .ok_or_else(|| format!("`{entry}`: a bundle path needs a folder name (or write NAME=DIR)"))?
+                        .to_string();
+                    (name, Some(dir))
+                }
+                None => (entry.clone(), None),
+            };
+            if name.is_empty() || names.contains(&name) {
+                return Err(format!("`{entry}`: controller names must be given and distinct"));
+            }
+            if let Some(dir) = dir {
+                if crate::control::is_built_in(&name) {
+                    return Err(format!("`{entry}`: `{name}` is a built-in controller's name"));
+                }
+                source.named.push((name.clone(), dir));
+            }
+            names.push(name);
+        }
+        Ok((names, source))
+    }
+}
+
 /// Loads the bundles behind `names` (all but the built-in controllers), failing with the
 /// bundle's error.
-pub fn load_bundles(names: &[String], policies_dir: &Path) -> anyhow::Result<Vec<(String, PolicyBundle)>> {
+pub fn load_bundles(names: &[String], policies: &PolicySource) -> anyhow::Result<Vec<(String, PolicyBundle)>> {
     let mut out = Vec::new();
     for name in names.iter().filter(|n| !crate::control::is_built_in(n)) {
-        let dir = policies_dir.join(name);
+        let dir = policies.dir_of(name);
         let bundle = PolicyBundle::load(&dir).map_err(|e| anyhow::anyhow!("controller `{name}`: {e}"))?;
         out.push((name.clone(), bundle));
     }
@@ -89,7 +143,7 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
     for c in &request.configs {
         anyhow::ensure!(tables.preset(c).is_some(), "unknown configuration `{c}` (C1..C5, nominal)");
     }
-    let bundles = load_bundles(&request.controllers, &request.policies_dir)?;
+    let bundles = load_bundles(&request.controllers, &request.policies)?;
     std::fs::create_dir_all(&request.out)?;
     let protocol_path = request.out.join("protocol.json");
     if protocol_path.is_file() {

@@ -18,6 +18,9 @@ pub enum Variant {
     BaseCurr,
     /// Curriculum and the upper-body context encoder.
     Fame,
+    /// A policy of another recipe (brought from elsewhere): an encoder or not, compared with
+    /// no paper figure in the evaluation's report.
+    Custom,
 }
 
 impl Variant {
@@ -26,6 +29,7 @@ impl Variant {
             Variant::Base => "base",
             Variant::BaseCurr => "base_curr",
             Variant::Fame => "fame",
+            Variant::Custom => "custom",
         }
     }
 }
@@ -51,6 +55,11 @@ pub enum Term {
 }
 
 impl Term {
+    /// The name in the manifest.
+    pub fn label(&self) -> String {
+        serde_json::to_value(self).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+    }
+
     pub fn size(&self, joints: usize, actions: usize) -> usize {
         match self {
             Term::Command | Term::AngularVelocity | Term::ProjectedGravity => 3,
@@ -61,17 +70,92 @@ impl Term {
     }
 }
 
+/// A scale: one number for every entry, or one per entry (e.g. a velocity command's
+/// [2, 2, 0.25] for vx, vy and the yaw rate).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Scale {
+    Uniform(f64),
+    PerEntry(Vec<f64>),
+}
+
+impl Default for Scale {
+    fn default() -> Self {
+        Scale::Uniform(1.0)
+    }
+}
+
+impl From<f64> for Scale {
+    fn from(v: f64) -> Self {
+        Scale::Uniform(v)
+    }
+}
+
+impl Scale {
+    /// The factor of entry `i` (validated to exist).
+    pub fn at(&self, i: usize) -> f64 {
+        match self {
+            Scale::Uniform(v) => *v,
+            Scale::PerEntry(v) => v[i],
+        }
+    }
+
+    /// The factors of `n` entries.
+    pub fn expand(&self, n: usize) -> Vec<f64> {
+        (0..n).map(|i| self.at(i)).collect()
+    }
+
+    /// `Ok` when the scale fits `n` entries and every factor is finite.
+    fn check(&self, n: usize, what: &str) -> Result<(), String> {
+        match self {
+            Scale::Uniform(v) if v.is_finite() => Ok(()),
+            Scale::PerEntry(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(()),
+            Scale::PerEntry(v) if v.len() != n => {
+                Err(format!("{what}: the scale has {} entries for {n} numbers (give one number or {n})", v.len()))
+            }
+            _ => Err(format!("{what}: the scale must be finite")),
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TermSpec {
     pub term: Term,
-    /// Multiplies the term (the paper: angular velocity 0.5, joint velocity 0.05, others 1).
-    #[serde(default = "one")]
-    pub scale: f64,
+    /// Multiplies the term (the paper: angular velocity 0.5, joint velocity 0.05, others 1); a
+    /// list scales entry by entry.
+    #[serde(default)]
+    pub scale: Scale,
 }
 
 fn one() -> f64 {
     1.0
 }
+
+/// How the history starts after a reset.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HistoryStart {
+    /// The first step fills every slot (a steady history; this project's training).
+    #[default]
+    FirstStep,
+    /// Every slot starts at zero (common in deploy scripts).
+    Zeros,
+}
+
+/// Which IMU the angular-velocity and projected-gravity terms read.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImuSource {
+    /// The torso's IMU (the H1_2's `LowState` IMU, on the torso link).
+    #[default]
+    Torso,
+    /// The pelvis's frame: the torso IMU turned back through the torso (waist) joint, as
+    /// Unitree's deploy scripts do for H1_2 policies trained on the pelvis.
+    Pelvis,
+}
+
+/// How the joints are driven while the policy runs.
+pub const JOINT_DRIVES: [&str; 1] = ["explicit_pd"];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObservationSpec {
@@ -82,17 +166,31 @@ pub struct ObservationSpec {
     /// Whether each history step carries the latent z after o_t ([o_t, z_t], FAME).
     #[serde(default)]
     pub latent_in_step: bool,
+    /// How the history starts after a reset (default: the first step fills it).
+    #[serde(default)]
+    pub history_start: HistoryStart,
+    /// The IMU the angular-velocity and projected-gravity terms read (default: the torso's).
+    #[serde(default)]
+    pub imu: ImuSource,
+    /// Every entry of o_t clipped to +-clip after scaling (legged_gym's `clip_observations`).
+    #[serde(default)]
+    pub clip: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ActionSpec {
     /// The joints the action drives, by name, in the action's order.
     pub joints: Vec<String>,
-    /// Targets are q0 + scale * action.
-    pub scale: f64,
+    /// Targets are q0 + scale * action; a list scales joint by joint.
+    pub scale: Scale,
     /// Actions are clipped to +-clip before scaling (legged_gym's clip_actions), if given.
     #[serde(default)]
     pub clip: Option<f64>,
+    /// The scaled action (scale * a, rad from q0) clipped to a [low, high] per action joint,
+    /// after `clip`: the per-joint, asymmetric ranges of code bases that clip the target's
+    /// offset. The last action the observation sees stays the raw (clipped) action.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scaled_clip_rad: Option<Vec<[f64; 2]>>,
 }
 
 /// The frame hand forces are expressed in for the encoder.
@@ -151,8 +249,14 @@ pub struct Manifest {
     /// joint-position and joint-velocity terms.
     pub joints: Vec<String>,
     pub default_pose_rad: Vec<f64>,
+    /// Gains of every joint, those the policy does not drive included: sent with every command.
     pub kp: Vec<f64>,
     pub kd: Vec<f64>,
+    /// How the gains act: `explicit_pd` (the motor's PD on the measured state, as the H1_2's
+    /// motor drivers and this simulator do). Stiff implicit position drives (Isaac Gym's DOF
+    /// drives) are refused with what to do instead.
+    #[serde(default = "explicit_pd")]
+    pub joint_drive: String,
     pub action: ActionSpec,
     pub observation: ObservationSpec,
     #[serde(default)]
@@ -166,6 +270,14 @@ pub struct Manifest {
 fn fifty() -> f64 {
     50.0
 }
+
+fn explicit_pd() -> String {
+    JOINT_DRIVES[0].into()
+}
+
+/// The control rates the loop runs a policy at: the 200 Hz physics (and the robot's 50 Hz loop)
+/// divided evenly.
+pub const CONTROL_RATES_HZ: [f64; 3] = [50.0, 100.0, 200.0];
 
 impl Manifest {
     /// Numbers in one observation step (o_t, plus z_t when the step carries it).
@@ -203,14 +315,50 @@ impl Manifest {
         if self.action.joints.is_empty() {
             return Err("the action drives no joint".into());
         }
-        if !(self.action.scale.is_finite() && self.action.scale > 0.0) {
-            return Err(format!("action scale {} must be positive", self.action.scale));
+        let actions = self.action.joints.len();
+        self.action.scale.check(actions, "action")?;
+        if self.action.scale.expand(actions).iter().any(|v| *v <= 0.0) {
+            return Err(format!("action scale {:?} must be positive", self.action.scale));
+        }
+        if let Some(ranges) = &self.action.scaled_clip_rad {
+            if ranges.len() != actions {
+                return Err(format!("`scaled_clip_rad` has {} ranges for {actions} action joints", ranges.len()));
+            }
+            if let Some((i, r)) =
+                ranges.iter().enumerate().find(|(_, r)| !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1]))
+            {
+                return Err(format!(
+                    "`scaled_clip_rad` of `{}` is {r:?}: give finite [low, high] with low <= high",
+                    self.action.joints[i]
+                ));
+            }
+        }
+        if self.action.clip.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+            return Err("action `clip` must be positive".into());
+        }
+        for t in &self.observation.terms {
+            t.scale.check(t.term.size(n, actions), &format!("observation term `{}`", t.term.label()))?;
+        }
+        if self.observation.clip.is_some_and(|c| !(c.is_finite() && c > 0.0)) {
+            return Err("observation `clip` must be positive".into());
         }
         if self.observation.history_length == 0 {
             return Err("history_length must be at least 1".into());
         }
-        if !(self.control_rate_hz > 0.0 && self.control_rate_hz <= 1000.0) {
-            return Err(format!("control_rate_hz {} is out of range", self.control_rate_hz));
+        if !CONTROL_RATES_HZ.contains(&self.control_rate_hz) {
+            return Err(format!(
+                "control_rate_hz {}: this runtime runs policies at {:?} Hz (the 200 Hz physics divided evenly; the \
+                 server's frames stay at 50 Hz)",
+                self.control_rate_hz, CONTROL_RATES_HZ
+            ));
+        }
+        if !JOINT_DRIVES.contains(&self.joint_drive.as_str()) {
+            return Err(format!(
+                "joint_drive `{}`: this runtime drives joints by explicit PD only ({:?}), as the H1_2's motor \
+                 drivers do; for joints trained under stiff implicit position drives (Isaac Gym), give the \
+                 stiffest `kp`/`kd` the real motors hold in `kp`/`kd`",
+                self.joint_drive, JOINT_DRIVES
+            ));
         }
         match (self.variant, &self.encoder) {
             (Variant::Fame, None) => return Err("variant `fame` needs an `encoder`".into()),

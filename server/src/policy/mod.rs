@@ -2,6 +2,7 @@
 //! checked against each other and against the robot, then run with tract ([`runtime`]).
 //! [`onnx_writer`] writes the paper's networks; [`observation`] builds the actor's input.
 
+pub mod inspect;
 pub mod manifest;
 pub mod observation;
 pub mod onnx_writer;
@@ -207,7 +208,7 @@ impl Manifest {
         use manifest::{ActionSpec, EncoderSpec, ObservationSpec, Term, TermSpec};
         let tables = JointTables::h12();
         let gains = tables.gains(crate::model::tables::GainSet::Training);
-        let term = |term, scale| TermSpec { term, scale };
+        let term = |term, scale: f64| TermSpec { term, scale: scale.into() };
         let fame = variant == Variant::Fame;
         Manifest {
             format: manifest::FORMAT.into(),
@@ -218,10 +219,12 @@ impl Manifest {
             default_pose_rad: tables.default_pose(),
             kp: gains.iter().map(|g| g.kp).collect(),
             kd: gains.iter().map(|g| g.kd).collect(),
+            joint_drive: manifest::JOINT_DRIVES[0].into(),
             action: ActionSpec {
                 joints: tables.groups.action.iter().map(|&i| tables.joints[i].name.clone()).collect(),
-                scale: 0.25,
+                scale: 0.25.into(),
                 clip: Some(100.0),
+                scaled_clip_rad: None,
             },
             observation: ObservationSpec {
                 terms: vec![
@@ -236,6 +239,9 @@ impl Manifest {
                 history_length: 3,
                 history_order: order,
                 latent_in_step: fame,
+                history_start: Default::default(),
+                imu: Default::default(),
+                clip: None,
             },
             encoder: fame.then(|| EncoderSpec {
                 file: "encoder.onnx".into(),
@@ -253,6 +259,99 @@ impl Manifest {
                 him_output: Some("him".into()),
             },
             notes: serde_json::Value::Null,
+        }
+    }
+}
+
+/// The layouts `fame bundle template --layout` writes.
+pub const LAYOUTS: [&str; 2] = ["paper", "legged_gym-him"];
+
+impl Manifest {
+    /// A legged_gym-style H1_2 HIM policy (HIMLoco, OpenHomie and their kin), as such code bases
+    /// export it: two graphs, the HIM estimator over 6 steps of 76 numbers, newest last
+    /// (456 -> 35: velocity and an L2-normalised latent), and the actor over [o_t, Î_t]
+    /// (111 -> 12); the velocity command scaled per axis [2, 2, 0.25], the pelvis's angular
+    /// velocity x 0.25, observations clipped to +-100, a history that starts at zeros; the scaled
+    /// leg action clipped to the joint ranges about q0. The gains are this project's training
+    /// gains: replace them with the ones the policy was trained with.
+    pub fn legged_gym_him(name: &str) -> Manifest {
+        use manifest::{HistoryStart, ImuSource, Scale, Term, TermSpec};
+        let mut m = Manifest::paper(Variant::Custom, name, onnx_writer::HistoryOrder::NewestLast);
+        let term = |term, scale: Scale| TermSpec { term, scale };
+        m.observation.terms = vec![
+            term(Term::Command, Scale::PerEntry(vec![2.0, 2.0, 0.25])),
+            term(Term::BaseHeightCommand, 1.0.into()),
+            term(Term::AngularVelocity, 0.25.into()),
+            term(Term::ProjectedGravity, 1.0.into()),
+            term(Term::JointPosition, 1.0.into()),
+            term(Term::JointVelocity, 0.05.into()),
+            term(Term::LastAction, 1.0.into()),
+        ];
+        m.observation.history_length = 6;
+        m.observation.history_start = HistoryStart::Zeros;
+        m.observation.imu = ImuSource::Pelvis;
+        m.observation.clip = Some(100.0);
+        let model = crate::model::urdf::h12();
+        let (lower, upper) = (model.lower_limits(), model.upper_limits());
+        let tables = JointTables::h12();
+        m.action.scaled_clip_rad = Some(
+            tables
+                .groups
+                .action
+                .iter()
+                .map(|&j| {
+                    // To the µrad: a template a user reads.
+                    let round = |v: f64| (v * 1e6).round() / 1e6;
+                    [round(lower[j] - m.default_pose_rad[j]), round(upper[j] - m.default_pose_rad[j])]
+                })
+                .collect(),
+        );
+        m.actor = ActorSpec::TwoGraphs {
+            estimator: "estimator.onnx".into(),
+            estimator_input: "obs_history".into(),
+            estimator_output: "him".into(),
+            policy: "policy.onnx".into(),
+            policy_input: "obs".into(),
+            policy_output: "actions".into(),
+        };
+        m.notes = serde_json::json!("legged_gym-style HIM layout (fame bundle template --layout legged_gym-him)");
+        m
+    }
+
+    /// The manifest of a named layout (see [`LAYOUTS`]).
+    pub fn layout(
+        layout: &str,
+        variant: Variant,
+        name: &str,
+        order: onnx_writer::HistoryOrder,
+    ) -> Result<Manifest, String> {
+        match layout {
+            "paper" => Ok(Manifest::paper(variant, name, order)),
+            "legged_gym-him" => Ok(Manifest::legged_gym_him(name)),
+            other => Err(format!("unknown layout `{other}` (one of {})", LAYOUTS.join(", "))),
+        }
+    }
+}
+
+/// Random-weight networks for any one- or two-graph manifest without an encoder, or the paper's
+/// with one (fixtures: `fame bundle fixture`, the tests): the HIM estimator history -> 256 ->
+/// 256 -> Î and the head [step, Î] -> 512 -> 256 -> 256 -> actions, as the manifest's graphs.
+pub fn fixture_graphs(manifest: &Manifest, rng: &mut impl rand::Rng) -> Vec<(String, Vec<u8>)> {
+    let nets = PaperNetworks::random(manifest, rng);
+    match &manifest.actor {
+        ActorSpec::OneGraph { .. } => nets.graphs(manifest).into_iter().map(|(n, b)| (n.to_string(), b)).collect(),
+        ActorSpec::TwoGraphs { estimator, estimator_input, estimator_output, policy, policy_input, policy_output } => {
+            let mut out = vec![
+                (
+                    estimator.clone(),
+                    onnx_writer::mlp_graph(&nets.estimator, estimator_input, estimator_output, "HIM estimator"),
+                ),
+                (policy.clone(), onnx_writer::mlp_graph(&nets.head, policy_input, policy_output, "policy head")),
+            ];
+            if let (Some(e), Some(spec)) = (&nets.encoder, &manifest.encoder) {
+                out.push((spec.file.clone(), onnx_writer::mlp_graph(e, &spec.input, &spec.output, "encoder")));
+            }
+            out
         }
     }
 }

@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Vector3;
 
-use super::manifest::{HistoryOrder, Manifest, Term};
+use super::manifest::{HistoryOrder, HistoryStart, Manifest, Term};
 
 /// What one observation step is made of (SI units, motor order).
 #[derive(Clone, Copy, Debug)]
@@ -24,7 +24,10 @@ pub struct ObservationInput<'a> {
 
 #[derive(Clone, Debug)]
 pub struct ObservationBuilder {
-    terms: Vec<(Term, f64)>,
+    /// Each term with its factor per entry.
+    terms: Vec<(Term, Vec<f64>)>,
+    /// o_t's entries clipped to +-clip after scaling, where the manifest says.
+    clip: Option<f32>,
     default_pose: Vec<f64>,
     /// Latents appended to each step (FAME) or kept as a separate history.
     latent_in_step: bool,
@@ -34,17 +37,23 @@ pub struct ObservationBuilder {
 }
 
 /// The last `length` vectors, newest first inside, flattened in a history order. The first push
-/// after a reset fills every slot with it (a steady history rather than zeros).
+/// after a reset fills every slot with it (a steady history rather than zeros), or with zeros
+/// where the history starts so.
 #[derive(Clone, Debug)]
 pub struct History {
     length: usize,
     order: HistoryOrder,
+    start: HistoryStart,
     steps: VecDeque<Vec<f32>>,
 }
 
 impl History {
     pub fn new(length: usize, order: HistoryOrder) -> History {
-        History { length, order, steps: VecDeque::with_capacity(length + 1) }
+        History::starting(length, order, HistoryStart::FirstStep)
+    }
+
+    pub fn starting(length: usize, order: HistoryOrder, start: HistoryStart) -> History {
+        History { length, order, start, steps: VecDeque::with_capacity(length + 1) }
     }
 
     pub fn clear(&mut self) {
@@ -53,7 +62,11 @@ impl History {
 
     pub fn push(&mut self, step: Vec<f32>) {
         if self.steps.is_empty() {
-            self.steps.extend(std::iter::repeat_n(step.clone(), self.length));
+            let fill = match self.start {
+                HistoryStart::FirstStep => step.clone(),
+                HistoryStart::Zeros => vec![0.0; step.len()],
+            };
+            self.steps.extend(std::iter::repeat_n(fill, self.length));
         }
         self.steps.push_front(step);
         self.steps.truncate(self.length);
@@ -79,39 +92,45 @@ impl ObservationBuilder {
             (Some(e), false) => e.latent_history,
             _ => 0,
         };
-        let order = manifest.observation.history_order;
+        let spec = &manifest.observation;
+        let (order, start) = (spec.history_order, spec.history_start);
+        let (joints, actions) = (manifest.joints.len(), manifest.action.joints.len());
         ObservationBuilder {
-            terms: manifest.observation.terms.iter().map(|t| (t.term, t.scale)).collect(),
+            terms: spec.terms.iter().map(|t| (t.term, t.scale.expand(t.term.size(joints, actions)))).collect(),
+            clip: spec.clip.map(|c| c as f32),
             default_pose: manifest.default_pose_rad.clone(),
-            latent_in_step: manifest.observation.latent_in_step,
-            history: History::new(manifest.observation.history_length, order),
-            latents: History::new(separate_latents, order),
+            latent_in_step: spec.latent_in_step,
+            history: History::starting(spec.history_length, order, start),
+            latents: History::starting(separate_latents, order, start),
             flat: Vec::with_capacity(manifest.actor_input_size()),
         }
     }
 
     /// Forget the history: the next step fills every slot (so a policy starts from a steady
-    /// history rather than zeros, which it never saw while standing).
+    /// history rather than zeros, which it never saw while standing), or zeros do.
     pub fn reset(&mut self) {
         self.history.clear();
         self.latents.clear();
     }
 
-    /// o_t alone.
+    /// o_t alone: each term's entries times their factors, then clipped where the manifest says.
     pub fn step(&self, input: &ObservationInput) -> Vec<f32> {
         let mut out = Vec::with_capacity(76);
         for (term, scale) in &self.terms {
-            let s = *scale;
-            match term {
-                Term::Command => out.extend(input.command.iter().map(|v| (v * s) as f32)),
-                Term::BaseHeightCommand => out.push((input.base_height_command_m * s) as f32),
-                Term::AngularVelocity => out.extend(input.gyroscope_radps.iter().map(|v| (v * s) as f32)),
-                Term::ProjectedGravity => out.extend(input.projected_gravity.iter().map(|v| (v * s) as f32)),
-                Term::JointPosition => {
-                    out.extend(input.q_rad.iter().zip(&self.default_pose).map(|(q, q0)| ((q - q0) * s) as f32))
-                }
-                Term::JointVelocity => out.extend(input.dq_radps.iter().map(|v| (v * s) as f32)),
-                Term::LastAction => out.extend(input.last_action.iter().map(|a| (*a as f64 * s) as f32)),
+            let raw: Box<dyn Iterator<Item = f64>> = match term {
+                Term::Command => Box::new(input.command.iter().copied()),
+                Term::BaseHeightCommand => Box::new(std::iter::once(input.base_height_command_m)),
+                Term::AngularVelocity => Box::new(input.gyroscope_radps.iter().copied()),
+                Term::ProjectedGravity => Box::new(input.projected_gravity.iter().copied()),
+                Term::JointPosition => Box::new(input.q_rad.iter().zip(&self.default_pose).map(|(q, q0)| q - q0)),
+                Term::JointVelocity => Box::new(input.dq_radps.iter().copied()),
+                Term::LastAction => Box::new(input.last_action.iter().map(|a| *a as f64)),
+            };
+            out.extend(raw.zip(scale).map(|(v, s)| (v * s) as f32));
+        }
+        if let Some(clip) = self.clip {
+            for v in &mut out {
+                *v = v.clamp(-clip, clip);
             }
         }
         out

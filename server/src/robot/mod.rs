@@ -171,6 +171,16 @@ pub trait Robot: Send {
     /// that arrived meanwhile), handing each sensor sample on the way to `on_sample` with the
     /// time since the previous one, s.
     fn advance(&mut self, on_sample: &mut dyn FnMut(&RobotState, f64));
+    /// Whether the robot can move a control period on in `parts` equal shares (for policies
+    /// faster than 50 Hz); a real robot's loop runs whole periods.
+    fn splits_period(&self, parts: usize) -> bool {
+        parts == 1
+    }
+    /// Moves `1 / parts` of a control period on (see [`Robot::splits_period`]).
+    fn advance_part(&mut self, parts: usize, on_sample: &mut dyn FnMut(&RobotState, f64)) {
+        debug_assert!(self.splits_period(parts), "{} cannot split a period into {parts}", self.kind());
+        self.advance(on_sample)
+    }
     /// The simulator's own abilities, where this is one.
     fn simulated(&mut self) -> Option<&mut dyn SimulatedRobot> {
         None

@@ -140,12 +140,26 @@ pub enum Effect {
     RecordingStopping(std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>),
 }
 
+/// `Ok` when the robot can run controller `name` at its rate (a 100 or 200 Hz policy needs the
+/// simulator; the real robot's loop runs 50 Hz periods).
+fn rate_fits(control: &ControlLoop, robot: &dyn Robot, name: &str) -> Result<(), String> {
+    match control.ticks_per_period_of(name) {
+        Some(ticks) if !robot.splits_period(ticks) => Err(format!(
+            "`{name}` runs at {:.0} Hz; the {} backend runs the control loop at 50 Hz only",
+            ticks as f64 / crate::control::CONTROL_DT_S,
+            robot.kind()
+        )),
+        _ => Ok(()),
+    }
+}
+
 impl Session {
     /// A session driving `robot` (see [`crate::robot::open`]).
     pub fn new(options: &SessionOptions, robot: Box<dyn Robot>) -> anyhow::Result<Session> {
         let model = urdf::h12();
         let tables = JointTables::h12();
         let mut control = ControlLoop::with_bundles(&options.bundles).map_err(|e| anyhow::anyhow!(e))?;
+        rate_fits(&control, robot.as_ref(), &options.controller).map_err(|e| anyhow::anyhow!(e))?;
         control.switch_to(&options.controller).map_err(|e| anyhow::anyhow!(e))?;
         let arm = |hand_frame: &str| -> anyhow::Result<Arm> {
             let chain = KinematicChain::new(model, &tables.frames.torso, hand_frame)?;
@@ -432,6 +446,7 @@ impl Session {
                 self.simulator_only("push")?.push(v);
             }
             ClientMessage::Controller { name } => {
+                rate_fits(&self.control, self.robot.as_ref(), name)?;
                 self.control.switch_to(name)?;
                 self.log_event(Event::ControllerSwitch { to: name.clone() });
             }

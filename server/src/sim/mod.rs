@@ -507,7 +507,15 @@ impl crate::robot::Robot for Simulator {
     }
 
     fn advance(&mut self, on_sample: &mut dyn FnMut(&crate::robot::RobotState, f64)) {
-        for _ in 0..DECIMATION {
+        self.advance_part(1, on_sample)
+    }
+
+    fn splits_period(&self, parts: usize) -> bool {
+        parts >= 1 && DECIMATION.is_multiple_of(parts)
+    }
+
+    fn advance_part(&mut self, parts: usize, on_sample: &mut dyn FnMut(&crate::robot::RobotState, f64)) {
+        for _ in 0..DECIMATION / parts.max(1) {
             self.step();
             let after = Simulator::state(self).measured();
             on_sample(&after, self.config.physics_dt_s);

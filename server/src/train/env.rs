@@ -463,14 +463,14 @@ impl StandEnv {
         let input =
             TickInput { sensors: sim_sensors(s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
         let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
-        let scale = self.manifest.action.scale;
+        let scale = &self.manifest.action.scale;
         match expert.tick(&input) {
             Ok(out) => {
                 let c = &out.command;
                 self.expert_action = (0..12)
                     .map(|j| {
                         let target = c.q_target_rad[j] + c.tau_ff_nm[j] / c.kp[j];
-                        ((target - self.tables.joints[j].default) / scale).clamp(-clip, clip) as f32
+                        ((target - self.tables.joints[j].default) / scale.at(j)).clamp(-clip, clip) as f32
                     })
                     .collect();
             }
@@ -492,8 +492,9 @@ impl StandEnv {
         let point = |body: usize, p: [f64; 3]| heading * (self.sim.body_pose(body) * Point3::from(Vector3::from(p)));
         let feet = self.feet;
         let q_target = &self.command.q_target_rad;
-        let unclamped: Vec<f64> =
-            (0..12).map(|j| self.tables.joints[j].default + self.manifest.action.scale * self.action[j]).collect();
+        let unclamped: Vec<f64> = (0..12)
+            .map(|j| self.tables.joints[j].default + self.manifest.action.scale.at(j) * self.action[j])
+            .collect();
         let clamped: Vec<f64> = unclamped.iter().zip(&self.model.joints).map(|(t, j)| j.limits.clamp(*t)).collect();
         RewardState {
             base_height_m: base.translation.z,
@@ -545,7 +546,8 @@ impl StandEnv {
         }
         self.dq_previous = self.sim.state().dq_true_radps;
         for j in 0..12 {
-            self.command.q_target_rad[j] = self.tables.joints[j].default + self.manifest.action.scale * self.action[j];
+            self.command.q_target_rad[j] =
+                self.tables.joints[j].default + self.manifest.action.scale.at(j) * self.action[j];
         }
         self.update_upper_body();
         self.sim.set_command(self.command.clone());

@@ -505,8 +505,8 @@ fn checkpoint_if_due(
 /// with FAME's widened first layers embedded; its iteration count, env-steps, wall time and
 /// learning rate; its metrics log (so the curve shows the whole history). ρ_a starts at 0.
 pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Result<RunState> {
-    let (path, mut state) = intact_checkpoint(source)?
-        .with_context(|| format!("{}: no checkpoint to start from", source.display()))?;
+    let (path, mut state) =
+        intact_checkpoint(source)?.with_context(|| format!("{}: no checkpoint to start from", source.display()))?;
     let saved =
         candle_core::safetensors::load(&path, &nets.device).with_context(|| format!("loading {}", path.display()))?;
     let o = nets.step_size - nets.latent_size;
