@@ -476,3 +476,43 @@ async fn one_viewer_controls_at_a_time_and_another_may_take_over() {
     let (a, b) = (told["previous"].as_u64(), told["holder"].as_u64());
     assert_eq!(changes, [(b, a), (None, b), (a, None)], "take-over, release, claim");
 }
+
+/// A bundle outside the policies folder is offered with `--bundle NAME=DIR`; a 100 Hz one runs
+/// in the simulated session (its frames still at 50 Hz); a named bundle that does not load stops
+/// the start with its error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bundles_named_by_path_are_offered() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("serve-named-bundle");
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut manifest = Manifest::legged_gym_him("mine");
+    manifest.control_rate_hz = 100.0;
+    manifest.action.clip = Some(0.01);
+    let graphs = fame::policy::fixture_graphs(&manifest, &mut rand::rngs::StdRng::seed_from_u64(2));
+    let graphs: Vec<(&str, Vec<u8>)> = graphs.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    write_bundle(&dir, &manifest, &graphs).unwrap();
+    let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings");
+    let options = ServeOptions {
+        bundles: vec![format!("mine={}", dir.display())],
+        controller: Some("mine".into()),
+        ..ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone())
+    };
+    let srv = start(&options).await.expect("server starts");
+    let mut c = Client::connect(&srv).await;
+    assert_eq!(c.hello["controllers"], json!(["com_balance", "force_balance", "mine"]));
+    let first = c.frame_where(Duration::from_secs(2), |s| s["controller"] == "mine").await;
+    let began = Instant::now();
+    let mut frames = 0;
+    let mut last = first;
+    while began.elapsed() < Duration::from_secs(1) {
+        last = c.frame_where(Duration::from_secs(1), |_| true).await;
+        frames += 1;
+    }
+    assert_eq!(last["controller"], "mine", "no fallback");
+    assert!((40..=60).contains(&frames), "{frames} frames in 1 s");
+    let broken = ServeOptions {
+        bundles: vec!["other=/no/such/bundle".into()],
+        ..ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings)
+    };
+    let error = start(&broken).await.err().expect("refused").to_string();
+    assert!(error.contains("--bundle `other`") && error.contains("missing"), "{error}");
+}

@@ -133,6 +133,10 @@ struct ServeArgs {
     /// Folder of policy bundles to offer.
     #[arg(long, default_value = "policies")]
     policies: PathBuf,
+    /// A bundle outside --policies to offer as well: NAME=DIR, or a path (its folder names it);
+    /// repeatable.
+    #[arg(long = "bundle")]
+    bundles: Vec<String>,
     /// Controller at start (default: fame, else the best bundle present, else com_balance).
     #[arg(long)]
     controller: Option<String>,
@@ -791,6 +795,7 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
         fame::serve::ServeOptions {
             addr: a.addr,
             meshes: a.meshes,
+            bundles: a.bundles,
             policies: a.policies,
             controller: a.controller,
             seed: a.seed,

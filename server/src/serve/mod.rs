@@ -37,6 +37,8 @@ pub struct ServeOptions {
     pub policies: PathBuf,
     /// The simulated robot, or a real one over DDS.
     pub robot: crate::backends::RobotChoice,
+    /// Bundles outside `policies`, as `fame eval --controllers` reads them (`NAME=DIR` or a path).
+    pub bundles: Vec<String>,
     /// The controller at start; default: [`default_controller`].
     pub controller: Option<String>,
     pub seed: u64,
@@ -60,6 +62,7 @@ impl ServeOptions {
             addr: ([127, 0, 0, 1], 0).into(),
             meshes: None,
             policies,
+            bundles: Vec::new(),
             robot: crate::backends::RobotChoice::Simulated,
             recording_cap: (session::limits::RECORDING_S, session::limits::RECORDING_BYTES),
             controller: None,
@@ -150,6 +153,19 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
     }
     for s in &skipped {
         eprintln!("fame serve: skipping bundle {s}");
+    }
+    // Bundles named by path were asked for: one that does not load stops the start.
+    let (named, source) = crate::eval::runner::PolicySource::with_entries(&options.policies, &options.bundles)
+        .map_err(|e| anyhow::anyhow!("--bundle {e}"))?;
+    for name in named {
+        anyhow::ensure!(
+            !bundles.iter().any(|(n, _)| *n == name),
+            "--bundle `{name}`: a bundle of that name is already in {}",
+            options.policies.display()
+        );
+        let dir = source.dir_of(&name);
+        crate::policy::PolicyBundle::load(&dir).map_err(|e| anyhow::anyhow!("--bundle `{name}`: {e}"))?;
+        bundles.push((name, dir));
     }
     let names: Vec<String> =
         crate::control::BUILT_IN.iter().map(|n| n.to_string()).chain(bundles.iter().map(|(n, _)| n.clone())).collect();
