@@ -91,6 +91,7 @@ fn request(out: PathBuf, jobs: usize) -> EvalRequest {
         policies: fame::eval::runner::PolicySource::folder("policies"),
         protocol: Protocol { horizon_s: 2.0, ..Default::default() },
         progress: false,
+        shard: None,
     }
 }
 

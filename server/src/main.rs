@@ -61,6 +61,19 @@ enum Command {
     },
     /// The paper's evaluation protocol: trials in parallel, resumable; tables and figures.
     Eval(EvalArgs),
+    /// Merge the folders of `fame eval --shard K/N` runs (or whole runs of the same protocol)
+    /// into the reports one run would have written: refuses other protocols, names missing or
+    /// duplicated trials.
+    Report {
+        /// The folder for the merged `trials.jsonl`, `results.md`, `results.csv` and figures.
+        #[arg(long)]
+        out: PathBuf,
+        /// The shards' run folders.
+        #[arg(required = true)]
+        folders: Vec<PathBuf>,
+        #[arg(long)]
+        no_figures: bool,
+    },
     /// Train a policy with PPO on the simulated H12 (checkpoints; rerun the same command to resume).
     Train {
         /// base, base_curr (pose curriculum and hand forces) or fame (and the context encoder).
@@ -228,6 +241,10 @@ struct EvalArgs {
     /// When the forces start, s (the paper: 0, from the first step).
     #[arg(long, default_value_t = 0.0)]
     force_onset: f64,
+    /// Run only the K-th of N disjoint, balanced slices of the trials (0 <= K < N), e.g. one task
+    /// of a Slurm job array; `fame report` merges the slices' folders.
+    #[arg(long)]
+    shard: Option<fame::eval::runner::Shard>,
 }
 
 #[derive(Subcommand)]
@@ -368,12 +385,13 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         heights,
         fixed_forces,
         force_onset,
+        shard,
     } = args;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
     else {
         anyhow::bail!("--forces takes three half-widths (FX,FY,FZ) and --heights two bounds (LO,HI)");
     };
-    use fame::eval::{Protocol, plots, recording, report, runner};
+    use fame::eval::{Protocol, recording, report, runner};
     let chosen = record.as_deref().map(recording::parse_choices).transpose().map_err(|e| anyhow::anyhow!(e))?;
     let entries = if controllers.is_empty() { runner::available_controllers(&policies) } else { controllers };
     let (controllers, policies) =
@@ -411,6 +429,7 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         policies: policies.clone(),
         protocol: protocol.clone(),
         progress: true,
+        shard,
     };
     let total = controllers.len() * configs.len() * trials;
     eprintln!(
@@ -421,43 +440,19 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         out.display()
     );
     let summary = runner::run(&request)?;
-    let bundles = runner::load_bundles(&controllers, &policies)?;
-    let variants: Vec<(String, Option<fame::policy::Variant>)> = controllers
-        .iter()
-        .map(|c| (c.clone(), bundles.iter().find(|(n, _)| n == c).map(|(_, b)| b.manifest.variant)))
-        .collect();
-    let title = format!(
-        "Standing success under the paper's protocol ({trials} trials per cell, seed {seed}{})",
-        if oracle_forces { ", oracle forces" } else { "" }
-    );
-    // The statically feasible fraction of the same trials (a few ms per trial).
-    let mut check = fame::eval::feasibility::FeasibilityCheck::h12(Default::default());
-    let (ceiling, _) =
-        fame::eval::feasibility::ceiling(&mut check, &protocol, &configs, trials).map_err(|e| anyhow::anyhow!(e))?;
-    let md = report::markdown(&summary.results, &variants, &configs, &title, Some(&ceiling));
-    std::fs::write(out.join("results.md"), &md)?;
-    std::fs::write(out.join("results.csv"), report::csv(&summary.results, &variants, &configs))?;
-    print!("{md}");
-    if !no_figures {
-        let dir = out.join("figures");
-        std::fs::create_dir_all(&dir)?;
-        for cfg in &configs {
-            for c in &controllers {
-                let cell: Vec<&fame::eval::TrialResult> =
-                    summary.results.iter().filter(|r| &r.controller == c && &r.spec.config == cfg).collect();
-                let path = dir.join(format!("envelope_{cfg}_{c}.png"));
-                let title = format!(
-                    "{cfg} {}: {} of {} trials stood 10 s (green)",
-                    c,
-                    cell.iter().filter(|r| r.success).count(),
-                    cell.len()
-                );
-                if let Err(e) = plots::force_envelope(&path, &cell, &title) {
-                    eprintln!("figures skipped: {e}");
-                    break;
-                }
-            }
-        }
+    if let Some(shard) = shard {
+        // A slice alone makes no table: `fame report` merges the slices into one.
+        println!(
+            "shard {}/{}: {} trials in {}; merge the shards with `fame report --out DIR SHARD_DIR...`",
+            shard.index,
+            shard.count,
+            summary.results.len(),
+            out.display()
+        );
+    } else {
+        let grid: runner::Grid = serde_json::from_str(&std::fs::read_to_string(out.join("grid.json"))?)?;
+        let md = report::write_run_reports(&out, &protocol, &grid, &summary.results, !no_figures)?;
+        print!("{md}");
     }
     for (config, trial) in chosen.unwrap_or_default() {
         for c in &controllers {
@@ -498,6 +493,25 @@ fn eval_command(args: EvalArgs) -> Result<()> {
             }))?,
         )?;
     }
+    Ok(())
+}
+
+/// `fame report`: shards merged into one run's folder.
+fn report_command(out: &std::path::Path, folders: &[PathBuf], no_figures: bool) -> Result<()> {
+    use fame::eval::{report, runner};
+    let (protocol, grid, results) = runner::merge(folders)?;
+    std::fs::create_dir_all(out)?;
+    std::fs::write(out.join("protocol.json"), serde_json::to_string_pretty(&protocol)?)?;
+    std::fs::write(out.join("grid.json"), serde_json::to_string_pretty(&grid)?)?;
+    let mut lines = String::new();
+    for r in &results {
+        lines += &serde_json::to_string(r)?;
+        lines.push('\n');
+    }
+    std::fs::write(out.join("trials.jsonl"), lines)?;
+    let md = report::write_run_reports(out, &protocol, &grid, &results, !no_figures)?;
+    print!("{md}");
+    println!("\nmerged {} trials from {} folders into {}", results.len(), folders.len(), out.display());
     Ok(())
 }
 
@@ -854,6 +868,7 @@ fn main() -> Result<()> {
         Command::SimCheck { json, mujoco, python } => sim_check(json, mujoco, python),
         Command::Bundle { action } => bundle_command(action),
         Command::Eval(args) => eval_command(args),
+        Command::Report { out, folders, no_figures } => report_command(&out, &folders, no_figures),
         Command::Probe { probe } => probe_command(probe),
         Command::Train { variant, config, out, iterations, init_from, recipe } => {
             let variant = parse_variant(&variant)?;

@@ -215,3 +215,52 @@ pub fn csv(results: &[TrialResult], controllers: &[(String, Option<Variant>)], c
     }
     s
 }
+
+/// Writes a run's reports into `out` from its results (one run, or merged shards: the same
+/// files either way): `results.md` (returned), `results.csv`, and with `figures` the force
+/// envelopes `figures/envelope_<config>_<controller>.png`.
+pub fn write_run_reports(
+    out: &std::path::Path,
+    protocol: &super::Protocol,
+    grid: &super::runner::Grid,
+    results: &[TrialResult],
+    figures: bool,
+) -> anyhow::Result<String> {
+    let title = format!(
+        "Standing success under the paper's protocol ({} trials per cell, seed {}{})",
+        grid.trials,
+        protocol.seed,
+        if protocol.oracle_forces { ", oracle forces" } else { "" }
+    );
+    // The statically feasible fraction of the same trials (a few ms per trial).
+    let mut check = super::feasibility::FeasibilityCheck::h12(Default::default());
+    let (ceiling, _) = super::feasibility::ceiling(&mut check, protocol, &grid.configs, grid.trials)
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let md = markdown(results, &grid.controllers, &grid.configs, &title, Some(&ceiling));
+    std::fs::create_dir_all(out)?;
+    std::fs::write(out.join("results.md"), &md)?;
+    std::fs::write(out.join("results.csv"), csv(results, &grid.controllers, &grid.configs))?;
+    if figures {
+        let dir = out.join("figures");
+        std::fs::create_dir_all(&dir)?;
+        'figures: for cfg in &grid.configs {
+            for (c, _) in &grid.controllers {
+                let cell: Vec<&TrialResult> =
+                    results.iter().filter(|r| &r.controller == c && &r.spec.config == cfg).collect();
+                let path = dir.join(format!("envelope_{cfg}_{c}.png"));
+                let title = format!(
+                    "{cfg} {}: {} of {} trials stood {} s (green)",
+                    c,
+                    cell.iter().filter(|r| r.success).count(),
+                    cell.len(),
+                    protocol.horizon_s
+                );
+                if let Err(e) = super::plots::force_envelope(&path, &cell, &title) {
+                    eprintln!("figures skipped: {e}");
+                    break 'figures;
+                }
+            }
+        }
+    }
+    Ok(md)
+}

@@ -8,6 +8,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::Instant;
 
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
 use super::{Protocol, TrialResult, run_trial};
 use crate::control::ControlLoop;
 use crate::model::JointTables;
@@ -25,6 +28,58 @@ pub struct EvalRequest {
     pub policies: PolicySource,
     pub protocol: Protocol,
     pub progress: bool,
+    /// Run only this slice of the grid: (K, N), the K-th of N (0-based).
+    pub shard: Option<Shard>,
+}
+
+/// The K-th of N disjoint slices of an evaluation's grid (`fame eval --shard K/N`): grid entry
+/// i (configurations, then trials, then controllers, in that order) belongs to slice i mod N,
+/// so slices differ by one trial at most and mix configurations and controllers alike.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Shard, String> {
+        let parsed = text.split_once('/').and_then(|(k, n)| Some((k.trim().parse().ok()?, n.trim().parse().ok()?)));
+        match parsed {
+            Some((index, count)) if count > 0 && index < count => Ok(Shard { index, count }),
+            _ => Err(format!("`{text}`: a shard is K/N with 0 <= K < N (e.g. 0/4)")),
+        }
+    }
+}
+
+/// What a run folder holds, beside its `protocol.json` (`grid.json`): the grid, the controllers'
+/// variants (for the paper's columns), and the slice, so that `fame report` can merge folders
+/// without the bundles.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Grid {
+    pub controllers: Vec<(String, Option<crate::policy::Variant>)>,
+    pub configs: Vec<String>,
+    pub trials: usize,
+    pub shard: Shard,
+}
+
+impl Grid {
+    /// The grid's entries in order (configuration, trial, controller), this slice's only.
+    pub fn entries(&self) -> Vec<(String, String, usize)> {
+        let mut out = Vec::new();
+        let mut i = 0;
+        for config in &self.configs {
+            for trial in 0..self.trials {
+                for (controller, _) in &self.controllers {
+                    if i % self.shard.count == self.shard.index {
+                        out.push((controller.clone(), config.clone(), trial));
+                    }
+                    i += 1;
+                }
+            }
+        }
+        out
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -155,24 +210,29 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
         );
     } else {
         // Written whole or not at all: a kill mid-write must not leave a torn protocol behind.
-        let temporary = request.out.join("protocol.json.tmp");
-        std::fs::write(&temporary, serde_json::to_string_pretty(&request.protocol)?)?;
-        std::fs::rename(&temporary, &protocol_path)?;
+        write_whole(&protocol_path, &serde_json::to_string_pretty(&request.protocol)?)?;
     }
+    let grid = Grid {
+        controllers: request
+            .controllers
+            .iter()
+            .map(|c| (c.clone(), bundles.iter().find(|(n, _)| n == c).map(|(_, b)| b.manifest.variant)))
+            .collect(),
+        configs: request.configs.clone(),
+        trials: request.trials,
+        shard: request.shard.unwrap_or(Shard { index: 0, count: 1 }),
+    };
+    write_whole(&request.out.join("grid.json"), &serde_json::to_string_pretty(&grid)?)?;
     let trials_path = request.out.join("trials.jsonl");
     let previous = read_done(&trials_path)?;
     let key = |c: &str, cfg: &str, t: usize| format!("{c}/{cfg}/{t}");
     let done: HashSet<String> = previous.iter().map(|r| key(&r.controller, &r.spec.config, r.spec.trial)).collect();
-    let mut jobs = Vec::new();
-    for config in &request.configs {
-        for trial in 0..request.trials {
-            for controller in &request.controllers {
-                if !done.contains(&key(controller, config, trial)) {
-                    jobs.push((controller.clone(), request.protocol.trial(config, trial)));
-                }
-            }
-        }
-    }
+    let entries = grid.entries();
+    let jobs: Vec<(String, crate::eval::TrialSpec)> = entries
+        .iter()
+        .filter(|(controller, config, trial)| !done.contains(&key(controller, config, *trial)))
+        .map(|(controller, config, trial)| (controller.clone(), request.protocol.trial(config, *trial)))
+        .collect();
     let bar = if request.progress {
         let bar = indicatif::ProgressBar::new(jobs.len() as u64);
         bar.set_style(
@@ -245,16 +305,18 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
         bar.finish();
     }
     let new_trials = fresh.len();
-    let wanted: HashSet<String> = request
-        .configs
-        .iter()
-        .flat_map(|cfg| (0..request.trials).flat_map(move |t| request.controllers.iter().map(move |c| key(c, cfg, t))))
-        .collect();
+    let wanted: HashSet<String> = entries.iter().map(|(c, cfg, t)| key(c, cfg, *t)).collect();
     let mut results: Vec<TrialResult> = previous
         .into_iter()
         .chain(fresh)
         .filter(|r| wanted.contains(&key(&r.controller, &r.spec.config, r.spec.trial)))
         .collect();
+    sort_results(&mut results);
+    Ok(EvalSummary { results, new_trials, wall_s: start.elapsed().as_secs_f64(), sim_s })
+}
+
+/// Results in one order whatever ran them: configuration, trial, controller.
+pub fn sort_results(results: &mut [TrialResult]) {
     results.sort_by(|a, b| {
         (a.spec.config.as_str(), a.spec.trial, a.controller.as_str()).cmp(&(
             b.spec.config.as_str(),
@@ -262,5 +324,87 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             b.controller.as_str(),
         ))
     });
-    Ok(EvalSummary { results, new_trials, wall_s: start.elapsed().as_secs_f64(), sim_s })
+}
+
+/// Writes `text` to `path` whole or not at all (a temporary, then a rename).
+fn write_whole(path: &Path, text: &str) -> std::io::Result<()> {
+    let temporary = path.with_extension("tmp");
+    std::fs::write(&temporary, text)?;
+    std::fs::rename(&temporary, path)
+}
+
+/// Run folders of one protocol (shards, or whole runs) merged: every trial of the grid exactly
+/// once. Refuses folders of different protocols or grids, and says which trials are missing or
+/// duplicated. Returns the protocol, the whole grid and the results in [`sort_results`] order.
+pub fn merge(folders: &[PathBuf]) -> anyhow::Result<(Protocol, Grid, Vec<TrialResult>)> {
+    anyhow::ensure!(!folders.is_empty(), "no run folders to merge");
+    let read = |folder: &Path, name: &str| -> anyhow::Result<String> {
+        let path = folder.join(name);
+        std::fs::read_to_string(&path).with_context(|| format!("{}: not a run folder of `fame eval`", path.display()))
+    };
+    let mut protocol: Option<Protocol> = None;
+    let mut whole: Option<Grid> = None;
+    let mut shards = HashSet::new();
+    let mut results = Vec::new();
+    for folder in folders {
+        let p: Protocol = serde_json::from_str(&read(folder, "protocol.json")?)?;
+        let g: Grid = serde_json::from_str(&read(folder, "grid.json")?)?;
+        match &protocol {
+            Some(first) if *first != p => anyhow::bail!(
+                "{} ran another protocol than {} ({p:?} vs {first:?})",
+                folder.display(),
+                folders[0].display()
+            ),
+            _ => protocol = Some(p),
+        }
+        let unsliced = Grid { shard: Shard { index: 0, count: 1 }, ..g.clone() };
+        match &whole {
+            Some(first)
+                if first.controllers != unsliced.controllers
+                    || first.configs != unsliced.configs
+                    || first.trials != unsliced.trials =>
+            {
+                anyhow::bail!(
+                    "{} holds another grid (controllers, configurations or trials) than {}",
+                    folder.display(),
+                    folders[0].display()
+                )
+            }
+            _ => whole = Some(unsliced),
+        }
+        anyhow::ensure!(
+            shards.insert((g.shard.index, g.shard.count)),
+            "{}: shard {}/{} given twice",
+            folder.display(),
+            g.shard.index,
+            g.shard.count
+        );
+        let wanted: HashSet<(String, String, usize)> = g.entries().into_iter().collect();
+        results.extend(
+            read_done(&folder.join("trials.jsonl"))?
+                .into_iter()
+                .filter(|r| wanted.contains(&(r.controller.clone(), r.spec.config.clone(), r.spec.trial))),
+        );
+    }
+    let (protocol, whole) = (protocol.expect("one folder at least"), whole.expect("one folder at least"));
+    let mut seen: std::collections::HashMap<(String, String, usize), usize> = Default::default();
+    for r in &results {
+        *seen.entry((r.controller.clone(), r.spec.config.clone(), r.spec.trial)).or_default() += 1;
+    }
+    let describe = |keys: Vec<&(String, String, usize)>| -> String {
+        let shown: Vec<String> = keys.iter().take(5).map(|(c, cfg, t)| format!("{c} {cfg} #{t}")).collect();
+        format!("{} ({}{})", keys.len(), shown.join(", "), if keys.len() > 5 { ", …" } else { "" })
+    };
+    let expected = whole.entries();
+    let missing: Vec<&(String, String, usize)> = expected.iter().filter(|k| !seen.contains_key(*k)).collect();
+    let mut duplicated: Vec<&(String, String, usize)> = seen.iter().filter(|(_, n)| **n > 1).map(|(k, _)| k).collect();
+    duplicated.sort();
+    anyhow::ensure!(duplicated.is_empty(), "trials found more than once: {}", describe(duplicated));
+    anyhow::ensure!(
+        missing.is_empty(),
+        "trials missing: {} (an unfinished or absent shard: rerun it, it resumes)",
+        describe(missing)
+    );
+    sort_results(&mut results);
+    Ok((protocol, whole, results))
 }

@@ -1,0 +1,242 @@
+//! Beyond one machine: `fame eval --shard K/N` slices merged by `fame report` equal one run of
+//! the same protocol, byte for byte; mixed protocols, missing and duplicated trials are refused by
+//! name; and a Slurm job array (a single-node cluster this test sets up from Debian's slurm-wlm,
+//! needs root) runs the sweep and its dependent merge, which equal the direct run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const FAME: &str = env!("CARGO_BIN_EXE_fame");
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small sweep: two controllers, two configurations, 7 trials of 1 s (28 trials).
+fn sweep_args() -> Vec<String> {
+    let policies = concat!(env!("CARGO_MANIFEST_DIR"), "/policies");
+    ["--controllers", "com_balance,force_balance", "--configs", "C1,C3", "--trials", "7", "--horizon", "1"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(["--policies".to_string(), policies.to_string()])
+        .collect()
+}
+
+fn fame(args: &[String], extra: &[&str]) -> std::process::Output {
+    Command::new(FAME).args(args).args(extra).output().unwrap()
+}
+
+fn ok(output: std::process::Output) -> String {
+    let text = String::from_utf8_lossy(&output.stdout).to_string() + &String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{text}");
+    text
+}
+
+fn eval(out: &Path, extra: &[&str]) -> String {
+    let mut args = vec!["eval".to_string()];
+    args.extend(sweep_args());
+    args.extend(["--out".to_string(), out.display().to_string(), "--jobs".into(), "1".into()]);
+    ok(fame(&args, extra))
+}
+
+fn report(out: &Path, folders: &[PathBuf]) -> std::process::Output {
+    let mut args = vec!["report".to_string(), "--out".to_string(), out.display().to_string()];
+    args.extend(folders.iter().map(|f| f.display().to_string()));
+    fame(&args, &[])
+}
+
+/// The sorted lines of a run's `trials.jsonl`.
+fn sorted_trials(run: &Path) -> Vec<String> {
+    let mut lines: Vec<String> =
+        std::fs::read_to_string(run.join("trials.jsonl")).unwrap().lines().map(String::from).collect();
+    lines.sort();
+    lines
+}
+
+/// The merged reports equal the single run's: `results.csv` and `results.md` byte for byte,
+/// the trials line for line (sorted: workers finish in any order), the figures alike.
+fn assert_same_as(single: &Path, merged: &Path) {
+    for file in ["results.csv", "results.md"] {
+        let (a, b) = (std::fs::read(single.join(file)).unwrap(), std::fs::read(merged.join(file)).unwrap());
+        assert!(a == b, "{file} differs:\n{}\n---\n{}", String::from_utf8_lossy(&a), String::from_utf8_lossy(&b));
+    }
+    assert_eq!(sorted_trials(single), sorted_trials(merged));
+    assert_eq!(sorted_trials(merged).len(), 28);
+    let figures = |run: &Path| {
+        let mut names: Vec<String> = std::fs::read_dir(run.join("figures"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        names.sort();
+        names
+    };
+    assert_eq!(figures(single), figures(merged));
+}
+
+#[test]
+fn shards_merge_into_the_single_runs_results() {
+    let dir = tmp("cluster-shards");
+    let single = dir.join("single");
+    eval(&single, &[]);
+    let shards: Vec<PathBuf> = (0..3).map(|k| dir.join(format!("shard-{k}"))).collect();
+    let mut sizes = Vec::new();
+    for (k, shard) in shards.iter().enumerate() {
+        let printed = eval(shard, &["--shard", &format!("{k}/3")]);
+        assert!(printed.contains(&format!("shard {k}/3")), "{printed}");
+        assert!(!shard.join("results.md").exists(), "a shard alone writes no table");
+        sizes.push(sorted_trials(shard).len());
+    }
+    assert_eq!(sizes.iter().sum::<usize>(), 28);
+    assert!(sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1, "balanced: {sizes:?}");
+    let merged = dir.join("merged");
+    ok(report(&merged, &shards));
+    assert_same_as(&single, &merged);
+
+    // Refused, by name: a shard missing, a shard twice, a shard of another protocol.
+    let error = |output: std::process::Output| {
+        assert!(!output.status.success());
+        String::from_utf8_lossy(&output.stderr).to_string()
+    };
+    let missing = error(report(&dir.join("m1"), &shards[..2]));
+    assert!(missing.contains("trials missing: 9 ("), "{missing}");
+    let twice = error(report(&dir.join("m2"), &[shards[0].clone(), shards[1].clone(), shards[1].clone()]));
+    assert!(twice.contains("shard 1/3 given twice"), "{twice}");
+    let overlapping = error(report(&dir.join("m3"), &[single.clone(), shards[0].clone()]));
+    assert!(overlapping.contains("trials found more than once: 10"), "{overlapping}");
+    let other = dir.join("other-seed");
+    eval(&other, &["--shard", "2/3", "--seed", "8"]);
+    let mixed = error(report(&dir.join("m4"), &[shards[0].clone(), shards[1].clone(), other]));
+    assert!(mixed.contains("ran another protocol"), "{mixed}");
+}
+
+/// Slurm's daemons for one test, stopped by their PIDs when it ends (however it ends).
+struct SlurmCluster {
+    dir: PathBuf,
+    conf: PathBuf,
+    pids: Vec<u32>,
+}
+
+impl Drop for SlurmCluster {
+    fn drop(&mut self) {
+        for name in ["slurmd.pid", "slurmctld.pid", "munge/munged.pid"] {
+            if let Some(pid) = std::fs::read_to_string(self.dir.join(name)).ok().and_then(|p| p.trim().parse().ok()) {
+                self.pids.push(pid);
+            }
+        }
+        for pid in &self.pids {
+            let _ = Command::new("kill").arg(pid.to_string()).status();
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let began = Instant::now();
+    while !done() {
+        assert!(began.elapsed() < timeout, "{what}: not after {timeout:?}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// munged, slurmctld and slurmd on this machine (root), on free ports, with a minimal
+/// configuration: one node with this machine's CPUs, one partition.
+fn start_cluster(dir: &Path) -> SlurmCluster {
+    for daemon in ["/usr/sbin/munged", "/usr/sbin/slurmctld", "/usr/sbin/slurmd", "/usr/bin/sbatch"] {
+        assert!(
+            Path::new(daemon).exists(),
+            "{daemon} is missing: the Slurm test needs Debian's slurm-wlm (apt-get install slurm-wlm; .ci/run does)"
+        );
+    }
+    let munge = dir.join("munge");
+    for sub in ["state", "spool", "munge"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+    }
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&munge, std::fs::Permissions::from_mode(0o711)).unwrap();
+    let key: Vec<u8> = (0..1024).map(|i| (i * 7919 % 251) as u8 ^ rand::random::<u8>()).collect();
+    std::fs::write(munge.join("munge.key"), key).unwrap();
+    std::fs::set_permissions(munge.join("munge.key"), std::fs::Permissions::from_mode(0o400)).unwrap();
+    let socket = munge.join("munge.sock");
+    let cluster = SlurmCluster { dir: dir.to_path_buf(), conf: dir.join("slurm.conf"), pids: Vec::new() };
+    let status = Command::new("/usr/sbin/munged")
+        .arg("--force")
+        .arg(format!("--socket={}", socket.display()))
+        .arg(format!("--key-file={}", munge.join("munge.key").display()))
+        .arg(format!("--pid-file={}", munge.join("munged.pid").display()))
+        .arg(format!("--log-file={}", munge.join("munged.log").display()))
+        .arg(format!("--seed-file={}", munge.join("munged.seed").display()))
+        .status()
+        .unwrap();
+    assert!(status.success(), "munged did not start (the Slurm test needs root)");
+    let host = String::from_utf8(Command::new("hostname").output().unwrap().stdout).unwrap().trim().to_string();
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let d = dir.display();
+    let conf = format!(
+        "ClusterName=fametest\nSlurmctldHost={host}\nSlurmUser=root\nSlurmdUser=root\nAuthType=auth/munge\n\
+         AuthInfo=socket={socket}\nCredType=cred/munge\nStateSaveLocation={d}/state\nSlurmdSpoolDir={d}/spool\n\
+         SlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\nSlurmctldPort={}\nSlurmdPort={}\n\
+         ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nSchedulerType=sched/backfill\n\
+         SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nReturnToService=2\nMpiDefault=none\n\
+         SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\nJobAcctGatherType=jobacct_gather/none\n\
+         AccountingStorageType=accounting_storage/none\n\
+         NodeName={host} CPUs={cpus} RealMemory=1000 State=UNKNOWN\n\
+         PartitionName=fame Nodes={host} Default=YES MaxTime=30 State=UP\n",
+        free_port(),
+        free_port(),
+        socket = socket.display(),
+    );
+    std::fs::write(&cluster.conf, conf).unwrap();
+    for daemon in ["/usr/sbin/slurmctld", "/usr/sbin/slurmd"] {
+        let status =
+            Command::new(daemon).arg("-f").arg(&cluster.conf).env("SLURM_CONF", &cluster.conf).status().unwrap();
+        assert!(status.success(), "{daemon} did not start: see {d}");
+    }
+    wait_for("the node idle in sinfo", Duration::from_secs(30), || {
+        let out = Command::new("sinfo").args(["-h", "-o", "%t"]).env("SLURM_CONF", &cluster.conf).output().unwrap();
+        String::from_utf8_lossy(&out.stdout).trim() == "idle"
+    });
+    cluster
+}
+
+/// The documented recipe (`deploy/slurm/submit.sh`): a 4-task array, each task a shard, and a
+/// merge job that waits for them (afterok); its merged reports equal the direct run's.
+#[test]
+fn a_slurm_job_array_runs_the_sweep_and_merges_it() {
+    let dir = tmp("cluster-slurm");
+    let cluster = start_cluster(&dir.join("slurm"));
+    let direct = dir.join("direct");
+    eval(&direct, &[]);
+    let out = dir.join("sweep");
+    let began = Instant::now();
+    let submit = Command::new("bash")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/slurm/submit.sh"))
+        .args(["4", &out.display().to_string(), "--cpus-per-task=1", "--"])
+        .args(sweep_args())
+        .env("SLURM_CONF", &cluster.conf)
+        .env("FAME", FAME)
+        .output()
+        .unwrap();
+    let ids = ok(submit);
+    let merge_id = ids.split_whitespace().nth(1).expect("two job ids").to_string();
+    wait_for("the merge job's reports", Duration::from_secs(300), || out.join("merged/results.md").is_file());
+    // The merge job ran after the four shards, and none is left in the queue.
+    wait_for("an empty queue", Duration::from_secs(30), || {
+        let q = Command::new("squeue").args(["-h"]).env("SLURM_CONF", &cluster.conf).output().unwrap();
+        q.stdout.is_empty()
+    });
+    let elapsed = began.elapsed().as_secs_f64();
+    for k in 0..4 {
+        assert!(out.join(format!("shard-{k}/trials.jsonl")).is_file(), "shard {k} ran");
+    }
+    let merge_log = std::fs::read_to_string(out.join("logs/merge.out")).unwrap();
+    assert!(merge_log.contains("merged 28 trials from 4 folders"), "{merge_log}");
+    assert_same_as(&direct, &out.join("merged"));
+    println!("Slurm: 4-task array + merge job {merge_id} in {elapsed:.1} s; merged reports equal the direct run");
+}
