@@ -1,11 +1,14 @@
 //! Beyond one machine: `fame eval --shard K/N` slices merged by `fame report` equal one run of
 //! the same protocol, byte for byte; mixed protocols, missing and duplicated trials are refused by
-//! name; and a Slurm job array (a single-node cluster this test sets up from Debian's slurm-wlm,
-//! needs root) runs the sweep and its dependent merge, which equal the direct run.
+//! name; a Slurm job array (a single-node cluster this test sets up from Debian's slurm-wlm,
+//! needs root) runs the sweep and its dependent merge, which equal the direct run; the Kubernetes
+//! recipe passes the API's schemas (strict) and its pods' shell runs the right shard.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
+
+mod common;
 
 const FAME: &str = env!("CARGO_BIN_EXE_fame");
 
@@ -239,4 +242,73 @@ fn a_slurm_job_array_runs_the_sweep_and_merges_it() {
     assert!(merge_log.contains("merged 28 trials from 4 folders"), "{merge_log}");
     assert_same_as(&direct, &out.join("merged"));
     println!("Slurm: 4-task array + merge job {merge_id} in {elapsed:.1} s; merged reports equal the direct run");
+}
+
+/// The Kubernetes recipe (`deploy/k8s`): every manifest passes the API's JSON schemas, strictly
+/// (kubernetes-validate, Kubernetes 1.33; no cluster is available here); the Indexed Job has as
+/// many completions as shards, and the pods' shell, run here with a stand-in `fame` that records
+/// its arguments, gives completion index K the K-th shard and the merge every shard.
+#[test]
+fn the_kubernetes_recipe_validates_and_runs_the_right_shards() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let files: Vec<String> = ["eval-indexed-job.yaml", "merge-job.yaml", "results-volume.yaml"]
+        .map(|f| format!("{root}/deploy/k8s/{f}"))
+        .into();
+    let mut args = vec!["1.33.0"];
+    args.extend(files.iter().map(String::as_str));
+    let printed = common::run_reference("k8s_check.py", &args);
+    let resources: Vec<serde_json::Value> = printed.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(resources.len(), 3, "{printed}");
+    let find = |name: &str| resources.iter().find(|r| r["name"] == name).unwrap()["resource"].clone();
+    let (eval, merge) = (find("fame-eval"), find("fame-merge"));
+    assert_eq!(eval["spec"]["completionMode"], "Indexed");
+    let shards = eval["spec"]["completions"].as_u64().unwrap();
+    let env_of = |job: &serde_json::Value, name: &str| -> String {
+        job["spec"]["template"]["spec"]["containers"][0]["env"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap()["value"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(env_of(&eval, "FAME_SHARDS"), shards.to_string(), "completions = shards");
+    assert_eq!(env_of(&merge, "FAME_SHARDS"), shards.to_string(), "the merge reads every shard");
+    assert_eq!(find("fame-results")["spec"]["accessModes"][0], "ReadWriteMany");
+
+    // The pods' shell with a stand-in `fame` on PATH that writes down its arguments.
+    let bin = tmp("cluster-k8s-bin");
+    let record = bin.join("args.txt");
+    std::fs::write(bin.join("fame"), format!("#!/bin/sh\nprintf '%s\\n' \"$@\" > {}\n", record.display())).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(bin.join("fame"), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let run_pod = |job: &serde_json::Value, index: Option<u64>| -> Vec<String> {
+        let container = &job["spec"]["template"]["spec"]["containers"][0];
+        let command: Vec<&str> = container["command"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+        let mut pod = Command::new(command[0]);
+        pod.args(&command[1..]).arg(container["args"][0].as_str().unwrap());
+        for e in container["env"].as_array().unwrap() {
+            pod.env(e["name"].as_str().unwrap(), e["value"].as_str().unwrap());
+        }
+        if let Some(k) = index {
+            pod.env("JOB_COMPLETION_INDEX", k.to_string());
+        }
+        let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+        assert!(pod.env("PATH", path).status().unwrap().success());
+        std::fs::read_to_string(&record).unwrap().lines().map(String::from).collect()
+    };
+    let shard = run_pod(&eval, Some(3));
+    let after = |flag: &str, args: &[String]| args[args.iter().position(|a| a == flag).unwrap() + 1].clone();
+    assert_eq!(shard[0], "eval");
+    assert_eq!(after("--shard", &shard), format!("3/{shards}"));
+    assert_eq!(after("--out", &shard), "/results/paper-protocol/shard-3");
+    let merged = run_pod(&merge, None);
+    let expected: Vec<String> = ["report", "--out", "/results/paper-protocol/merged"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain((0..shards).map(|k| format!("/results/paper-protocol/shard-{k}")))
+        .collect();
+    assert_eq!(merged, expected);
 }
