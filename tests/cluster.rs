@@ -312,3 +312,46 @@ fn the_kubernetes_recipe_validates_and_runs_the_right_shards() {
         .collect();
     assert_eq!(merged, expected);
 }
+
+/// A probe sweep (five envelope probes) run whole equals its two shards merged by `fame report`:
+/// `sweep.md` and `probes.jsonl` byte for byte; a missing shard is named.
+#[test]
+fn probe_sweep_shards_merge_into_the_whole_sweep() {
+    let dir = tmp("cluster-sweep");
+    let file = dir.join("sweep.toml");
+    let mut text = String::from("directions = 2\nmax_force_n = 60.0\ntolerance_n = 15.0\nhorizon_s = 1.0\n");
+    for (controller, config, hands) in [
+        ("com_balance", "C1", "both"),
+        ("force_balance", "C1", "both"),
+        ("com_balance", "C5", "left"),
+        ("force_balance", "C5", "right"),
+        ("com_balance", "C3", "right"),
+    ] {
+        text += &format!("[[probe]]\ncontroller = \"{controller}\"\nconfig = \"{config}\"\nhands = \"{hands}\"\n");
+    }
+    std::fs::write(&file, text).unwrap();
+    let sweep = |out: &Path, shard: Option<&str>| {
+        let mut args: Vec<String> = ["probe", "sweep", "--jobs", "1", "--file"].map(String::from).into();
+        args.extend([file.display().to_string(), "--out".into(), out.display().to_string()]);
+        if let Some(s) = shard {
+            args.extend(["--shard".to_string(), s.to_string()]);
+        }
+        ok(fame(&args, &[]))
+    };
+    let whole = dir.join("whole");
+    let table = sweep(&whole, None);
+    assert!(table.contains("| 4 | com_balance | C3 | Right |"), "{table}");
+    let shards = [dir.join("s0"), dir.join("s1")];
+    sweep(&shards[0], Some("0/2"));
+    sweep(&shards[1], Some("1/2"));
+    let lines = |p: &Path| std::fs::read_to_string(p.join("probes.jsonl")).unwrap().lines().count();
+    assert_eq!((lines(&shards[0]), lines(&shards[1])), (3, 2));
+    let merged = dir.join("merged");
+    ok(report(&merged, &shards));
+    for f in ["sweep.md", "probes.jsonl"] {
+        assert_eq!(std::fs::read(whole.join(f)).unwrap(), std::fs::read(merged.join(f)).unwrap(), "{f} differs");
+    }
+    let missing = report(&dir.join("m"), &shards[..1]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("probes missing: [1, 3]"));
+}

@@ -307,6 +307,23 @@ enum ProbeKind {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Many envelope probes from a sweep file (controllers x poses x hands; see
+    /// `assets/sweep-example.toml`), whole or as one shard; resumable; `fame report` merges shards.
+    Sweep {
+        /// The sweep file (TOML).
+        #[arg(long)]
+        file: PathBuf,
+        /// Run only the K-th of N slices of the probes (0 <= K < N).
+        #[arg(long)]
+        shard: Option<fame::eval::runner::Shard>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Worker threads per probe (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+    },
     /// The largest mass suddenly hung from the hands (at 1 s) that the robot survives.
     StepLoad {
         #[arg(long, default_value = "com_balance")]
@@ -498,7 +515,17 @@ fn eval_command(args: EvalArgs) -> Result<()> {
 
 /// `fame report`: shards merged into one run's folder.
 fn report_command(out: &std::path::Path, folders: &[PathBuf], no_figures: bool) -> Result<()> {
-    use fame::eval::{report, runner};
+    use fame::eval::{report, runner, sweep};
+    if folders.iter().all(|f| sweep::is_sweep_folder(f)) {
+        let (plan, results) = sweep::merge(folders)?;
+        print!("{}", sweep::write_merged(out, &plan, &results)?);
+        println!("\nmerged {} probes from {} folders into {}", results.len(), folders.len(), out.display());
+        return Ok(());
+    }
+    anyhow::ensure!(
+        !folders.iter().any(|f| sweep::is_sweep_folder(f)),
+        "the folders mix evaluation runs and probe sweeps"
+    );
     let (protocol, grid, results) = runner::merge(folders)?;
     std::fs::create_dir_all(out)?;
     std::fs::write(out.join("protocol.json"), serde_json::to_string_pretty(&protocol)?)?;
@@ -651,6 +678,33 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
                 std::fs::create_dir_all(&out)?;
                 std::fs::write(out.join("stance.json"), serde_json::to_string_pretty(&rows)?)?;
                 println!("\nwrote {}", out.join("stance.json").display());
+            }
+        }
+        ProbeKind::Sweep { file, shard, out, jobs, policies } => {
+            use fame::eval::{runner, sweep};
+            let plan = sweep::Sweep::read(&file)?;
+            let whole = runner::Shard { index: 0, count: 1 };
+            let slice = shard.unwrap_or(whole);
+            let bar = indicatif::ProgressBar::new(plan.indices(slice).len() as u64);
+            let results = sweep::run(
+                &plan,
+                slice,
+                &runner::PolicySource::folder(&policies),
+                &out,
+                default_jobs(jobs),
+                &|done, _| bar.set_position(done as u64),
+            )?;
+            bar.finish_and_clear();
+            if shard.is_some() {
+                println!(
+                    "shard {}/{}: {} probes in {}; merge the shards with `fame report --out DIR SHARD_DIR...`",
+                    slice.index,
+                    slice.count,
+                    results.len(),
+                    out.display()
+                );
+            } else {
+                print!("{}", sweep::write_merged(&out, &plan, &results)?);
             }
         }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {

@@ -16,6 +16,7 @@ pub mod probes;
 pub mod recording;
 pub mod report;
 pub mod runner;
+pub mod sweep;
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};

@@ -86,7 +86,7 @@ impl ProbeRig {
     }
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct EnvelopePoint {
     pub direction: [f64; 3],
     /// The smallest magnitude found to topple the robot, N (or the probe's maximum if none did).
