@@ -355,3 +355,53 @@ fn probe_sweep_shards_merge_into_the_whole_sweep() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("probes missing: [1, 3]"));
 }
+
+/// A bundle given by path runs in the shards and merges (its variant's paper column included);
+/// a shard that ran other bundle files under the same name is refused.
+#[test]
+fn shards_of_a_bundle_by_path_merge_and_other_weights_are_refused() {
+    let dir = tmp("cluster-bundle");
+    let bundle = dir.join("mine");
+    let status = Command::new(FAME).args(["bundle", "fixture", "--variant", "fame"]).arg(&bundle).status().unwrap();
+    assert!(status.success());
+    let run = |out: &Path, shard: &str| {
+        let args: Vec<String> = [
+            "eval",
+            "--controllers",
+            &format!("com_balance,mine={}", bundle.display()),
+            "--configs",
+            "C1",
+            "--trials",
+            "3",
+            "--horizon",
+            "0.5",
+            "--jobs",
+            "1",
+            "--shard",
+            shard,
+            "--out",
+            &out.display().to_string(),
+        ]
+        .map(String::from)
+        .into();
+        ok(fame(&args, &[]))
+    };
+    let shards = [dir.join("s0"), dir.join("s1")];
+    run(&shards[0], "0/2");
+    run(&shards[1], "1/2");
+    let merged = dir.join("merged");
+    let text = ok(report(&merged, &shards));
+    assert!(text.contains("| mine | paper fame |"), "the variant's paper column: {text}");
+    assert_eq!(sorted_trials(&merged).len(), 6);
+    // The second shard again, after the bundle's weights changed.
+    let actor = bundle.join("actor.onnx");
+    let mut bytes = std::fs::read(&actor).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&actor, bytes).unwrap();
+    let changed = dir.join("s1-changed");
+    run(&changed, "1/2");
+    let refused = report(&dir.join("m"), &[shards[0].clone(), changed]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("other bundle files"), "{refused:?}");
+}

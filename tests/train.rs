@@ -81,6 +81,13 @@ fn a_torn_checkpoint_is_detected_and_the_previous_one_used() {
     let seen: Vec<u64> = metrics_rows(&out).iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
     assert_eq!(seen, vec![1, 2, 3, 4]);
     assert_eq!(metrics_rows(&out).last().unwrap()["env_steps"], 4 * 4 * 6);
+    // The saves after that dropped the torn weights instead of moving them over the good ones:
+    // both slots hold intact checkpoints again (4, and 3 before it).
+    let bytes = std::fs::read(&newest).unwrap();
+    std::fs::write(&newest, &bytes[..bytes.len() / 3]).unwrap();
+    let (path, state) = intact_checkpoint(&out).unwrap().unwrap();
+    assert_eq!((path, state.iteration), (previous.clone(), 3), "two deep again after the resume");
+    std::fs::write(&newest, &bytes).unwrap();
     // Both slots torn (a flipped byte in each): a clear refusal, nothing overwritten.
     for path in [&newest, &previous] {
         let mut bytes = std::fs::read(path).unwrap();

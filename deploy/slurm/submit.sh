@@ -7,7 +7,9 @@
 #
 # Each shard writes OUT/shard-K (resumable: resubmitting reruns only what is missing), the merge
 # OUT/merged (results.md, results.csv, trials.jsonl, figures/), the logs OUT/logs. FAME names the
-# binary (default: `fame` on PATH, else target/release/fame). Prints the two job ids.
+# binary (default: `fame` on PATH, else target/release/fame). Prints the two job ids. To rerun
+# only some failed tasks: FAME_SHARDS=N sbatch --array=3,7 --export=ALL,FAME=...,FAME_OUT=OUT,
+# FAME_SHARDS=N deploy/slurm/eval-shard.sbatch fame-eval-arguments..., then merge.sbatch.
 set -euo pipefail
 if [ $# -lt 2 ]; then
   sed -n '2,12p' "$0" >&2
@@ -25,8 +27,10 @@ here=$(cd "$(dirname "$0")" && pwd)
 fame=${FAME:-$(command -v fame || echo "$PWD/target/release/fame")}
 mkdir -p "$out/logs"
 out=$(cd "$out" && pwd)
+# sbatch --export separates variables with commas.
+case "$fame$out" in *,*) echo "submit.sh: the binary's and OUT's paths may not contain a comma" >&2; exit 2 ;; esac
 array=$(sbatch --parsable "${sbatch_options[@]}" --array="0-$((shards - 1))" \
-  --output="$out/logs/shard-%a.out" --export="ALL,FAME=$fame,FAME_OUT=$out" \
+  --output="$out/logs/shard-%a.out" --export="ALL,FAME=$fame,FAME_OUT=$out,FAME_SHARDS=$shards" \
   "$here/eval-shard.sbatch" "$@")
 array=${array%%;*}
 merge=$(sbatch --parsable "${sbatch_options[@]}" --dependency="afterok:$array" --kill-on-invalid-dep=yes \

@@ -41,7 +41,8 @@ pub fn control_period_observed(
         let tick_now = part == 0 || control.ticks_per_period() == parts;
         if tick_now {
             let state = robot.state();
-            let report = control.tick(&Sensors::from_state(&state), targets);
+            let report =
+                control.tick_after(&Sensors::from_state(&state), targets, crate::control::CONTROL_DT_S / parts as f64);
             robot.command(&report.command);
             fallback = fallback.or_else(|| report.fallback.clone());
             ticked = Some((state, report));

@@ -471,8 +471,18 @@ fn eval_command(args: EvalArgs) -> Result<()> {
         let md = report::write_run_reports(&out, &protocol, &grid, &summary.results, !no_figures)?;
         print!("{md}");
     }
+    // A shard records only the trials it ran.
+    let owned: Option<std::collections::HashSet<(String, String, usize)>> = shard.map(|_| {
+        let grid: runner::Grid =
+            serde_json::from_str(&std::fs::read_to_string(out.join("grid.json")).unwrap_or_default())
+                .expect("the run wrote its grid");
+        grid.entries().into_iter().collect()
+    });
     for (config, trial) in chosen.unwrap_or_default() {
         for c in &controllers {
+            if owned.as_ref().is_some_and(|o| !o.contains(&(c.clone(), config.clone(), trial))) {
+                continue;
+            }
             let spec = protocol.trial(&config, trial);
             let path = recording::recording_path(&out, c, &config, trial);
             std::fs::create_dir_all(path.parent().expect("recordings folder"))?;
@@ -516,6 +526,13 @@ fn eval_command(args: EvalArgs) -> Result<()> {
 /// `fame report`: shards merged into one run's folder.
 fn report_command(out: &std::path::Path, folders: &[PathBuf], no_figures: bool) -> Result<()> {
     use fame::eval::{report, runner, sweep};
+    let same = |a: &std::path::Path, b: &std::path::Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    };
+    if let Some(input) = folders.iter().find(|f| same(f, out)) {
+        anyhow::bail!("--out {} is one of the folders to merge: choose another", input.display());
+    }
     if folders.iter().all(|f| sweep::is_sweep_folder(f)) {
         let (plan, results) = sweep::merge(folders)?;
         print!("{}", sweep::write_merged(out, &plan, &results)?);
@@ -587,8 +604,9 @@ fn probe_command(probe: ProbeKind) -> Result<()> {
                 &protocol,
                 default_jobs(jobs),
                 &|done, _| bar.set_position(done as u64),
+                None,
             )
-            .map_err(|e| anyhow::anyhow!(e))?;
+            .map_err(|e| anyhow::anyhow!("{controller}, {config}: {e}"))?;
             bar.finish_and_clear();
             std::fs::create_dir_all(&out)?;
             std::fs::write(out.join("envelope.json"), serde_json::to_string_pretty(&points)?)?;

@@ -380,7 +380,11 @@ pub fn support_margin(feet: &[Isometry3<f64>; 2], point: &Vector2<f64>) -> f64 {
                 .map(|(x, side)| (f * Point3::new(SOLE_X_M[x], side * SOLE_HALF_WIDTH_M, 0.0)).coords.xy())
         })
         .collect();
-    let hull = convex_hull(&corners);
+    support_margin_of(&convex_hull(&corners), point)
+}
+
+/// Signed distance of `point` inside a counter-clockwise convex polygon (negative: outside), m.
+pub fn support_margin_of(hull: &[Vector2<f64>], point: &Vector2<f64>) -> f64 {
     let mut margin = f64::INFINITY;
     for k in 0..hull.len() {
         let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
@@ -390,6 +394,21 @@ pub fn support_margin(feet: &[Isometry3<f64>; 2], point: &Vector2<f64>) -> f64 {
         margin = margin.min((point - a).dot(&inward));
     }
     margin
+}
+
+/// The support polygon: the convex hull of the soles in contact (the ankle-roll links' poses;
+/// both when `in_contact` says so), counter-clockwise, on the ground; empty with no foot down.
+pub fn support_polygon(feet: &[Isometry3<f64>; 2], in_contact: [bool; 2]) -> Vec<Vector2<f64>> {
+    let corners: Vec<Vector2<f64>> = feet
+        .iter()
+        .zip(in_contact)
+        .filter(|(_, down)| *down)
+        .flat_map(|(f, _)| {
+            [(0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)]
+                .map(|(x, side)| (f * Point3::new(SOLE_X_M[x], side * SOLE_HALF_WIDTH_M, -SOLE_DEPTH_M)).coords.xy())
+        })
+        .collect();
+    if corners.is_empty() { corners } else { convex_hull(&corners) }
 }
 
 /// The convex hull of a few points, counter-clockwise (Andrew's monotone chain).

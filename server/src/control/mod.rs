@@ -315,8 +315,12 @@ impl ControlLoop {
     /// should be `sensors`; a caller that does not sense between ticks gets the estimators run
     /// here, once per tick.
     pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
-        // The time since the previous tick: a period, or its share for a faster policy.
-        let dt_s = CONTROL_DT_S / self.ticks_per_period() as f64;
+        self.tick_after(sensors, targets, CONTROL_DT_S)
+    }
+
+    /// [`tick`](Self::tick), `dt_s` after the previous one (a share of the period for a faster
+    /// policy: the closed loop says how it split the period).
+    pub fn tick_after(&mut self, sensors: &Sensors, targets: &Targets, dt_s: f64) -> TickReport {
         if self.samples_since_tick == 0 {
             self.sense(sensors, dt_s);
         }

@@ -166,7 +166,8 @@ pub fn run_trial(
 }
 
 /// One tick of a trial, for observers (recordings): the controller's input state, its report,
-/// the targets, and the simulator after the step.
+/// the targets, and the simulator after the step. (For a 100 or 200 Hz policy, one per 20 ms
+/// period: the state at the period's start, the report of its last tick.)
 pub struct TickView<'a> {
     pub sim: &'a Simulator,
     pub state: &'a crate::sim::SimState,

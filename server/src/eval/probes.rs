@@ -94,7 +94,27 @@ pub struct EnvelopePoint {
     pub toppled: bool,
 }
 
-/// Bisection on the magnitude per direction, directions spread over `jobs` threads.
+/// Why an envelope probe gave no envelope.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum EnvelopeError {
+    /// The pose does not stand even without a load: there is no envelope to find.
+    #[error("the robot falls in this pose with no load at all: there is no envelope to find")]
+    FallsUnloaded,
+    #[error("the probe was cancelled")]
+    Cancelled,
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl From<String> for EnvelopeError {
+    fn from(e: String) -> Self {
+        EnvelopeError::Failed(e)
+    }
+}
+
+/// Bisection on the magnitude per direction, directions spread over `jobs` threads; first one
+/// unloaded trial (a pose that falls without a load has no envelope). `cancel`, when set,
+/// stops the probe at its next trial.
 #[allow(clippy::too_many_arguments)]
 pub fn directional_envelope(
     bundles: &[(String, std::path::PathBuf)],
@@ -108,7 +128,16 @@ pub fn directional_envelope(
     protocol: &Protocol,
     jobs: usize,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Vec<EnvelopePoint>, String> {
+    cancel: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<Vec<EnvelopePoint>, EnvelopeError> {
+    let cancelled = || cancel.is_some_and(|c| c.load(Ordering::Relaxed));
+    {
+        let mut rig = ProbeRig::new(bundles)?;
+        rig.set_pose(upper_body_rad.map(<[f64]>::to_vec));
+        if !rig.stands(controller, config, [[0.0; 3]; 2], 0.0, protocol)? {
+            return Err(EnvelopeError::FallsUnloaded);
+        }
+    }
     let dirs = sphere_directions(directions);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -133,11 +162,17 @@ pub fn directional_envelope(
                         let Some(d) = dirs.get(i) else { break };
                         let at = |m: f64| hands.forces(d.map(|c| c * m));
                         let point = (|| -> Result<EnvelopePoint, String> {
+                            if cancelled() {
+                                return Err(CANCELLED.into());
+                            }
                             if rig.stands(controller, config, at(max_n), 0.0, protocol)? {
                                 return Ok(EnvelopePoint { direction: *d, critical_n: max_n, toppled: false });
                             }
                             let (mut lo, mut hi) = (0.0, max_n);
                             while hi - lo > tolerance_n {
+                                if cancelled() {
+                                    return Err(CANCELLED.into());
+                                }
                                 let mid = 0.5 * (lo + hi);
                                 if rig.stands(controller, config, at(mid), 0.0, protocol)? {
                                     lo = mid;
@@ -156,10 +191,16 @@ pub fn directional_envelope(
             .collect();
         handles.into_iter().flat_map(|h| h.join().expect("probe worker")).collect()
     });
+    if cancelled() {
+        return Err(EnvelopeError::Cancelled);
+    }
     let mut points = results.into_iter().collect::<Result<Vec<_>, _>>()?;
     points.sort_by_key(|(i, _)| *i);
     Ok(points.into_iter().map(|(_, p)| p).collect())
 }
+
+/// A worker's error when it stopped for a cancel (the caller reports [`EnvelopeError::Cancelled`]).
+const CANCELLED: &str = "cancelled";
 
 /// The largest mass (kg) that the robot survives when it is suddenly hung from the hands at
 /// `onset_s` (a downward force m g on each chosen hand), by bisection.

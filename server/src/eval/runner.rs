@@ -58,6 +58,10 @@ impl std::str::FromStr for Shard {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Grid {
     pub controllers: Vec<(String, Option<crate::policy::Variant>)>,
+    /// Per controller, a CRC-32 of its bundle's files (none for a built-in one): shards that
+    /// ran other weights under the same name do not merge.
+    #[serde(default)]
+    pub bundle_crc32: Vec<Option<u32>>,
     pub configs: Vec<String>,
     pub trials: usize,
     pub shard: Shard,
@@ -139,7 +143,9 @@ impl PolicySource {
         let mut source = PolicySource::folder(folder);
         let mut names = Vec::new();
         for entry in entries {
-            let (name, dir) = match entry.split_once('=') {
+            // NAME=DIR only where NAME is a plain name: `runs/lr=3e-4/bundle` is a path.
+            let named = entry.split_once('=').filter(|(name, _)| !name.contains('/') && !name.contains('\\'));
+            let (name, dir) = match named {
                 Some((name, dir)) => (name.trim().to_string(), Some(PathBuf::from(dir))),
                 None if entry.contains('/') => {
                     let dir = PathBuf::from(entry);
@@ -154,6 +160,10 @@ impl PolicySource {
             };
             if name.is_empty() || names.contains(&name) {
                 return Err(format!("`{entry}`: controller names must be given and distinct"));
+            }
+            // Names become file names (figures, recordings).
+            if name.contains(['/', '\\', ',']) || name.starts_with('.') {
+                return Err(format!("`{entry}`: `{name}` cannot name a controller (no /, \\, comma or leading dot)"));
             }
             if let Some(dir) = dir {
                 if crate::control::is_built_in(&name) {
@@ -217,6 +227,11 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             .controllers
             .iter()
             .map(|c| (c.clone(), bundles.iter().find(|(n, _)| n == c).map(|(_, b)| b.manifest.variant)))
+            .collect(),
+        bundle_crc32: request
+            .controllers
+            .iter()
+            .map(|c| bundles.iter().find(|(n, _)| n == c).map(|(_, b)| bundle_crc32(&b.dir)))
             .collect(),
         configs: request.configs.clone(),
         trials: request.trials,
@@ -315,6 +330,20 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
     Ok(EvalSummary { results, new_trials, wall_s: start.elapsed().as_secs_f64(), sim_s })
 }
 
+/// A CRC-32 of a bundle folder's files (names and bytes, in name order).
+fn bundle_crc32(dir: &Path) -> u32 {
+    let mut files: Vec<PathBuf> =
+        std::fs::read_dir(dir).map(|e| e.filter_map(|e| e.ok()).map(|e| e.path()).collect()).unwrap_or_default();
+    files.retain(|p| p.is_file());
+    files.sort();
+    let mut hasher = crc32fast::Hasher::new();
+    for f in files {
+        hasher.update(f.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
+        hasher.update(&std::fs::read(&f).unwrap_or_default());
+    }
+    hasher.finalize()
+}
+
 /// Results in one order whatever ran them: configuration, trial, controller.
 pub fn sort_results(results: &mut [TrialResult]) {
     results.sort_by(|a, b| {
@@ -359,17 +388,16 @@ pub fn merge(folders: &[PathBuf]) -> anyhow::Result<(Protocol, Grid, Vec<TrialRe
         }
         let unsliced = Grid { shard: Shard { index: 0, count: 1 }, ..g.clone() };
         match &whole {
-            Some(first)
-                if first.controllers != unsliced.controllers
-                    || first.configs != unsliced.configs
-                    || first.trials != unsliced.trials =>
-            {
-                anyhow::bail!(
-                    "{} holds another grid (controllers, configurations or trials) than {}",
-                    folder.display(),
-                    folders[0].display()
-                )
-            }
+            Some(first) if first.bundle_crc32 != unsliced.bundle_crc32 => anyhow::bail!(
+                "{} ran other bundle files under the same controller names than {}",
+                folder.display(),
+                folders[0].display()
+            ),
+            Some(first) if *first != unsliced => anyhow::bail!(
+                "{} holds another grid (controllers, configurations or trials) than {}",
+                folder.display(),
+                folders[0].display()
+            ),
             _ => whole = Some(unsliced),
         }
         anyhow::ensure!(

@@ -72,6 +72,9 @@ pub struct ProbeResult {
     /// The probe's place in the sweep file.
     pub index: usize,
     pub entry: ProbeEntry,
+    /// The pose does not stand even unloaded (then no points).
+    #[serde(default)]
+    pub falls_unloaded: bool,
     pub points: Vec<EnvelopePoint>,
 }
 
@@ -88,14 +91,13 @@ impl Sweep {
         let sweep: Sweep = toml::from_str(&text).with_context(|| format!("sweep file {}", path.display()))?;
         anyhow::ensure!(!sweep.probes.is_empty(), "{}: no [[probe]]", path.display());
         anyhow::ensure!(sweep.directions > 0, "{}: directions must be at least 1", path.display());
+        let positive = |v: f64| v.is_finite() && v > 0.0;
         anyhow::ensure!(
-            sweep.max_force_n.is_finite()
-                && sweep.max_force_n > 0.0
-                && sweep.tolerance_n > 0.0
-                && sweep.horizon_s > 0.0,
-            "{}: max_force_n, tolerance_n and horizon_s must be positive",
+            positive(sweep.max_force_n) && positive(sweep.tolerance_n) && positive(sweep.horizon_s),
+            "{}: max_force_n, tolerance_n and horizon_s must be finite and positive",
             path.display()
         );
+        anyhow::ensure!(sweep.horizon_s <= 600.0, "{}: horizon_s above 600 s", path.display());
         Ok(sweep)
     }
 
@@ -168,9 +170,14 @@ pub fn run(
             &protocol,
             jobs,
             &|_, _| {},
-        )
-        .map_err(|e| anyhow::anyhow!("probe {index} ({} {}): {e}", entry.controller, entry.config))?;
-        let result = ProbeResult { index, entry: entry.clone(), points };
+            None,
+        );
+        let (points, falls_unloaded) = match points {
+            Ok(points) => (points, false),
+            Err(super::probes::EnvelopeError::FallsUnloaded) => (Vec::new(), true),
+            Err(e) => anyhow::bail!("probe {index} ({} {}): {e}", entry.controller, entry.config),
+        };
+        let result = ProbeResult { index, entry: entry.clone(), falls_unloaded, points };
         file.write_all(format!("{}\n", serde_json::to_string(&result)?).as_bytes())?;
         file.flush()?;
         results.push(result);
@@ -242,7 +249,11 @@ pub fn markdown(sweep: &Sweep, results: &[ProbeResult]) -> String {
     );
     for r in results {
         let toppled = r.points.iter().filter(|p| p.toppled).count();
-        let weakest = r.weakest_n().map_or_else(|| format!("none up to {}", sweep.max_force_n), |f| format!("{f:.1}"));
+        let weakest = match r.weakest_n() {
+            _ if r.falls_unloaded => "falls with no load".to_string(),
+            Some(f) => format!("{f:.1}"),
+            None => format!("none up to {}", sweep.max_force_n),
+        };
         s += &format!(
             "| {} | {} | {} | {:?} | {weakest} | {toppled} of {} |\n",
             r.index,

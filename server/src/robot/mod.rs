@@ -133,7 +133,9 @@ pub struct GroundTruth {
     pub hand_forces_world_n: [Vector3<f64>; 2],
     pub hand_points_world_m: [Vector3<f64>; 2],
     pub foot_forces_world_n: [Vector3<f64>; 2],
-    /// Why the robot counts as fallen, if it does (the evaluation's definition).
+    /// Each foot's centre of pressure, where it touches the ground, world frame, m.
+    pub foot_cops_world_m: [Option<Vector3<f64>>; 2],
+    /// Why the robot counts as fallen, in words, if it does (the evaluation's definition).
     pub fall_reason: Option<String>,
 }
 

@@ -16,6 +16,7 @@
 //! the controller runs means damping.
 
 pub mod assets;
+pub mod balance;
 pub mod http;
 pub mod protocol;
 pub mod robot_thread;

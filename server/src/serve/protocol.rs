@@ -124,6 +124,13 @@ pub enum ClientMessage {
     /// Take the controlling seat from the viewer that holds it (handled by the connection, not
     /// the robot; every viewer gets a `control` event).
     TakeOver {},
+    /// Stop the running envelope probe (at its next trial).
+    ProbeCancel {},
+    /// After a fall, restart standing by itself 2 s later (simulation), the pose targets and
+    /// hand forces kept.
+    AutoReset {
+        enabled: bool,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
@@ -176,7 +183,7 @@ pub fn parse(text: &str) -> Result<Request, (Option<serde_json::Value>, String)>
 }
 
 /// The `type`s of [`ClientMessage`], as they are spelled on the wire.
-pub const MESSAGE_TYPES: [&str; 22] = [
+pub const MESSAGE_TYPES: [&str; 24] = [
     "hand_target",
     "joint",
     "upper_body",
@@ -199,6 +206,8 @@ pub const MESSAGE_TYPES: [&str; 22] = [
     "probe",
     "safety",
     "take_over",
+    "probe_cancel",
+    "auto_reset",
 ];
 
 /// JSON has no NaN or infinity, but a number too large for f64 parses as infinite, and `null`

@@ -313,19 +313,27 @@ fn start_probe(
             &|done, total| {
                 let _ = events.send(event("probe_progress", serde_json::json!({ "done": done, "total": total })));
             },
+            Some(&request.cancel),
         );
-        match result {
-            Ok(points) => Ok(event(
+        let result_event = |points: Vec<probes::EnvelopePoint>, falls_unloaded: bool| {
+            event(
                 "probe_result",
                 serde_json::json!({
                     "controller": request.controller,
                     "hands": request.hands,
                     "hand_points_m": request.hand_points_m,
                     "max_force_n": request.max_force_n,
+                    "falls_unloaded": falls_unloaded,
                     "points": points,
                 }),
-            )),
-            Err(e) => Err(e),
+            )
+        };
+        match result {
+            Ok(points) => Ok(result_event(points, false)),
+            // Not a failure: the answer is that this pose has no envelope.
+            Err(probes::EnvelopeError::FallsUnloaded) => Ok(result_event(Vec::new(), true)),
+            Err(probes::EnvelopeError::Cancelled) => Ok(event("probe_cancelled", serde_json::json!({}))),
+            Err(e) => Err(e.to_string()),
         }
     });
 }

@@ -85,7 +85,13 @@ pub struct ProbeRequest {
     pub max_force_n: f64,
     /// The hand point(s) where the result is drawn, world frame, m.
     pub hand_points_m: [[f64; 3]; 2],
+    /// Set to stop the probe (`probe_cancel`).
+    pub cancel: Arc<AtomicBool>,
 }
+
+/// After a fall, the automatic reset waits this long (simulated time), s: long enough to see the
+/// fall.
+pub const AUTO_RESET_AFTER_S: f64 = 2.0;
 
 pub struct Session {
     tables: &'static JointTables,
@@ -96,6 +102,8 @@ pub struct Session {
     arms: [Arm; 2],
     torso_body: usize,
     pelvis_body: usize,
+    /// The ankle-roll links (the soles' bodies), left and right.
+    feet_bodies: [usize; 2],
     bundles: Vec<(String, std::path::PathBuf)>,
     /// Upper-body joint names in q_ub order, with their limits.
     upper_body_names: Vec<String>,
@@ -120,6 +128,11 @@ pub struct Session {
     /// Compute time of the last control tick (control + physics), s.
     pub last_tick_compute_s: f64,
     pub probe_running: Arc<AtomicBool>,
+    probe_cancel: Arc<AtomicBool>,
+    /// Restart standing [`AUTO_RESET_AFTER_S`] after a fall (simulation).
+    auto_reset: bool,
+    /// The centre of mass at the last frame (time, world position), for its velocity.
+    last_com: Option<(f64, Vector3<f64>)>,
     /// The latest notice for every viewer (controller fallbacks), taken by the thread.
     pub notices: Vec<String>,
     logger: Option<RerunLogger>,
@@ -159,8 +172,18 @@ impl Session {
         let model = urdf::h12();
         let tables = JointTables::h12();
         let mut control = ControlLoop::with_bundles(&options.bundles).map_err(|e| anyhow::anyhow!(e))?;
-        rate_fits(&control, robot.as_ref(), &options.controller).map_err(|e| anyhow::anyhow!(e))?;
-        control.switch_to(&options.controller).map_err(|e| anyhow::anyhow!(e))?;
+        // A policy faster than the robot's loop (100 Hz on the real robot) does not start: the
+        // session starts on com_balance and says why.
+        let mut start_notice = None;
+        let controller = match rate_fits(&control, robot.as_ref(), &options.controller) {
+            Ok(()) => options.controller.clone(),
+            Err(why) => {
+                eprintln!("fame serve: {why}; starting with com_balance");
+                start_notice = Some(format!("{why}; started with com_balance"));
+                "com_balance".to_string()
+            }
+        };
+        control.switch_to(&controller).map_err(|e| anyhow::anyhow!(e))?;
         let arm = |hand_frame: &str| -> anyhow::Result<Arm> {
             let chain = KinematicChain::new(model, &tables.frames.torso, hand_frame)?;
             let slots = chain
@@ -180,6 +203,7 @@ impl Session {
             arms: [arm(&tables.frames.left_hand)?, arm(&tables.frames.right_hand)?],
             torso_body: body(&tables.frames.torso)?,
             pelvis_body: 0,
+            feet_bodies: [body("left_ankle_roll_link")?, body("right_ankle_roll_link")?],
             bundles: options.bundles.clone(),
             upper_body_names: tables.groups.upper_body.iter().map(|&j| model.joints[j].name.clone()).collect(),
             lower_rad: tables.groups.upper_body.iter().map(|&j| model.joints[j].limits.lower_rad).collect(),
@@ -199,7 +223,10 @@ impl Session {
             time_s: 0.0,
             last_tick_compute_s: 0.0,
             probe_running: Arc::new(AtomicBool::new(false)),
-            notices: Vec::new(),
+            probe_cancel: Arc::new(AtomicBool::new(false)),
+            auto_reset: false,
+            last_com: None,
+            notices: start_notice.into_iter().collect(),
             logger: None,
             recordings: options.recordings.clone(),
             recording: None,
@@ -295,6 +322,18 @@ impl Session {
 
     /// One control tick: sensors, control loop, one control period of the robot.
     pub fn tick(&mut self) {
+        if self.auto_reset
+            && self.robot.simulated().is_some()
+            && self.fallen_at_s.is_some_and(|t| self.time_s - t >= AUTO_RESET_AFTER_S - 1e-9)
+        {
+            let fell = self.fallen_at_s.unwrap_or(0.0) - self.standing_since_s;
+            self.notices.push(format!(
+                "automatic reset {AUTO_RESET_AFTER_S:.0} s after the fall at {fell:.1} s (pose and forces kept)"
+            ));
+            let q_ub = self.targets.upper_body_rad.clone();
+            // The reset runs one tick of its own.
+            return self.reset_to(&q_ub);
+        }
         let start = std::time::Instant::now();
         if let Some(sim) = self.robot.simulated() {
             sim.set_hand_forces(self.forces_world_n);
@@ -311,7 +350,7 @@ impl Session {
         let fall_reason = match &view.truth {
             Some(truth) => truth.fall_reason.clone(),
             // A real robot: the evaluation's tilt criterion on the estimated torso.
-            None => (view.torso_tilt_deg() > 60.0).then(|| "TorsoTilt".to_string()),
+            None => (view.torso_tilt_deg() > 60.0).then(|| "torso tilted past 60°".to_string()),
         };
         if let (Some(reason), None) = (&fall_reason, self.fallen_at_s) {
             self.fallen_at_s = Some(self.time_s);
@@ -571,7 +610,23 @@ impl Session {
                     directions,
                     max_force_n,
                     hand_points_m: points,
+                    cancel: {
+                        self.probe_cancel.store(false, Ordering::SeqCst);
+                        self.probe_cancel.clone()
+                    },
                 });
+            }
+            ClientMessage::ProbeCancel {} => {
+                if !self.probe_running.load(Ordering::SeqCst) {
+                    return Err("no envelope probe is running".into());
+                }
+                self.probe_cancel.store(true, Ordering::SeqCst);
+            }
+            ClientMessage::AutoReset { enabled } => {
+                if *enabled {
+                    self.simulator_only("auto_reset")?;
+                }
+                self.auto_reset = *enabled;
             }
         }
         self.command_seq += 1;
@@ -643,6 +698,9 @@ impl Session {
             })
         });
         let fallen = self.fallen_at_s.is_some();
+        let model = crate::model::urdf::h12();
+        let (balance, com) = super::balance::balance_of(model, self.feet_bodies, view, state.time_s, self.last_com);
+        self.last_com = Some((state.time_s, com));
         StateFrame {
             kind: "state",
             robot,
@@ -671,6 +729,8 @@ impl Session {
             base_height_command_m: self.targets.base_height_m as f32,
             torso_tilt_deg: view.torso_tilt_deg() as f32,
             feet,
+            balance,
+            auto_reset: self.auto_reset,
             blend_remaining_s: report.blend_remaining_s as f32,
             tick_compute_us: (self.last_tick_compute_s * 1e6) as f32,
             loop_period_us: loop_stats.last_period_us,
@@ -769,6 +829,7 @@ pub struct StateFrame {
     pub estimator: &'static str,
     pub encoder_force_filter_s: f32,
     pub fallen: bool,
+    /// Why the robot counts as fallen, in words.
     pub fall_reason: Option<String>,
     /// Time standing since the last reset (until the fall), s.
     pub standing_s: f32,
@@ -788,6 +849,10 @@ pub struct StateFrame {
     pub torso_tilt_deg: f32,
     /// Ground reaction forces (simulation only).
     pub feet: Option<[FootFrame; 2]>,
+    /// The centre of mass, support polygon, centre of pressure and capture point.
+    pub balance: super::balance::BalanceFrame,
+    /// Whether the robot restarts standing by itself after a fall.
+    pub auto_reset: bool,
     pub blend_remaining_s: f32,
     pub tick_compute_us: f32,
     pub loop_period_us: f32,

@@ -393,6 +393,31 @@ impl Links {
         out
     }
 
+    /// Each foot's centre of pressure: its contact points weighted by their normal impulses of
+    /// the last step, world frame (none for a foot off the ground).
+    pub fn foot_cops(&self, world: &World) -> [Option<Vector3<f64>>; 2] {
+        let mut out = [None; 2];
+        for (foot, colliders) in self.foot_colliders.iter().enumerate() {
+            let (mut weighted, mut total) = (Vector3::zeros(), 0.0);
+            for c in colliders {
+                let Some(pair) = world.narrow_phase.contact_pair(self.ground, *c) else { continue };
+                // The points are kept in the first collider's frame, whichever of the two it is.
+                let pose = pose_to_na(world.colliders[pair.collider1].position());
+                for manifold in pair.solver_manifolds() {
+                    for point in &manifold.points {
+                        let impulse = point.data.impulse.max(0.0);
+                        weighted += (pose * Point3::from(to_na(point.local_p1))).coords * impulse;
+                        total += impulse;
+                    }
+                }
+            }
+            if total > 1e-9 {
+                out[foot] = Some(weighted / total);
+            }
+        }
+        out
+    }
+
     /// True when a robot collider other than the feet's touches the ground.
     pub fn non_foot_ground_contact(&self, world: &World) -> bool {
         self.other_colliders

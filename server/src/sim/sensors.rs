@@ -16,6 +16,17 @@ pub enum FallReason {
     NonFootContact,
 }
 
+impl FallReason {
+    /// In words, for people (the UI, the logs).
+    pub fn describe(&self) -> String {
+        match self {
+            FallReason::PelvisLow => format!("pelvis below {FALL_PELVIS_HEIGHT_M} m"),
+            FallReason::TorsoTilt => format!("torso tilted past {:.0}°", FALL_TILT_RAD.to_degrees()),
+            FallReason::NonFootContact => "a body other than the feet touched the ground".into(),
+        }
+    }
+}
+
 /// The evaluation's definition of fallen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FallStatus {
@@ -61,6 +72,8 @@ pub struct SimState {
     pub base_angvel_world_radps: Vector3<f64>,
     /// Ground reaction force on the left and right foot, world frame.
     pub foot_forces_world_n: [Vector3<f64>; 2],
+    /// Each foot's centre of pressure on the ground (where it touches), world frame, m.
+    pub foot_cops_world_m: [Option<Vector3<f64>>; 2],
     /// Ground truth: the forces applied at the hand points, world frame.
     pub hand_forces_world_n: [Vector3<f64>; 2],
     pub hand_points_world_m: [Vector3<f64>; 2],

@@ -579,20 +579,23 @@ pub fn intact_checkpoint(run: &Path) -> anyhow::Result<Option<(PathBuf, RunState
             (path, crc)
         })
         .collect();
-    let states: Vec<(PathBuf, Option<RunState>)> = STATE_FILES
+    // (slot, path, state): the slot pairs a state with its own weights where it has no checksum.
+    let states: Vec<(usize, PathBuf, Option<RunState>)> = STATE_FILES
         .iter()
-        .map(|name| run.join(name))
-        .filter(|path| path.is_file())
-        .map(|path| {
+        .enumerate()
+        .map(|(slot, name)| (slot, run.join(name)))
+        .filter(|(_, path)| path.is_file())
+        .map(|(slot, path)| {
             let state = std::fs::read_to_string(&path).ok().and_then(|text| serde_json::from_str(&text).ok());
-            (path, state)
+            (slot, path, state)
         })
         .collect();
     if weights.is_empty() && states.is_empty() {
         return Ok(None);
     }
     let mut best: Option<(PathBuf, RunState)> = None;
-    for (slot, (state_path, state)) in states.iter().enumerate() {
+    for (slot, state_path, state) in &states {
+        let slot = *slot;
         let Some(state) = state else {
             eprintln!("{}: unreadable, skipped", state_path.display());
             continue;
@@ -630,7 +633,7 @@ pub fn intact_checkpoint(run: &Path) -> anyhow::Result<Option<(PathBuf, RunState
             weights
                 .iter()
                 .map(|(p, _)| p.display().to_string())
-                .chain(states.iter().map(|(p, _)| p.display().to_string()))
+                .chain(states.iter().map(|(_, p, _)| p.display().to_string()))
                 .collect::<Vec<_>>()
                 .join(", ")
         ),
@@ -690,13 +693,27 @@ fn save(nets: &ActorCritic, state: &RunState, out: &Path) -> anyhow::Result<()> 
     let mut file = std::fs::File::create(&state_tmp)?;
     file.write_all(serde_json::to_string_pretty(&state)?.as_bytes())?;
     file.sync_all()?;
+    // The newest pair moves to the previous slot only when it is intact: a torn newest (or the
+    // weights of a save cut before its state was renamed) is dropped, and the good previous
+    // pair stays where it is.
+    let newest_intact = std::fs::read_to_string(out.join(STATE_FILES[0]))
+        .ok()
+        .and_then(|text| serde_json::from_str::<RunState>(&text).ok())
+        .and_then(|s| s.checkpoint_crc32)
+        .is_some_and(|crc| std::fs::read(out.join(CHECKPOINT_FILES[0])).is_ok_and(|b| crc32fast::hash(&b) == crc));
     for pair in [CHECKPOINT_FILES, STATE_FILES] {
         if out.join(pair[0]).is_file() {
-            std::fs::rename(out.join(pair[0]), out.join(pair[1]))?;
+            if newest_intact {
+                std::fs::rename(out.join(pair[0]), out.join(pair[1]))?;
+            } else {
+                std::fs::remove_file(out.join(pair[0]))?;
+            }
         }
     }
     std::fs::rename(&tmp, out.join(CHECKPOINT_FILES[0]))?;
     std::fs::rename(&state_tmp, out.join(STATE_FILES[0]))?;
+    // The renames themselves reach the disk with the folder.
+    std::fs::File::open(out)?.sync_all()?;
     Ok(())
 }
 
