@@ -516,3 +516,45 @@ async fn bundles_named_by_path_are_offered() {
     let error = start(&broken).await.err().expect("refused").to_string();
     assert!(error.contains("--bundle `other`") && error.contains("missing"), "{error}");
 }
+
+/// `--meshes`: an STL is sent gzip-compressed to a browser that takes it (and whole to one that
+/// does not), with a day of caching; the bytes are the file's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn meshes_are_sent_compressed_with_caching() {
+    let meshes = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/meshes");
+    assert!(meshes.is_dir(), "tests need ../shared beside the checkout");
+    let file = "pelvis.STL";
+    let original = std::fs::read(meshes.join(file)).unwrap();
+    let options = ServeOptions {
+        meshes: Some(meshes),
+        ..ServeOptions::loopback(
+            PathBuf::from("no-such-policies"),
+            PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("recordings"),
+        )
+    };
+    let srv = start(&options).await.unwrap();
+    let addr = srv.addr;
+    let get = move |encoding: &'static str| {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr).unwrap();
+        write!(
+            s,
+            "GET /meshes/{file} HTTP/1.1\r\nHost: {addr}\r\nAccept-Encoding: {encoding}\r\nConnection: close\r\n\r\n"
+        )
+        .unwrap();
+        let mut bytes = Vec::new();
+        s.read_to_end(&mut bytes).unwrap();
+        let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+        (String::from_utf8_lossy(&bytes[..split]).to_lowercase(), bytes[split + 4..].to_vec())
+    };
+    let (head, body) = tokio::task::spawn_blocking(move || get("gzip, deflate")).await.unwrap();
+    assert!(head.contains("content-encoding: gzip") && head.contains("cache-control: public, max-age=86400"), "{head}");
+    let mut unzipped = Vec::new();
+    std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&body[..]), &mut unzipped).unwrap();
+    assert_eq!(unzipped, original);
+    println!("{file}: {} bytes sent for {}", body.len(), original.len());
+    assert!(body.len() * 2 < original.len(), "compressed at least 2x");
+    let (head, body) = tokio::task::spawn_blocking(move || get("identity")).await.unwrap();
+    assert!(!head.contains("content-encoding") && head.contains("cache-control"), "{head}");
+    assert_eq!(body, original);
+}

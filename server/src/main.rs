@@ -383,7 +383,42 @@ fn default_jobs(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }
 
-fn eval_command(args: EvalArgs) -> Result<()> {
+/// The policies folder: as given, or, for the default `policies` missing from the current
+/// folder, the project's (beside the binary's `target/`, or where it was built); says where it
+/// looked when none is found (the built-in controllers still run).
+fn find_policies(given: PathBuf) -> PathBuf {
+    if given.is_dir() || given != std::path::Path::new("policies") {
+        if !given.is_dir() {
+            eprintln!("--policies {}: no such folder; only the built-in controllers are offered", given.display());
+        }
+        return given;
+    }
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Ok(exe) = std::env::current_exe() {
+        // target/release/fame -> the checkout holding target/.
+        candidates.extend(exe.ancestors().skip(1).take(4).map(|dir| dir.join("policies")));
+    }
+    candidates.push(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies"));
+    match candidates.iter().find(|c| c.is_dir()) {
+        Some(found) => {
+            eprintln!("policies: {} (none in the current folder)", found.display());
+            found.clone()
+        }
+        None => {
+            let looked: Vec<String> = std::iter::once("./policies".to_string())
+                .chain(candidates.iter().map(|c| c.display().to_string()))
+                .collect();
+            eprintln!(
+                "no policies folder (looked in {}): only the built-in controllers are offered; give one with --policies DIR",
+                looked.join(", ")
+            );
+            given
+        }
+    }
+}
+
+fn eval_command(mut args: EvalArgs) -> Result<()> {
+    args.policies = find_policies(args.policies);
     let EvalArgs {
         controllers,
         configs,
@@ -904,10 +939,11 @@ fn main() -> Result<()> {
     // No subcommand: `serve` with every default, exactly as `fame serve` parses it.
     let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
     match command {
-        Command::Serve(args) => {
+        Command::Serve(mut args) => {
             if let Some(dir) = &args.meshes {
                 anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
             }
+            args.policies = find_policies(args.policies);
             fame::serve::run(args.into())
         }
         Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry } => {

@@ -41,7 +41,7 @@ try {
 
   // 1. The panel shows and reaches hold; the simulator's controls are off; no truth.
   const panelShown = await until(() => !document.getElementById('safety-panel').hidden);
-  const held = await until(() => document.getElementById('safety-state').textContent === 'hold', 15000);
+  const held = await until(() => document.getElementById('safety-state').title === 'hold' && document.getElementById('safety-state').textContent.startsWith('holding'), 15000);
   const s = await state();
   const disabled = await page.evaluate(() => [
     ...['pause', 'reset', 'push', 'oracle'].map((id) => document.getElementById(id).disabled),

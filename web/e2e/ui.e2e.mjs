@@ -3,7 +3,9 @@
 //   FAME_URL=http://127.0.0.1:8080 node web/e2e/ui.e2e.mjs
 // It loads the page, checks the robot is drawn (and keeps a screenshot), drags the left hand's
 // gizmo and sees the arm's joints move in the streamed state, sets a force and sees the estimate
-// converge to it, switches controller, resets to a preset, and sees a clamped value's warning.
+// converge to it, switches controller, resets to a preset, sees a clamped value's warning, probes
+// the envelope (the cloud follows the hand), checks the balance overlay, the legends and
+// read-outs, the keyboard, the history slider, and a fall with auto-reset.
 
 import { chromium } from 'playwright-core';
 import { mkdirSync, writeFileSync } from 'node:fs';
@@ -213,6 +215,9 @@ try {
     const t0 = (await state()).time_s;
     await waitState((t) => window.fame.state.time_s > t + 8, t0, 30000);
     const s8 = await state();
+    // The demo as a newcomer sees it: C1, 5 kg in both hands, true vs estimated forces and the
+    // balance overlay on screen.
+    await page.screenshot({ path: join(artifacts, 'ui-c1-5kg.png') });
     await page.selectOption('#drag-mode', 'pose');
     const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
     await page.mouse.move(hand.x, hand.y);
@@ -253,6 +258,9 @@ try {
   const warned = await waitState(() => [...document.querySelectorAll('.toast')].some((t) => t.textContent.includes('clamped')));
   check('clamped value warns', warned, { toasts: await page.$$eval('.toast', (t) => t.map((x) => x.textContent)) });
   await page.click('#clear-forces');
+  // Standing again in C3 (15 kg on one hand may have felled it) for the probe.
+  await page.click('#reset');
+  await waitState(() => !window.fame.state.fallen && window.fame.state.time_s < 1.0);
 
   // 6b. A small envelope probe from the panel: progress, then a point cloud at the hand.
   await page.fill('#probe-directions', '2');
@@ -265,6 +273,134 @@ try {
     progress: await page.evaluate(() => window.fame.events.filter((e) => e.event === 'probe_progress').length),
     note: await page.textContent('#probe-note'),
   });
+
+  await page.screenshot({ path: join(artifacts, 'ui-probe.png') });
+
+  // 6c. The cloud rides with the hand: drag the left hand and the cloud's origin follows it.
+  {
+    const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
+    await page.mouse.move(hand.x, hand.y);
+    await page.mouse.down();
+    for (let k = 1; k <= 8; k++) {
+      await page.mouse.move(hand.x - 5 * k, hand.y - 6 * k);
+      await page.waitForTimeout(30);
+    }
+    await page.mouse.up();
+    await page.waitForTimeout(1500);
+    const follow = await page.evaluate(() => {
+      const cloud = window.fame.view.envelopeClouds[0];
+      const p = window.fame.view.lastFrame.hands[0].point_m;
+      return { cloud: cloud.position.toArray(), hand: p, gap: Math.hypot(...p.map((v, i) => v - cloud.position.getComponent(i))) };
+    });
+    const start = await page.evaluate(() => window.fame.probe.hand_points_m[0]);
+    const moved = Math.hypot(...start.map((v, i) => v - follow.hand[i]));
+    check('probe cloud follows the hand', follow.gap < 1e-3 && moved > 0.02, { ...follow, hand_moved_m: moved });
+  }
+
+  // 6d. The balance overlay: COM, support polygon and centre of pressure drawn where the frame
+  // says, and moving with the robot after a push.
+  {
+    await page.selectOption('#reset-preset', 'nominal');
+    await page.check('#reset-clear');
+    await page.click('#reset');
+    await waitState(() => window.fame.state.time_s > 1.0 && !window.fame.state.fallen);
+    const overlay = () => page.evaluate(() => {
+      const b = window.fame.view.balance;
+      const s = window.fame.view.lastFrame.balance;
+      return {
+        com: b.com.position.toArray(), com_frame: s.com_m, ground: b.comGround.position.toArray(),
+        corners: s.support_polygon_m.length, cop: s.cop_m, margin: s.com_margin_m,
+        visible: b.com.visible && b.polygon.visible && b.cop.visible,
+      };
+    });
+    const before = await overlay();
+    await page.click('#push');
+    await page.waitForTimeout(400);
+    const after = await overlay();
+    const drift = Math.hypot(after.ground[0] - before.ground[0], after.ground[1] - before.ground[1]);
+    const drawnAtFrame = Math.hypot(...after.com.map((v, i) => v - after.com_frame[i])) < 1e-6;
+    check('COM and support polygon drawn and moving with the robot', before.visible && before.corners >= 4
+      && before.margin > 0 && Boolean(before.cop) && drawnAtFrame && drift > 0.005, { before, after, drift });
+  }
+
+  // 6e. Legend and read-outs: the scene's legend, the plots' legends with values under the
+  // cursor, and a hover read-out of a hand's forces.
+  {
+    const legend = await page.$$eval('#legend > div', (d) => d.length);
+    const plotLegends = await page.$$eval('.u-legend', (l) => l.length);
+    const plot = await page.$('#plot-left .u-over');
+    const box = await plot.boundingBox();
+    await page.mouse.move(box.x + box.width * 0.8, box.y + box.height / 2);
+    await page.waitForTimeout(200);
+    const values = await page.$$eval('#plot-left .u-legend .u-value', (v) => v.map((x) => x.textContent));
+    const hand = await page.evaluate(() => window.fame.view.handScreenPosition(1));
+    await page.mouse.move(hand.x, hand.y);
+    await page.waitForTimeout(200);
+    const tip = await page.evaluate(() => ({ hidden: document.getElementById('tooltip').hidden, text: document.getElementById('tooltip').textContent }));
+    check('legend and read-outs', legend >= 9 && plotLegends >= 4 && values.filter((v) => v !== '–').length >= 4
+      && !tip.hidden && tip.text.includes('true force'), { legend, plotLegends, values, tip });
+    await page.mouse.move(5, 5);
+  }
+
+  // 6f. Keyboard shortcuts: ? shows the help, Space pauses and resumes, 3 looks from the top.
+  {
+    await page.mouse.click(600, 300); // focus the page, not a field
+    await page.keyboard.press('?');
+    const help = await page.evaluate(() => !document.getElementById('help').hidden);
+    await page.keyboard.press('Escape');
+    await page.keyboard.press(' ');
+    const paused = await waitState(() => window.fame.state.paused);
+    await page.keyboard.press(' ');
+    const resumed = await waitState(() => !window.fame.state.paused);
+    await page.keyboard.press('3');
+    const top = await page.evaluate(() => window.fame.view.camera.position.z - window.fame.view.controls.target.z);
+    await page.keyboard.press('r');
+    check('keyboard shortcuts', help && paused && resumed && top > 2.5, { help, paused, resumed, camera_above_target_m: top });
+  }
+
+  // 6g. The history: drag the slider 2 s back and the view shows that frame; live again after.
+  {
+    await page.waitForTimeout(2500);
+    await page.evaluate(() => {
+      const t = document.getElementById('timeline');
+      t.value = -2;
+      t.dispatchEvent(new Event('input'));
+    });
+    const back = await page.evaluate(() => window.fame.state.time_s - window.fame.view.lastFrame.time_s);
+    await page.waitForTimeout(300);
+    const stillBack = await page.evaluate(() => window.fame.state.time_s - window.fame.view.lastFrame.time_s);
+    await page.click('#timeline-live');
+    await page.waitForTimeout(200);
+    const live = await page.evaluate(() => window.fame.state.time_s - window.fame.view.lastFrame.time_s);
+    check('history scrub', back > 1.8 && stillBack > back && live < 0.1, { back, stillBack, live });
+  }
+
+  // 6h. A fall is said plainly, the estimate panels are marked, and auto-reset stands it up again
+  // with the forces kept.
+  {
+    const push = async (hand) => {
+      const fields = await page.$$(`#force-inputs .row:nth-child(${hand === 'left' ? 1 : 2}) input`);
+      await fields[0].fill('150');
+      await page.click(`#apply-force-${hand}`);
+    };
+    await push('left');
+    await push('right');
+    const fell = await waitState(() => window.fame.state.fallen, null, 15000);
+    const badge = await page.textContent('#status-badge');
+    const marked = await page.evaluate(() => document.body.classList.contains('fallen')
+      && getComputedStyle(document.querySelector('section.estimates .stale-note')).display !== 'none');
+    const fellAt = (await state()).time_s;
+    await page.check('#auto-reset');
+    const restarted = await waitState((t) => !window.fame.state.fallen && window.fame.state.time_s < t
+      && window.fame.state.hands.every((h) => h.force_true_n[0] === 150), fellAt, 15000);
+    await page.uncheck('#auto-reset');
+    check('fall said plainly, auto-reset', fell && restarted && marked
+      && /^fell at \d+\.\d s: (torso tilted past 60°|pelvis below|a body other than the feet)/.test(badge), { badge, marked, restarted });
+    await page.click('#clear-forces');
+    await page.selectOption('#reset-preset', 'nominal');
+    await page.click('#reset');
+    await waitState(() => !window.fame.state.fallen && window.fame.state.time_s < 1.0);
+  }
 
   // 7. Record a second of the session to a Rerun file and get the download link.
   await page.click('#record');

@@ -6,24 +6,34 @@ import 'uplot/dist/uPlot.min.css';
 /** Seconds of history the time plots keep. */
 const WINDOW_S = 10;
 
-/** A scrolling plot of several series against simulated time. */
+/** A scrolling plot of several series against simulated time, as wide as its panel, with a
+ * legend that reads every series' value under the cursor (the latest values otherwise). */
 export class TimePlot {
   constructor(el, title, series, unit) {
+    this.el = el;
     this.data = [[], ...series.map(() => [])];
+    const width = () => Math.max(240, el.clientWidth || 360);
     this.plot = new uPlot(
       {
         title,
-        width: 360,
-        height: 140,
-        legend: { show: false },
-        cursor: { show: false },
+        width: width(),
+        height: 150,
+        legend: { show: true, live: true },
+        cursor: { show: true, drag: { x: false, y: false }, points: { size: 5 } },
         scales: { x: { time: false } },
-        axes: [{ size: 24 }, { size: 52, label: unit, labelSize: 14 }],
-        series: [{ label: 't (s)' }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 1.5, dash: s.dash }))],
+        axes: [{ size: 28, label: 't (s)', labelSize: 12 }, { size: 52, label: unit, labelSize: 14 }],
+        series: [
+          { label: 't (s)', value: (u, v) => (v == null ? '–' : v.toFixed(2)) },
+          ...series.map((s) => ({
+            label: s.label, stroke: s.color, width: 1.5, dash: s.dash,
+            value: (u, v) => (v == null ? '–' : v.toFixed(2)),
+          })),
+        ],
       },
       this.data,
       el,
     );
+    new ResizeObserver(() => this.plot.setSize({ width: width(), height: 150 })).observe(el);
     this.dirty = false;
   }
 
@@ -46,6 +56,69 @@ export class TimePlot {
   draw() {
     if (this.dirty) this.plot.setData(this.data);
     this.dirty = false;
+  }
+
+  destroy() {
+    this.plot.destroy();
+  }
+}
+
+const AXES = [['x', '#dc2626'], ['y', '#16a34a'], ['z', '#2563eb']];
+
+/** One hand's forces: true, estimated and the encoder's input, shown per axis (9 lines), as
+ * norms (3), or as the estimate's error (its norm and per axis); switching keeps the history. */
+export class ForcePlot {
+  constructor(el, hand) {
+    this.el = el;
+    this.hand = hand;
+    this.history = [];
+    this.setMode('axes');
+  }
+
+  setMode(mode) {
+    this.mode = mode;
+    this.plot?.destroy();
+    const title = `${this.hand} hand (N)`;
+    const lines = {
+      axes: [
+        ...AXES.map(([a, c]) => ({ label: `F${a}`, color: c })),
+        ...AXES.map(([a, c]) => ({ label: `F̂${a}`, color: c, dash: [5, 3] })),
+        ...AXES.map(([a, c]) => ({ label: `enc ${a}`, color: c, dash: [1, 3] })),
+      ],
+      norm: [
+        { label: '|F|', color: '#111827' }, { label: '|F̂|', color: '#06b6d4', dash: [5, 3] },
+        { label: '|enc|', color: '#9333ea', dash: [1, 3] },
+      ],
+      error: [
+        { label: '|F̂−F|', color: '#111827' },
+        ...AXES.map(([a, c]) => ({ label: `F̂${a}−F${a}`, color: c, dash: [5, 3] })),
+      ],
+    }[mode];
+    this.plot = new TimePlot(this.el, title, lines, 'N');
+    for (const [t, raw] of this.history) this.plot.push(t, this.columns(raw));
+    this.plot.draw();
+  }
+
+  columns([truth, est, enc]) {
+    const norm = (v) => (v ? Math.hypot(...v) : null);
+    if (this.mode === 'norm') return [norm(truth), norm(est), norm(enc)];
+    if (this.mode === 'error') {
+      if (!truth) return [null, null, null, null];
+      const d = est.map((e, i) => e - truth[i]);
+      return [norm(d), ...d];
+    }
+    return [...(truth ?? [null, null, null]), ...est, ...enc];
+  }
+
+  push(t, truth, est, enc) {
+    if (this.history.length && t < this.history[this.history.length - 1][0]) this.history.length = 0;
+    this.history.push([t, [truth, est, enc]]);
+    while (this.history.length && this.history[0][0] < t - WINDOW_S) this.history.shift();
+    this.plot.push(t, this.columns([truth, est, enc]));
+  }
+
+  draw() {
+    this.plot.draw();
   }
 }
 

@@ -3,7 +3,7 @@
 
 import './style.css';
 import { RobotView } from './scene.js';
-import { TimePlot, LatentView } from './charts.js';
+import { TimePlot, ForcePlot, LatentView } from './charts.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -118,15 +118,10 @@ function onHello(hello) {
   const axes = (prefix) => [
     { label: `${prefix}x`, color: '#dc2626' }, { label: `${prefix}y`, color: '#16a34a' }, { label: `${prefix}z`, color: '#2563eb' },
   ];
-  const withEstimates = (hand) => [
-    ...axes(`${hand} `),
-    ...axes('est ').map((s) => ({ ...s, dash: [4, 3] })),
-    ...axes('enc ').map((s) => ({ ...s, dash: [1, 2] })),
-  ];
   plots = {
-    left: new TimePlot($('plot-left'), 'Left hand (N): x red, y green, z blue; dashed = estimate, dotted = encoder input (low-passed)', withEstimates('F'), 'N'),
-    right: new TimePlot($('plot-right'), 'Right hand (N)', withEstimates('F'), 'N'),
-    velocity: new TimePlot($('plot-velocity'), 'Pelvis velocity (m/s), pelvis frame; dashed = HIM estimate', [
+    left: new ForcePlot($('plot-left'), 'Left'),
+    right: new ForcePlot($('plot-right'), 'Right'),
+    velocity: new TimePlot($('plot-velocity'), 'Pelvis velocity (m/s), pelvis frame: solid true, dashed HIM estimate', [
       ...axes('v'), ...axes('v̂').map((s) => ({ ...s, dash: [4, 3] })),
     ], 'm/s'),
     height: new TimePlot($('plot-height'), 'Base height (m); dashed = h_cmd', [
@@ -134,7 +129,103 @@ function onHello(hello) {
     ], 'm'),
   };
   latent = new LatentView($('latent-bars'), $('latent-heat'));
+  $('force-mode').onchange = (e) => ['left', 'right'].forEach((h) => plots[h].setMode(e.target.value));
+  buildViewerHabits();
   requestAnimationFrame(drawPanels);
+}
+
+// ---------------------------------------------------------------- viewer habits
+
+/** The frames of the last 30 s, kept in the browser for the history slider. */
+const HISTORY_S = 30;
+const history = [];
+/** The frame shown while scrubbing (null: live). */
+let replay = null;
+
+function keepFrame(s) {
+  if (history.length && s.time_s < history[history.length - 1].time_s) history.length = 0; // a reset
+  history.push(s);
+  while (history.length && history[0].time_s < s.time_s - HISTORY_S) history.shift();
+}
+
+/** Shows the frame `back` seconds before the newest (0: live again). */
+function scrubTo(back) {
+  const newest = history[history.length - 1];
+  if (!newest || back >= 0) {
+    replay = null;
+    $('timeline').value = 0;
+    $('timeline-value').textContent = 'live';
+    $('timeline-live').disabled = true;
+    $('timeline-bar').classList.remove('replaying');
+    if (fame.state) view.update(fame.state, $('show-estimate').checked);
+    return;
+  }
+  const t = newest.time_s + back;
+  let frame = history[0];
+  for (const f of history) if (f.time_s <= t) frame = f;
+  replay = frame;
+  $('timeline').value = back;
+  $('timeline-value').textContent = `t = ${frame.time_s.toFixed(2)} s (${(frame.time_s - newest.time_s).toFixed(1)} s)`;
+  $('timeline-live').disabled = false;
+  $('timeline-bar').classList.add('replaying');
+  view.update(frame, $('show-estimate').checked);
+}
+
+function buildViewerHabits() {
+  $('timeline').oninput = (e) => scrubTo(Number(e.target.value));
+  $('timeline-live').onclick = () => scrubTo(0);
+  for (const b of document.querySelectorAll('[data-camera]')) b.onclick = () => view.cameraPreset(b.dataset.camera);
+  for (const key of ['com', 'support', 'cop', 'capture']) {
+    $(`show-${key}`).onchange = (e) => {
+      view.show[key] = e.target.checked;
+      if (fame.state) view.update(replay ?? fame.state, $('show-estimate').checked);
+    };
+  }
+  const canvas = $('scene');
+  canvas.addEventListener('pointermove', (e) => {
+    const tip = $('tooltip');
+    const info = e.buttons ? null : view.hoverInfo(e);
+    tip.hidden = !info;
+    if (info) {
+      tip.textContent = info;
+      Object.assign(tip.style, { left: `${e.clientX + 14}px`, top: `${e.clientY + 10}px` });
+    }
+  });
+  canvas.addEventListener('pointerleave', () => ($('tooltip').hidden = true));
+  document.addEventListener('keydown', onKey);
+}
+
+const toggle = (id) => {
+  const box = $(id);
+  box.checked = !box.checked;
+  box.dispatchEvent(new Event('change'));
+};
+
+/** MuJoCo-viewer habits (listed under ?). Keys typed into a field stay with the field. */
+function onKey(e) {
+  if (e.target.closest('input, select, textarea') || e.ctrlKey || e.metaKey || e.altKey) return;
+  const simulation = fame.state?.robot === 'simulation';
+  const actions = {
+    ' ': () => simulation && send({ type: fame.state?.paused ? 'resume' : 'pause' }),
+    ArrowRight: () => simulation && fame.state?.paused && send({ type: 'step', ticks: 1 }),
+    ArrowLeft: () => scrubTo(Math.max(-HISTORY_S, Number($('timeline').value) - 1)),
+    Backspace: () => simulation && send({ type: 'reset', preset: null, clear_forces: false }),
+    1: () => view.cameraPreset('front'),
+    2: () => view.cameraPreset('side'),
+    3: () => view.cameraPreset('top'),
+    r: () => view.cameraPreset('reset'),
+    f: () => toggle('follow'),
+    e: () => toggle('show-estimate'),
+    l: () => scrubTo(0),
+    b: () => ['show-com', 'show-support', 'show-cop', 'show-capture'].forEach(toggle),
+    '?': () => ($('help').hidden = !$('help').hidden),
+    Escape: () => ($('help').hidden = true),
+  };
+  const action = actions[e.key] ?? actions[e.key.toLowerCase()];
+  if (!action) return;
+  e.preventDefault();
+  action();
+  fame.lastKey = e.key;
 }
 
 function handName(i) {
@@ -171,6 +262,7 @@ function buildSimulationControls(hello) {
     send({ type: 'base_height', value: Number(e.target.value) });
   };
   $('oracle').onchange = (e) => send({ type: 'oracle_forces', enabled: e.target.checked });
+  $('auto-reset').onchange = (e) => send({ type: 'auto_reset', enabled: e.target.checked });
   const estimatorSelect = $('estimator');
   for (const name of hello.estimators ?? []) estimatorSelect.add(new Option(name, name));
   estimatorSelect.onchange = (e) => send({ type: 'estimator', name: e.target.value });
@@ -244,13 +336,26 @@ function buildForceControls(hello) {
   $('clear-forces').onclick = () => send({ type: 'clear_forces' });
 }
 
+/** When the running probe started, for its ETA. */
+let probeStarted = null;
+
 function buildProbe() {
-  $('probe').onclick = () => send({
-    type: 'probe',
-    hands: $('probe-hands').value,
-    directions: Number($('probe-directions').value),
-    max_force: Number($('probe-max').value),
-  });
+  $('probe').onclick = async () => {
+    const reply = await send({
+      type: 'probe',
+      hands: $('probe-hands').value,
+      directions: Number($('probe-directions').value),
+      max_force: Number($('probe-max').value),
+    });
+    if (reply.type === 'ack') probeStarted = performance.now();
+  };
+  $('probe-cancel').onclick = () => send({ type: 'probe_cancel' });
+  $('probe-max').oninput = () => ($('probe-scale').textContent = `0 … ${$('probe-max').value} N`);
+}
+
+/** "the left hand", "both hands". */
+function handsWords(hands) {
+  return hands === 'both' ? 'both hands' : `the ${hands} hand`;
 }
 
 function onEvent(msg) {
@@ -259,11 +364,34 @@ function onEvent(msg) {
   if (msg.event === 'probe_progress') {
     $('probe-progress').max = msg.total;
     $('probe-progress').value = msg.done;
-    $('probe-note').textContent = `probing… ${msg.done}/${msg.total} directions`;
+    probeStarted ??= performance.now();
+    const elapsed = (performance.now() - probeStarted) / 1000;
+    const eta = msg.done > 0 ? (elapsed / msg.done) * (msg.total - msg.done) : null;
+    $('probe-note').textContent = `probing… ${msg.done}/${msg.total} directions, ${elapsed.toFixed(0)} s`
+      + (eta == null ? ' (the first direction sets the pace)' : `, about ${Math.ceil(eta)} s left`);
   } else if (msg.event === 'probe_result') {
-    view.showEnvelope(msg, $('show-envelope').checked);
-    const crit = msg.points.map((p) => p.critical_n);
-    $('probe-note').textContent = `${msg.controller}, ${msg.hands} hand(s): smallest toppling force ${Math.min(...crit).toFixed(0)} N, median ${median(crit).toFixed(0)} N (green = ≥ ${msg.max_force_n} N)`;
+    probeStarted = null;
+    $('probe-progress').value = 0;
+    fame.probe = msg;
+    if (msg.falls_unloaded) {
+      view.showEnvelope({ ...msg, points: [] }, false);
+      $('probe-note').textContent = `${msg.controller}: this pose falls with no load at all, so it has no envelope to find.`;
+      $('legend-envelope').hidden = true;
+    } else {
+      view.showEnvelope(msg, $('show-envelope').checked);
+      const toppled = msg.points.filter((p) => p.toppled).map((p) => p.critical_n);
+      const weakest = toppled.length ? `${Math.min(...toppled).toFixed(0)} N` : `none up to ${msg.max_force_n} N`;
+      $('probe-note').textContent = `${msg.controller}, ${handsWords(msg.hands)}: smallest toppling force ${weakest}; `
+        + `${toppled.length} of ${msg.points.length} directions toppled below ${msg.max_force_n} N (median ${median(msg.points.map((p) => p.critical_n)).toFixed(0)} N). `
+        + 'The cloud rides with the hand: red topples easily, green stood the maximum.';
+      $('legend-envelope').hidden = false;
+      $('legend-envelope-range').textContent = `0 (red) … ${msg.max_force_n} N (green)`;
+      $('probe-scale').textContent = `0 … ${msg.max_force_n} N`;
+    }
+  } else if (msg.event === 'probe_cancelled') {
+    probeStarted = null;
+    $('probe-progress').value = 0;
+    $('probe-note').textContent = 'probe cancelled';
   } else if (msg.event === 'probe_failed') {
     toast(`probe failed: ${msg.message}`, 'error');
   } else if (msg.event === 'recording_saved') {
@@ -292,10 +420,11 @@ function onState(s) {
   fame.state = s;
   fame.frames += 1;
   if (!view) return;
-  view.update(s, $('show-estimate').checked);
+  keepFrame(s);
+  if (!replay) view.update(s, $('show-estimate').checked);
   const t = s.time_s;
   const none = [null, null, null];
-  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, [...(h.force_true_n ?? none), ...h.force_estimated_n, ...h.force_encoder_n]));
+  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, h.force_true_n, h.force_estimated_n, h.force_encoder_n));
   plots.velocity.push(t, [...(s.base_velocity_true_mps ?? none), ...(s.base_velocity_estimated_mps ?? none)]);
   plots.height.push(t, [s.base_height_m, s.base_height_command_m]);
   latent.push(s.latent);
@@ -307,13 +436,22 @@ function drawPanels() {
   const s = fame.state;
   if (s) {
     const badge = $('status-badge');
-    badge.textContent = s.fallen ? `fallen at ${s.standing_s.toFixed(2)} s (${s.fall_reason ?? ''})` : `standing ${s.standing_s.toFixed(1)} s`;
+    const fell = s.fallen ? `fell at ${s.standing_s.toFixed(1)} s: ${s.fall_reason ?? 'fallen'}` : null;
+    badge.textContent = fell ?? `standing for ${s.standing_s.toFixed(1)} s`;
     badge.className = `badge ${s.fallen ? 'fallen' : 'standing'}`;
+    document.body.classList.toggle('fallen', s.fallen);
+    $('fall-note').hidden = !s.fallen;
+    $('fall-note').textContent = fell
+      ? `The robot ${fell}. ${s.auto_reset ? 'Auto-reset restarts it 2 s after the fall.' : 'Reset (Backspace) to stand it up again, or tick auto-reset.'}`
+      : '';
+    if (document.activeElement !== $('auto-reset')) $('auto-reset').checked = s.auto_reset;
+    $('auto-reset').disabled = s.robot !== 'simulation';
     $('hud-time').textContent = `t = ${s.time_s.toFixed(2)} s${s.paused ? ' · paused' : ''} · ${s.speed}×`;
     $('hud-controller').textContent = s.controller + (s.blend_remaining_s > 0 ? ' (blending)' : '')
       + (s.oracle_forces ? ' · oracle forces' : ` · ${s.estimator} estimator`);
     if (document.activeElement !== $('estimator')) $('estimator').value = s.estimator;
-    $('hud-latency').textContent = `tick ${(s.tick_compute_us / 1000).toFixed(2)} ms`;
+    $('hud-latency').textContent = `compute ${(s.tick_compute_us / 1000).toFixed(2)} ms per tick`;
+    $('hud-latency').title = 'Server time for the last control tick: controller, estimator and physics (the budget is 20 ms at 1×)';
     $('pause').textContent = s.paused ? 'Resume' : 'Pause';
     $('record').textContent = s.recording ? '■ Stop recording' : '● Record';
     $('record').classList.toggle('recording', Boolean(s.recording));
@@ -324,7 +462,7 @@ function drawPanels() {
       .join('   ');
     showRobotKind(s);
     $('tilt').textContent = s.torso_tilt_deg == null ? '–' : `${s.torso_tilt_deg.toFixed(1)}°`;
-    $('tick').textContent = `${(s.tick_compute_us / 1000).toFixed(2)} ms / ${(s.loop_period_us / 1000).toFixed(1)} ms`;
+    $('tick').textContent = `${(s.tick_compute_us / 1000).toFixed(2)} ms of a ${(s.loop_period_us / 1000).toFixed(1)} ms period`;
     $('foot-left').className = `foot ${s.feet?.[0].contact ? 'on' : ''}`;
     $('foot-right').className = `foot ${s.feet?.[1].contact ? 'on' : ''}`;
     $('latent-note').textContent = s.latent ? '8 values from the encoder; heat map: last 7 s' : `${s.controller} has no latent context (FAME bundles do)`;
@@ -340,10 +478,21 @@ function drawPanels() {
       if (h.force_true_n && !f.dataset.dirty && document.activeElement !== f) f.value = Math.round(h.force_true_n[a] * 10) / 10;
     }));
     $('probe').disabled = s.probe_running;
+    $('probe-cancel').disabled = !s.probe_running;
     for (const p of Object.values(plots)) p.draw();
     latent.draw();
   }
 }
+
+/** The safety supervisor's states in words. */
+const SAFETY_WORDS = {
+  waiting_for_state: "waiting for the robot's state",
+  zero_torque: 'motors off (zero torque)',
+  soft_move: 'moving softly to the default pose',
+  hold: 'holding the default pose: ready to start',
+  running: 'controller running',
+  damping: 'damping: stopped (re-arm to continue)',
+};
 
 /** A real robot: the safety panel shows, the simulator's controls (forces, pushes, resets, pause,
  * oracle forces) are disabled, and the panels say there is no ground truth. */
@@ -357,7 +506,8 @@ function showRobotKind(s) {
   document.body.classList.toggle('no-truth', !s.ground_truth);
   if (!real || !s.safety) return;
   const f = s.safety;
-  $('safety-state').textContent = f.state;
+  $('safety-state').textContent = SAFETY_WORDS[f.state] ?? f.state;
+  $('safety-state').title = f.state;
   $('safety-state').className = `badge safety-${f.state}`;
   $('safety-detail').textContent = f.detail;
   $('safety-start').disabled = f.state !== 'hold';

@@ -33,8 +33,12 @@ export class RobotView {
     this.addEnvironment();
     this.bodies = hello.bodies.map((b) => this.addBody(b));
     this.addHands();
+    this.addBalance();
+    // The probe's clouds, one per hand, moved with the hand they were probed at.
     this.envelope = new THREE.Group();
+    this.envelopeClouds = [];
     this.scene.add(this.envelope);
+    this.show = { com: true, support: true, cop: true, capture: true };
     this.raycaster = new THREE.Raycaster();
     this.drag = null;
     this.lastFrame = null;
@@ -70,7 +74,7 @@ export class RobotView {
     group.name = body.name;
     for (const v of body.visuals) {
       const material = new THREE.MeshStandardMaterial({
-        color: new THREE.Color(v.rgba[0], v.rgba[1], v.rgba[2]),
+        color: robotColor(v.rgba),
         roughness: 0.55,
         metalness: 0.1,
         transparent: v.rgba[3] < 1,
@@ -115,9 +119,13 @@ export class RobotView {
       );
       handle.renderOrder = 2;
       handle.userData.hand = i;
-      const truth = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, 0xf59e0b, 0.05, 0.03);
-      const estimate = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, 0x06b6d4, 0.05, 0.03);
-      const pull = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, 0xa855f7, 0.06, 0.04);
+      const truth = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, COLORS.truth, 0.05, 0.03);
+      const estimate = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, COLORS.estimate, 0.05, 0.03);
+      const pull = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(), 0.1, COLORS.pull, 0.06, 0.04);
+      // The estimate's head is a wider wire cone around the truth's solid one: both stay visible
+      // when they agree exactly.
+      estimate.cone.material.wireframe = true;
+      estimate.userData.headScale = 1.8;
       for (const a of [truth, estimate, pull]) {
         a.visible = false;
         a.line.material.depthTest = false;
@@ -130,9 +138,96 @@ export class RobotView {
     });
   }
 
+  /** The balance overlay: the COM (a sphere and its ground point on a vertical line), the
+   * support polygon (outline and fill on the ground), the centre of pressure, the capture point. */
+  addBalance() {
+    const onGround = (mesh) => {
+      mesh.renderOrder = 4;
+      mesh.material.depthTest = false;
+      this.scene.add(mesh);
+      return mesh;
+    };
+    const disc = (radius, color) => onGround(new THREE.Mesh(
+      new THREE.CircleGeometry(radius, 32), new THREE.MeshBasicMaterial({ color, transparent: true, opacity: 0.95 })));
+    const ring = (radius, color) => onGround(new THREE.Mesh(
+      new THREE.RingGeometry(radius * 0.65, radius, 32), new THREE.MeshBasicMaterial({ color, side: THREE.DoubleSide })));
+    const com = onGround(new THREE.Mesh(new THREE.SphereGeometry(0.035, 20, 14), new THREE.MeshBasicMaterial({ color: COLORS.com })));
+    const comGround = ring(0.035, COLORS.com);
+    const comLine = new THREE.Line(new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(), new THREE.Vector3()]),
+      new THREE.LineDashedMaterial({ color: COLORS.com, dashSize: 0.03, gapSize: 0.02, depthTest: false }));
+    comLine.renderOrder = 4;
+    this.scene.add(comLine);
+    const polygon = new THREE.LineLoop(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: COLORS.support, depthTest: false }));
+    polygon.renderOrder = 4;
+    this.scene.add(polygon);
+    const fill = onGround(new THREE.Mesh(new THREE.BufferGeometry(),
+      new THREE.MeshBasicMaterial({ color: COLORS.support, transparent: true, opacity: 0.18, side: THREE.DoubleSide })));
+    const cop = disc(0.02, COLORS.cop);
+    const capture = ring(0.03, COLORS.capture);
+    this.balance = { com, comGround, comLine, polygon, fill, cop, capture };
+  }
+
+  updateBalance(b) {
+    const o = this.balance;
+    const z = 0.004; // just above the floor's grid
+    const show = this.show;
+    o.com.visible = o.comGround.visible = o.comLine.visible = show.com;
+    o.com.position.set(...b.com_m);
+    o.comGround.position.set(b.com_m[0], b.com_m[1], z);
+    o.comLine.geometry.setFromPoints([new THREE.Vector3(...b.com_m), new THREE.Vector3(b.com_m[0], b.com_m[1], z)]);
+    o.comLine.computeLineDistances();
+    const corners = b.support_polygon_m.map(([x, y]) => new THREE.Vector3(x, y, z));
+    o.polygon.visible = o.fill.visible = show.support && corners.length >= 3;
+    if (corners.length >= 3) {
+      o.polygon.geometry.setFromPoints(corners);
+      const shape = new THREE.Shape(corners.map((c) => new THREE.Vector2(c.x, c.y)));
+      o.fill.geometry.dispose();
+      o.fill.geometry = new THREE.ShapeGeometry(shape);
+      o.fill.position.z = z - 0.001;
+    }
+    o.cop.visible = show.cop && Boolean(b.cop_m);
+    if (b.cop_m) o.cop.position.set(b.cop_m[0], b.cop_m[1], z + 0.001);
+    o.capture.visible = show.capture && Boolean(b.capture_point_m);
+    if (b.capture_point_m) o.capture.position.set(b.capture_point_m[0], b.capture_point_m[1], z + 0.002);
+  }
+
+  /** Camera presets: front, side, top, or back to the start (follow keeps tracking the pelvis). */
+  cameraPreset(name) {
+    const t = this.controls.target;
+    const offsets = { front: [2.8, 0, 0.4], side: [0, -2.8, 0.4], top: [0.01, 0, 3.2], reset: [2.4, -2.0, 0.6] };
+    const o = offsets[name] ?? offsets.reset;
+    if (name === 'reset' && this.lastFrame) t.set(this.lastFrame.bodies[0][0], this.lastFrame.bodies[0][1], 0.9);
+    this.camera.position.set(t.x + o[0], t.y + o[1], t.z + o[2]);
+    this.camera.lookAt(t);
+    this.controls.update();
+  }
+
+  /** What is under the pointer: a hand (its forces) or a body (its name), for the tooltip. */
+  hoverInfo(e) {
+    if (!this.lastFrame) return null;
+    this.raycaster.setFromCamera(this.ndc(e), this.camera);
+    const hands = this.raycaster.intersectObjects(this.hands.map((h) => h.handle));
+    if (hands.length) {
+      const i = hands[0].object.userData.hand;
+      const h = this.lastFrame.hands[i];
+      const fmt = (v) => (v ? `[${v.map((x) => x.toFixed(1)).join(', ')}] N` : 'no ground truth');
+      return `${i ? 'right' : 'left'} hand\ntrue force ${fmt(h.force_true_n)}\nestimated ${fmt(h.force_estimated_n)}`;
+    }
+    const bodies = this.raycaster.intersectObjects(this.bodies, true);
+    if (bodies.length) {
+      let o = bodies[0].object;
+      while (o && !this.bodies.includes(o)) o = o.parent;
+      if (o) return o.name.replace(/_link$/, '');
+    }
+    return null;
+  }
+
   /** Poses everything from a `state` frame. */
   update(frame, showEstimate) {
     this.lastFrame = frame;
+    if (frame.balance) this.updateBalance(frame.balance);
+    // The probe's clouds ride with their hands.
+    for (const cloud of this.envelopeClouds) cloud.position.set(...frame.hands[cloud.userData.hand].point_m);
     frame.bodies.forEach((p, i) => this.bodies[i] && setPose(this.bodies[i], p));
     frame.hands.forEach((h, i) => {
       const hand = this.hands[i];
@@ -152,27 +247,32 @@ export class RobotView {
     this.sun.target.position.set(pelvis[0], pelvis[1], 0);
   }
 
-  /** Draws the probe's result: a point per direction at hand + direction * critical force. */
+  /** Draws the probe's result: per probed hand a cloud of points, one per direction at
+   * direction × critical force (1 cm per N) from the hand, coloured by that force (red: topples
+   * easily; green: stood the probe's maximum), anchored to the hand as it moves. */
   showEnvelope(result, visible) {
     this.envelope.clear();
+    this.envelopeClouds = [];
     const hands = result.hands === 'right' ? [1] : result.hands === 'both' ? [0, 1] : [0];
-    const positions = [];
-    const colors = [];
-    const color = new THREE.Color();
     for (const h of hands) {
-      const origin = new THREE.Vector3(...result.hand_points_m[h]);
+      const positions = [];
+      const colors = [];
       for (const p of result.points) {
         const d = new THREE.Vector3(...p.direction).multiplyScalar(p.critical_n * ARROW_M_PER_N);
-        positions.push(...origin.clone().add(d).toArray());
-        color.setHSL(0.33 * Math.min(1, p.critical_n / result.max_force_n), 0.85, 0.45);
-        colors.push(color.r, color.g, color.b);
+        positions.push(...d.toArray());
+        const c = envelopeColor(p.critical_n / result.max_force_n);
+        colors.push(c.r, c.g, c.b);
       }
+      const geometry = new THREE.BufferGeometry();
+      geometry.setAttribute('position', new THREE.Float32BufferAttribute(positions, 3));
+      geometry.setAttribute('color', new THREE.Float32BufferAttribute(colors, 3));
+      const cloud = new THREE.Points(geometry, new THREE.PointsMaterial({ size: 0.045, vertexColors: true, depthTest: false }));
+      cloud.renderOrder = 5;
+      cloud.userData.hand = h;
+      cloud.position.set(...(this.lastFrame?.hands[h].point_m ?? result.hand_points_m[h]));
+      this.envelope.add(cloud);
+      this.envelopeClouds.push(cloud);
     }
-    const geometry = new THREE.BufferGeometry();
-    geometry.setAttribute('position', new THREE.Float32BufferAttribute(positions, 3));
-    geometry.setAttribute('color', new THREE.Float32BufferAttribute(colors, 3));
-    const points = new THREE.Points(geometry, new THREE.PointsMaterial({ size: 0.03, vertexColors: true }));
-    this.envelope.add(points);
     this.envelope.visible = visible;
   }
 
@@ -266,6 +366,24 @@ export class RobotView {
   }
 }
 
+/** The scene's colours, one meaning each (the legend lists them). */
+export const COLORS = {
+  truth: 0xf59e0b, estimate: 0x06b6d4, pull: 0xa855f7,
+  com: 0x111827, support: 0x16a34a, cop: 0xdc2626, capture: 0xd946ef,
+};
+
+/** The URDF's colours, with orange parts turned grey: orange means "true force" here. */
+function robotColor(rgba) {
+  const [r, g, b] = rgba;
+  const orange = r > 0.7 && g > 0.25 && g < 0.75 && b < 0.35;
+  return orange ? new THREE.Color(0.55, 0.57, 0.6) : new THREE.Color(r, g, b);
+}
+
+/** Red (0: topples at no force) through yellow to green (1: stood the probe's maximum). */
+export function envelopeColor(fraction) {
+  return new THREE.Color().setHSL(0.33 * Math.max(0, Math.min(1, fraction)), 0.85, 0.45);
+}
+
 function setPose(object, p) {
   object.position.set(p[0], p[1], p[2]);
   object.quaternion.set(p[3], p[4], p[5], p[6]);
@@ -277,7 +395,8 @@ function setArrow(arrow, origin, force) {
   arrow.visible = n > 0.5;
   if (!arrow.visible) return;
   const length = n * ARROW_M_PER_N;
+  const head = arrow.userData.headScale ?? 1;
   arrow.position.copy(origin);
   arrow.setDirection(f.divideScalar(n));
-  arrow.setLength(length, Math.min(0.08, 0.3 * length + 0.02), Math.min(0.05, 0.2 * length + 0.015));
+  arrow.setLength(length, Math.min(0.08, 0.3 * length + 0.02), head * Math.min(0.05, 0.2 * length + 0.015));
 }

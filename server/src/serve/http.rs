@@ -155,11 +155,65 @@ async fn static_file(uri: axum::http::Uri) -> Response {
     }
 }
 
-async fn mesh(State(s): State<AppState>, Path(file): Path<String>) -> Response {
+/// A mesh file, gzip-compressed for browsers that take it (each file compressed once, then
+/// kept), with a day of caching: the meshes do not change while the server runs.
+async fn mesh(State(s): State<AppState>, Path(file): Path<String>, headers: axum::http::HeaderMap) -> Response {
     let Some(dir) = s.mesh_dir else {
         return (StatusCode::NOT_FOUND, "the server was started without --meshes").into_response();
     };
-    send_file(&dir, &file, "model/stl").await
+    let gzip = headers
+        .get(header::ACCEPT_ENCODING)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.split(',').any(|e| e.trim().starts_with("gzip")));
+    let cache = [(header::CACHE_CONTROL, "public, max-age=86400"), (header::VARY, "Accept-Encoding")];
+    if !gzip {
+        let mut response = send_file(&dir, &file, "model/stl").await;
+        if response.status().is_success() {
+            for (name, value) in cache {
+                response.headers_mut().insert(name, value.parse().expect("a valid header"));
+            }
+        }
+        return response;
+    }
+    if !plain_name(&file) {
+        return (StatusCode::BAD_REQUEST, "bad file name").into_response();
+    }
+    static COMPRESSED: std::sync::Mutex<Option<std::collections::HashMap<String, axum::body::Bytes>>> =
+        std::sync::Mutex::new(None);
+    let cached = COMPRESSED.lock().expect("mesh cache").get_or_insert_default().get(&file).cloned();
+    let body = match cached {
+        Some(body) => body,
+        None => {
+            let path = dir.join(&file);
+            let compressed = tokio::task::spawn_blocking(move || -> std::io::Result<Vec<u8>> {
+                use std::io::Write;
+                let raw = std::fs::read(path)?;
+                let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+                encoder.write_all(&raw)?;
+                encoder.finish()
+            })
+            .await;
+            match compressed {
+                Ok(Ok(bytes)) => {
+                    let body = axum::body::Bytes::from(bytes);
+                    COMPRESSED.lock().expect("mesh cache").get_or_insert_default().insert(file.clone(), body.clone());
+                    body
+                }
+                _ => return (StatusCode::NOT_FOUND, format!("no file {file}")).into_response(),
+            }
+        }
+    };
+    let mut response =
+        ([(header::CONTENT_TYPE, "model/stl"), (header::CONTENT_ENCODING, "gzip")], body).into_response();
+    for (name, value) in cache {
+        response.headers_mut().insert(name, value.parse().expect("a valid header"));
+    }
+    response
+}
+
+/// A plain file name: nothing outside the folder can be named.
+fn plain_name(file: &str) -> bool {
+    !file.is_empty() && !file.starts_with('.') && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
 }
 
 /// A recording made with the record button, as a download.
@@ -169,8 +223,7 @@ async fn recording(State(s): State<AppState>, Path(file): Path<String>) -> Respo
 
 /// A file directly inside `dir`; plain names only, so nothing outside the folder can be read.
 async fn send_file(dir: &std::path::Path, file: &str, mime: &'static str) -> Response {
-    let plain = !file.is_empty() && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
-    if !plain || file.starts_with('.') {
+    if !plain_name(file) {
         return (StatusCode::BAD_REQUEST, "bad file name").into_response();
     }
     match tokio::fs::read(dir.join(file)).await {
