@@ -182,7 +182,13 @@ function buildViewerHabits() {
     };
   }
   const canvas = $('scene');
-  canvas.addEventListener('pointermove', (e) => {
+  // Ten read-outs a second at most (a ray against Unitree's meshes, 20k triangles a link, is not
+  // free), the last position always read.
+  let lastHover = 0;
+  let pending = null;
+  const hover = (e) => {
+    lastHover = performance.now();
+    pending = null;
     const tip = $('tooltip');
     const info = e.buttons ? null : view.hoverInfo(e);
     tip.hidden = !info;
@@ -190,8 +196,18 @@ function buildViewerHabits() {
       tip.textContent = info;
       Object.assign(tip.style, { left: `${e.clientX + 14}px`, top: `${e.clientY + 10}px` });
     }
+  };
+  canvas.addEventListener('pointermove', (e) => {
+    const wait = 100 - (performance.now() - lastHover);
+    if (wait <= 0) return hover(e);
+    if (pending) clearTimeout(pending);
+    pending = setTimeout(() => hover(e), wait);
   });
-  canvas.addEventListener('pointerleave', () => ($('tooltip').hidden = true));
+  canvas.addEventListener('pointerleave', () => {
+    if (pending) clearTimeout(pending);
+    pending = null;
+    $('tooltip').hidden = true;
+  });
   document.addEventListener('keydown', onKey);
 }
 

@@ -289,6 +289,8 @@ mod tests {
             r#"{"type":"probe","hands":"both","directions":8,"max_force":80}"#,
             r#"{"type":"safety","action":"rearm"}"#,
             r#"{"type":"take_over"}"#,
+            r#"{"type":"probe_cancel"}"#,
+            r#"{"type":"auto_reset","enabled":true}"#,
         ];
         assert_eq!(samples.len(), MESSAGE_TYPES.len());
         for (sample, kind) in samples.iter().zip(MESSAGE_TYPES) {
