@@ -133,6 +133,13 @@ impl Drop for SlurmCluster {
         for pid in &self.pids {
             let _ = Command::new("kill").arg(pid.to_string()).status();
         }
+        // Gone before the test ends (a few seconds at most).
+        let began = Instant::now();
+        while self.pids.iter().any(|pid| Path::new(&format!("/proc/{pid}")).exists())
+            && began.elapsed() < Duration::from_secs(10)
+        {
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
 }
 
@@ -182,23 +189,29 @@ fn start_cluster(dir: &Path) -> SlurmCluster {
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let d = dir.display();
     let conf = format!(
-        "ClusterName=fametest\nSlurmctldHost={host}\nSlurmUser=root\nSlurmdUser=root\nAuthType=auth/munge\n\
+        "ClusterName=fametest\nSlurmctldHost={host}(127.0.0.1)\nSlurmUser=root\nSlurmdUser=root\nAuthType=auth/munge\n\
          AuthInfo=socket={socket}\nCredType=cred/munge\nStateSaveLocation={d}/state\nSlurmdSpoolDir={d}/spool\n\
          SlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\nSlurmctldPort={}\nSlurmdPort={}\n\
          ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nSchedulerType=sched/backfill\n\
          SelectType=select/cons_tres\nSelectTypeParameters=CR_CPU\nReturnToService=2\nMpiDefault=none\n\
          SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\nJobAcctGatherType=jobacct_gather/none\n\
          AccountingStorageType=accounting_storage/none\n\
-         NodeName={host} CPUs={cpus} RealMemory=1000 State=UNKNOWN\n\
+         NodeName={host} NodeAddr=127.0.0.1 CPUs={cpus} RealMemory=1000 State=UNKNOWN\n\
          PartitionName=fame Nodes={host} Default=YES MaxTime=30 State=UP\n",
         free_port(),
         free_port(),
         socket = socket.display(),
     );
     std::fs::write(&cluster.conf, conf).unwrap();
-    for daemon in ["/usr/sbin/slurmctld", "/usr/sbin/slurmd"] {
-        let status =
-            Command::new(daemon).arg("-f").arg(&cluster.conf).env("SLURM_CONF", &cluster.conf).status().unwrap();
+    // Loopback addresses and the node named explicitly: nothing depends on how the host name resolves.
+    for (daemon, extra) in [("/usr/sbin/slurmctld", vec![]), ("/usr/sbin/slurmd", vec!["-N", host.as_str()])] {
+        let status = Command::new(daemon)
+            .arg("-f")
+            .arg(&cluster.conf)
+            .args(extra)
+            .env("SLURM_CONF", &cluster.conf)
+            .status()
+            .unwrap();
         assert!(status.success(), "{daemon} did not start: see {d}");
     }
     wait_for("the node idle in sinfo", Duration::from_secs(30), || {
