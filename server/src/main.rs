@@ -874,7 +874,7 @@ fn bundle_command(action: BundleAction) -> Result<()> {
                 Some(path) => (read_state_file(&path)?, path.display().to_string()),
                 None => (standing_state(), "the simulated H12 after 1 s standing under com_balance".to_string()),
             };
-            let report = fame::policy::inspect::dry_run(&dir, &state).map_err(|e| anyhow::anyhow!(e))?;
+            let report = fame::control::dry_run(&dir, &state).map_err(|e| anyhow::anyhow!(e))?;
             println!("  one tick on {source}:");
             println!("    {:<28} {:>9} {:>11} {:>11}", "action joint", "a", "q0 (rad)", "target (rad)");
             for (k, (joint, &motor)) in m.action.joints.iter().zip(&bundle.action_motors).enumerate() {

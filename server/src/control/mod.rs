@@ -429,3 +429,23 @@ pub fn pelvis_yaw(imu_orientation: &UnitQuaternion<f64>, torso_joint_rad: f64) -
     let (_, _, torso_yaw) = imu_orientation.euler_angles();
     torso_yaw - torso_joint_rad
 }
+
+/// One tick of the bundle in `dir` on `state` through the control loop the server runs
+/// (targets: the upper body where the state has it, h_cmd 1.0 m, no hand forces): the action
+/// and the command it would send.
+pub fn dry_run(dir: &std::path::Path, state: &crate::robot::RobotState) -> Result<TickReport, String> {
+    let name = "bundle-under-check".to_string();
+    let mut control = ControlLoop::with_bundles(&[(name.clone(), dir.to_path_buf())])?;
+    control.switch_to(&name)?;
+    let tables = crate::model::JointTables::h12();
+    let targets = Targets {
+        upper_body_rad: tables.groups.upper_body.iter().map(|&j| state.q_rad[j]).collect(),
+        base_height_m: 1.0,
+        velocity_command: [0.0; 3],
+    };
+    let report = control.tick(&Sensors::from_state(state), &targets);
+    match &report.fallback {
+        Some(why) => Err(why.clone()),
+        None => Ok(report),
+    }
+}

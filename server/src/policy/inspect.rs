@@ -1,10 +1,7 @@
 //! What `fame bundle check` shows a user before a bundle goes near a robot: the observation it
-//! will build, entry by entry, and the action it would command on a given state.
+//! will build, entry by entry (the action it would command: `control::dry_run`).
 
 use super::manifest::{HistoryOrder, HistoryStart, Manifest, Term};
-use crate::control::{ControlLoop, Sensors, Targets, TickReport};
-use crate::model::JointTables;
-use crate::robot::RobotState;
 
 /// One line per number of an observation step (o_t, then z_t where it rides in the step): its
 /// index, the term, the entry and its factor; then how the steps are stacked.
@@ -57,24 +54,4 @@ pub fn observation_layout(m: &Manifest) -> Vec<String> {
         }
     ));
     lines
-}
-
-/// One tick of the bundle in `dir` on `state` through the control loop the server runs
-/// (targets: the upper body where the state has it, h_cmd 1.0 m, no hand forces): the action
-/// and the command it would send.
-pub fn dry_run(dir: &std::path::Path, state: &RobotState) -> Result<TickReport, String> {
-    let name = "bundle-under-check".to_string();
-    let mut control = ControlLoop::with_bundles(&[(name.clone(), dir.to_path_buf())])?;
-    control.switch_to(&name)?;
-    let tables = JointTables::h12();
-    let targets = Targets {
-        upper_body_rad: tables.groups.upper_body.iter().map(|&j| state.q_rad[j]).collect(),
-        base_height_m: 1.0,
-        velocity_command: [0.0; 3],
-    };
-    let report = control.tick(&Sensors::from_state(state), &targets);
-    match &report.fallback {
-        Some(why) => Err(why.clone()),
-        None => Ok(report),
-    }
 }
