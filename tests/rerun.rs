@@ -267,3 +267,44 @@ async fn a_recording_stops_at_its_size_cap() {
     let recording = read(&file);
     assert!(rows(&recording["entities"], "/world/robot/pelvis") >= 10, "the capped file is readable");
 }
+
+/// Starting a recording with Unitree's meshes (27 MB of static geometry for the file) does not
+/// stall the 50 Hz loop: the logger opens the file on its own thread while frames keep coming
+/// (a stalled loop would also starve a real robot's command stream into the watchdog's damping,
+/// 100 ms). Measured here: longest gap between frames 24 ms; 42 ms when the loop waited for the
+/// logger (before the start became asynchronous), longer with a slow disk or a long queue.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn starting_a_recording_does_not_stall_the_loop() {
+    let meshes = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/h1_2/meshes");
+    assert!(meshes.is_dir(), "tests need ../shared beside the checkout");
+    let recordings = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-recordings-no-stall");
+    let _ = std::fs::remove_dir_all(&recordings);
+    let options = fame::serve::ServeOptions {
+        meshes: Some(meshes),
+        ..fame::serve::ServeOptions::loopback(PathBuf::from("no-such-policies"), recordings.clone())
+    };
+    let server = fame::serve::start(&options).await.unwrap();
+    let mut c = ws::Client::connect(&server).await;
+    c.frame_after(Duration::from_millis(200)).await;
+    // The gaps between frames counted from before the command: a loop that waited on the logger
+    // would show it as one long gap before the acknowledgement.
+    c.next_message().await;
+    let began = std::time::Instant::now();
+    let mut last = began;
+    c.send_raw(&json!({"type": "record", "enabled": true, "id": 77}).to_string()).await;
+    let mut worst = Duration::ZERO;
+    let mut frames = 0;
+    while began.elapsed() < Duration::from_secs(2) {
+        let m = c.next_message().await;
+        if m["type"] == "state" {
+            let now = std::time::Instant::now();
+            worst = worst.max(now - last);
+            last = now;
+            frames += 1;
+        }
+    }
+    println!("{frames} frames in the 2 s after the record button, longest gap {worst:?}");
+    assert!(frames >= 80, "{frames} frames in 2 s");
+    assert!(worst < Duration::from_millis(150), "the loop stalled for {worst:?}");
+    c.apply(json!({"type": "record", "enabled": false})).await;
+}

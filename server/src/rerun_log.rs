@@ -227,10 +227,15 @@ impl RerunLogger {
     }
 
     /// Starts writing the session to `path` as well (the UI's record button); waits for the file.
-    pub fn start_file(&self, path: PathBuf) -> Result<(), String> {
+    /// Starts a session file without waiting (opening it and logging the static geometry, meshes
+    /// included, can take the logger seconds behind its queue; the caller's loop must not stall):
+    /// whether it opened arrives on the returned channel.
+    pub fn start_file(&self, path: PathBuf) -> Receiver<Result<(), String>> {
         let (reply, answer) = sync_channel(1);
-        self.tx.send(Item::StartFile(path, reply)).map_err(|_| "the Rerun thread is gone".to_string())?;
-        answer.recv().map_err(|_| "the Rerun thread is gone".to_string())?
+        if let Err(std::sync::mpsc::SendError(Item::StartFile(_, reply))) = self.tx.send(Item::StartFile(path, reply)) {
+            let _ = reply.send(Err("the Rerun thread is gone".to_string()));
+        }
+        answer
     }
 
     /// Stops the session file without waiting: its path and size arrive on the returned channel

@@ -143,6 +143,8 @@ pub struct Session {
     recording_cap: (f64, u64),
     /// A recording that stopped at its cap: the robot thread announces it when flushed.
     pub capped_recording: Option<std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>>,
+    /// A recording being opened by the logger: a failure ends it with a notice (see `tick`).
+    recording_starting: Option<std::sync::mpsc::Receiver<Result<(), String>>>,
 }
 
 /// What a command asks beyond the session's state change.
@@ -233,6 +235,7 @@ impl Session {
             recording_since: None,
             recording_cap: options.recording_cap,
             capped_recording: None,
+            recording_starting: None,
         };
         if session.robot.simulated().is_some() {
             session.reset_to(&session.targets.upper_body_rad.clone());
@@ -363,8 +366,27 @@ impl Session {
             logger.sample(Sample::from_tick(&view, &state, &report, &self.targets));
         }
         self.last = Some((state, report, view));
+        self.check_recording_started();
         self.cap_recording();
         self.last_tick_compute_s = start.elapsed().as_secs_f64();
+    }
+
+    /// The logger's answer to the record button, when it has come: a file that could not be
+    /// opened ends the recording and every viewer is told why.
+    fn check_recording_started(&mut self) {
+        let Some(answer) = &self.recording_starting else { return };
+        let failed = match answer.try_recv() {
+            Err(std::sync::mpsc::TryRecvError::Empty) => return,
+            Ok(Ok(())) => None,
+            Ok(Err(why)) => Some(why),
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => Some("the Rerun thread is gone".to_string()),
+        };
+        self.recording_starting = None;
+        if let Some(why) = failed {
+            self.recording = None;
+            self.recording_since = None;
+            self.notices.push(format!("the recording could not start: {why}"));
+        }
     }
 
     /// Stops the recording once it has run or grown past its cap (default [`limits::RECORDING_S`],
@@ -578,7 +600,7 @@ impl Session {
                 let stamp =
                     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
                 let path = self.recordings.join(format!("session-{stamp}.rrd"));
-                logger.start_file(path.clone())?;
+                self.recording_starting = Some(logger.start_file(path.clone()));
                 self.log_forces();
                 self.recording = Some(path);
                 self.recording_since = Some(std::time::Instant::now());
