@@ -188,6 +188,23 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
     assert!(rows(e, "/events") >= 1, "the load event arrived");
 }
 
+/// Reads messages until a recording is announced saved: the last notice before it (why it
+/// stopped), and the `recording_saved` event.
+async fn until_saved(c: &mut ws::Client, timeout: Duration) -> (Option<String>, serde_json::Value) {
+    let began = std::time::Instant::now();
+    let mut notice = None;
+    loop {
+        assert!(began.elapsed() < timeout, "the recording did not stop at its cap within {timeout:?}");
+        let m = c.next_message().await;
+        if m["type"] == "event" && m["event"] == "notice" {
+            notice = m["message"].as_str().map(str::to_string);
+        }
+        if m["type"] == "event" && m["event"] == "recording_saved" {
+            return (notice, m);
+        }
+    }
+}
+
 /// A recording stops by itself at its cap (here 1.5 s; by default 10 min or 500 MB): every viewer
 /// is told why, the file is announced once flushed, and it holds about the capped time.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -203,24 +220,13 @@ async fn a_recording_stops_at_its_cap() {
     let start = c.apply(json!({"type": "record", "enabled": true})).await;
     assert!(start["recording"].as_str().unwrap().starts_with("session-"));
     let began = std::time::Instant::now();
-    let (mut notice, mut saved) = (None, None);
-    while saved.is_none() {
-        assert!(began.elapsed() < Duration::from_secs(10), "the recording did not stop at its cap");
-        let m = c.next_message().await;
-        if m["type"] == "event" && m["event"] == "notice" {
-            notice = m["message"].as_str().map(str::to_string);
-        }
-        if m["type"] == "event" && m["event"] == "recording_saved" {
-            saved = Some(m);
-        }
-    }
+    let (notice, saved) = until_saved(&mut c, Duration::from_secs(10)).await;
     let stopped_after = began.elapsed().as_secs_f64();
     let notice = notice.expect("a notice says why");
     assert!(notice.contains("time cap"), "{notice}");
     assert!((1.4..4.0).contains(&stopped_after), "stopped {stopped_after:.2} s after it began");
     let frame = c.frame_after(Duration::from_millis(100)).await;
     assert!(frame["recording"].is_null(), "the frame still shows a recording: {}", frame["recording"]);
-    let saved = saved.unwrap();
     let recording = read(&recordings.join(saved["file"].as_str().unwrap()));
     let pelvis = rows(&recording["entities"], "/world/robot/pelvis");
     // 1.5 s at 50 Hz, give or take the ticks around the start and the stop.
@@ -246,20 +252,10 @@ async fn a_recording_stops_at_its_size_cap() {
     let mut c = ws::Client::connect(&server).await;
     c.apply(json!({"type": "record", "enabled": true})).await;
     let began = std::time::Instant::now();
-    let (mut notice, mut saved) = (None, None);
-    while saved.is_none() {
-        assert!(began.elapsed() < Duration::from_secs(20), "the recording did not stop at its size cap");
-        let m = c.next_message().await;
-        if m["type"] == "event" && m["event"] == "notice" {
-            notice = m["message"].as_str().map(str::to_string);
-        }
-        if m["type"] == "event" && m["event"] == "recording_saved" {
-            saved = Some(m);
-        }
-    }
+    let (notice, saved) = until_saved(&mut c, Duration::from_secs(20)).await;
     let notice = notice.expect("a notice says why");
     assert!(notice.contains("size cap"), "{notice}");
-    let file = recordings.join(saved.unwrap()["file"].as_str().unwrap());
+    let file = recordings.join(saved["file"].as_str().unwrap());
     let bytes = std::fs::metadata(&file).unwrap().len();
     println!("stopped after {:.2} s at {bytes} bytes (cap {cap_bytes})", began.elapsed().as_secs_f64());
     assert!(bytes >= cap_bytes, "{bytes} bytes: stopped before the cap");

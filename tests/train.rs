@@ -36,11 +36,15 @@ fn exported_onnx_gives_the_training_networks_actions() {
     assert!(worst <= 1e-5);
 }
 
+/// A run of `iterations` small iterations (4 environments x 6 steps), checkpointing each one.
+fn tiny(iterations: usize) -> TrainConfig {
+    TrainConfig { num_envs: 4, steps_per_env: 6, iterations, checkpoint_every: 1, ..Default::default() }
+}
+
 #[test]
 fn training_runs_checkpoints_and_resumes() {
     let out = tmp("train_resume");
-    let config =
-        TrainConfig { num_envs: 4, steps_per_env: 6, iterations: 2, checkpoint_every: 1, ..Default::default() };
+    let config = tiny(2);
     train(Variant::Base, &config, &out, false).unwrap();
     let lines = |p: &std::path::Path| std::fs::read_to_string(p.join("metrics.jsonl")).unwrap().lines().count();
     assert_eq!(lines(&out), 2);
@@ -64,8 +68,7 @@ fn training_runs_checkpoints_and_resumes() {
 #[test]
 fn a_torn_checkpoint_is_detected_and_the_previous_one_used() {
     let out = tmp("train_torn");
-    let config =
-        TrainConfig { num_envs: 4, steps_per_env: 6, iterations: 3, checkpoint_every: 1, ..Default::default() };
+    let config = tiny(3);
     train(Variant::Base, &config, &out, false).unwrap();
     let newest = out.join("checkpoint.safetensors");
     let previous = out.join("checkpoint.prev.safetensors");

@@ -373,13 +373,7 @@ fn wrap_angle(angle: f64) -> f64 {
 
 /// Signed distance of `point` inside the convex hull of the two soles (negative: outside), m.
 pub fn support_margin(feet: &[Isometry3<f64>; 2], point: &Vector2<f64>) -> f64 {
-    let corners: Vec<Vector2<f64>> = feet
-        .iter()
-        .flat_map(|f| {
-            [(0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)]
-                .map(|(x, side)| (f * Point3::new(SOLE_X_M[x], side * SOLE_HALF_WIDTH_M, 0.0)).coords.xy())
-        })
-        .collect();
+    let corners: Vec<Vector2<f64>> = feet.iter().flat_map(|f| sole_corners(f, 0.0)).collect();
     support_margin_of(&convex_hull(&corners), point)
 }
 
@@ -403,12 +397,15 @@ pub fn support_polygon(feet: &[Isometry3<f64>; 2], in_contact: [bool; 2]) -> Vec
         .iter()
         .zip(in_contact)
         .filter(|(_, down)| *down)
-        .flat_map(|(f, _)| {
-            [(0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)]
-                .map(|(x, side)| (f * Point3::new(SOLE_X_M[x], side * SOLE_HALF_WIDTH_M, -SOLE_DEPTH_M)).coords.xy())
-        })
+        .flat_map(|(f, _)| sole_corners(f, SOLE_DEPTH_M))
         .collect();
     if corners.is_empty() { corners } else { convex_hull(&corners) }
+}
+
+/// A sole's four corners on the ground plane, from its ankle-roll link's pose, `depth_m` below it.
+fn sole_corners(foot: &Isometry3<f64>, depth_m: f64) -> [Vector2<f64>; 4] {
+    [(0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)]
+        .map(|(x, side)| (foot * Point3::new(SOLE_X_M[x], side * SOLE_HALF_WIDTH_M, -depth_m)).coords.xy())
 }
 
 /// The convex hull of a few points, counter-clockwise (Andrew's monotone chain).

@@ -46,6 +46,18 @@ try {
       return false;
     }
   };
+  /** Drags a hand's sphere in `steps` moves of (dx, dy) px each, `pause` ms apart. */
+  const dragHand = async (hand, dx, dy, steps, pause) => {
+    const at = await page.evaluate((h) => window.fame.view.handScreenPosition(h), hand);
+    await page.mouse.move(at.x, at.y);
+    await page.mouse.down();
+    for (let k = 1; k <= steps; k++) {
+      await page.mouse.move(at.x + dx * k, at.y + dy * k);
+      await page.waitForTimeout(pause);
+    }
+    await page.mouse.up();
+    return at;
+  };
   await page.waitForTimeout(500);
 
   // 1. The robot is drawn: the canvas has many pixels that are neither sky nor floor.
@@ -73,14 +85,7 @@ try {
   // 2. Drag the left hand's gizmo up and forward: the left arm's joints move in the stream.
   const before = await state();
   const leftArm = (s) => s.q_rad.slice(13, 20);
-  const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
-  await page.mouse.move(hand.x, hand.y);
-  await page.mouse.down();
-  for (let k = 1; k <= 10; k++) {
-    await page.mouse.move(hand.x - 4 * k, hand.y - 9 * k);
-    await page.waitForTimeout(40);
-  }
-  await page.mouse.up();
+  await dragHand(0, -4, -9, 10, 40);
   const moved = await waitState(
     (q0) => window.fame.state.q_rad.slice(13, 20).some((q, i) => Math.abs(q - q0[i]) > 0.1),
     leftArm(before),
@@ -107,14 +112,7 @@ try {
   // 3b. Pull a force out of the left hand ("Drag: force"): a force appears on that hand.
   await page.click('#clear-forces');
   await page.selectOption('#drag-mode', 'force');
-  const from = await page.evaluate(() => window.fame.view.handScreenPosition(0));
-  await page.mouse.move(from.x, from.y);
-  await page.mouse.down();
-  for (let k = 1; k <= 8; k++) {
-    await page.mouse.move(from.x + 3 * k, from.y + 8 * k);
-    await page.waitForTimeout(30);
-  }
-  await page.mouse.up();
+  await dragHand(0, 3, 8, 8, 30);
   const pulled = await waitState(() => {
     const f = window.fame.state.hands[0].force_true_n;
     return Math.hypot(...f) > 5 && window.fame.state.hands[1].force_true_n.every((v) => v === 0);
@@ -219,14 +217,7 @@ try {
     // balance overlay on screen.
     await page.screenshot({ path: join(artifacts, 'ui-c1-5kg.png') });
     await page.selectOption('#drag-mode', 'pose');
-    const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
-    await page.mouse.move(hand.x, hand.y);
-    await page.mouse.down();
-    for (let k = 1; k <= 8; k++) {
-      await page.mouse.move(hand.x + 4 * k, hand.y - 4 * k);
-      await page.waitForTimeout(30);
-    }
-    await page.mouse.up();
+    await dragHand(0, 4, -4, 8, 30);
     await page.waitForTimeout(2000);
     const sDrag = await state();
     check('force_balance holds 5 kg in both hands', onForceBalance && held && !s8.fallen && !sDrag.fallen
@@ -278,14 +269,7 @@ try {
 
   // 6c. The cloud rides with the hand: drag the left hand and the cloud's origin follows it.
   {
-    const hand = await page.evaluate(() => window.fame.view.handScreenPosition(0));
-    await page.mouse.move(hand.x, hand.y);
-    await page.mouse.down();
-    for (let k = 1; k <= 8; k++) {
-      await page.mouse.move(hand.x - 5 * k, hand.y - 6 * k);
-      await page.waitForTimeout(30);
-    }
-    await page.mouse.up();
+    await dragHand(0, -5, -6, 8, 30);
     await page.waitForTimeout(1500);
     const follow = await page.evaluate(() => {
       const cloud = window.fame.view.envelopeClouds[0];
@@ -329,10 +313,18 @@ try {
     const legend = await page.$$eval('#legend > div', (d) => d.length);
     const plotLegends = await page.$$eval('.u-legend', (l) => l.length);
     const plot = await page.$('#plot-left .u-over');
+    await plot.scrollIntoViewIfNeeded(); // the panel scrolls: the plot must be on screen to hover it
     const box = await plot.boundingBox();
-    await page.mouse.move(box.x + box.width * 0.8, box.y + box.height / 2);
-    await page.waitForTimeout(200);
-    const values = await page.$$eval('#plot-left .u-legend .u-value', (v) => v.map((x) => x.textContent));
+    // The legend reads the series under the cursor; new data every frame can clear the read-out
+    // until the pointer moves again, so it moves a little until the values show (1 s at most).
+    const readOut = () => page.$$eval('#plot-left .u-legend .u-value', (v) => v.map((x) => x.textContent));
+    let values = [];
+    for (let k = 0; k < 10; k++) {
+      await page.mouse.move(box.x + box.width * (0.7 + 0.02 * k), box.y + box.height / 2);
+      await page.waitForTimeout(100);
+      values = await readOut();
+      if (values.filter((v) => v !== '–').length >= 4) break;
+    }
     const hand = await page.evaluate(() => window.fame.view.handScreenPosition(1));
     await page.mouse.move(hand.x, hand.y);
     await page.waitForTimeout(200);

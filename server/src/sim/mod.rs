@@ -433,7 +433,6 @@ impl Simulator {
             base_linvel_world_mps: base_linvel,
             base_angvel_world_radps: base_angvel,
             foot_forces_world_n: self.links.foot_forces(&self.world, self.config.physics_dt_s),
-            foot_cops_world_m: self.links.foot_cops(&self.world),
             hand_forces_world_n: self.hand_forces_world_n,
             hand_points_world_m: hand_points,
             fall: self.fall_status(),
@@ -558,7 +557,9 @@ impl Simulator {
             hand_points_world_m: s.hand_points_world_m,
             foot_forces_world_n: s.foot_forces_world_n,
             fall_reason: s.fall.reason.map(|r| r.describe()),
-            foot_cops_world_m: s.foot_cops_world_m,
+            // From the contacts now, like the body poses: only the UI's balance overlay needs it,
+            // so it is not computed at every physics step with the rest of `SimState`.
+            foot_cops_world_m: self.links.foot_cops(&self.world),
         }
     }
 

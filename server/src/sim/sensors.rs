@@ -72,8 +72,6 @@ pub struct SimState {
     pub base_angvel_world_radps: Vector3<f64>,
     /// Ground reaction force on the left and right foot, world frame.
     pub foot_forces_world_n: [Vector3<f64>; 2],
-    /// Each foot's centre of pressure on the ground (where it touches), world frame, m.
-    pub foot_cops_world_m: [Option<Vector3<f64>>; 2],
     /// Ground truth: the forces applied at the hand points, world frame.
     pub hand_forces_world_n: [Vector3<f64>; 2],
     pub hand_points_world_m: [Vector3<f64>; 2],
