@@ -304,3 +304,61 @@ fn randomization_draws_within_ranges_and_acts() {
     fixed.step();
     assert_eq!(fixed.command(), &command);
 }
+
+/// The experiment of `SimConfig::split_at_waist` (off by default, see docs/upstream-rapier.md):
+/// the robot as two multibodies joined at the waist by an impulse joint reads back the joint
+/// state it was given (the waist angle from the two bodies' poses), is placed with its joint
+/// closed, and a push moves both multibodies. What it does not do is hold the joint closed (it
+/// opens by about a millimetre) nor carry com_balance (`fame bench sim` prints when that falls).
+#[test]
+fn split_at_the_waist_reads_and_places_the_joints_like_one_multibody() {
+    let tables = JointTables::h12();
+    let waist = fame::model::urdf::h12().joint_index("torso_joint").unwrap();
+    let split = SimConfig { split_at_waist: true, constraint_passes: 4, ..Default::default() };
+    let mut one = Simulator::h12(SimConfig::default()).unwrap();
+    let mut two = Simulator::h12(split).unwrap();
+    let mut q = tables.pose_with_upper_body(&tables.preset("C3").unwrap().q_ub);
+    q[waist] = 0.4;
+    let base = fame::sim::standing_base(one.model(), &q, 0.0);
+    for sim in [&mut one, &mut two] {
+        sim.set_configuration(&base, &q);
+    }
+    let (a, b) = (one.state(), two.state());
+    let worst = a.q_rad.iter().zip(&b.q_rad).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-12, "joint angles read back differ by {worst} rad");
+    assert!((b.q_rad[waist] - 0.4).abs() < 1e-12, "waist {}", b.q_rad[waist]);
+    let (open_m, turn_rad) = two.waist_joint_error();
+    assert!(open_m < 1e-12 && turn_rad < 1e-12, "placed open by {open_m} m, {turn_rad} rad");
+    assert_eq!(one.waist_joint_error(), (0.0, 0.0));
+    // The same torso pose (hence hands and IMU) from either structure.
+    let torso = one.model().body_index("torso_link").unwrap();
+    let gap = (one.body_pose(torso).translation.vector - two.body_pose(torso).translation.vector).norm();
+    assert!(gap < 1e-12, "torso {gap} m apart");
+
+    for sim in [&mut one, &mut two] {
+        sim.push_base(Vector3::new(0.3, 0.0, 0.0));
+        for _ in 0..20 {
+            sim.step();
+        }
+    }
+    let (a, b) = (one.state(), two.state());
+    let pelvis_gap = (a.base_pose.translation.vector - b.base_pose.translation.vector).norm();
+    let torso_gap = (one.body_pose(torso).translation.vector - two.body_pose(torso).translation.vector).norm();
+    let (offset, turn) = two.waist_joint_error();
+    eprintln!(
+        "split at the waist, 0.1 s after a 0.3 m/s push: pelvis {:.2} mm and torso {:.2} mm from the one multibody's; \
+         waist joint open by {:.1} µm, {turn:.1e} rad; waist angle {:.4} vs {:.4} rad",
+        pelvis_gap * 1e3,
+        torso_gap * 1e3,
+        offset * 1e6,
+        b.q_rad[waist],
+        a.q_rad[waist]
+    );
+    assert!(a.base_pose.translation.vector.x > base.translation.vector.x + 0.01, "the push moved the robot");
+    // Both multibodies move with the push (were only the pelvis pushed, the torso would lag by
+    // centimetres); the impulse joint opens by about a millimetre, which is what the experiment
+    // measured (docs/upstream-rapier.md): it is soft.
+    assert!(pelvis_gap < 5e-3 && torso_gap < 5e-3, "the push moves both multibodies alike");
+    assert!(offset < 2e-3 && turn < 1e-3, "waist joint open by {offset} m, {turn} rad");
+    assert!((a.q_rad[waist] - b.q_rad[waist]).abs() < 1e-2);
+}

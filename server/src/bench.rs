@@ -174,6 +174,27 @@ pub struct SimThroughput {
     pub threads: usize,
     pub steps_per_s_all_cores: f64,
     pub real_time_factor_all_cores: f64,
+    /// The experiment of `SimConfig::split_at_waist` beside the shipped structure: its step time,
+    /// and how long `com_balance` keeps each standing unloaded (10 s: it stood).
+    pub split_at_waist_step_us: f64,
+    pub com_balance_stands_s: f64,
+    pub com_balance_stands_split_s: f64,
+}
+
+/// How long `com_balance` keeps the simulated robot standing unloaded, up to `horizon_s`.
+fn com_balance_standing_s(config: crate::sim::SimConfig, horizon_s: f64) -> f64 {
+    use crate::control::{ControlLoop, Targets};
+    let tables = JointTables::h12();
+    let mut sim = crate::sim::Simulator::h12(config).expect("H12 simulator");
+    let mut control = ControlLoop::new(urdf::h12(), tables, vec![]);
+    let targets = Targets::nominal(tables);
+    while sim.time_s() < horizon_s {
+        crate::closed_loop::control_period(&mut sim, &mut control, &targets);
+        if sim.fall_status().fallen {
+            break;
+        }
+    }
+    sim.time_s()
 }
 
 pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
@@ -213,7 +234,16 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
     });
     let rate = total as f64 / t0.elapsed().as_secs_f64();
     let dt = crate::sim::PHYSICS_DT_S;
+    let split = SimConfig { split_at_waist: true, constraint_passes: 4, ..SimConfig::default() };
+    let mut split_sim = Simulator::h12(split.clone()).expect("H12 simulator");
+    let split_start = split_sim.snapshot();
+    let t0 = Instant::now();
+    let split_steps = replay(&mut split_sim, &split_start, t0 + budget);
+    let split_step_s = t0.elapsed().as_secs_f64() / split_steps as f64;
     SimThroughput {
+        split_at_waist_step_us: split_step_s * 1e6,
+        com_balance_stands_s: com_balance_standing_s(SimConfig::default(), 10.0),
+        com_balance_stands_split_s: com_balance_standing_s(split, 10.0),
         physics_step_us: step_s * 1e6,
         real_time_factor: dt / step_s,
         snapshot_restore_us: restore.median_ns / 1e3,

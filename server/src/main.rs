@@ -1364,6 +1364,15 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
         ours.physics_step_us, ours.real_time_factor
     );
     println!("  snapshot restore: {:.1} µs", ours.snapshot_restore_us);
+    let stood = |s: f64| if s >= 10.0 { "stands 10 s".to_string() } else { format!("falls at {s:.2} s") };
+    println!(
+        "  experiment, split at the waist (two multibodies + an impulse joint): {:.1} µs/step ({:.2}x faster); \
+         com_balance unloaded: {} (one multibody: {})",
+        ours.split_at_waist_step_us,
+        ours.physics_step_us / ours.split_at_waist_step_us,
+        stood(ours.com_balance_stands_split_s),
+        stood(ours.com_balance_stands_s)
+    );
     println!(
         "  {} instances on {} cores: {:.0} steps/s, {:.1}x real time",
         ours.threads, ours.threads, ours.steps_per_s_all_cores, ours.real_time_factor_all_cores

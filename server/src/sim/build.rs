@@ -58,13 +58,33 @@ pub struct World {
     pub soft_bodies: SoftBodySet,
 }
 
+/// A multibody of the world: a subtree of the model in reduced coordinates.
+#[derive(Clone, Debug)]
+struct Part {
+    /// The model body at its root (the pelvis, or the child of a joint cut out of the tree).
+    root_body: usize,
+    multibody: MultibodyIndex,
+}
+
+/// How a model joint lives in the world.
+#[derive(Clone, Debug)]
+enum JointSlot {
+    /// A degree of freedom of a multibody: its part and its link there.
+    Reduced { part: usize, link: usize },
+    /// An impulse joint between two parts, held by the constraint solver; `frame1`/`frame2` are
+    /// the joint frames in the parent's and the child's body frames (the angle is about their x).
+    Constraint { handle: ImpulseJointHandle, frame1: Isometry3<f64>, frame2: Isometry3<f64> },
+}
+
 /// Where the model's bodies and joints live in the world.
 #[derive(Clone, Debug)]
 pub struct Links {
     /// Rigid body of each model body.
     pub bodies: Vec<RigidBodyHandle>,
-    /// Multibody link id of each model body.
-    link_ids: Vec<usize>,
+    /// The multibodies, the pelvis's first.
+    parts: Vec<Part>,
+    /// Each model joint's place (model joint order).
+    joints: Vec<JointSlot>,
     pub ground: ColliderHandle,
     /// Colliders of the left and right foot.
     pub foot_colliders: [Vec<ColliderHandle>; 2],
@@ -138,6 +158,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
     let mut bodies = Vec::new();
     let mut foot_colliders = [Vec::new(), Vec::new()];
     let mut other_colliders = Vec::new();
+    let torso_body = model.body_index("torso_link").unwrap_or(0);
     for (index, body) in model.bodies.iter().enumerate() {
         let builder =
             if index == 0 && config.fixed_base { RigidBodyBuilder::fixed() } else { RigidBodyBuilder::dynamic() };
@@ -180,6 +201,10 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
         }
         bodies.push(handle);
     }
+    // A joint cut out of the tree becomes an impulse joint; its child roots a multibody of its own.
+    let cut: Vec<bool> =
+        (0..model.joints.len()).map(|j| config.split_at_waist && model.joint_body(j) == torso_body).collect();
+    let mut constraint_frames = Vec::new();
     for (j, joint) in model.joints.iter().enumerate() {
         let child = model.joint_body(j);
         let parent = model.bodies[child].parent.expect("joint child has a parent");
@@ -193,29 +218,55 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
         if limits[0].is_finite() && limits[1].is_finite() {
             builder = builder.limits(JointAxis::AngX, limits);
         }
-        world
-            .multibody_joints
-            .insert(bodies[parent], bodies[child], builder.build(), true)
-            .expect("the model is a tree");
+        if cut[j] {
+            let handle = world.impulse_joints.insert(bodies[parent], bodies[child], builder.build(), true);
+            constraint_frames.push((j, handle, frame1, align));
+        } else {
+            world
+                .multibody_joints
+                .insert(bodies[parent], bodies[child], builder.build(), true)
+                .expect("the model is a tree");
+        }
     }
-    let link_ids = bodies
+    // The parts exist only once every joint is in (inserting joints merges multibodies).
+    let root_bodies: Vec<usize> =
+        std::iter::once(0).chain((0..model.joints.len()).filter(|&j| cut[j]).map(|j| model.joint_body(j))).collect();
+    let parts: Vec<Part> = root_bodies
         .iter()
-        .map(|h| world.multibody_joints.rigid_body_link(*h).expect("every body is in the multibody").id)
+        .map(|&root_body| Part {
+            root_body,
+            multibody: world
+                .multibody_joints
+                .rigid_body_link(bodies[root_body])
+                .expect("a root in a multibody")
+                .multibody,
+        })
         .collect();
+    let mut joints: Vec<JointSlot> = (0..model.joints.len())
+        .map(|j| {
+            let link =
+                *world.multibody_joints.rigid_body_link(bodies[model.joint_body(j)]).expect("a body in a multibody");
+            let part = parts.iter().position(|p| p.multibody == link.multibody).expect("a known part");
+            JointSlot::Reduced { part, link: link.id }
+        })
+        .collect();
+    for (j, handle, frame1, frame2) in constraint_frames {
+        joints[j] = JointSlot::Constraint { handle, frame1, frame2 };
+    }
     let links = Links {
-        torso_body: model.body_index("torso_link").unwrap_or(0),
+        torso_body,
         bodies,
-        link_ids,
+        parts,
+        joints,
         ground,
         foot_colliders,
         other_colliders,
         q: vec![0.0; model.nq()],
         dq: vec![0.0; model.nq()],
     };
-    {
-        let mb = links.multibody_mut(&mut world);
+    for p in 0..links.parts.len() {
+        let (mb, bodies) = links.part_mut(&mut world, p);
         // Settle the root's degrees of freedom (free or fixed) before sizing per-DoF vectors.
-        let (mb, bodies) = mb;
         mb.forward_kinematics(bodies, true);
         mb.damping_mut().fill(0.0);
     }
@@ -224,65 +275,108 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
 }
 
 impl Links {
-    fn multibody<'w>(&self, world: &'w World) -> &'w Multibody {
-        let link = world.multibody_joints.rigid_body_link(self.bodies[0]).expect("root link");
-        world.multibody_joints.get_multibody(link.multibody).expect("the robot multibody")
-    }
-
-    fn multibody_mut<'w>(&self, world: &'w mut World) -> (&'w mut Multibody, &'w mut RigidBodySet) {
-        let link = *world.multibody_joints.rigid_body_link(self.bodies[0]).expect("root link");
-        let mb = world.multibody_joints.get_multibody_mut(link.multibody).expect("the robot multibody");
+    fn part_mut<'w>(&self, world: &'w mut World, part: usize) -> (&'w mut Multibody, &'w mut RigidBodySet) {
+        let mb = world.multibody_joints.get_multibody_mut(self.parts[part].multibody).expect("a part's multibody");
         (mb, &mut world.bodies)
     }
 
-    /// Generalized-coordinate index of each joint's degree of freedom.
-    fn dof(&self, mb: &Multibody, joint: usize) -> usize {
-        mb.link(self.link_ids[joint + 1]).expect("joint link").assembly_id()
-    }
-
     pub fn set_armature(&self, world: &mut World, armature_kgm2: f64) {
-        let (mb, _) = self.multibody_mut(world);
-        let dofs: Vec<usize> = (0..self.q.len()).map(|j| self.dof(mb, j)).collect();
-        let armature = mb.armature_mut();
-        armature.fill(0.0);
-        for d in dofs {
-            armature[d] = armature_kgm2 as Real;
+        for p in 0..self.parts.len() {
+            let (mb, _) = self.part_mut(world, p);
+            let dofs: Vec<usize> = self
+                .joints
+                .iter()
+                .filter_map(|slot| match slot {
+                    JointSlot::Reduced { part, link } if *part == p => {
+                        Some(mb.link(*link).expect("joint link").assembly_id())
+                    }
+                    _ => None,
+                })
+                .collect();
+            let armature = mb.armature_mut();
+            armature.fill(0.0);
+            for d in dofs {
+                armature[d] = armature_kgm2 as Real;
+            }
         }
     }
 
-    /// rapier builds a constraint (and a solve against the 33 x 33 mass matrix) for every limited
-    /// joint every step, active or not: that was a tenth of the step. Arm a joint's limit only
-    /// while the joint is within `margin_rad` of it, which is all the solver needs to stop it.
-    /// "Near" looks two steps ahead at the joint's current speed.
-    pub fn arm_limits_near(&mut self, world: &mut World, margin_rad: f64, dt_s: f64, lower: &[f64], upper: &[f64]) {
-        self.joint_state(world);
-        let (q, dq) = (self.q.clone(), self.dq.clone());
-        let link_ids = self.link_ids.clone();
-        let (mb, _) = self.multibody_mut(world);
-        for (j, angle) in q.iter().enumerate() {
-            let reach = margin_rad + 2.0 * dt_s * dq[j].abs();
-            let near = *angle < lower[j] + reach || *angle > upper[j] - reach;
+    /// rapier builds a constraint (and a solve against the multibody's mass matrix) for every
+    /// limited joint every step, active or not: that was a tenth of the step. Arm a joint's limit
+    /// only while the joint is within `margin_rad` of it, which is all the solver needs to stop
+    /// it. "Near" looks two steps ahead at the joint's current speed, as `joint_state` last read.
+    pub fn arm_limits_near(&self, world: &mut World, margin_rad: f64, dt_s: f64, (lower, upper): (&[f64], &[f64])) {
+        let (q, dq) = (&self.q, &self.dq);
+        for (j, slot) in self.joints.iter().enumerate() {
             if !(lower[j].is_finite() && upper[j].is_finite()) {
                 continue;
             }
-            let joint = &mut mb.link_mut(link_ids[j + 1]).expect("joint link").joint.data;
-            joint.limit_axes.set(JointAxesMask::ANG_X, near);
+            let reach = margin_rad + 2.0 * dt_s * dq[j].abs();
+            let near = q[j] < lower[j] + reach || q[j] > upper[j] - reach;
+            let data = match slot {
+                JointSlot::Reduced { part, link } => {
+                    let (mb, _) = self.part_mut(world, *part);
+                    &mut mb.link_mut(*link).expect("joint link").joint.data
+                }
+                JointSlot::Constraint { handle, .. } => {
+                    // `get_mut` marks the joint modified (rapier then rebuilds its bookkeeping):
+                    // only when the limit really changes.
+                    let armed = world.impulse_joints.get(*handle).expect("a cut joint").data.limit_axes;
+                    if armed.contains(JointAxesMask::ANG_X) == near {
+                        continue;
+                    }
+                    &mut world.impulse_joints.get_mut(*handle, false).expect("a cut joint").data
+                }
+            };
+            if data.limit_axes.contains(JointAxesMask::ANG_X) != near {
+                data.limit_axes.set(JointAxesMask::ANG_X, near);
+            }
         }
     }
 
     /// Joint angles and rates, model order.
-    pub fn joint_state(&mut self, world: &World) -> (&[f64], &[f64]) {
-        let mb = self.multibody(world);
-        let velocity = mb.generalized_velocity();
-        for j in 0..self.q.len() {
-            let link = mb.link(self.link_ids[j + 1]).expect("joint link");
-            // A revolute joint's coordinate is the angle about its frame's x axis (index 3).
-            self.q[j] = link.joint().coords()[3] as f64;
-            self.dq[j] = velocity[link.assembly_id()] as f64;
+    pub fn joint_state(&mut self, world: &World, model: &RobotModel) -> (&[f64], &[f64]) {
+        for (j, slot) in self.joints.iter().enumerate() {
+            (self.q[j], self.dq[j]) = match slot {
+                JointSlot::Reduced { part, link } => {
+                    let mb = world.multibody_joints.get_multibody(self.parts[*part].multibody).expect("a part");
+                    let link = mb.link(*link).expect("joint link");
+                    // A revolute joint's coordinate is the angle about its frame's x axis (index 3).
+                    (link.joint().coords()[3] as f64, mb.generalized_velocity()[link.assembly_id()] as f64)
+                }
+                JointSlot::Constraint { frame1, frame2, .. } => {
+                    let child = model.joint_body(j);
+                    let parent = model.bodies[child].parent.expect("joint child has a parent");
+                    let (parent_rb, child_rb) = (&world.bodies[self.bodies[parent]], &world.bodies[self.bodies[child]]);
+                    let in_parent = pose_to_na(parent_rb.position()).rotation * frame1.rotation;
+                    let in_child = pose_to_na(child_rb.position()).rotation * frame2.rotation;
+                    // The child's joint frame turned about the parent's joint frame's x: the
+                    // angle of that turn (what the solver leaves off-axis is its error).
+                    let turn = in_parent.inverse() * in_child;
+                    let (x, w) = if turn.w < 0.0 { (-turn.i, -turn.w) } else { (turn.i, turn.w) };
+                    let axis = pose_to_na(child_rb.position()).rotation * model.joints[j].axis.into_inner();
+                    (2.0 * x.atan2(w), to_na(child_rb.angvel() - parent_rb.angvel()).dot(&axis))
+                }
+            };
         }
         (&self.q, &self.dq)
     }
 
+    /// How far the cut joints are from what they should be: the largest distance between the
+    /// two joint frames' origins (m) and the largest turn about any axis but the joint's (rad).
+    pub fn constraint_error(&self, world: &World) -> (f64, f64) {
+        let mut worst: (f64, f64) = (0.0, 0.0);
+        for slot in &self.joints {
+            let JointSlot::Constraint { handle, frame1, frame2 } = slot else { continue };
+            let joint = world.impulse_joints.get(*handle).expect("a cut joint");
+            let in_parent = pose_to_na(world.bodies[joint.body1()].position()) * frame1;
+            let in_child = pose_to_na(world.bodies[joint.body2()].position()) * frame2;
+            let offset = (in_child.translation.vector - in_parent.translation.vector).norm();
+            let turn = (in_parent.rotation.inverse() * in_child.rotation).scaled_axis();
+            worst = (worst.0.max(offset), worst.1.max(turn.yz().norm()));
+        }
+        worst
+    }
     pub fn body_pose(&self, world: &World, body: usize) -> Isometry3<f64> {
         pose_to_na(world.bodies[self.bodies[body]].position())
     }
@@ -313,40 +407,60 @@ impl Links {
     }
 
     /// Places the robot and zeroes its velocities.
-    pub fn set_configuration(&self, world: &mut World, world_from_base: &Isometry3<f64>, q: &[f64]) {
-        world.bodies[self.bodies[0]].set_position(pose_to_glam(world_from_base), true);
-        let link_ids = self.link_ids.clone();
-        let (mb, bodies) = self.multibody_mut(world);
-        mb.forward_kinematics(bodies, true);
-        let mut displacement = vec![0.0; mb.ndofs()];
-        for (j, target) in q.iter().enumerate() {
-            let link = mb.link(link_ids[j + 1]).expect("joint link");
-            displacement[link.assembly_id()] = *target as Real - link.joint().coords()[3];
+    pub fn set_configuration(
+        &self,
+        world: &mut World,
+        model: &RobotModel,
+        world_from_base: &Isometry3<f64>,
+        q: &[f64],
+    ) {
+        // Each part's root goes where the whole tree's kinematics puts it; its own joints follow.
+        let mut data = Data::new(model);
+        dynamics::forward_kinematics(model, &mut data, world_from_base, q);
+        for p in 0..self.parts.len() {
+            let root = self.parts[p].root_body;
+            world.bodies[self.bodies[root]].set_position(pose_to_glam(&data.world_from_body[root]), true);
+            let (mb, bodies) = self.part_mut(world, p);
+            mb.forward_kinematics(bodies, true);
+            let mut displacement = vec![0.0; mb.ndofs()];
+            for (j, slot) in self.joints.iter().enumerate() {
+                if let JointSlot::Reduced { part, link } = slot
+                    && *part == p
+                {
+                    let link = mb.link(*link).expect("joint link");
+                    displacement[link.assembly_id()] = q[j] as Real - link.joint().coords()[3];
+                }
+            }
+            mb.apply_displacements(&displacement);
+            mb.generalized_velocity_mut().fill(0.0);
+            mb.forward_kinematics(bodies, true);
+            mb.update_rigid_bodies(bodies, true);
         }
-        mb.apply_displacements(&displacement);
-        mb.generalized_velocity_mut().fill(0.0);
-        mb.forward_kinematics(bodies, true);
-        mb.update_rigid_bodies(bodies, true);
         for h in &self.bodies {
-            let rb = &mut bodies[*h];
+            let rb = &mut world.bodies[*h];
             rb.set_linvel(Vector::ZERO, true);
             rb.set_angvel(Vector::ZERO, true);
         }
     }
 
-    /// After the root rigid body's velocity was changed, carry it into the multibody's
-    /// generalized velocity (the multibody integrates from that).
-    pub fn sync_root_velocity(&self, world: &mut World) {
-        let rb = &world.bodies[self.bodies[0]];
-        if !rb.is_dynamic() {
-            return;
-        }
-        let (linvel, angvel) = (rb.linvel(), rb.angvel());
-        let (mb, _) = self.multibody_mut(world);
-        let mut v = mb.generalized_velocity_mut();
-        for k in 0..3 {
-            v[k] = linvel[k];
-            v[3 + k] = angvel[k];
+    /// Adds `delta` to the linear velocity of the whole robot (every part's root; the joint rates
+    /// are relative and stay), as a push.
+    pub fn add_linear_velocity(&self, world: &mut World, delta: &Vector3<f64>) {
+        for p in 0..self.parts.len() {
+            let rb = &mut world.bodies[self.bodies[self.parts[p].root_body]];
+            if !rb.is_dynamic() {
+                continue;
+            }
+            let linvel = rb.linvel() + to_glam(delta);
+            rb.set_linvel(linvel, true);
+            // The multibody integrates from its generalized velocity: carry the push there.
+            let angvel = rb.angvel();
+            let (mb, _) = self.part_mut(world, p);
+            let mut v = mb.generalized_velocity_mut();
+            for k in 0..3 {
+                v[k] = linvel[k];
+                v[3 + k] = angvel[k];
+            }
         }
     }
 

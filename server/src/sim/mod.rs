@@ -64,8 +64,16 @@ pub struct SimConfig {
     pub accelerometer_noise_mps2: f64,
     /// Derate the motors' torque with speed up to the URDF's velocity limit (see `step`).
     pub torque_speed_limit: bool,
-    /// Solver iterations per step.
+    /// Solver iterations per step (rapier's substeps).
     pub solver_iterations: usize,
+    /// Passes of the constraint solver within a substep (rapier's internal PGS iterations; they
+    /// reuse the substep's mass matrices, so they cost little).
+    pub constraint_passes: usize,
+    /// Experimental, off: the robot as two multibodies, the pelvis with the legs and the torso
+    /// with the waist and the arms, joined at the waist yaw by an impulse joint (see `build`).
+    /// It halves the step's cost, but `com_balance` falls with it (see docs/upstream-rapier.md
+    /// and `fame bench sim`), so it fails the validation and stays off.
+    pub split_at_waist: bool,
     pub seed: u64,
 }
 
@@ -86,6 +94,8 @@ impl Default for SimConfig {
             // rapier's iterations are substeps, each rebuilding the 33-DoF mass matrix (most of a
             // step's cost); one is enough at 5 ms for this contact scene (see the README).
             solver_iterations: 1,
+            constraint_passes: 1,
+            split_at_waist: false,
             seed: 0,
         }
     }
@@ -174,6 +184,7 @@ impl Simulator {
         let (lower_rad, upper_rad) = (model.lower_limits(), model.upper_limits());
         let mut params = IntegrationParameters { dt: config.physics_dt_s as Real, ..Default::default() };
         params.num_solver_iterations = config.solver_iterations;
+        params.num_internal_pgs_iterations = config.constraint_passes;
         let hand_frames = [
             model
                 .frame_index(&tables.frames.left_hand)
@@ -263,10 +274,7 @@ impl Simulator {
 
     /// Adds `delta_mps` to the pelvis's linear velocity (a push, as legged_gym's).
     pub fn push_base(&mut self, delta_mps: Vector3<f64>) {
-        let rb = &mut self.world.bodies[self.links.bodies[0]];
-        let v = rb.linvel() + build::to_glam(&delta_mps);
-        rb.set_linvel(v, true);
-        self.links.sync_root_velocity(&mut self.world);
+        self.links.add_linear_velocity(&mut self.world, &delta_mps);
     }
 
     pub fn randomization(&self) -> &Randomization {
@@ -281,7 +289,7 @@ impl Simulator {
 
     /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
     pub fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
-        self.links.set_configuration(&mut self.world, world_from_base, q);
+        self.links.set_configuration(&mut self.world, &self.model, world_from_base, q);
         self.sensors.forget_velocity();
     }
 
@@ -328,7 +336,7 @@ impl Simulator {
         while self.pending.front().is_some_and(|(due, _)| *due <= self.steps) {
             self.command = self.pending.pop_front().expect("front exists").1;
         }
-        let (q, dq) = self.links.joint_state(&self.world);
+        let (q, dq) = self.links.joint_state(&self.world, &self.model);
         let r = &self.randomization;
         for j in 0..self.model.nq() {
             let c = &self.command;
@@ -356,8 +364,7 @@ impl Simulator {
             &mut self.world,
             LIMIT_MARGIN_RAD,
             self.config.physics_dt_s,
-            &self.lower_rad,
-            &self.upper_rad,
+            (&self.lower_rad, &self.upper_rad),
         );
         self.links.clear_forces(&mut self.world);
         self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
@@ -403,7 +410,7 @@ impl Simulator {
     /// noise (drawn anew each call); `tau_applied_nm` is the noiseless truth.
     pub fn state(&mut self) -> SimState {
         let (q, dq) = {
-            let (q, dq) = self.links.joint_state(&self.world);
+            let (q, dq) = self.links.joint_state(&self.world, &self.model);
             (q.to_vec(), dq.to_vec())
         };
         let mut tau_measured = self.tau_nm.clone();
@@ -440,6 +447,13 @@ impl Simulator {
     }
 
     /// Fallen when the pelvis is low, the torso tilts far, or anything but a foot touches the ground.
+    /// How far the waist joint (when split) is from a perfect revolute joint: the distance
+    /// between its two frames' origins (m) and their turn about any axis but the joint's (rad).
+    /// Zero for one multibody, whose joints are exact by construction.
+    pub fn waist_joint_error(&self) -> (f64, f64) {
+        self.links.constraint_error(&self.world)
+    }
+
     pub fn fall_status(&self) -> FallStatus {
         let base = self.links.base_pose(&self.world);
         let torso_up = self.links.body_pose(&self.world, self.links.torso_body).rotation * Vector3::z();

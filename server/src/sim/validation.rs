@@ -313,6 +313,10 @@ pub struct RobustnessReport {
     /// before the stop pushes it back.
     pub worst_limit_violation_steps: f64,
     pub max_pelvis_speed_mps: f64,
+    /// The waist joint's worst error (m between its frames, rad off its axis): the impulse
+    /// joint that joins the two multibodies (see `SimConfig::split_at_waist`).
+    pub worst_waist_offset_m: f64,
+    pub worst_waist_turn_rad: f64,
 }
 
 fn watch(
@@ -329,6 +333,8 @@ fn watch(
         worst_limit_violation_rad: 0.0,
         worst_limit_violation_steps: 0.0,
         max_pelvis_speed_mps: 0.0,
+        worst_waist_offset_m: 0.0,
+        worst_waist_turn_rad: 0.0,
     };
     for k in 0..steps {
         each(sim, k);
@@ -344,6 +350,9 @@ fn watch(
             report.worst_limit_violation_steps = report.worst_limit_violation_steps.max(beyond / step_travel);
         }
         report.max_pelvis_speed_mps = report.max_pelvis_speed_mps.max(s.base_linvel_world_mps.norm());
+        let (offset, turn) = sim.waist_joint_error();
+        report.worst_waist_offset_m = report.worst_waist_offset_m.max(offset);
+        report.worst_waist_turn_rad = report.worst_waist_turn_rad.max(turn);
     }
     report
 }
