@@ -297,3 +297,47 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
     }));
     out
 }
+
+/// candle's f32 matrix product at one shape, GFLOP/s.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmRate {
+    pub shape: String,
+    pub one_thread_gflops: f64,
+    /// Two threads each multiplying their own matrices at once (the training's way of using
+    /// both cores): the sum of their rates.
+    pub two_threads_gflops: f64,
+}
+
+/// candle's f32 matrix product at the PPO update's shapes and a larger one (the peak the
+/// update's achieved rate is compared with in `fame bench train`); candle's threads as the
+/// process has them (one per operation under `fame bench train`).
+pub fn gemm_rates(budget: Duration) -> Vec<GemmRate> {
+    use candle_core::{Device, Tensor};
+    let rate = |(m, k, n): (usize, usize, usize), budget: Duration| {
+        let a = Tensor::ones((m, k), candle_core::DType::F32, &Device::Cpu).expect("tensor");
+        let b = Tensor::ones((k, n), candle_core::DType::F32, &Device::Cpu).expect("tensor");
+        let t = measure("gemm", budget, || {
+            black_box(a.matmul(&b).expect("matmul"));
+        });
+        2.0 * (m * k * n) as f64 / t.median_ns
+    };
+    // (rows, inner, outputs): a minibatch through the head's widest layer, the critic's first
+    // layer, and a whole rollout through a 512 x 512 layer.
+    let shapes = [(384, 512, 256), (384, 79, 512), (1536, 512, 512)];
+    shapes
+        .iter()
+        .map(|&shape| {
+            let one = rate(shape, budget);
+            let two = std::thread::scope(|s| {
+                let a = s.spawn(|| rate(shape, budget));
+                let b = s.spawn(|| rate(shape, budget));
+                a.join().expect("gemm thread") + b.join().expect("gemm thread")
+            });
+            GemmRate {
+                shape: format!("{} x {} . {} x {}", shape.0, shape.1, shape.1, shape.2),
+                one_thread_gflops: one,
+                two_threads_gflops: two,
+            }
+        })
+        .collect()
+}

@@ -938,6 +938,14 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
 fn main() -> Result<()> {
     // No subcommand: `serve` with every default, exactly as `fame serve` parses it.
     let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
+    let trains = match &command {
+        Command::Train { .. } => true,
+        Command::Bench { which, .. } => which == "train" || which == "all",
+        _ => false,
+    };
+    if trains {
+        one_thread_per_tensor_operation();
+    }
     match command {
         Command::Serve(mut args) => {
             if let Some(dir) = &args.meshes {
@@ -1177,6 +1185,19 @@ fn run_bench(which: &str, seconds: f64, reference: bool, python: Option<String>,
     Ok(())
 }
 
+/// Training runs its tensor operations one thread each and two of them side by side (the PPO
+/// update's actor and critic halves, `train::ppo`): at the update's sizes (minibatches of 384,
+/// layers of 256-512) candle's own split of an operation over both cores costs more than it
+/// gains, and two callers of its shared worker pool take turns (measured: update 1.78 s per
+/// iteration with candle's threads, 1.21 s with one thread per operation and two halves). candle
+/// and its GEMM read the thread count from RAYON_NUM_THREADS; a user's own setting is kept.
+fn one_thread_per_tensor_operation() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() && std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in main, before this process starts any other thread.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}
+
 /// Three iterations of the default training configuration; prints env-steps/s and where the time goes.
 fn train_bench(json: bool) -> Result<()> {
     use fame::train::run::{IterationMetrics, TrainConfig, train};
@@ -1194,15 +1215,38 @@ fn train_bench(json: bool) -> Result<()> {
     let steps_per_s = steady.iter().map(|r| r.env_steps_per_s).sum::<f64>() / n;
     let rollout = steady.iter().map(|r| r.rollout_s).sum::<f64>() / n;
     let update = steady.iter().map(|r| r.update_s).sum::<f64>() / n;
+    // What the update's matrix products amount to, against candle's own GEMM rate here.
+    let manifest = fame::train::run::run_manifest(fame::policy::Variant::Base, &config);
+    // The critic sees o_t and the base velocity (as `TrainEnv::critic_size`).
+    let nets = fame::train::nets::ActorCritic::new(&manifest, manifest.step_size() + 3, 1.0)?;
+    let samples = (config.num_envs * config.steps_per_env) as f64;
+    let update_gflop = nets.update_flops_per_sample() * samples * config.ppo.epochs as f64 / 1e9;
+    let gemm = bench::gemm_rates(Duration::from_millis(500));
+    let peak = gemm.iter().map(|g| g.two_threads_gflops).fold(0.0, f64::max);
     if json {
         println!(
             "{}",
-            serde_json::json!({"env_steps_per_s": steps_per_s, "rollout_s": rollout, "update_s": update, "samples_per_iteration": config.num_envs * config.steps_per_env})
+            serde_json::json!({"env_steps_per_s": steps_per_s, "rollout_s": rollout, "update_s": update,
+                "samples_per_iteration": config.num_envs * config.steps_per_env,
+                "update_gflop": update_gflop, "update_gflops": update_gflop / update,
+                "gemm": gemm})
         );
     } else {
         println!(
             "training, {} envs x {} steps per iteration: {steps_per_s:.0} env-steps/s (rollout {rollout:.2} s, PPO update {update:.2} s per iteration)",
             config.num_envs, config.steps_per_env
+        );
+        for g in &gemm {
+            println!(
+                "  candle f32 matmul {}: {:.1} GFLOP/s on one thread, {:.1} GFLOP/s for two side by side",
+                g.shape, g.one_thread_gflops, g.two_threads_gflops
+            );
+        }
+        println!(
+            "  PPO update: {update_gflop:.1} GFLOP of layer products per iteration ({} epochs), {:.1} GFLOP/s = {:.0} % of the best two-thread matmul rate above",
+            config.ppo.epochs,
+            update_gflop / update,
+            100.0 * update_gflop / update / peak
         );
     }
     Ok(())

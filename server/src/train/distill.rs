@@ -13,8 +13,8 @@
 
 use std::time::Instant;
 
+use super::adam::Adam;
 use candle_core::Tensor;
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -170,7 +170,7 @@ impl Dataset {
 /// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
 pub struct Distiller {
     pub config: DistillConfig,
-    optimizer: AdamW,
+    optimizer: Adam,
     obs_mirror: VectorMirror,
     encoder_mirror: Option<VectorMirror>,
     action_mirror: VectorMirror,
@@ -191,9 +191,8 @@ impl Distiller {
                 .map(|(_, v)| v.clone())
                 .collect()
         };
-        let params = ParamsAdamW { lr: config.learning_rate, weight_decay: 0.0, ..Default::default() };
         Ok(Distiller {
-            optimizer: AdamW::new(actor_vars, params)?,
+            optimizer: Adam::new(actor_vars, config.learning_rate),
             config,
             obs_mirror,
             encoder_mirror,

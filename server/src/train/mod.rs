@@ -2,6 +2,7 @@
 //! HIM actor and the asymmetric critic (candle), distillation from the force-aware expert
 //! (DAgger), symmetry, checkpoints, metrics and export.
 
+pub mod adam;
 pub mod curriculum;
 pub mod distill;
 pub mod env;

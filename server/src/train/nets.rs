@@ -51,6 +51,11 @@ impl MlpModule {
         Ok(h)
     }
 
+    /// Multiply-adds of one forward pass for one sample (the weights' count).
+    pub fn multiply_adds(&self) -> usize {
+        self.layers.iter().map(|l| l.weight().elem_count()).sum()
+    }
+
     /// The weights as the ONNX writer's MLP (same `[out, in]` layout as `nn.Linear`).
     pub fn to_mlp(&self) -> Result<Mlp> {
         let layers = self
@@ -149,6 +154,19 @@ impl ActorCritic {
         })
     }
 
+    /// Floating-point operations of one PPO minibatch step per sample, counted from the layers
+    /// (2 per multiply-add; a trained layer's backward pass twice its forward: the input's and the
+    /// weights' gradients): the actor with the estimator and the encoder, the mirrored actor for
+    /// the symmetry loss (its estimator only forward: the head sees it detached), HIM's target
+    /// encoder and the critic. Element-wise work is left out: this is what the GEMMs must do.
+    pub fn update_flops_per_sample(&self) -> f64 {
+        let trained = |m: &MlpModule| 6.0 * m.multiply_adds() as f64;
+        let encoder = self.encoder.as_ref().map_or(0.0, |e| trained(e) * self.latent_history as f64);
+        let actor = trained(&self.estimator) + trained(&self.head) + encoder;
+        let mirrored = 2.0 * self.estimator.multiply_adds() as f64 + trained(&self.head) + encoder;
+        actor + mirrored + trained(&self.target) + trained(&self.critic)
+    }
+
     /// Multiplies the action layer's weights and biases by `scale`: with a small scale the
     /// initial policy commands (nearly) the default pose, as CleanRL and Stable-Baselines3
     /// start their actors (output-layer gain 0.01).
@@ -189,11 +207,22 @@ impl ActorCritic {
         let z = self.latents(encoder_obs)?.reshape((batch, h, l))?;
         let o = obs.reshape((batch, h, self.step_size - l))?;
         let joined = Tensor::cat(&[o, z.clone()], 2)?.reshape((batch, h * self.step_size))?;
-        let newest = match self.order {
+        Ok((joined, Some(z.narrow(1, self.newest_slot(), 1)?.squeeze(1)?)))
+    }
+
+    /// Where z_t sits among the history's slots.
+    fn newest_slot(&self) -> usize {
+        match self.order {
             HistoryOrder::NewestFirst => 0,
-            HistoryOrder::NewestLast => h - 1,
-        };
-        Ok((joined, Some(z.narrow(1, newest, 1)?.squeeze(1)?)))
+            HistoryOrder::NewestLast => self.latent_history - 1,
+        }
+    }
+
+    /// z_t alone (batch, 8), as `actor_input` computes it, for the critic's input.
+    pub fn latest_latent(&self, encoder_obs: &Tensor) -> Result<Tensor> {
+        let batch = encoder_obs.dim(0)?;
+        let z = self.latents(encoder_obs)?.reshape((batch, self.latent_history, self.latent_size))?;
+        z.narrow(1, self.newest_slot(), 1)?.squeeze(1)
     }
 
     /// The action mean, Î and z_t (FAME) of the proprioceptive history `obs` and, for FAME, the

@@ -3,10 +3,10 @@
 //! (mirror) loss; plus the HIM estimator's velocity regression.
 
 use candle_core::{Result, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
+use super::adam::Adam;
 use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
 
@@ -186,7 +186,7 @@ pub struct UpdateStats {
 
 pub struct Ppo {
     pub config: PpoConfig,
-    pub optimizer: AdamW,
+    pub optimizer: Adam,
     pub learning_rate: f64,
     actor_mirror: VectorMirror,
     /// Whether the last update trained the critic alone (the optimiser starts afresh after it).
@@ -205,9 +205,8 @@ impl Ppo {
         actor_mirror: VectorMirror,
         encoder_mirror: Option<VectorMirror>,
     ) -> Result<Ppo> {
-        let params = ParamsAdamW { lr: config.learning_rate, weight_decay: 0.0, ..Default::default() };
         Ok(Ppo {
-            optimizer: AdamW::new(nets.vars.all_vars(), params)?,
+            optimizer: Adam::new(nets.vars.all_vars(), config.learning_rate),
             learning_rate: config.learning_rate,
             config,
             last_critic_only: false,
@@ -232,8 +231,7 @@ impl Ppo {
         // critic's moments would otherwise make the actor's first steps several times the rate
         // (its moments are zero while the bias correction assumes hundreds of steps).
         if self.last_critic_only && !phase.critic_only {
-            let params = ParamsAdamW { lr: self.learning_rate, weight_decay: 0.0, ..Default::default() };
-            self.optimizer = AdamW::new(nets.vars.all_vars(), params)?;
+            self.optimizer = Adam::new(nets.vars.all_vars(), self.learning_rate);
         }
         self.last_critic_only = phase.critic_only;
         let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);
@@ -276,55 +274,75 @@ impl Ppo {
                 let encoder_obs = if fame { Some(nets.tensor(&encoder_rows)?) } else { None };
                 let next_encoder = if fame { Some(nets.tensor(&pick(&rollout.next_step_encoder))?) } else { None };
                 let next_step = nets.next_step_input(&next_step, next_encoder.as_ref())?;
-                let (means, him, z) = nets.actor(&obs, encoder_obs.as_ref())?;
-                let log_probs = nets.log_prob(&means, &actions)?;
-                let ratio = (log_probs - &old_log_probs)?.exp()?;
-                let surrogate = (&ratio * &adv)?;
-                let clipped = (ratio.clamp(1.0 - c.clip, 1.0 + c.clip)? * &adv)?;
-                let surrogate_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
-                let values = nets.value(&critic_obs, z.as_ref())?;
-                let value_loss = if c.clipped_value_loss {
-                    let clipped_values = (&old_values + (&values - &old_values)?.clamp(-c.clip, c.clip)?)?;
-                    let a = (&values - &ret)?.sqr()?;
-                    let b = (clipped_values - &ret)?.sqr()?;
-                    a.maximum(&b)?.mean_all()?
+                // The minibatch step runs on two threads with disjoint work: this one the actor's
+                // forward pass, its losses and their backward pass, the other the critic's and
+                // the symmetry loss's (the unmirrored action means, its targets, arrive from here
+                // as constants). Their gradients add up to the one loss's, as one graph's would.
+                let mirrored_obs = if phase.critic_only {
+                    Vec::new()
                 } else {
-                    (&values - &ret)?.sqr()?.mean_all()?
+                    pick(&rollout.actor_obs).iter().map(|o| self.actor_mirror.apply(o)).collect()
                 };
-                let entropy = nets.entropy()?;
-                // Symmetry: the policy of the mirrored observation is the mirror of the policy.
-                let mirrored_obs: Vec<Vec<f32>> =
-                    pick(&rollout.actor_obs).iter().map(|o| self.actor_mirror.apply(o)).collect();
-                let mirrored_encoder = match (&self.encoder_mirror, fame) {
-                    (Some(m), true) => Some(nets.tensor(&encoder_rows.iter().map(|x| m.apply(x)).collect::<Vec<_>>())?),
+                let mirrored_encoder = match (&self.encoder_mirror, fame, phase.critic_only) {
+                    (Some(m), true, false) => {
+                        Some(nets.tensor(&encoder_rows.iter().map(|x| m.apply(x)).collect::<Vec<_>>())?)
+                    }
                     _ => None,
                 };
-                let (mirrored_means, _, _) = nets.actor(&nets.tensor(&mirrored_obs)?, mirrored_encoder.as_ref())?;
-                let means_rows: Vec<Vec<f32>> = means.to_vec2::<f32>()?;
-                let mirrored_targets: Vec<Vec<f32>> = means_rows.iter().map(|m| self.action_mirror.apply(m)).collect();
-                let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;
-                let estimator_loss = (him.narrow(1, 0, 3)? - velocity_targets)?.sqr()?.mean_all()?;
-                let swap_loss = nets.swap_loss(&him, &next_step, &weights)?;
-                let expert_loss = if with_expert {
-                    (&means - nets.tensor(&pick(&rollout.expert_labels))?)?.sqr()?.mean_all()?
-                } else {
-                    Tensor::zeros((), candle_core::DType::F32, &nets.device)?
+                let (means_tx, means_rx) = std::sync::mpsc::channel::<Tensor>();
+                let critic_side = CriticSide {
+                    critic_obs: &critic_obs,
+                    old_values: &old_values,
+                    returns: &ret,
+                    encoder_obs: encoder_obs.as_ref(),
+                    means: means_rx,
+                    mirrored_obs: &mirrored_obs,
+                    mirrored_encoder: mirrored_encoder.as_ref(),
+                    action_mirror: &self.action_mirror,
                 };
-                // The warm-up trains the critic alone: the value loss reaches no actor weight
-                // (the critic sees z detached).
-                let loss = if phase.critic_only {
-                    (&value_loss * c.value_loss_coef)?
-                } else {
-                    (&surrogate_loss
-                        + (&value_loss * c.value_loss_coef)?
-                        + (&entropy * -c.entropy_coef)?
-                        + (&symmetry_loss * c.symmetry_coef)?
-                        + (&estimator_loss * c.estimator_coef)?
-                        + (&swap_loss * c.swap_coef)?
-                        + (&expert_loss * phase.expert_weight)?)?
+                let (actor_side, critic_side) = std::thread::scope(|scope| {
+                    let other = scope.spawn(|| critic_and_symmetry(nets, critic_side, &c, phase.critic_only));
+                    let actor_side = (|| {
+                        // Dropped on every way out, so the other thread never waits in vain.
+                        let means_tx = means_tx;
+                        let (means, him, _) = nets.actor(&obs, encoder_obs.as_ref())?;
+                        let _ = means_tx.send(means.detach());
+                        let losses = if phase.critic_only {
+                            None
+                        } else {
+                            Some(actor_losses(
+                                nets,
+                                ActorSide {
+                                    means: &means,
+                                    him: &him,
+                                    actions: &actions,
+                                    old_log_probs: &old_log_probs,
+                                    advantages: &adv,
+                                },
+                                &velocity_targets,
+                                &next_step,
+                                &weights,
+                                with_expert.then(|| pick(&rollout.expert_labels)),
+                                &c,
+                                phase.expert_weight,
+                            )?)
+                        };
+                        Ok::<_, candle_core::Error>((means, losses))
+                    })();
+                    (actor_side, other.join().expect("the critic's thread"))
+                });
+                let ((means, actor_side), critic_side) = (actor_side?, critic_side?);
+                let mut grads = critic_side.grads;
+                if let Some(actor) = &actor_side {
+                    add_gradients(&mut grads, &actor.grads, &nets.vars.all_vars())?;
+                }
+                let zero = || Tensor::zeros((), candle_core::DType::F32, &nets.device);
+                let value_loss = critic_side.value_loss;
+                let symmetry_loss = critic_side.symmetry_loss.map_or_else(zero, Ok)?;
+                let (surrogate_loss, entropy, estimator_loss, swap_loss, expert_loss) = match actor_side {
+                    Some(a) => (a.surrogate_loss, a.entropy, a.estimator_loss, a.swap_loss, a.expert_loss),
+                    None => (zero()?, zero()?, zero()?, zero()?, zero()?),
                 };
-
-                let mut grads = loss.backward()?;
                 // A non-finite gradient would make every weight NaN for good: the step is dropped
                 // (and left out of the averages, which would be NaN too).
                 if !clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?.is_finite() {
@@ -400,6 +418,123 @@ pub(super) fn clip_gradients(
         }
     }
     Ok(norm)
+}
+
+/// The actor's side of a minibatch step: its forward outputs and the sampled data.
+struct ActorSide<'t> {
+    means: &'t Tensor,
+    him: &'t Tensor,
+    actions: &'t Tensor,
+    old_log_probs: &'t Tensor,
+    advantages: &'t Tensor,
+}
+
+/// The actor's losses and the gradient of their weighted sum.
+struct ActorLosses {
+    surrogate_loss: Tensor,
+    entropy: Tensor,
+    estimator_loss: Tensor,
+    swap_loss: Tensor,
+    expert_loss: Tensor,
+    grads: candle_core::backprop::GradStore,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn actor_losses(
+    nets: &ActorCritic,
+    side: ActorSide,
+    velocity_targets: &Tensor,
+    next_step: &Tensor,
+    weights: &Tensor,
+    expert_labels: Option<Vec<Vec<f32>>>,
+    c: &PpoConfig,
+    expert_weight: f64,
+) -> Result<ActorLosses> {
+    let log_probs = nets.log_prob(side.means, side.actions)?;
+    let ratio = (log_probs - side.old_log_probs)?.exp()?;
+    let surrogate = (&ratio * side.advantages)?;
+    let clipped = (ratio.clamp(1.0 - c.clip, 1.0 + c.clip)? * side.advantages)?;
+    let surrogate_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
+    let entropy = nets.entropy()?;
+    let estimator_loss = (side.him.narrow(1, 0, 3)? - velocity_targets)?.sqr()?.mean_all()?;
+    let swap_loss = nets.swap_loss(side.him, next_step, weights)?;
+    let expert_loss = match expert_labels {
+        Some(labels) => (side.means - nets.tensor(&labels)?)?.sqr()?.mean_all()?,
+        None => Tensor::zeros((), candle_core::DType::F32, &nets.device)?,
+    };
+    let loss = (&surrogate_loss
+        + (&entropy * -c.entropy_coef)?
+        + (&estimator_loss * c.estimator_coef)?
+        + (&swap_loss * c.swap_coef)?
+        + (&expert_loss * expert_weight)?)?;
+    let grads = loss.backward()?;
+    Ok(ActorLosses { surrogate_loss, entropy, estimator_loss, swap_loss, expert_loss, grads })
+}
+
+/// The critic's and the symmetry loss's inputs: the actor's outputs arrive as constants.
+struct CriticSide<'t> {
+    critic_obs: &'t Tensor,
+    old_values: &'t Tensor,
+    returns: &'t Tensor,
+    /// FAME's encoder inputs: the critic sees z_t (detached).
+    encoder_obs: Option<&'t Tensor>,
+    /// The action means of the unmirrored batch, from the actor's thread: the symmetry loss's
+    /// targets, mirrored.
+    means: std::sync::mpsc::Receiver<Tensor>,
+    mirrored_obs: &'t [Vec<f32>],
+    mirrored_encoder: Option<&'t Tensor>,
+    action_mirror: &'t VectorMirror,
+}
+
+struct CriticLosses {
+    value_loss: Tensor,
+    /// None while the critic trains alone.
+    symmetry_loss: Option<Tensor>,
+    grads: candle_core::backprop::GradStore,
+}
+
+/// The clipped value loss and, unless the critic trains alone, the symmetry loss (the policy of
+/// the mirrored observation is the mirror of the policy), and the gradient of their weighted sum.
+fn critic_and_symmetry(nets: &ActorCritic, side: CriticSide, c: &PpoConfig, critic_only: bool) -> Result<CriticLosses> {
+    let z = side.encoder_obs.map(|x| nets.latest_latent(x)).transpose()?;
+    let values = nets.value(side.critic_obs, z.as_ref())?;
+    let value_loss = if c.clipped_value_loss {
+        let clipped_values = (side.old_values + (&values - side.old_values)?.clamp(-c.clip, c.clip)?)?;
+        let a = (&values - side.returns)?.sqr()?;
+        let b = (clipped_values - side.returns)?.sqr()?;
+        a.maximum(&b)?.mean_all()?
+    } else {
+        (&values - side.returns)?.sqr()?.mean_all()?
+    };
+    if critic_only {
+        let grads = (&value_loss * c.value_loss_coef)?.backward()?;
+        return Ok(CriticLosses { value_loss, symmetry_loss: None, grads });
+    }
+    let (mirrored_means, _, _) = nets.actor(&nets.tensor(side.mirrored_obs)?, side.mirrored_encoder)?;
+    let means = side.means.recv().map_err(|_| candle_core::Error::Msg("the actor's side failed".into()))?;
+    let means_rows: Vec<Vec<f32>> = means.to_vec2::<f32>()?;
+    let mirrored_targets: Vec<Vec<f32>> = means_rows.iter().map(|m| side.action_mirror.apply(m)).collect();
+    let symmetry_loss = (mirrored_means - nets.tensor(&mirrored_targets)?)?.sqr()?.mean_all()?;
+    let loss = ((&value_loss * c.value_loss_coef)? + (&symmetry_loss * c.symmetry_coef)?)?;
+    let grads = loss.backward()?;
+    Ok(CriticLosses { value_loss, symmetry_loss: Some(symmetry_loss), grads })
+}
+
+/// `into` += `from`, variable by variable (a variable in only one of them keeps its gradient).
+fn add_gradients(
+    into: &mut candle_core::backprop::GradStore,
+    from: &candle_core::backprop::GradStore,
+    vars: &[candle_core::Var],
+) -> Result<()> {
+    for v in vars {
+        let Some(g) = from.get(v.as_tensor()) else { continue };
+        let sum = match into.remove(v.as_tensor()) {
+            Some(mine) => (mine + g)?,
+            None => g.clone(),
+        };
+        into.insert(v.as_tensor(), sum);
+    }
+    Ok(())
 }
 
 /// Mean KL(N(mu_old, s_old) || N(mu_new, s_new)) over the batch, diagonal Gaussians.
@@ -484,5 +619,100 @@ mod tests {
         );
         // The paper's recipe: neither.
         assert_eq!(PpoConfig::default().phase(0), UpdatePhase { critic_only: false, expert_weight: 0.0 });
+    }
+
+    /// The minibatch step's two halves (actor losses on one thread, critic and symmetry on the
+    /// other) give the gradient of the whole loss built as one graph, for every variable (FAME:
+    /// the encoder gets gradient from both halves, the head from both, the critic from one).
+    #[test]
+    fn the_two_halves_give_the_one_graphs_gradient() {
+        use crate::policy::onnx_writer::HistoryOrder;
+        use crate::policy::{Manifest, Variant};
+        use rand::{Rng, SeedableRng};
+        let manifest = Manifest::paper(Variant::Fame, "test", HistoryOrder::NewestFirst);
+        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.7).unwrap();
+        let c = PpoConfig::default();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let batch = 12;
+        let latent = manifest.encoder.as_ref().unwrap();
+        let mut rows = |width: usize| -> Vec<Vec<f32>> {
+            (0..batch).map(|_| (0..width).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect()
+        };
+        let history = manifest.observation.history_length;
+        let obs_rows = rows(history * (manifest.step_size() - latent.latent_size));
+        let encoder_rows = rows(latent.latent_history * crate::train::nets::ENCODER_INPUT);
+        let t = |r: &Vec<Vec<f32>>| nets.tensor(r).unwrap();
+        let (obs, encoder_obs) = (t(&obs_rows), t(&encoder_rows));
+        let critic_obs = t(&rows(manifest.step_size() + 3));
+        let actions = t(&rows(12));
+        let next_step =
+            nets.next_step_input(&t(&rows(manifest.step_size() - latent.latent_size)), Some(&t(&rows(21)))).unwrap();
+        let column = |r: Vec<Vec<f32>>| {
+            Tensor::from_vec(r.into_iter().map(|x| x[0]).collect::<Vec<_>>(), batch, &nets.device).unwrap()
+        };
+        let (old_log_probs, old_values, advantages, returns) =
+            (column(rows(1)), column(rows(1)), column(rows(1)), column(rows(1)));
+        let velocity_targets = t(&rows(3));
+        let weights = Tensor::ones(batch, candle_core::DType::F32, &nets.device).unwrap();
+        let (obs_mirror, encoder_mirror) = (
+            VectorMirror::paper_step().repeated(history),
+            VectorMirror::encoder_input().repeated(latent.latent_history),
+        );
+        let mirrored_obs: Vec<Vec<f32>> = obs_rows.iter().map(|o| obs_mirror.apply(o)).collect();
+        let mirrored_encoder = t(&encoder_rows.iter().map(|x| encoder_mirror.apply(x)).collect());
+        let action_mirror = VectorMirror::actions();
+
+        let (means, him, _) = nets.actor(&obs, Some(&encoder_obs)).unwrap();
+        let side = || ActorSide {
+            means: &means,
+            him: &him,
+            actions: &actions,
+            old_log_probs: &old_log_probs,
+            advantages: &advantages,
+        };
+        let actor = actor_losses(&nets, side(), &velocity_targets, &next_step, &weights, None, &c, 0.0).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        tx.send(means.detach()).unwrap();
+        let critic_side = CriticSide {
+            critic_obs: &critic_obs,
+            old_values: &old_values,
+            returns: &returns,
+            encoder_obs: Some(&encoder_obs),
+            means: rx,
+            mirrored_obs: &mirrored_obs,
+            mirrored_encoder: Some(&mirrored_encoder),
+            action_mirror: &action_mirror,
+        };
+        let critic = critic_and_symmetry(&nets, critic_side, &c, false).unwrap();
+        let vars = nets.vars.all_vars();
+        let mut halves = critic.grads;
+        add_gradients(&mut halves, &actor.grads, &vars).unwrap();
+
+        // The whole loss as one graph, from the same terms.
+        let whole = (&actor.surrogate_loss
+            + (&actor.entropy * -c.entropy_coef).unwrap()
+            + (&actor.estimator_loss * c.estimator_coef).unwrap()
+            + (&actor.swap_loss * c.swap_coef).unwrap()
+            + (&critic.value_loss * c.value_loss_coef).unwrap()
+            + (critic.symmetry_loss.as_ref().unwrap() * c.symmetry_coef).unwrap())
+        .unwrap();
+        let one_graph = whole.backward().unwrap();
+        let mut compared = 0;
+        for v in &vars {
+            let (Some(a), Some(b)) = (halves.get(v.as_tensor()), one_graph.get(v.as_tensor())) else {
+                assert!(
+                    halves.get(v.as_tensor()).is_none() && one_graph.get(v.as_tensor()).is_none(),
+                    "a gradient on one side only"
+                );
+                continue;
+            };
+            let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-6);
+            let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(diff <= 1e-4 * scale, "gradient differs by {diff} (scale {scale})");
+            compared += 1;
+        }
+        // Encoder, estimator, head, HIM target, prototypes, critic, log_std: every trained variable.
+        assert!(compared >= 20, "only {compared} variables carry gradient");
+        assert!(critic.symmetry_loss.unwrap().to_scalar::<f32>().unwrap() > 0.0);
     }
 }
