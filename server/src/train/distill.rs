@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use super::adam::Adam;
 use candle_core::Tensor;
+use candle_core::backprop::GradStore;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -200,6 +201,60 @@ impl Distiller {
         })
     }
 
+    /// The gradient of the distillation loss on one batch, and its terms (imitation, velocity,
+    /// swap; the symmetry loss's value).
+    fn gradients(&self, nets: &ActorCritic, batch: &StepBatch) -> candle_core::Result<(GradStore, [Tensor; 3], f64)> {
+        let c = &self.config;
+        // Two halves on two threads, their parameters disjoint (the head sees Î detached, the
+        // estimator its input detached): this one the policy's losses (imitation, symmetry) for the
+        // head and the encoder, the other HIM's (velocity, swap) for the estimator, the target and
+        // the prototypes. The other half sends Î over as a constant; the gradients are added.
+        let (him_tx, him_rx) = std::sync::mpsc::channel::<Tensor>();
+        let (policy, him_side) = std::thread::scope(|scope| {
+            let him_side = scope.spawn(|| {
+                let him_tx = him_tx;
+                // The estimator's input: its values only (z's encoder learns on the other side).
+                let (input, _) = nets.actor_input(batch.obs, batch.encoder)?;
+                let him = nets.him(&input.detach())?;
+                let _ = him_tx.send(him.detach());
+                let estimator = (him.narrow(1, 0, 3)? - batch.velocity)?.sqr()?.mean_all()?;
+                let swap = nets.swap_loss(&him, batch.next_step, batch.next_valid)?;
+                let grads = ((&estimator * c.estimator_coef)? + (&swap * c.swap_coef)?)?.backward()?;
+                Ok::<_, candle_core::Error>((estimator, swap, grads))
+            });
+            let policy = (|| {
+                let (input, _) = nets.actor_input(batch.obs, batch.encoder)?;
+                let him = him_rx.recv().map_err(|_| candle_core::Error::Msg("HIM's side failed".into()))?;
+                let means = nets.head_mean(&input, &him)?;
+                let imitation = (&means - batch.labels)?.sqr()?.mean_all()?;
+                let mut loss = imitation.clone();
+                let mut symmetry_value = 0.0;
+                if c.symmetry_coef > 0.0 {
+                    let rows = |t: &Tensor| t.to_vec2::<f32>();
+                    let mirror_rows = |m: &VectorMirror, t: &Tensor| -> candle_core::Result<Tensor> {
+                        let mirrored: Vec<Vec<f32>> = rows(t)?.iter().map(|r| m.apply(r)).collect();
+                        nets.tensor(&mirrored)
+                    };
+                    let obs_m = mirror_rows(&self.obs_mirror, batch.obs)?;
+                    let encoder_m = match (&self.encoder_mirror, batch.encoder) {
+                        (Some(m), Some(x)) => Some(mirror_rows(m, x)?),
+                        _ => None,
+                    };
+                    let labels_m = mirror_rows(&self.action_mirror, batch.labels)?;
+                    let (means_m, _, _) = nets.actor(&obs_m, encoder_m.as_ref())?;
+                    let symmetry = (means_m - labels_m)?.sqr()?.mean_all()?;
+                    symmetry_value = symmetry.to_scalar::<f32>()? as f64;
+                    loss = (loss + (symmetry * c.symmetry_coef)?)?;
+                }
+                Ok::<_, candle_core::Error>((imitation, symmetry_value, loss.backward()?))
+            })();
+            (policy, him_side.join().expect("HIM's thread"))
+        });
+        let ((imitation, symmetry_value, mut grads), (estimator, swap, him_grads)) = (policy?, him_side?);
+        super::ppo::add_gradients(&mut grads, &him_grads, &nets.vars.all_vars())?;
+        Ok((grads, [imitation, estimator, swap], symmetry_value))
+    }
+
     /// One gradient step on the rows `picks`; returns (imitation, symmetry, estimator, swap)
     /// losses, or none when the gradient was not finite and the step was dropped.
     fn step(&mut self, nets: &ActorCritic, data: &Dataset, picks: &[usize]) -> candle_core::Result<Option<[f64; 4]>> {
@@ -214,30 +269,15 @@ impl Distiller {
         let next_encoder = data.gather(NEXT_ENCODER, picks, nets)?;
         let next_step = nets.next_step_input(&next_step, next_encoder.as_ref())?;
 
-        let (means, him, _) = nets.actor(&obs, encoder.as_ref())?;
-        let imitation = (&means - &labels)?.sqr()?.mean_all()?;
-        let estimator = (him.narrow(1, 0, 3)? - velocity)?.sqr()?.mean_all()?;
-        let swap = nets.swap_loss(&him, &next_step, &next_valid)?;
-        let mut loss = (&imitation + (&estimator * c.estimator_coef)? + (&swap * c.swap_coef)?)?;
-        let mut symmetry_value = 0.0;
-        if c.symmetry_coef > 0.0 {
-            let rows = |t: &Tensor| t.to_vec2::<f32>();
-            let mirror_rows = |m: &VectorMirror, t: &Tensor| -> candle_core::Result<Tensor> {
-                let mirrored: Vec<Vec<f32>> = rows(t)?.iter().map(|r| m.apply(r)).collect();
-                nets.tensor(&mirrored)
-            };
-            let obs_m = mirror_rows(&self.obs_mirror, &obs)?;
-            let encoder_m = match (&self.encoder_mirror, &encoder) {
-                (Some(m), Some(x)) => Some(mirror_rows(m, x)?),
-                _ => None,
-            };
-            let labels_m = mirror_rows(&self.action_mirror, &labels)?;
-            let (means_m, _, _) = nets.actor(&obs_m, encoder_m.as_ref())?;
-            let symmetry = (means_m - labels_m)?.sqr()?.mean_all()?;
-            symmetry_value = symmetry.to_scalar::<f32>()? as f64;
-            loss = (loss + (symmetry * c.symmetry_coef)?)?;
-        }
-        let mut grads = loss.backward()?;
+        let batch = StepBatch {
+            obs: &obs,
+            encoder: encoder.as_ref(),
+            labels: &labels,
+            velocity: &velocity,
+            next_step: &next_step,
+            next_valid: &next_valid,
+        };
+        let (mut grads, [imitation, estimator, swap], symmetry_value) = self.gradients(nets, &batch)?;
         // A non-finite gradient would make every weight NaN for good: the step is dropped.
         let norm = super::ppo::clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
         if !norm.is_finite() {
@@ -251,6 +291,16 @@ impl Distiller {
             swap.to_scalar::<f32>()? as f64,
         ]))
     }
+}
+
+/// One batch of the dataset as tensors.
+struct StepBatch<'t> {
+    obs: &'t Tensor,
+    encoder: Option<&'t Tensor>,
+    labels: &'t Tensor,
+    velocity: &'t Tensor,
+    next_step: &'t Tensor,
+    next_valid: &'t Tensor,
 }
 
 /// Iterations without updates after a resume (the dataset is not checkpointed).
@@ -458,5 +508,84 @@ mod tests {
         // Rows 3 and 4 overwrote rows 0 and 1.
         assert_eq!(data.columns[OBS].data, vec![3.0, 3.0, 4.0, 4.0, 2.0, 2.0]);
         assert_eq!(data.columns[LABEL].data, vec![3.0, 4.0, 2.0]);
+    }
+
+    /// The two halves' gradient (policy losses on one thread, HIM's on the other) equals the
+    /// gradient of the distillation loss computed as one graph through `ActorCritic::actor`, for
+    /// every variable, with and without the symmetry term (FAME: the encoder gets gradient).
+    #[test]
+    fn the_two_halves_give_the_one_graphs_gradient() {
+        use crate::policy::onnx_writer::HistoryOrder;
+        use crate::policy::{Manifest, Variant};
+        use rand::{Rng, SeedableRng};
+        let manifest = Manifest::paper(Variant::Fame, "test", HistoryOrder::NewestFirst);
+        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.5).unwrap();
+        let latent = manifest.encoder.as_ref().unwrap();
+        let (obs_mirror, encoder_mirror) = (
+            VectorMirror::paper_step().repeated(manifest.observation.history_length),
+            VectorMirror::encoder_input().repeated(latent.latent_history),
+        );
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let batch = 10;
+        let mut rows = |width: usize| -> Tensor {
+            let r: Vec<Vec<f32>> =
+                (0..batch).map(|_| (0..width).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+            nets.tensor(&r).unwrap()
+        };
+        let plain = manifest.step_size() - latent.latent_size;
+        let obs = rows(manifest.observation.history_length * plain);
+        let encoder = rows(latent.latent_history * crate::train::nets::ENCODER_INPUT);
+        let labels = rows(12);
+        let velocity = rows(3);
+        let next_step = nets.next_step_input(&rows(plain), Some(&rows(21))).unwrap();
+        let next_valid = Tensor::ones(batch, candle_core::DType::F32, &nets.device).unwrap();
+        let step = StepBatch {
+            obs: &obs,
+            encoder: Some(&encoder),
+            labels: &labels,
+            velocity: &velocity,
+            next_step: &next_step,
+            next_valid: &next_valid,
+        };
+        for symmetry_coef in [0.0, 0.5] {
+            let config = DistillConfig { symmetry_coef, ..Default::default() };
+            let distiller =
+                Distiller::new(config.clone(), &nets, obs_mirror.clone(), Some(encoder_mirror.clone())).unwrap();
+            let (halves, _, _) = distiller.gradients(&nets, &step).unwrap();
+
+            let (means, him, _) = nets.actor(&obs, Some(&encoder)).unwrap();
+            let imitation = (&means - &labels).unwrap().sqr().unwrap().mean_all().unwrap();
+            let estimator = (him.narrow(1, 0, 3).unwrap() - &velocity).unwrap().sqr().unwrap().mean_all().unwrap();
+            let swap = nets.swap_loss(&him, &next_step, &next_valid).unwrap();
+            let mut loss =
+                (&imitation + (&estimator * config.estimator_coef).unwrap() + (&swap * config.swap_coef).unwrap())
+                    .unwrap();
+            if symmetry_coef > 0.0 {
+                let mirror = |m: &VectorMirror, t: &Tensor| {
+                    let r: Vec<Vec<f32>> = t.to_vec2::<f32>().unwrap().iter().map(|x| m.apply(x)).collect();
+                    nets.tensor(&r).unwrap()
+                };
+                let (means_m, _, _) =
+                    nets.actor(&mirror(&obs_mirror, &obs), Some(&mirror(&encoder_mirror, &encoder))).unwrap();
+                let labels_m = mirror(&VectorMirror::actions(), &labels);
+                let symmetry = (means_m - labels_m).unwrap().sqr().unwrap().mean_all().unwrap();
+                loss = (loss + (symmetry * symmetry_coef).unwrap()).unwrap();
+            }
+            let one_graph = loss.backward().unwrap();
+            let mut compared = 0;
+            for v in nets.vars.all_vars() {
+                let (a, b) = (halves.get(v.as_tensor()), one_graph.get(v.as_tensor()));
+                let (Some(a), Some(b)) = (a, b) else {
+                    assert!(a.is_none() && b.is_none(), "a gradient on one side only");
+                    continue;
+                };
+                let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-6);
+                let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+                assert!(diff <= 1e-4 * scale, "symmetry {symmetry_coef}: gradient differs by {diff} (scale {scale})");
+                compared += 1;
+            }
+            // Encoder, estimator, head, HIM target and prototypes (the critic and log_std get none).
+            assert!(compared >= 15, "only {compared} variables carry gradient");
+        }
     }
 }

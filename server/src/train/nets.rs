@@ -232,12 +232,17 @@ impl ActorCritic {
     pub fn actor(&self, obs: &Tensor, encoder_obs: Option<&Tensor>) -> Result<(Tensor, Tensor, Option<Tensor>)> {
         let (input, z) = self.actor_input(obs, encoder_obs)?;
         let him = self.him(&input.detach())?;
+        Ok((self.head_mean(&input, &him)?, him, z))
+    }
+
+    /// The head's action mean from the actor's input (as `actor_input` builds it) and Î, which
+    /// the head sees detached.
+    pub fn head_mean(&self, input: &Tensor, him: &Tensor) -> Result<Tensor> {
         let newest = match self.order {
             HistoryOrder::NewestFirst => input.narrow(1, 0, self.step_size)?,
             HistoryOrder::NewestLast => input.narrow(1, self.step_size * (self.history - 1), self.step_size)?,
         };
-        let mean = self.head.forward(&Tensor::cat(&[newest, him.detach()], 1)?)?;
-        Ok((mean, him, z))
+        self.head.forward(&Tensor::cat(&[newest, him.detach()], 1)?)
     }
 
     /// HIM's target input: the next one-step observation, with its z for FAME (detached).

@@ -521,7 +521,7 @@ fn critic_and_symmetry(nets: &ActorCritic, side: CriticSide, c: &PpoConfig, crit
 }
 
 /// `into` += `from`, variable by variable (a variable in only one of them keeps its gradient).
-fn add_gradients(
+pub(super) fn add_gradients(
     into: &mut candle_core::backprop::GradStore,
     from: &candle_core::backprop::GradStore,
     vars: &[candle_core::Var],
