@@ -54,6 +54,11 @@ pub struct ForceBalanceConfig {
     pub ankle_lever_m: [f64; 2],
     /// How close the feedback may bring the centre of pressure to the support polygon's edge, m.
     pub cop_margin_m: f64,
+    /// No memory of the past but the ankle feedback's velocity estimate: the hand forces as
+    /// measured (no low-pass), the pelvis height at h_cmd (no ramp) and the feet where they are
+    /// (no held placement). For labelling a student whose observation shows none of that state
+    /// (distillation, `[distill] expert_memoryless`); off for control.
+    pub memoryless: bool,
 }
 
 impl Default for ForceBalanceConfig {
@@ -68,6 +73,7 @@ impl Default for ForceBalanceConfig {
             max_lean_rad: 0.3,
             ankle_lever_m: [0.10, 0.025],
             cop_margin_m: 0.03,
+            memoryless: false,
         }
     }
 }
@@ -136,6 +142,11 @@ impl ForceBalanceController {
         &self.config
     }
 
+    pub fn with_config(mut self, config: ForceBalanceConfig) -> ForceBalanceController {
+        self.config = config;
+        self
+    }
+
     /// The pelvis's orientation from the torso IMU and the joint angles, heading removed, and the
     /// heading (yaw) it had.
     fn tilted_pelvis(&mut self, q: &[f64], imu: &UnitQuaternion<f64>) -> (Isometry3<f64>, f64) {
@@ -172,6 +183,7 @@ impl super::Controller for ForceBalanceController {
         let finite = measured.iter().all(|f| f.iter().all(|v| v.is_finite()));
         let alpha = dt / (self.config.force_filter_s + dt);
         let forces = match (self.forces_n, finite) {
+            _ if self.config.memoryless && finite => measured,
             (Some(mut y), true) => {
                 for (y, x) in y.iter_mut().zip(&measured) {
                     *y += alpha * (x - *y);
@@ -189,7 +201,7 @@ impl super::Controller for ForceBalanceController {
         let goal = input.targets.base_height_m.clamp(lo, hi);
         let height = self.height_m.unwrap_or(now.pelvis_height_m.clamp(lo, hi));
         let step = self.config.height_rate_mps * dt;
-        let height = height + (goal - height).clamp(-step, step);
+        let height = if self.config.memoryless { goal } else { height + (goal - height).clamp(-step, step) };
         self.height_m = Some(height);
 
         let [mx, my] = self.config.max_shift_m;
@@ -206,7 +218,7 @@ impl super::Controller for ForceBalanceController {
         // followed: following it would leave the leg without stiffness), unless they have clearly
         // moved.
         let feet = match self.feet_m {
-            Some(feet) if !feet_moved(&feet, &now.feet) => feet,
+            Some(feet) if !self.config.memoryless && !feet_moved(&feet, &now.feet) => feet,
             _ => {
                 self.feet_m = Some(now.feet);
                 now.feet

@@ -47,6 +47,9 @@ pub struct DistillConfig {
     /// Weight of the mirrored samples (the left-right mirror of each state with the mirror of
     /// its label): the paper's symmetry, as data.
     pub symmetry_coef: f64,
+    /// Label with a memoryless expert (`ForceBalanceConfig::memoryless`): its labels are then a
+    /// function of the state the student observes (an experiment; off).
+    pub expert_memoryless: bool,
     /// HIM's velocity regression and swapped-prediction losses, as in PPO.
     pub estimator_coef: f64,
     pub swap_coef: f64,
@@ -64,6 +67,7 @@ impl Default for DistillConfig {
             max_grad_norm: 1.0,
             student_noise_std: 0.1,
             symmetry_coef: 0.0,
+            expert_memoryless: false,
             estimator_coef: 1.0,
             swap_coef: 1.0,
         }
@@ -320,7 +324,7 @@ pub fn run(
 ) -> anyhow::Result<()> {
     let d = config.distill.clone();
     for env in &mut venv.envs {
-        env.enable_expert();
+        env.enable_expert(d.expert_memoryless);
     }
     let mut learner = Distiller::new(d.clone(), nets, mirrors.0, mirrors.1)?;
     let n = venv.len();

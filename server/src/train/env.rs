@@ -441,8 +441,9 @@ impl StandEnv {
 
     /// Distillation: gives the environment the force-aware expert (`force_balance`) whose
     /// action labels every state from now on (see [`StandEnv::expert_action`]).
-    pub fn enable_expert(&mut self) {
-        self.expert = Some(ForceBalanceController::new(&self.model, &self.tables));
+    pub fn enable_expert(&mut self, memoryless: bool) {
+        let config = crate::control::force_balance::ForceBalanceConfig { memoryless, ..Default::default() };
+        self.expert = Some(ForceBalanceController::new(&self.model, &self.tables).with_config(config));
         let s = self.sim.state();
         self.label(&s);
     }
@@ -834,7 +835,7 @@ mod tests {
         for seed in 0..4 {
             let mut env = StandEnv::new(&manifest, config.clone(), 100 + seed);
             env.curriculum_ratio = 1.0;
-            env.enable_expert();
+            env.enable_expert(false);
             for _ in 0..500 {
                 let action = env.expert_action.clone();
                 let step = env.step(&action);
@@ -846,5 +847,62 @@ mod tests {
         }
         eprintln!("{falls} falls in {steps} steps ({:.0} steps/s)", steps as f64 / start.elapsed().as_secs_f64());
         assert_eq!(falls, 0, "{falls} falls in 4 x 10 s");
+    }
+
+    /// The memoryless expert (`[distill] expert_memoryless`) answers each state alone: fed the
+    /// same input ten times, its first command is its tenth, where the filtering expert's moves
+    /// on (the hand forces low-passed, the height ramped); and its labels, executed as actions,
+    /// mostly stand under the full curriculum and 45 N forces: 2 falls in 4 x 10 s measured (the
+    /// filtering expert: none), the price of stepping to h_cmd and to each new force at once.
+    #[test]
+    fn a_memoryless_expert_answers_the_state_alone_and_its_labels_stand() {
+        use crate::control::Controller;
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        let mut env = StandEnv::new(&manifest, EnvConfig::default(), 3);
+        let mut s = env.sim.state();
+        s.hand_forces_world_n = [Vector3::new(0.0, 0.0, -40.0), Vector3::new(10.0, 0.0, 0.0)];
+        let targets = Targets {
+            upper_body_rad: env.tables.upper_body_of(&env.command.q_target_rad),
+            base_height_m: 0.8,
+            velocity_command: [0.0; 3],
+        };
+        let commands = |memoryless: bool| {
+            let config = crate::control::force_balance::ForceBalanceConfig { memoryless, ..Default::default() };
+            let mut expert = ForceBalanceController::new(&env.model, &env.tables).with_config(config);
+            let input =
+                TickInput { sensors: sim_sensors(&s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
+            let out: Vec<Vec<f64>> = (0..10).map(|_| expert.tick(&input).unwrap().command.q_target_rad).collect();
+            out[0].iter().zip(&out[9]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
+        };
+        let (memoryless, filtering) = (commands(true), commands(false));
+        eprintln!(
+            "command change over 10 identical ticks: memoryless {memoryless:.2e} rad, filtering {filtering:.3} rad"
+        );
+        // (What is left is the stance solver iterating from its last solution: 2e-7 rad.)
+        assert!(memoryless < 1e-5, "the memoryless expert remembers: {memoryless} rad");
+        assert!(filtering > 0.01, "the filtering expert should move on: {filtering} rad");
+
+        let config = EnvConfig {
+            curriculum: CurriculumConfig { enabled: true, ..Default::default() },
+            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
+            randomize: false,
+            ..Default::default()
+        };
+        let (mut falls, mut steps) = (0, 0);
+        for seed in 0..4 {
+            let mut env = StandEnv::new(&manifest, config.clone(), 100 + seed);
+            env.curriculum_ratio = 1.0;
+            env.enable_expert(true);
+            for _ in 0..500 {
+                let action = env.expert_action.clone();
+                let step = env.step(&action);
+                steps += 1;
+                if step.done && !step.timeout {
+                    falls += 1;
+                }
+            }
+        }
+        eprintln!("memoryless expert's labels: {falls} falls in {steps} steps");
+        assert!(falls <= 2, "{falls} falls in 4 x 10 s");
     }
 }

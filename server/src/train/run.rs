@@ -374,7 +374,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     let with_expert = config.recipe == Recipe::Ppo && config.ppo.expert_coef > 0.0;
     if with_expert {
         for env in &mut venv.envs {
-            env.enable_expert();
+            env.enable_expert(false);
         }
     }
     while config.recipe == Recipe::Ppo && state.iteration < config.iterations {
