@@ -940,7 +940,7 @@ fn main() -> Result<()> {
     let command = Cli::parse().command.unwrap_or_else(|| Command::Serve(ServeArgs::parse_from(["serve"])));
     let trains = match &command {
         Command::Train { .. } => true,
-        Command::Bench { which, .. } => which == "train" || which == "all",
+        Command::Bench { which, .. } => which == "train",
         _ => false,
     };
     if trains {

@@ -446,7 +446,6 @@ impl Simulator {
         }
     }
 
-    /// Fallen when the pelvis is low, the torso tilts far, or anything but a foot touches the ground.
     /// How far the waist joint (when split) is from a perfect revolute joint: the distance
     /// between its two frames' origins (m) and their turn about any axis but the joint's (rad).
     /// Zero for one multibody, whose joints are exact by construction.
@@ -454,6 +453,7 @@ impl Simulator {
         self.links.constraint_error(&self.world)
     }
 
+    /// Fallen when the pelvis is low, the torso tilts far, or anything but a foot touches the ground.
     pub fn fall_status(&self) -> FallStatus {
         let base = self.links.base_pose(&self.world);
         let torso_up = self.links.body_pose(&self.world, self.links.torso_body).rotation * Vector3::z();

@@ -25,8 +25,9 @@ impl Adam {
     pub fn new(vars: Vec<Var>, learning_rate: f64) -> Adam {
         let vars = vars
             .into_iter()
-            .filter(|v| v.dtype() == candle_core::DType::F32)
             .map(|var| {
+                // The moments and the update are f32: a variable of another type would not train.
+                assert_eq!(var.dtype(), candle_core::DType::F32, "Adam trains f32 variables");
                 let n = var.elem_count();
                 Moments { var, first: vec![0.0; n], second: vec![0.0; n] }
             })

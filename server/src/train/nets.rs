@@ -218,11 +218,11 @@ impl ActorCritic {
         }
     }
 
-    /// z_t alone (batch, 8), as `actor_input` computes it, for the critic's input.
+    /// z_t alone (batch, 8), as `actor_input` computes it, for the critic's input: the encoder
+    /// on the newest slot's inputs only.
     pub fn latest_latent(&self, encoder_obs: &Tensor) -> Result<Tensor> {
-        let batch = encoder_obs.dim(0)?;
-        let z = self.latents(encoder_obs)?.reshape((batch, self.latent_history, self.latent_size))?;
-        z.narrow(1, self.newest_slot(), 1)?.squeeze(1)
+        let encoder = self.encoder.as_ref().expect("latents need the FAME encoder");
+        encoder.forward(&encoder_obs.narrow(1, self.newest_slot() * ENCODER_INPUT, ENCODER_INPUT)?.contiguous()?)
     }
 
     /// The action mean, Î and z_t (FAME) of the proprioceptive history `obs` and, for FAME, the

@@ -176,7 +176,8 @@ pub struct UpdateStats {
     pub expert_loss: f64,
     #[serde(default)]
     pub expert_weight: f64,
-    /// This update trained the critic alone.
+    /// This update trained the critic alone (then the actor's losses are not computed and read 0:
+    /// only the value loss is).
     #[serde(default)]
     pub critic_only: bool,
     /// Minibatch steps dropped for a non-finite gradient.
@@ -662,7 +663,10 @@ mod tests {
         let mirrored_encoder = t(&encoder_rows.iter().map(|x| encoder_mirror.apply(x)).collect());
         let action_mirror = VectorMirror::actions();
 
-        let (means, him, _) = nets.actor(&obs, Some(&encoder_obs)).unwrap();
+        let (means, him, z) = nets.actor(&obs, Some(&encoder_obs)).unwrap();
+        // The critic's side computes z_t itself, from the newest slot alone: the same z_t.
+        let z_gap = (z.unwrap() - nets.latest_latent(&encoder_obs).unwrap()).unwrap().abs().unwrap();
+        assert!(z_gap.max_all().unwrap().to_scalar::<f32>().unwrap() < 1e-6, "the critic sees another z_t");
         let side = || ActorSide {
             means: &means,
             him: &him,
