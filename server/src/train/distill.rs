@@ -576,18 +576,9 @@ mod tests {
                 loss = (loss + (symmetry * symmetry_coef).unwrap()).unwrap();
             }
             let one_graph = loss.backward().unwrap();
-            let mut compared = 0;
-            for v in nets.vars.all_vars() {
-                let (a, b) = (halves.get(v.as_tensor()), one_graph.get(v.as_tensor()));
-                let (Some(a), Some(b)) = (a, b) else {
-                    assert!(a.is_none() && b.is_none(), "a gradient on one side only");
-                    continue;
-                };
-                let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-6);
-                let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-                assert!(diff <= 1e-4 * scale, "symmetry {symmetry_coef}: gradient differs by {diff} (scale {scale})");
-                compared += 1;
-            }
+            let context = format!("symmetry {symmetry_coef}: ");
+            let compared =
+                super::super::ppo::assert_same_gradients(&halves, &one_graph, &nets.vars.all_vars(), &context);
             // Encoder, estimator, head, HIM target and prototypes (the critic and log_std get none).
             assert!(compared >= 15, "only {compared} variables carry gradient");
         }

@@ -815,15 +815,10 @@ mod tests {
         assert!(exact < 10, "the encoder sees an estimate, not the truth ({exact} exact entries)");
     }
 
-    /// The expert's labels, executed as the policy's actions (position targets only, no arm
-    /// feed-forward), stand under the full curriculum's poses and hand forces up to 45 N: the
-    /// label is realisable in the student's action space.
-    #[test]
-    fn the_experts_labels_stand_as_actions() {
-        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
-        // Without the domain randomization: with it (friction down to 0.1, the torso's centre of
-        // mass 10 cm off, pushes) the expert, which knows only the nominal model, falls about
-        // once per 13 s (3 falls in 40 s measured), and so will a student that only imitates it.
+    /// Falls and steps of 4 x 500 control steps (4 x 10 s, seeds 100-103) with the expert's labels
+    /// executed as the policy's actions, under the full curriculum's poses and hand forces up to
+    /// 45 N, without the domain randomization (see `the_experts_labels_stand_as_actions`).
+    fn expert_labels_executed(manifest: &Manifest, memoryless: bool) -> (usize, usize) {
         let config = EnvConfig {
             curriculum: CurriculumConfig { enabled: true, ..Default::default() },
             hand_forces: HandForceConfig { enabled: true, ..Default::default() },
@@ -831,11 +826,10 @@ mod tests {
             ..Default::default()
         };
         let (mut falls, mut steps) = (0, 0);
-        let start = std::time::Instant::now();
         for seed in 0..4 {
-            let mut env = StandEnv::new(&manifest, config.clone(), 100 + seed);
+            let mut env = StandEnv::new(manifest, config.clone(), 100 + seed);
             env.curriculum_ratio = 1.0;
-            env.enable_expert(false);
+            env.enable_expert(memoryless);
             for _ in 0..500 {
                 let action = env.expert_action.clone();
                 let step = env.step(&action);
@@ -845,6 +839,20 @@ mod tests {
                 }
             }
         }
+        (falls, steps)
+    }
+
+    /// The expert's labels, executed as the policy's actions (position targets only, no arm
+    /// feed-forward), stand under the full curriculum's poses and hand forces up to 45 N: the
+    /// label is realisable in the student's action space.
+    #[test]
+    fn the_experts_labels_stand_as_actions() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        // Without the domain randomization: with it (friction down to 0.1, the torso's centre of
+        // mass 10 cm off, pushes) the expert, which knows only the nominal model, falls about
+        // once per 13 s (3 falls in 40 s measured), and so will a student that only imitates it.
+        let start = std::time::Instant::now();
+        let (falls, steps) = expert_labels_executed(&manifest, false);
         eprintln!("{falls} falls in {steps} steps ({:.0} steps/s)", steps as f64 / start.elapsed().as_secs_f64());
         assert_eq!(falls, 0, "{falls} falls in 4 x 10 s");
     }
@@ -882,26 +890,7 @@ mod tests {
         assert!(memoryless < 1e-5, "the memoryless expert remembers: {memoryless} rad");
         assert!(filtering > 0.01, "the filtering expert should move on: {filtering} rad");
 
-        let config = EnvConfig {
-            curriculum: CurriculumConfig { enabled: true, ..Default::default() },
-            hand_forces: HandForceConfig { enabled: true, ..Default::default() },
-            randomize: false,
-            ..Default::default()
-        };
-        let (mut falls, mut steps) = (0, 0);
-        for seed in 0..4 {
-            let mut env = StandEnv::new(&manifest, config.clone(), 100 + seed);
-            env.curriculum_ratio = 1.0;
-            env.enable_expert(true);
-            for _ in 0..500 {
-                let action = env.expert_action.clone();
-                let step = env.step(&action);
-                steps += 1;
-                if step.done && !step.timeout {
-                    falls += 1;
-                }
-            }
-        }
+        let (falls, steps) = expert_labels_executed(&manifest, true);
         eprintln!("memoryless expert's labels: {falls} falls in {steps} steps");
         assert!(falls <= 2, "{falls} falls in 4 x 10 s");
     }

@@ -549,6 +549,32 @@ fn kl_divergence(mu_old: &Tensor, std_old: &Tensor, mu_new: &Tensor, std_new: &T
     Ok(kl.to_scalar::<f32>()? as f64)
 }
 
+/// Test helper: `a` and `b` hold gradients for the same variables (none on one side only), each
+/// equal to 1e-4 of its largest entry; returns how many variables carry one.
+#[cfg(test)]
+pub(super) fn assert_same_gradients(
+    a: &candle_core::backprop::GradStore,
+    b: &candle_core::backprop::GradStore,
+    vars: &[candle_core::Var],
+    context: &str,
+) -> usize {
+    let mut compared = 0;
+    for v in vars {
+        let (Some(x), Some(y)) = (a.get(v.as_tensor()), b.get(v.as_tensor())) else {
+            assert!(
+                a.get(v.as_tensor()).is_none() && b.get(v.as_tensor()).is_none(),
+                "{context}a gradient on one side only"
+            );
+            continue;
+        };
+        let scale = y.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-6);
+        let diff = (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff <= 1e-4 * scale, "{context}gradient differs by {diff} (scale {scale})");
+        compared += 1;
+    }
+    compared
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -701,20 +727,7 @@ mod tests {
             + (critic.symmetry_loss.as_ref().unwrap() * c.symmetry_coef).unwrap())
         .unwrap();
         let one_graph = whole.backward().unwrap();
-        let mut compared = 0;
-        for v in &vars {
-            let (Some(a), Some(b)) = (halves.get(v.as_tensor()), one_graph.get(v.as_tensor())) else {
-                assert!(
-                    halves.get(v.as_tensor()).is_none() && one_graph.get(v.as_tensor()).is_none(),
-                    "a gradient on one side only"
-                );
-                continue;
-            };
-            let scale = b.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-6);
-            let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-            assert!(diff <= 1e-4 * scale, "gradient differs by {diff} (scale {scale})");
-            compared += 1;
-        }
+        let compared = assert_same_gradients(&halves, &one_graph, &vars, "");
         // Encoder, estimator, head, HIM target, prototypes, critic, log_std: every trained variable.
         assert!(compared >= 20, "only {compared} variables carry gradient");
         assert!(critic.symmetry_loss.unwrap().to_scalar::<f32>().unwrap() > 0.0);
