@@ -302,9 +302,11 @@ fn the_distillation_config_differs_from_the_default_only_where_it_says() {
     let distill = fame::train::run::load_config(Some(&path)).unwrap();
     assert_eq!(distill.recipe, Recipe::Distill);
     assert_eq!(distill.env.encoder_forces, EncoderForces::Dynamic);
-    let mut expected = TrainConfig { recipe: Recipe::Distill, iterations: 200, ..Default::default() };
+    let mut expected =
+        TrainConfig { recipe: Recipe::Distill, iterations: 400, keep_bundles: true, ..Default::default() };
     expected.env.encoder_forces = EncoderForces::Dynamic;
     expected.env.noise.level = 0.2;
+    expected.env.curriculum.posed_start_share = 0.5;
     expected.distill.beta_decay_iterations = 60;
     assert_eq!(distill, expected);
 }

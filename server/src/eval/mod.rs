@@ -121,15 +121,40 @@ impl Protocol {
         let drawn = [force(), force()];
         let forces_n = self.fixed_forces_n.unwrap_or(drawn);
         let [lo, hi] = self.base_height_range_m;
+        let base_height_m = rng.random_range(lo..=hi);
+        // Drawn after the forces and h_cmd, so that those are drawn as for a preset.
+        let upper_body_rad = (config == CURRICULUM_POSES).then(|| curriculum_pose(&mut rng));
         TrialSpec {
             config: config.to_string(),
             trial,
             forces_n,
-            base_height_m: rng.random_range(lo..=hi),
+            base_height_m,
             force_onset_s: self.force_onset_s,
-            upper_body_rad: None,
+            upper_body_rad,
         }
     }
+}
+
+/// The pseudo-configuration whose trials each draw their own upper-body pose from the training
+/// curriculum's full range (ratio 1): a validation set of poses that are neither C1-C5 nor the
+/// held-out H1-H3, for choosing among a run's checkpoints (`fame eval --configs curriculum
+/// --seed 13`).
+pub const CURRICULUM_POSES: &str = "curriculum";
+
+/// Whether `config` names a preset or the curriculum's poses.
+pub fn is_configuration(config: &str) -> bool {
+    config == CURRICULUM_POSES || JointTables::h12().preset(config).is_some()
+}
+
+fn curriculum_pose(rng: &mut impl Rng) -> Vec<f64> {
+    let tables = JointTables::h12();
+    let model = crate::model::urdf::h12();
+    let ub = &tables.groups.upper_body;
+    let nominal = tables.upper_body_of(&tables.default_pose());
+    let lower: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.lower_rad).collect();
+    let upper: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.upper_rad).collect();
+    let kappa = crate::train::curriculum::CurriculumConfig::default().kappa;
+    crate::train::curriculum::sample_targets(1.0, kappa, &nominal, &lower, &upper, rng)
 }
 
 /// One trial's outcome (a line of `trials.jsonl`).

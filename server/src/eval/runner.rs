@@ -13,7 +13,6 @@ use serde::{Deserialize, Serialize};
 
 use super::{Protocol, TrialResult, run_trial};
 use crate::control::ControlLoop;
-use crate::model::JointTables;
 use crate::policy::PolicyBundle;
 use crate::sim::{SimConfig, Simulator};
 
@@ -204,9 +203,12 @@ fn read_done(path: &Path) -> anyhow::Result<Vec<TrialResult>> {
 
 /// Runs (or resumes) the grid controllers x configs x trials.
 pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
-    let tables = JointTables::h12();
     for c in &request.configs {
-        anyhow::ensure!(tables.preset(c).is_some(), "unknown configuration `{c}` (C1..C5, nominal)");
+        anyhow::ensure!(
+            super::is_configuration(c),
+            "unknown configuration `{c}` (C1..C5, nominal, H1..H3, {})",
+            super::CURRICULUM_POSES
+        );
     }
     let bundles = load_bundles(&request.controllers, &request.policies)?;
     std::fs::create_dir_all(&request.out)?;

@@ -26,11 +26,29 @@ pub struct CurriculumConfig {
     /// at 0.56-0.61 under the training's hand forces, so at 0.8 ρ_a never left 0 (125
     /// iterations); at 0.55 it rises while tracking holds and stops when wider poses spoil it.
     pub raise_threshold: f64,
+    /// The share of episodes whose arms start at a pose drawn from the curriculum, held until
+    /// the first retarget, instead of the nominal pose. Not in the paper (0: every episode
+    /// starts nominal). Measured on the distilled FAME: starting in C1-C5 costs it 15 points of
+    /// the protocol against moving the arms there from nominal (the paper's protocol starts
+    /// posed; `cargo run --release --example shadow_expert`).
+    pub posed_start_share: f64,
+    /// How long a posed start holds its pose before the curriculum's first retarget, s, drawn
+    /// uniformly from this range. Not in the paper: [1, 1] (one T_ub, like a nominal start);
+    /// longer holds are the protocol's and the UI's case, a pose held under a load.
+    pub posed_hold_s: [f64; 2],
 }
 
 impl Default for CurriculumConfig {
     fn default() -> Self {
-        CurriculumConfig { enabled: false, kappa: 20.0, period_s: 1.0, raise_step: 0.01, raise_threshold: 0.55 }
+        CurriculumConfig {
+            enabled: false,
+            kappa: 20.0,
+            period_s: 1.0,
+            raise_step: 0.01,
+            raise_threshold: 0.55,
+            posed_start_share: 0.0,
+            posed_hold_s: [1.0, 1.0],
+        }
     }
 }
 

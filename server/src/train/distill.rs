@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::env::VecEnv;
 use super::mirror::VectorMirror;
-use super::nets::ActorCritic;
+use super::nets::{ActorCritic, WeightAverage};
 use super::run::{IterationMetrics, RunState, TrainConfig};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,6 +53,11 @@ pub struct DistillConfig {
     /// HIM's velocity regression and swapped-prediction losses, as in PPO.
     pub estimator_coef: f64,
     pub swap_coef: f64,
+    /// Bundles export an exponential moving average of the student's weights, updated after
+    /// each iteration's gradient steps with this decay (0: off, the last weights; 0.96: about
+    /// the last 25 iterations). The student that acts and the checkpoint keep the trained
+    /// weights.
+    pub weight_average_decay: f64,
 }
 
 impl Default for DistillConfig {
@@ -70,6 +75,7 @@ impl Default for DistillConfig {
             expert_memoryless: false,
             estimator_coef: 1.0,
             swap_coef: 1.0,
+            weight_average_decay: 0.0,
         }
     }
 }
@@ -311,15 +317,15 @@ struct StepBatch<'t> {
 pub const REFILL_ITERATIONS: usize = 16;
 
 /// The distillation loop (see the module's documentation), from `state` to `config.iterations`;
-/// `after_iteration` gets each iteration's metrics (it logs them, and saves and exports at the
-/// run's checkpoint interval).
+/// `after_iteration` gets each iteration's metrics and the weight average, if one is kept (it
+/// logs them, and saves and exports at the run's checkpoint interval).
 pub fn run(
     config: &TrainConfig,
     venv: &mut VecEnv,
     nets: &ActorCritic,
     mirrors: (VectorMirror, Option<VectorMirror>),
     state: &mut RunState,
-    mut after_iteration: impl FnMut(&RunState, &IterationMetrics) -> anyhow::Result<()>,
+    mut after_iteration: impl FnMut(&RunState, &IterationMetrics, Option<&WeightAverage>) -> anyhow::Result<()>,
     progress: Option<&indicatif::ProgressBar>,
 ) -> anyhow::Result<()> {
     let d = config.distill.clone();
@@ -327,6 +333,8 @@ pub fn run(
         env.enable_expert(d.expert_memoryless);
     }
     let mut learner = Distiller::new(d.clone(), nets, mirrors.0, mirrors.1)?;
+    let mut average =
+        if d.weight_average_decay > 0.0 { Some(WeightAverage::new(&nets.vars, d.weight_average_decay)?) } else { None };
     let n = venv.len();
     let fame = nets.encoder.is_some();
     let e0 = &venv.envs[0];
@@ -437,6 +445,9 @@ pub fn run(
         for v in &mut losses {
             *v /= applied.max(1) as f64;
         }
+        if let Some(average) = average.as_mut().filter(|_| applied > 0) {
+            average.update()?;
+        }
         let nonfinite_actions: usize = venv.envs.iter().map(|e| e.nonfinite_actions).sum();
         let nonfinite_states: usize = venv.envs.iter().map(|e| e.nonfinite_states).sum();
         let samples = n * config.steps_per_env;
@@ -479,7 +490,7 @@ pub fn run(
                 metrics.env_steps_per_s
             ));
         }
-        after_iteration(state, &metrics)?;
+        after_iteration(state, &metrics, average.as_ref())?;
     }
     Ok(())
 }

@@ -294,6 +294,30 @@ impl StandEnv {
             self.sim.reset(None);
             q0.clone()
         };
+        // Episodes start at the nominal arm pose, or (a share of them) at a curriculum pose
+        // held until the first retarget after T_ub.
+        let nominal_ub = self.tables.upper_body_of(&q0);
+        let c = &self.config.curriculum;
+        let (start_ub, first_retarget_s) = if c.enabled
+            && c.posed_start_share > 0.0
+            && self.rng.random::<f64>() < c.posed_start_share
+        {
+            let ub = &self.tables.groups.upper_body;
+            let lower: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.lower_rad).collect();
+            let upper: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.upper_rad).collect();
+            let pose =
+                curriculum::sample_targets(self.curriculum_ratio, c.kappa, &nominal_ub, &lower, &upper, &mut self.rng);
+            let [lo, hi] = c.posed_hold_s;
+            (pose, if hi > lo { self.rng.random_range(lo..=hi) } else { lo })
+        } else {
+            (nominal_ub, c.period_s)
+        };
+        let mut q = q;
+        for (k, &j) in self.tables.groups.upper_body.iter().enumerate() {
+            // The randomized offset about the nominal pose carries over to the drawn one.
+            q[j] = (q[j] - q0[j] + start_ub[k])
+                .clamp(self.model.joints[j].limits.lower_rad, self.model.joints[j].limits.upper_rad);
+        }
         let yaw = self.rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
         self.sim.set_configuration(&standing_base(&self.model, &q, yaw), &q);
         let [lo, hi] = self.config.base_height_range_m;
@@ -317,10 +341,9 @@ impl StandEnv {
         self.last_estimate_n = [Vector3::zeros(); 2];
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
-        // Episodes start at the nominal arm pose; the first curriculum target comes after T_ub.
-        let period = self.config.curriculum.period_s;
-        self.upper_body = UpperBodyMotion::hold(self.tables.upper_body_of(&q0), period);
-        self.next_upper_target_s = period;
+        // The first curriculum target comes after T_ub (a posed start: after its hold).
+        self.upper_body = UpperBodyMotion::hold(start_ub, self.config.curriculum.period_s);
+        self.next_upper_target_s = first_retarget_s;
         self.hand_forces_n = [[0.0; 3]; 2];
         self.next_force_s = [0.0; 2];
         self.update_upper_body();
@@ -737,6 +760,50 @@ mod tests {
         }
         for (k, &j) in ub.iter().enumerate() {
             assert_eq!(still.command.q_target_rad[j], nominal[k]);
+        }
+    }
+
+    #[test]
+    fn a_posed_start_begins_the_episode_still_at_a_curriculum_pose() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        let curriculum = |share| CurriculumConfig { enabled: true, posed_start_share: share, ..Default::default() };
+        let config = |share| EnvConfig { randomize: false, curriculum: curriculum(share), ..Default::default() };
+        let mut env = StandEnv::new(&manifest, config(1.0), 5);
+        env.curriculum_ratio = 1.0;
+        let ub = env.tables.groups.upper_body.clone();
+        let nominal = env.tables.upper_body_of(&env.tables.default_pose());
+        let mut far = 0;
+        for _ in 0..6 {
+            env.reset();
+            let start: Vec<f64> = ub.iter().map(|&j| env.sim.state().q_rad[j]).collect();
+            // Placed where it is commanded, feet on the ground: the pelvis at a standing height.
+            for (k, &j) in ub.iter().enumerate() {
+                assert!((start[k] - env.command.q_target_rad[j]).abs() < 1e-9, "joint {j}");
+            }
+            let pelvis_z = env.sim.body_pose(0).translation.z;
+            assert!((0.95..1.1).contains(&pelvis_z), "pelvis at {pelvis_z} m");
+            let distance = start.iter().zip(&nominal).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            far += usize::from(distance > 0.3);
+            // Held until the first retarget at T_ub = 1 s (40 ticks: 0.8 s).
+            for _ in 0..40 {
+                env.step(&[0.0; 12]);
+                if env.steps == 0 {
+                    break; // fell and restarted: a new draw
+                }
+                for (k, &j) in ub.iter().enumerate() {
+                    assert_eq!(env.command.q_target_rad[j], start[k]);
+                }
+            }
+        }
+        assert!(far >= 5, "only {far} of 6 starts left the nominal pose by 0.3 rad");
+        // With the share at 0 (the paper) every episode starts at the nominal pose.
+        let mut paper = StandEnv::new(&manifest, config(0.0), 5);
+        paper.curriculum_ratio = 1.0;
+        for _ in 0..3 {
+            paper.reset();
+            for (k, &j) in ub.iter().enumerate() {
+                assert_eq!(paper.command.q_target_rad[j], nominal[k]);
+            }
         }
     }
 

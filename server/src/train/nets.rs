@@ -334,6 +334,51 @@ fn sinkhorn(scores: &Tensor) -> Result<Tensor> {
     q * batch as f64
 }
 
+/// An exponential moving average of a network's weights (Polyak averaging): the bundle a run
+/// exports can be the average of its last iterates instead of the last one, whose closed-loop
+/// level swings from one checkpoint to the next. Not checkpointed: a resumed run starts the
+/// average afresh from its weights.
+pub struct WeightAverage {
+    /// Each variable with its average, by name (a stable order).
+    entries: Vec<(String, Var, Tensor)>,
+    /// The weight of the old average per update, in [0, 1).
+    decay: f64,
+}
+
+impl WeightAverage {
+    pub fn new(vars: &VarMap, decay: f64) -> Result<WeightAverage> {
+        let data = vars.data().lock().expect("var map");
+        let mut entries: Vec<(String, Var, Tensor)> = data
+            .iter()
+            .map(|(name, var)| Ok((name.clone(), var.clone(), var.as_tensor().copy()?)))
+            .collect::<Result<_>>()?;
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(WeightAverage { entries, decay: decay.clamp(0.0, 0.999_999) })
+    }
+
+    /// average <- decay · average + (1 − decay) · weights.
+    pub fn update(&mut self) -> Result<()> {
+        for (_, var, average) in &mut self.entries {
+            *average = ((&*average * self.decay)? + (var.as_tensor() * (1.0 - self.decay))?)?;
+        }
+        Ok(())
+    }
+
+    /// Runs `f` with the averaged weights in the network, then puts the trained ones back.
+    pub fn with_averaged<R>(&self, f: impl FnOnce() -> anyhow::Result<R>) -> anyhow::Result<R> {
+        let mut trained = Vec::with_capacity(self.entries.len());
+        for (_, var, average) in &self.entries {
+            trained.push(var.as_tensor().copy()?);
+            var.set(average)?;
+        }
+        let result = f();
+        for ((_, var, _), weights) in self.entries.iter().zip(&trained) {
+            var.set(weights)?;
+        }
+        result
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -403,5 +448,30 @@ mod tests {
         let none = Tensor::zeros(64, DType::F32, &device).unwrap();
         let him = nets.him(&obs).unwrap();
         assert_eq!(nets.swap_loss(&him, &next, &none).unwrap().to_scalar::<f32>().unwrap(), 0.0);
+    }
+}
+
+#[cfg(test)]
+mod weight_average_tests {
+    use super::*;
+
+    #[test]
+    fn the_average_follows_the_weights_and_is_swapped_in_only_inside() {
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &Device::Cpu);
+        let w = vb.get_with_hints((2, 2), "w", candle_nn::init::Init::Const(1.0)).unwrap();
+        let var = vars.data().lock().unwrap().get("w").unwrap().clone();
+        let mut average = WeightAverage::new(&vars, 0.75).unwrap();
+        let read = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // Trained to 5, then to 9: 0.75 * 1 + 0.25 * 5 = 2, then 0.75 * 2 + 0.25 * 9 = 3.75.
+        var.set(&Tensor::full(5.0f32, (2, 2), &Device::Cpu).unwrap()).unwrap();
+        average.update().unwrap();
+        var.set(&Tensor::full(9.0f32, (2, 2), &Device::Cpu).unwrap()).unwrap();
+        average.update().unwrap();
+        let inside = average.with_averaged(|| Ok(read(var.as_tensor()))).unwrap();
+        assert!(inside.iter().all(|v| (v - 3.75).abs() < 1e-6), "{inside:?}");
+        // The trained weights are back after it (the tensor a module holds sees them too).
+        assert_eq!(read(var.as_tensor()), vec![9.0; 4]);
+        assert_eq!(read(&w), vec![9.0; 4]);
     }
 }

@@ -30,6 +30,10 @@ pub struct TrainConfig {
     /// Environment threads; 0 = all cores.
     pub threads: usize,
     pub checkpoint_every: usize,
+    /// Also keep every checkpoint's bundle, in `bundles/iteration-NNNNN/`, for choosing among
+    /// them on a validation set afterwards (a distilled student's closed-loop level moves from
+    /// one checkpoint to the next far more than its loss says).
+    pub keep_bundles: bool,
     pub history_order: HistoryOrder,
     /// FAME: the scale of the hand forces in the encoder's input (written to the manifest).
     /// Not in the paper: 0.05 per N brings the evaluation's forces (up to 41 N) to the joint
@@ -64,6 +68,7 @@ impl Default for TrainConfig {
             seed: 1,
             threads: 0,
             checkpoint_every: 25,
+            keep_bundles: false,
             history_order: HistoryOrder::NewestFirst,
             encoder_force_scale: 0.05,
             init_from: None,
@@ -362,10 +367,10 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
             &nets,
             mirrors(&manifest),
             &mut state,
-            |state, metrics| {
+            |state, metrics, average| {
                 writeln!(metrics_file, "{}", serde_json::to_string(metrics)?)?;
                 metrics_file.flush()?;
-                checkpoint_if_due(&nets, state, config, &manifest, out, threads)
+                checkpoint_if_due(&nets, state, config, &manifest, out, threads, average)
             },
             bar.as_ref(),
         )?;
@@ -458,7 +463,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
                 metrics.env_steps_per_s
             ));
         }
-        checkpoint_if_due(&nets, &state, config, &manifest, out, threads)?;
+        checkpoint_if_due(&nets, &state, config, &manifest, out, threads, None)?;
     }
     if let Some(bar) = bar {
         bar.finish();
@@ -471,7 +476,8 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     Ok(())
 }
 
-/// At the checkpoint interval and at the last iteration: the checkpoint, the bundle and the curve.
+/// At the checkpoint interval and at the last iteration: the checkpoint (the trained weights),
+/// the bundle (the weight average's, when one is kept) and the curve.
 fn checkpoint_if_due(
     nets: &ActorCritic,
     state: &RunState,
@@ -479,6 +485,7 @@ fn checkpoint_if_due(
     manifest: &Manifest,
     out: &Path,
     threads: usize,
+    average: Option<&super::nets::WeightAverage>,
 ) -> anyhow::Result<()> {
     if !(state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations) {
         return Ok(());
@@ -493,8 +500,19 @@ fn checkpoint_if_due(
         "machine": format!("{} cores", threads),
         // Iterations, env-steps and wall time count from the start of that run.
         "started_from": config.init_from.as_ref().map(|p| p.display().to_string()),
+        "weights": if average.is_some() { "moving average" } else { "last" },
     });
-    export_bundle(nets, manifest, &out.join("bundle"), notes)?;
+    let export = || -> anyhow::Result<()> {
+        if config.keep_bundles {
+            let kept = out.join("bundles").join(format!("iteration-{:05}", state.iteration));
+            export_bundle(nets, manifest, &kept, notes.clone())?;
+        }
+        export_bundle(nets, manifest, &out.join("bundle"), notes.clone())
+    };
+    match average {
+        Some(average) => average.with_averaged(export)?,
+        None => export()?,
+    }
     if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
         eprintln!("curve skipped: {e}");
     }
