@@ -16,6 +16,7 @@ use fame::eval::{Protocol, run_trial_observed};
 use fame::model::JointTables;
 use fame::policy::PolicyBundle;
 use fame::sim::{SimConfig, Simulator};
+use fame::train::env::command_as_action;
 
 const WINDOWS_S: [f64; 6] = [0.0, 0.5, 1.0, 1.5, 2.0, 3.0];
 
@@ -27,7 +28,6 @@ fn main() -> anyhow::Result<()> {
     let model = fame::model::urdf::h12();
 
     let bundle = PolicyBundle::load(std::path::Path::new(dir)).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let scale: Vec<f64> = (0..12).map(|j| bundle.manifest.action.scale.at(j)).collect();
     let mut control =
         fame::control::ControlLoop::with_bundles(&[("student".into(), dir.into())]).map_err(|e| anyhow::anyhow!(e))?;
     // Variations for a diagnosis: FAME_CONFIGS=C1,C3  FAME_ZERO_FORCES=1  FAME_ONSET_S=2
@@ -61,44 +61,30 @@ fn main() -> anyhow::Result<()> {
             let mut errors: Vec<(f64, Vec<f64>)> = Vec::new();
             let result = run_trial_observed(&mut sim, &mut control, "student", &spec, &protocol, &mut |view| {
                 let s = view.state;
-                let sensors = Sensors {
-                    q_rad: &s.q_rad,
-                    dq_radps: &s.dq_radps,
-                    tau_nm: &s.tau_measured_nm,
-                    imu: &s.imu,
-                    true_hand_forces_world_n: Some(s.hand_forces_world_n),
+                let input = TickInput {
+                    sensors: Sensors::from_sim_state(s),
+                    targets: view.targets,
+                    hand_forces_world_n: s.hand_forces_world_n,
                 };
-                let targets = Targets {
-                    upper_body_rad: view.targets.upper_body_rad.clone(),
-                    base_height_m: view.targets.base_height_m,
-                    velocity_command: [0.0; 3],
-                };
-                let input = TickInput { sensors, targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
                 let Ok(out) = expert.tick(&input) else { return };
-                let c = &out.command;
+                let label = command_as_action(&out.command, tables, &bundle.manifest);
                 let action = &view.report.output.action;
                 if action.len() < 12 {
                     return;
                 }
-                let e: Vec<f64> = (0..12)
-                    .map(|j| {
-                        let label = (c.q_target_rad[j] + c.tau_ff_nm[j] / c.kp[j] - tables.joints[j].default) / scale[j];
-                        (action[j] as f64 - label).powi(2)
-                    })
-                    .collect();
+                let e: Vec<f64> = action.iter().zip(&label).map(|(a, l)| ((a - l) as f64).powi(2)).collect();
                 let t = view.sim.time_s();
                 if trace.as_deref() == Some(config) && trial < 2 && ((t * 50.0).round() as usize).is_multiple_of(5) && t < 2.5 {
-                    let label = |j: usize| (c.q_target_rad[j] + c.tau_ff_nm[j] / c.kp[j] - tables.joints[j].default) / scale[j];
                     println!(
                         "    t {t:.2} h {:.3} hcmd {:.2} knee a {:+.2} label {:+.2}  hip-p a {:+.2} label {:+.2}  ankle-p a {:+.2} label {:+.2}",
                         s.base_pose.translation.z,
                         view.targets.base_height_m,
                         action[3],
-                        label(3),
+                        label[3],
                         action[1],
-                        label(1),
+                        label[1],
                         action[4],
-                        label(4)
+                        label[4]
                     );
                 }
                 errors.push((t, e));

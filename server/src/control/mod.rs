@@ -73,6 +73,17 @@ impl<'a> Sensors<'a> {
             true_hand_forces_world_n: state.true_hand_forces_world_n,
         }
     }
+
+    /// A simulator state's sensors, exact, with the true hand forces (training, diagnostics).
+    pub fn from_sim_state(state: &'a crate::sim::SimState) -> Sensors<'a> {
+        Sensors {
+            q_rad: &state.q_rad,
+            dq_radps: &state.dq_radps,
+            tau_nm: &state.tau_measured_nm,
+            imu: &state.imu,
+            true_hand_forces_world_n: Some(state.hand_forces_world_n),
+        }
+    }
 }
 
 /// What a controller sees each tick.

@@ -147,14 +147,8 @@ pub fn is_configuration(config: &str) -> bool {
 }
 
 fn curriculum_pose(rng: &mut impl Rng) -> Vec<f64> {
-    let tables = JointTables::h12();
-    let model = crate::model::urdf::h12();
-    let ub = &tables.groups.upper_body;
-    let nominal = tables.upper_body_of(&tables.default_pose());
-    let lower: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.lower_rad).collect();
-    let upper: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.upper_rad).collect();
-    let kappa = crate::train::curriculum::CurriculumConfig::default().kappa;
-    crate::train::curriculum::sample_targets(1.0, kappa, &nominal, &lower, &upper, rng)
+    use crate::train::curriculum::{CurriculumConfig, sample_upper_body};
+    sample_upper_body(1.0, CurriculumConfig::default().kappa, crate::model::urdf::h12(), JointTables::h12(), rng)
 }
 
 /// One trial's outcome (a line of `trials.jsonl`).
@@ -262,4 +256,31 @@ pub fn run_trial_observed(
         fell_back,
         final_base_height_m: Some(sim.body_pose(0).translation.z),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The curriculum's pseudo-configuration: each trial its own pose, within the joint limits,
+    /// the same for the same trial; forces and h_cmd drawn as for a preset of that name would be.
+    #[test]
+    fn curriculum_trials_draw_their_own_pose_within_the_limits() {
+        let protocol = Protocol::default();
+        let model = crate::model::urdf::h12();
+        let ub = &JointTables::h12().groups.upper_body;
+        let poses: Vec<Vec<f64>> =
+            (0..20).map(|k| protocol.trial(CURRICULUM_POSES, k).upper_body_rad.expect("a pose per trial")).collect();
+        for pose in &poses {
+            assert_eq!(pose.len(), ub.len());
+            for (q, &j) in pose.iter().zip(ub) {
+                let limits = &model.joints[j].limits;
+                assert!((limits.lower_rad..=limits.upper_rad).contains(q), "joint {j} at {q}");
+            }
+        }
+        assert_ne!(poses[0], poses[1]);
+        assert_eq!(protocol.trial(CURRICULUM_POSES, 3).upper_body_rad.unwrap(), poses[3]);
+        assert!(protocol.trial("C1", 0).upper_body_rad.is_none());
+        assert!(is_configuration(CURRICULUM_POSES) && is_configuration("C3") && !is_configuration("C9"));
+    }
 }

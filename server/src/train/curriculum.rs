@@ -82,6 +82,21 @@ pub fn sample_targets(
         .collect()
 }
 
+/// [`sample_targets`] for the H12's upper body: about its nominal pose, within its joint limits.
+pub fn sample_upper_body(
+    ratio: f64,
+    kappa: f64,
+    model: &crate::model::RobotModel,
+    tables: &crate::model::JointTables,
+    rng: &mut impl Rng,
+) -> Vec<f64> {
+    let ub = &tables.groups.upper_body;
+    let nominal = tables.upper_body_of(&tables.default_pose());
+    let lower: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.lower_rad).collect();
+    let upper: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.upper_rad).collect();
+    sample_targets(ratio, kappa, &nominal, &lower, &upper, rng)
+}
+
 /// The ratio's raise rule, applied once per training iteration.
 pub fn next_ratio(ratio: f64, mean_height_reward: f64, config: &CurriculumConfig) -> f64 {
     if config.enabled && mean_height_reward > config.raise_threshold {

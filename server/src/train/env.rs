@@ -302,11 +302,8 @@ impl StandEnv {
             && c.posed_start_share > 0.0
             && self.rng.random::<f64>() < c.posed_start_share
         {
-            let ub = &self.tables.groups.upper_body;
-            let lower: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.lower_rad).collect();
-            let upper: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.upper_rad).collect();
             let pose =
-                curriculum::sample_targets(self.curriculum_ratio, c.kappa, &nominal_ub, &lower, &upper, &mut self.rng);
+                curriculum::sample_upper_body(self.curriculum_ratio, c.kappa, &self.model, &self.tables, &mut self.rng);
             let [lo, hi] = c.posed_hold_s;
             (pose, if hi > lo { self.rng.random_range(lo..=hi) } else { lo })
         } else {
@@ -356,12 +353,13 @@ impl StandEnv {
         let c = &self.config.curriculum;
         if c.enabled {
             if t >= self.next_upper_target_s - 1e-9 {
-                let ub = &self.tables.groups.upper_body;
-                let q0 = self.tables.upper_body_of(&self.tables.default_pose());
-                let lower: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.lower_rad).collect();
-                let upper: Vec<f64> = ub.iter().map(|&j| self.model.joints[j].limits.upper_rad).collect();
-                let target =
-                    curriculum::sample_targets(self.curriculum_ratio, c.kappa, &q0, &lower, &upper, &mut self.rng);
+                let target = curriculum::sample_upper_body(
+                    self.curriculum_ratio,
+                    c.kappa,
+                    &self.model,
+                    &self.tables,
+                    &mut self.rng,
+                );
                 self.upper_body.retarget(t, target);
                 self.next_upper_target_s += c.period_s;
             }
@@ -484,20 +482,13 @@ impl StandEnv {
             base_height_m: self.base_height_command_m,
             velocity_command: [0.0; 3],
         };
-        let input =
-            TickInput { sensors: sim_sensors(s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
-        let clip = self.manifest.action.clip.unwrap_or(f64::INFINITY);
-        let scale = &self.manifest.action.scale;
+        let input = TickInput {
+            sensors: crate::control::Sensors::from_sim_state(s),
+            targets: &targets,
+            hand_forces_world_n: s.hand_forces_world_n,
+        };
         match expert.tick(&input) {
-            Ok(out) => {
-                let c = &out.command;
-                self.expert_action = (0..12)
-                    .map(|j| {
-                        let target = c.q_target_rad[j] + c.tau_ff_nm[j] / c.kp[j];
-                        ((target - self.tables.joints[j].default) / scale.at(j)).clamp(-clip, clip) as f32
-                    })
-                    .collect();
-            }
+            Ok(out) => self.expert_action = command_as_action(&out.command, &self.tables, &self.manifest),
             // force_balance does not fail; should it, the student is told to hold its last action.
             Err(_) => self.expert_action = self.action.iter().map(|a| *a as f32).collect(),
         }
@@ -678,16 +669,17 @@ impl VecEnv {
     }
 }
 
-/// The simulator's sensors as the control side reads them, with the true hand forces (the
-/// expert is privileged), without copying the state.
-fn sim_sensors(s: &crate::sim::SimState) -> crate::control::Sensors<'_> {
-    crate::control::Sensors {
-        q_rad: &s.q_rad,
-        dq_radps: &s.dq_radps,
-        tau_nm: &s.tau_measured_nm,
-        imu: &s.imu,
-        true_hand_forces_world_n: Some(s.hand_forces_world_n),
-    }
+/// A leg command (position targets with feed-forward, at the policy's gains) as the policy's
+/// raw action: each target offset by the feed-forward torque over the stiffness, so that the PD
+/// torque is the same (`q* + tau_ff / kp`), then scaled and clipped as the manifest says.
+pub fn command_as_action(command: &JointCommand, tables: &JointTables, manifest: &Manifest) -> Vec<f32> {
+    let clip = manifest.action.clip.unwrap_or(f64::INFINITY);
+    (0..12)
+        .map(|j| {
+            let target = command.q_target_rad[j] + command.tau_ff_nm[j] / command.kp[j];
+            ((target - tables.joints[j].default) / manifest.action.scale.at(j)).clamp(-clip, clip) as f32
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -944,8 +936,11 @@ mod tests {
         let commands = |memoryless: bool| {
             let config = crate::control::force_balance::ForceBalanceConfig { memoryless, ..Default::default() };
             let mut expert = ForceBalanceController::new(&env.model, &env.tables).with_config(config);
-            let input =
-                TickInput { sensors: sim_sensors(&s), targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
+            let input = TickInput {
+                sensors: crate::control::Sensors::from_sim_state(&s),
+                targets: &targets,
+                hand_forces_world_n: s.hand_forces_world_n,
+            };
             let out: Vec<Vec<f64>> = (0..10).map(|_| expert.tick(&input).unwrap().command.q_target_rad).collect();
             out[0].iter().zip(&out[9]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
         };
