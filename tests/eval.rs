@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use fame::control::ControlLoop;
-use fame::eval::report::{paper_success_pct, wilson_95};
+use fame::eval::report::{by_height, markdown, paper_success_pct, wilson_95};
 use fame::eval::runner::{EvalRequest, run};
-use fame::eval::{Protocol, TrialSpec, run_trial};
+use fame::eval::{Protocol, TrialResult, TrialSpec, run_trial};
 use fame::model::{JointTables, urdf};
 use fame::policy::Variant;
 use fame::sim::{SimConfig, Simulator};
@@ -133,6 +133,45 @@ fn report_statistics() {
     assert_eq!(paper_success_pct(Variant::BaseCurr, "mean"), Some(51.40));
     assert_eq!(paper_success_pct(Variant::Base, "C1"), Some(0.0));
     assert_eq!(paper_success_pct(Variant::Base, "nominal"), None);
+}
+
+/// The by-height table pools the configurations asked for, bins h_cmd by 5 cm (a height on an
+/// edge in the band above it), and counts a fallback as a failure, as the main table does.
+#[test]
+fn success_by_commanded_height_is_binned_per_5_cm() {
+    let trial = |config: &str, h: f64, success: bool, fell_back: bool| TrialResult {
+        controller: "p".into(),
+        spec: TrialSpec {
+            config: config.into(),
+            trial: 0,
+            forces_n: [[0.0; 3]; 2],
+            base_height_m: h,
+            force_onset_s: 0.0,
+            upper_body_rad: None,
+        },
+        success,
+        time_of_fall_s: (!success).then_some(2.0),
+        fall_reason: None,
+        sim_time_s: 10.0,
+        fell_back,
+        final_base_height_m: None,
+    };
+    let results = vec![
+        trial("C1", 0.71, false, false),
+        trial("C2", 0.74, true, false),
+        trial("C1", 0.75, true, false),
+        trial("C1", 0.93, true, false),
+        trial("C2", 0.99, true, true),
+        trial("C3", 0.72, true, false),
+    ];
+    let configs = vec!["C1".to_string(), "C2".to_string()];
+    let bands = by_height(&results, "p", &configs);
+    let edges: Vec<i64> = bands.iter().map(|b| (b.0 * 100.0).round() as i64).collect();
+    assert_eq!(edges, [70, 75, 90, 95]);
+    assert_eq!(bands.iter().map(|b| (b.1, b.2)).collect::<Vec<_>>(), [(1, 2), (1, 1), (1, 1), (0, 1)]);
+    let md = markdown(&results, &[("p".into(), None)], &configs, "t", None);
+    assert!(md.contains("| 0.70–0.75 | 50 (2) |"), "{md}");
+    assert!(md.contains("| 0.95–1.00 | 0 (1) |"), "{md}");
 }
 
 /// CI's small protocol through the real command: tables, CSV, JSON lines and figures appear.

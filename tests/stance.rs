@@ -2,6 +2,7 @@
 //! foot's offset from the default pose's placement relative to the pelvis after 10 s, the pelvis's
 //! RMS velocity, the feet's travel. The expert `force_balance` stands as people expect; the
 //! paper-recipe FAME bundle (PPO from scratch) stands in a lunge and steps, and the probe says so.
+//! And the UI's "hold 5 kg" demo under a distilled FAME.
 
 use std::path::PathBuf;
 
@@ -43,4 +44,37 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
     assert!(q.foot_offset_m.iter().all(|d| *d > 0.15), "{:?}", q.foot_offset_m);
     assert!(q.foot_travel_m.iter().all(|d| *d > 0.5), "{:?}", q.foot_travel_m);
     assert!(q.pelvis_velocity_rms_mps > 0.1, "{}", q.pelvis_velocity_rms_mps);
+}
+
+/// The UI's demo (issue 17), 30 s at h_cmd 1.0 fed the dynamic estimate as deployed, under the
+/// FAME distilled with hand forces to 55 N (README, "Hand forces to 55 N"; not the default): it
+/// holds 5 kg (49 N) in both hands at C1 and in the left hand at C5. (With 5 kg in C5's right,
+/// full-reach hand it falls at 1.5 s; the shipped FAME, trained to 45 N, falls in all three.)
+#[test]
+fn fame_trained_to_55_n_holds_5_kg_in_the_hands_for_30_s() {
+    use fame::control::ControlLoop;
+    use fame::eval::{TrialSpec, run_trial};
+    use fame::model::STANDARD_GRAVITY_MPS2;
+    use fame::sim::{SimConfig, Simulator};
+
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("results/train-fame-distill-55n-seed2/bundle");
+    let mut control = ControlLoop::with_bundles(&[("fame_55n".to_string(), dir)]).unwrap();
+    let protocol = Protocol { horizon_s: 30.0, ..Protocol::default() };
+    let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
+    for (label, config, forces_n) in
+        [("C1, 5 kg in both hands", "C1", [load, load]), ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]])]
+    {
+        let spec = TrialSpec {
+            config: config.into(),
+            trial: 0,
+            forces_n,
+            base_height_m: 1.0,
+            force_onset_s: 0.0,
+            upper_body_rad: None,
+        };
+        let mut sim = Simulator::h12(SimConfig::default()).unwrap();
+        let result = run_trial(&mut sim, &mut control, "fame_55n", &spec, &protocol).unwrap();
+        eprintln!("{label}: {result:?}");
+        assert!(result.success, "{label}: fell at {:?} s ({:?})", result.time_of_fall_s, result.fall_reason);
+    }
 }

@@ -147,8 +147,15 @@ pub fn is_configuration(config: &str) -> bool {
 }
 
 fn curriculum_pose(rng: &mut impl Rng) -> Vec<f64> {
-    use crate::train::curriculum::{CurriculumConfig, sample_upper_body};
-    sample_upper_body(1.0, CurriculumConfig::default().kappa, crate::model::urdf::h12(), JointTables::h12(), rng)
+    use crate::train::curriculum::{CurriculumConfig, PoseDraw, sample_upper_body};
+    sample_upper_body(
+        1.0,
+        CurriculumConfig::default().kappa,
+        PoseDraw::PerJoint,
+        crate::model::urdf::h12(),
+        JointTables::h12(),
+        rng,
+    )
 }
 
 /// One trial's outcome (a line of `trials.jsonl`).

@@ -163,6 +163,59 @@ pub fn markdown(
         s += &tracking.join("; ");
         s += ".\n";
     }
+    s += &by_height_markdown(results, &names, configs);
+    s
+}
+
+/// Width of a commanded-height band in the by-height table, m.
+const HEIGHT_BAND_M: f64 = 0.05;
+
+/// Success per 5 cm band of the commanded height h_cmd, all configurations given pooled:
+/// (band's lower edge in m, successes, trials) per controller, bands in ascending order. Where a
+/// policy fails is mostly how deep it squats (the distilled FAME: 40 % below 0.75 m, 91 % from
+/// 0.9 m), which the per-configuration table hides.
+pub fn by_height(results: &[TrialResult], controller: &str, configs: &[String]) -> Vec<(f64, usize, usize)> {
+    let mut bands: BTreeMap<i64, (usize, usize)> = BTreeMap::new();
+    for r in results.iter().filter(|r| r.controller == controller && configs.contains(&r.spec.config)) {
+        // A small epsilon keeps a height on a band's edge (0.75 m) in the band above it.
+        let band = ((r.spec.base_height_m + 1e-9) / HEIGHT_BAND_M).floor() as i64;
+        let cell = bands.entry(band).or_default();
+        cell.0 += usize::from(r.success && !r.fell_back);
+        cell.1 += 1;
+    }
+    bands.into_iter().map(|(band, (s, n))| (band as f64 * HEIGHT_BAND_M, s, n)).collect()
+}
+
+/// The by-height table in markdown (empty when no trial is in it).
+fn by_height_markdown(results: &[TrialResult], controllers: &[String], configs: &[String]) -> String {
+    let columns: Vec<Vec<(f64, usize, usize)>> = controllers.iter().map(|c| by_height(results, c, configs)).collect();
+    let mut edges: Vec<f64> = columns.iter().flatten().map(|b| b.0).collect();
+    edges.sort_by(f64::total_cmp);
+    edges.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+    if edges.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\nSuccess (%) by commanded height h_cmd, all configurations pooled (trials in brackets):\n\n| h_cmd (m) |",
+    );
+    for c in controllers {
+        let _ = write!(s, " {c} |");
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(controllers.len());
+    s += "\n";
+    for edge in edges {
+        let _ = write!(s, "| {edge:.2}–{:.2} |", edge + HEIGHT_BAND_M);
+        for column in &columns {
+            match column.iter().find(|b| (b.0 - edge).abs() < 1e-9) {
+                Some(&(_, ok, n)) => {
+                    let _ = write!(s, " {:.0} ({n}) |", 100.0 * ok as f64 / n as f64);
+                }
+                None => s += " |",
+            }
+        }
+        s += "\n";
+    }
     s
 }
 

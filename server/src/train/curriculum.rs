@@ -36,6 +36,25 @@ pub struct CurriculumConfig {
     /// uniformly from this range. Not in the paper: [1, 1] (one T_ub, like a nominal start);
     /// longer holds are the protocol's and the UI's case, a pose held under a load.
     pub posed_hold_s: [f64; 2],
+    /// How a posed start's pose is drawn: `per_joint` as the curriculum's retargets (the paper's
+    /// a_j ~ U(0, ρ') per joint), or `shared` (a_j = ρ' for every joint). Not in the paper:
+    /// `per_joint`. Per joint, the joints' excursions average 1/8 of the way to their limits and
+    /// are independent, so a pose with several joints far out at once (C2-C4: shoulders and
+    /// elbows at 0.3-0.8 of their ranges) is all but never drawn; measured, the distilled FAME
+    /// squats to 0.7 m at curriculum poses (83 %) and at H1-H3 (100 %) but at none of C2-C4
+    /// (0 of 20 each, no forces). `shared` moves the joints together (1/4 on average).
+    pub posed_start_draw: PoseDraw,
+}
+
+/// How the joints' ranges a_j of an upper-body draw relate (see [`CurriculumConfig::posed_start_draw`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseDraw {
+    /// a_j ~ U(0, ρ') independently per joint [paper].
+    #[default]
+    PerJoint,
+    /// a_j = ρ' for every joint: the joints move out together.
+    Shared,
 }
 
 impl Default for CurriculumConfig {
@@ -48,6 +67,7 @@ impl Default for CurriculumConfig {
             raise_threshold: 0.55,
             posed_start_share: 0.0,
             posed_hold_s: [1.0, 1.0],
+            posed_start_draw: PoseDraw::PerJoint,
         }
     }
 }
@@ -66,6 +86,7 @@ pub fn sample_ratio(ratio: f64, u: f64, kappa: f64) -> f64 {
 pub fn sample_targets(
     ratio: f64,
     kappa: f64,
+    draw: PoseDraw,
     q0: &[f64],
     lower: &[f64],
     upper: &[f64],
@@ -75,7 +96,11 @@ pub fn sample_targets(
     q0.iter()
         .zip(lower.iter().zip(upper))
         .map(|(&q, (&lo, &hi))| {
-            let a = if r > 0.0 { rng.random_range(0.0..=r) } else { 0.0 };
+            let a = match draw {
+                PoseDraw::PerJoint if r > 0.0 => rng.random_range(0.0..=r),
+                PoseDraw::PerJoint => 0.0,
+                PoseDraw::Shared => r,
+            };
             let (from, to) = (q - a * (q - lo), q + a * (hi - q));
             if to > from { rng.random_range(from..=to) } else { q }
         })
@@ -86,6 +111,7 @@ pub fn sample_targets(
 pub fn sample_upper_body(
     ratio: f64,
     kappa: f64,
+    draw: PoseDraw,
     model: &crate::model::RobotModel,
     tables: &crate::model::JointTables,
     rng: &mut impl Rng,
@@ -94,7 +120,7 @@ pub fn sample_upper_body(
     let nominal = tables.upper_body_of(&tables.default_pose());
     let lower: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.lower_rad).collect();
     let upper: Vec<f64> = ub.iter().map(|&j| model.joints[j].limits.upper_rad).collect();
-    sample_targets(ratio, kappa, &nominal, &lower, &upper, rng)
+    sample_targets(ratio, kappa, draw, &nominal, &lower, &upper, rng)
 }
 
 /// The ratio's raise rule, applied once per training iteration.
@@ -198,7 +224,7 @@ mod tests {
         let spread = |ratio: f64, rng: &mut rand::rngs::StdRng| {
             let mut worst = 0.0f64;
             for _ in 0..5000 {
-                let t = sample_targets(ratio, 20.0, &q0, &lo, &hi, rng);
+                let t = sample_targets(ratio, 20.0, PoseDraw::PerJoint, &q0, &lo, &hi, rng);
                 for j in 0..2 {
                     assert!(t[j] >= lo[j] - 1e-12 && t[j] <= hi[j] + 1e-12);
                     worst = worst.max((t[j] - q0[j]).abs());
@@ -206,9 +232,38 @@ mod tests {
             }
             worst
         };
-        assert_eq!(sample_targets(0.0, 20.0, &q0, &lo, &hi, &mut rng).len(), 2);
+        assert_eq!(sample_targets(0.0, 20.0, PoseDraw::PerJoint, &q0, &lo, &hi, &mut rng).len(), 2);
         let (narrow, wide) = (spread(0.0, &mut rng), spread(1.0, &mut rng));
         assert!(narrow < 1.0 && wide > 1.8, "{narrow} {wide}");
+    }
+
+    /// The mean excursion toward a limit, as a fraction of the way there, is a_j / 2 for either
+    /// draw: 1/8 per joint (a_j ~ U(0, ρ'), ρ' ~ U(0, 1) at the full ratio), 1/4 shared; and a
+    /// shared draw moves the joints together.
+    #[test]
+    fn a_shared_draw_moves_the_joints_out_together() {
+        let (q0, lo, hi) = (vec![0.0, 0.5, 0.0], vec![-1.0, -2.0, -0.5], vec![2.0, 1.0, 0.5]);
+        let fraction = |t: &[f64], j: usize| {
+            if t[j] >= q0[j] { (t[j] - q0[j]) / (hi[j] - q0[j]) } else { (q0[j] - t[j]) / (q0[j] - lo[j]) }
+        };
+        for (draw, expected_mean) in [(PoseDraw::PerJoint, 0.125), (PoseDraw::Shared, 0.25)] {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+            let n = 20_000;
+            let (mut sum, mut all_far) = (0.0, 0usize);
+            for _ in 0..n {
+                let t = sample_targets(1.0, 20.0, draw, &q0, &lo, &hi, &mut rng);
+                let f: Vec<f64> = (0..3).map(|j| fraction(&t, j)).collect();
+                assert!(f.iter().all(|&x| (0.0..=1.0 + 1e-12).contains(&x)));
+                sum += f.iter().sum::<f64>() / 3.0;
+                all_far += usize::from(f.iter().all(|&x| x > 0.4));
+            }
+            let mean = sum / n as f64;
+            assert!((mean - expected_mean).abs() < 0.005, "{draw:?}: mean excursion {mean}");
+            // All three joints beyond 0.4 of their ranges at once: per joint 0.2 %, shared 5.2 %.
+            let share = all_far as f64 / n as f64;
+            let expected = if draw == PoseDraw::Shared { 0.052 } else { 0.002 };
+            assert!((share - expected).abs() < 0.4 * expected, "{draw:?}: {share} against {expected}");
+        }
     }
 
     #[test]

@@ -298,17 +298,21 @@ impl StandEnv {
         // held until the first retarget after T_ub.
         let nominal_ub = self.tables.upper_body_of(&q0);
         let c = &self.config.curriculum;
-        let (start_ub, first_retarget_s) = if c.enabled
-            && c.posed_start_share > 0.0
-            && self.rng.random::<f64>() < c.posed_start_share
-        {
-            let pose =
-                curriculum::sample_upper_body(self.curriculum_ratio, c.kappa, &self.model, &self.tables, &mut self.rng);
-            let [lo, hi] = c.posed_hold_s;
-            (pose, if hi > lo { self.rng.random_range(lo..=hi) } else { lo })
-        } else {
-            (nominal_ub, c.period_s)
-        };
+        let (start_ub, first_retarget_s) =
+            if c.enabled && c.posed_start_share > 0.0 && self.rng.random::<f64>() < c.posed_start_share {
+                let pose = curriculum::sample_upper_body(
+                    self.curriculum_ratio,
+                    c.kappa,
+                    c.posed_start_draw,
+                    &self.model,
+                    &self.tables,
+                    &mut self.rng,
+                );
+                let [lo, hi] = c.posed_hold_s;
+                (pose, if hi > lo { self.rng.random_range(lo..=hi) } else { lo })
+            } else {
+                (nominal_ub, c.period_s)
+            };
         let mut q = q;
         for (k, &j) in self.tables.groups.upper_body.iter().enumerate() {
             // The randomized offset about the nominal pose carries over to the drawn one.
@@ -356,6 +360,7 @@ impl StandEnv {
                 let target = curriculum::sample_upper_body(
                     self.curriculum_ratio,
                     c.kappa,
+                    curriculum::PoseDraw::PerJoint,
                     &self.model,
                     &self.tables,
                     &mut self.rng,
