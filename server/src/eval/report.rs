@@ -172,8 +172,8 @@ const HEIGHT_BAND_M: f64 = 0.05;
 
 /// Success per 5 cm band of the commanded height h_cmd, all configurations given pooled:
 /// (band's lower edge in m, successes, trials) per controller, bands in ascending order. Where a
-/// policy fails is mostly how deep it squats (the distilled FAME: 40 % below 0.75 m, 91 % from
-/// 0.9 m), which the per-configuration table hides.
+/// policy fails is mostly how deep it squats (the distilled FAME: 40 % below 0.75 m, 91 % at
+/// 0.90-0.95 m), which the per-configuration table hides.
 pub fn by_height(results: &[TrialResult], controller: &str, configs: &[String]) -> Vec<(f64, usize, usize)> {
     let mut bands: BTreeMap<i64, (usize, usize)> = BTreeMap::new();
     for r in results.iter().filter(|r| r.controller == controller && configs.contains(&r.spec.config)) {
