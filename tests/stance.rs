@@ -52,29 +52,18 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
 /// full-reach hand it falls at 1.5 s; the shipped FAME, trained to 45 N, falls in all three.)
 #[test]
 fn fame_trained_to_55_n_holds_5_kg_in_the_hands_for_30_s() {
-    use fame::control::ControlLoop;
-    use fame::eval::{TrialSpec, run_trial};
     use fame::model::STANDARD_GRAVITY_MPS2;
-    use fame::sim::{SimConfig, Simulator};
 
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("results/train-fame-distill-55n-seed2/bundle");
-    let mut control = ControlLoop::with_bundles(&[("fame_55n".to_string(), dir)]).unwrap();
+    let mut rig = ProbeRig::new(&[("fame_55n".to_string(), dir)]).unwrap();
     let protocol = Protocol { horizon_s: 30.0, ..Protocol::default() };
     let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
     for (label, config, forces_n) in
         [("C1, 5 kg in both hands", "C1", [load, load]), ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]])]
     {
-        let spec = TrialSpec {
-            config: config.into(),
-            trial: 0,
-            forces_n,
-            base_height_m: 1.0,
-            force_onset_s: 0.0,
-            upper_body_rad: None,
-        };
-        let mut sim = Simulator::h12(SimConfig::default()).unwrap();
-        let result = run_trial(&mut sim, &mut control, "fame_55n", &spec, &protocol).unwrap();
-        eprintln!("{label}: {result:?}");
-        assert!(result.success, "{label}: fell at {:?} s ({:?})", result.time_of_fall_s, result.fall_reason);
+        // The stance probe's trial: h_cmd 1.0, the forces from the start, the protocol's horizon.
+        let q = stance_quality(&mut rig, "fame_55n", config, forces_n, &protocol).unwrap();
+        eprintln!("{label}: {q:?}");
+        assert!(q.stood, "{label}: fell within {} s", protocol.horizon_s);
     }
 }
