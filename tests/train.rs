@@ -17,7 +17,7 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn exported_onnx_gives_the_training_networks_actions() {
     let manifest = Manifest::paper(Variant::Base, "base", HistoryOrder::NewestFirst);
-    let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();
+    let nets = ActorCritic::new(&manifest, 79, 1.0, 1).unwrap();
     let dir = tmp("export");
     export_bundle(&nets, &manifest, &dir, serde_json::Value::Null).unwrap();
     let bundle = PolicyBundle::load(&dir).unwrap();
@@ -121,7 +121,7 @@ fn fame_bundle_runs_the_training_networks_encoder_and_actor() {
     let config = TrainConfig::default();
     let manifest = run_manifest(Variant::Fame, &config);
     assert_eq!(manifest.actor_input_size(), 252);
-    let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();
+    let nets = ActorCritic::new(&manifest, 79, 1.0, 1).unwrap();
     let dir = tmp("export_fame");
     export_bundle(&nets, &manifest, &dir, serde_json::Value::Null).unwrap();
     let mut bundle = PolicyBundle::load(&dir).unwrap();
@@ -163,7 +163,7 @@ fn fame_starts_from_base_and_trains_its_encoder() {
     train(Variant::Base, &small, &base_out, false).unwrap();
     // The warm start alone: any z gives Base's actions.
     let manifest = run_manifest(Variant::Fame, &small);
-    let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();
+    let nets = ActorCritic::new(&manifest, 79, 1.0, 1).unwrap();
     let scratch = tmp("warm_scratch");
     std::fs::create_dir_all(&scratch).unwrap();
     let state = warm_start(&nets, &base_out, &scratch).unwrap();
@@ -261,6 +261,80 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
         .sum();
     assert_eq!(last["distill"]["dataset_samples"].as_u64().unwrap(), 2 * 96 - left_out, "the dataset restarts empty");
     assert_eq!(last["distill"]["imitation_loss"], 0.0, "no update while it refills");
+}
+
+/// A run is fixed by its seed: two distillation runs of the same configuration export the same
+/// networks byte for byte and log the same losses (the initial weights are drawn from the seed,
+/// the gradient's norm summed in a fixed order); another seed gives other networks.
+#[test]
+fn a_training_run_is_fixed_by_its_seed() {
+    use fame::train::distill::DistillConfig;
+    use fame::train::env::EncoderForces;
+    use fame::train::run::Recipe;
+    let run = |name: &str, seed: u64| {
+        let out = tmp(name);
+        let mut config = TrainConfig {
+            recipe: Recipe::Distill,
+            num_envs: 4,
+            steps_per_env: 24,
+            iterations: 3,
+            checkpoint_every: 3,
+            seed,
+            distill: DistillConfig {
+                beta_decay_iterations: 2,
+                updates_per_iteration: 8,
+                minibatch: 64,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        config.env.encoder_forces = EncoderForces::Dynamic;
+        train(Variant::Fame, &config, &out, false).unwrap();
+        let mut graphs: Vec<(String, Vec<u8>)> = std::fs::read_dir(out.join("bundle"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "onnx"))
+            .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+            .collect();
+        graphs.sort();
+        let losses: Vec<f64> =
+            metrics_rows(&out).iter().map(|r| r["distill"]["imitation_loss"].as_f64().unwrap()).collect();
+        (graphs, losses)
+    };
+    let (first, first_losses) = run("seeded_a", 5);
+    let (again, again_losses) = run("seeded_b", 5);
+    let (other, _) = run("seeded_c", 6);
+    assert!(first.len() >= 2, "the FAME bundle's graphs: {:?}", first.iter().map(|g| &g.0).collect::<Vec<_>>());
+    assert!(first_losses.iter().all(|l| *l > 0.0), "every iteration took gradient steps: {first_losses:?}");
+    assert_eq!(first_losses, again_losses, "the same seed, the same losses");
+    assert!(first == again, "the same seed, the same networks");
+    assert!(first.iter().zip(&other).all(|(a, b)| a.1 != b.1), "another seed, other networks");
+}
+
+/// A misspelt or retired option is an error that names it (every option has a default, so it
+/// would otherwise be ignored without a word); the shipped configurations all load.
+#[test]
+fn an_unknown_training_option_is_an_error_that_names_it() {
+    use fame::train::run::load_config;
+    let dir = tmp("unknown_option");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("typo.toml");
+    std::fs::write(&path, "iterations = 3\nnum_env = 8\n[env.curriculum]\nposed_start_draw = \"shared\"\n").unwrap();
+    let error = format!("{:#}", load_config(Some(&path)).unwrap_err());
+    assert!(error.contains("unknown option(s)") && error.contains("num_env"), "{error}");
+    assert!(error.contains("env.curriculum.posed_start_draw"), "{error}");
+    std::fs::write(&path, "iterations = 3\n[env.curriculum]\nposed_start_shared_share = 0.25\n").unwrap();
+    assert_eq!(load_config(Some(&path)).unwrap().env.curriculum.posed_start_shared_share, 0.25);
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for shipped in [
+        "assets/train.toml",
+        "assets/distill.toml",
+        "assets/finetune.toml",
+        "assets/train-base-run.toml",
+        "assets/train-curr-run.toml",
+    ] {
+        load_config(Some(&root.join(shipped))).unwrap_or_else(|e| panic!("{shipped}: {e:#}"));
+    }
 }
 
 /// On the expert's own states (β near 1 throughout) the student's regression loss falls several

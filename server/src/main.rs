@@ -1218,7 +1218,7 @@ fn train_bench(json: bool) -> Result<()> {
     // What the update's matrix products amount to, against candle's own GEMM rate here.
     let manifest = fame::train::run::run_manifest(fame::policy::Variant::Base, &config);
     // The critic sees o_t and the base velocity (as `TrainEnv::critic_size`).
-    let nets = fame::train::nets::ActorCritic::new(&manifest, manifest.step_size() + 3, 1.0)?;
+    let nets = fame::train::nets::ActorCritic::new(&manifest, manifest.step_size() + 3, 1.0, 1)?;
     let samples = (config.num_envs * config.steps_per_env) as f64;
     let update_gflop = nets.update_flops_per_sample() * samples * config.ppo.epochs as f64 / 1e9;
     let gemm = bench::gemm_rates(Duration::from_millis(500));

@@ -36,19 +36,20 @@ pub struct CurriculumConfig {
     /// uniformly from this range. Not in the paper: [1, 1] (one T_ub, like a nominal start);
     /// longer holds are the protocol's and the UI's case, a pose held under a load.
     pub posed_hold_s: [f64; 2],
-    /// How a posed start's pose is drawn: `per_joint` as the curriculum's retargets (the paper's
-    /// a_j ~ U(0, ρ') per joint), or `shared` (a_j = ρ' for every joint). Not in the paper:
-    /// `per_joint`. Per joint, the joints' excursions average 1/8 of the way to their limits and
-    /// are independent, so a pose with several joints far out at once (C2-C4: shoulders and
-    /// elbows at 0.3-0.8 of their ranges) is all but never drawn; measured, the distilled FAME
-    /// squats to 0.7 m at curriculum poses (83 %) and at H1-H3 (100 %) but at none of C2-C4
-    /// (0 of 20 each, no forces). `shared` moves the joints together (1/4 on average).
-    pub posed_start_draw: PoseDraw,
+    /// The share of the posed starts whose pose is drawn with the joints out together
+    /// ([`PoseDraw::Shared`], a_j = ρ' for every joint); the rest are drawn per joint as the
+    /// curriculum's retargets (the paper's a_j ~ U(0, ρ')). Not in the paper: 0. Per joint, the
+    /// joints' excursions average 1/8 of the way to their limits and are independent, so a pose
+    /// with several joints far out at once (C2-C4: shoulders and elbows at 0.3-0.8 of their
+    /// ranges) is all but never drawn; measured, the distilled FAME squats to 0.7 m at
+    /// curriculum poses (83 %) and at H1-H3 (100 %) but at none of C2-C4 (0 of 20 each, no
+    /// forces). Shared draws move the joints together (1/4 of the way on average).
+    pub posed_start_shared_share: f64,
 }
 
-/// How the joints' ranges a_j of an upper-body draw relate (see [`CurriculumConfig::posed_start_draw`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// How the joints' ranges a_j of an upper-body draw relate (see
+/// [`CurriculumConfig::posed_start_shared_share`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PoseDraw {
     /// a_j ~ U(0, ρ') independently per joint [paper].
     #[default]
@@ -67,7 +68,7 @@ impl Default for CurriculumConfig {
             raise_threshold: 0.55,
             posed_start_share: 0.0,
             posed_hold_s: [1.0, 1.0],
-            posed_start_draw: PoseDraw::PerJoint,
+            posed_start_shared_share: 0.0,
         }
     }
 }

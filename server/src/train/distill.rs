@@ -289,7 +289,7 @@ impl Distiller {
         };
         let (mut grads, [imitation, estimator, swap], symmetry_value) = self.gradients(nets, &batch)?;
         // A non-finite gradient would make every weight NaN for good: the step is dropped.
-        let norm = super::ppo::clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?;
+        let norm = super::ppo::clip_gradients(&mut grads, &nets.vars_by_name(), c.max_grad_norm)?;
         if !norm.is_finite() {
             return Ok(None);
         }
@@ -534,7 +534,7 @@ mod tests {
         use crate::policy::{Manifest, Variant};
         use rand::{Rng, SeedableRng};
         let manifest = Manifest::paper(Variant::Fame, "test", HistoryOrder::NewestFirst);
-        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.5).unwrap();
+        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.5, 1).unwrap();
         let latent = manifest.encoder.as_ref().unwrap();
         let (obs_mirror, encoder_mirror) = (
             VectorMirror::paper_step().repeated(manifest.observation.history_length),

@@ -300,10 +300,17 @@ impl StandEnv {
         let c = &self.config.curriculum;
         let (start_ub, first_retarget_s) =
             if c.enabled && c.posed_start_share > 0.0 && self.rng.random::<f64>() < c.posed_start_share {
+                // (No draw for the kind at a share of 0: the random stream stays the paper's.)
+                let draw = if c.posed_start_shared_share > 0.0 && self.rng.random::<f64>() < c.posed_start_shared_share
+                {
+                    curriculum::PoseDraw::Shared
+                } else {
+                    curriculum::PoseDraw::PerJoint
+                };
                 let pose = curriculum::sample_upper_body(
                     self.curriculum_ratio,
                     c.kappa,
-                    c.posed_start_draw,
+                    draw,
                     &self.model,
                     &self.tables,
                     &mut self.rng,

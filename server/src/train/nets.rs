@@ -21,19 +21,16 @@ pub struct MlpModule {
 }
 
 impl MlpModule {
-    /// Layers initialised as PyTorch's `nn.Linear` (weights and biases uniform in +-1/sqrt(in)),
-    /// as RSL-RL's networks start; candle's default (Kaiming normal) starts 2.4 times larger,
-    /// which made the first PPO steps' KL divergence explode (measured: KL 8-12 at lr 1e-3).
+    /// Layers registered in `vb`'s map, their values drawn afterwards by [`initialise`] (from the
+    /// run's seed: candle's CPU generator cannot be seeded).
     pub fn new(vb: VarBuilder, sizes: &[usize]) -> Result<MlpModule> {
         let layers = sizes
             .windows(2)
             .enumerate()
             .map(|(i, w)| {
                 let vb = vb.pp(format!("layer{i}"));
-                let bound = 1.0 / (w[0] as f64).sqrt();
-                let init = candle_nn::Init::Uniform { lo: -bound, up: bound };
-                let weight = vb.get_with_hints((w[1], w[0]), "weight", init)?;
-                let bias = vb.get_with_hints(w[1], "bias", init)?;
+                let weight = vb.get_with_hints((w[1], w[0]), "weight", candle_nn::Init::Const(0.0))?;
+                let bias = vb.get_with_hints(w[1], "bias", candle_nn::Init::Const(0.0))?;
                 Ok(Linear::new(weight, Some(bias)))
             })
             .collect::<Result<_>>()?;
@@ -111,10 +108,47 @@ const SWAP_TEMPERATURE: f64 = 0.1;
 const SINKHORN_EPSILON: f64 = 0.05;
 const SINKHORN_ITERATIONS: usize = 3;
 
+/// Draws the initial values of every layer and of HIM's prototypes from `seed`, the variables
+/// taken in the order of their names: weights and biases uniform in
+/// ±1/√(inputs), as PyTorch's `nn.Linear` and so RSL-RL's networks start (candle's default,
+/// Kaiming normal, starts 2.4 times larger, which made the first PPO steps' KL divergence
+/// explode: measured KL 8–12 at learning rate 1e-3); the prototypes standard normal.
+fn initialise(vars: &VarMap, seed: u64) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+    let data = vars.data().lock().expect("var map");
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    for (name, var) in in_name_order(&data) {
+        let count = var.elem_count();
+        // A layer's bias has the same bound as its weight: that of the layer's input width.
+        let layer = name.strip_suffix(".weight").or_else(|| name.strip_suffix(".bias"));
+        let inputs = layer.map_or(0, |layer| data[&format!("{layer}.weight")].dims()[1]);
+        let values: Vec<f32> = if inputs > 0 {
+            let bound = 1.0 / (inputs as f32).sqrt();
+            (0..count).map(|_| rng.random_range(-bound..bound)).collect()
+        } else if name == "him_prototypes" {
+            (0..count).map(|_| StandardNormal.sample(&mut rng)).collect()
+        } else {
+            continue;
+        };
+        var.set(&Tensor::from_vec(values, var.shape(), var.device())?)?;
+    }
+    Ok(())
+}
+
+/// The variables of a var map in the order of their names (the map's own, hashed, order changes
+/// from process to process).
+fn in_name_order(data: &std::collections::HashMap<String, Var>) -> Vec<(&String, &Var)> {
+    let mut named: Vec<(&String, &Var)> = data.iter().collect();
+    named.sort_by(|a, b| a.0.cmp(b.0));
+    named
+}
+
 impl ActorCritic {
     /// The paper's sizes for `manifest`; `critic_obs_size` is the environment's critic
     /// observation (o_t and the base velocity: 79), to which FAME's critic adds z_t (87).
-    pub fn new(manifest: &Manifest, critic_obs_size: usize, init_std: f64) -> Result<ActorCritic> {
+    /// `seed` fixes every initial weight (the same seed, the same networks).
+    pub fn new(manifest: &Manifest, critic_obs_size: usize, init_std: f64, seed: u64) -> Result<ActorCritic> {
         let device = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &device);
@@ -127,11 +161,12 @@ impl ActorCritic {
             manifest.encoder.as_ref().map_or((0, 0), |e| (e.latent_history, e.latent_size));
         let estimator = MlpModule::new(vb.pp("estimator"), &[manifest.actor_input_size(), 256, 256, HIM])?;
         let target = MlpModule::new(vb.pp("him_target"), &[manifest.step_size(), 256, 256, HIM - 3])?;
-        vb.get_with_hints((PROTOTYPES, HIM - 3), "him_prototypes", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?;
+        vb.get_with_hints((PROTOTYPES, HIM - 3), "him_prototypes", candle_nn::Init::Const(0.0))?;
         let head = MlpModule::new(vb.pp("head"), &[manifest.step_size() + HIM, 512, 256, 256, actions])?;
         let critic = MlpModule::new(vb.pp("critic"), &[critic_obs_size + latent_size, 512, 256, 256, 1])?;
         // Registered in the map (so it is optimised and checkpointed), then kept as a Var.
         vb.get_with_hints(actions, "log_std", candle_nn::Init::Const(init_std.ln()))?;
+        initialise(&vars, seed)?;
         let (log_std, prototypes) = {
             let data = vars.data().lock().expect("var map");
             (data["log_std"].clone(), data["him_prototypes"].clone())
@@ -152,6 +187,13 @@ impl ActorCritic {
             order: manifest.observation.history_order,
             device,
         })
+    }
+
+    /// Every variable, in the order of their names: a sum over them (the gradient's norm) is
+    /// then the same from run to run, which the map's own (hashed) order is not.
+    pub fn vars_by_name(&self) -> Vec<Var> {
+        let data = self.vars.data().lock().expect("var map");
+        in_name_order(&data).into_iter().map(|(_, v)| v.clone()).collect()
     }
 
     /// Floating-point operations of one PPO minibatch step per sample, counted from the layers
@@ -387,7 +429,7 @@ mod tests {
     #[test]
     fn log_density_and_entropy_are_the_gaussians() {
         let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
-        let nets = ActorCritic::new(&manifest, 79, 0.5).unwrap();
+        let nets = ActorCritic::new(&manifest, 79, 0.5, 1).unwrap();
         let mean = nets.tensor(&[vec![0.0; 12]]).unwrap();
         let actions = nets.tensor(&[vec![0.5; 12]]).unwrap();
         let lp = nets.log_prob(&mean, &actions).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
@@ -424,7 +466,7 @@ mod tests {
         assert!(spread(&cols) < 0.3 * spread(&plain), "sinkhorn {} vs softmax {}", spread(&cols), spread(&plain));
         // The loss falls when the target encoder is trained to agree with the source.
         let manifest = Manifest::paper(Variant::Base, "t", HistoryOrder::NewestFirst);
-        let nets = ActorCritic::new(&manifest, 79, 1.0).unwrap();
+        let nets = ActorCritic::new(&manifest, 79, 1.0, 1).unwrap();
         let obs = Tensor::randn(0f32, 1.0, (64, 228), &device).unwrap();
         let next = obs.narrow(1, 0, 76).unwrap();
         let weights = Tensor::ones(64, DType::F32, &device).unwrap();

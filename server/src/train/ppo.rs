@@ -346,7 +346,7 @@ impl Ppo {
                 };
                 // A non-finite gradient would make every weight NaN for good: the step is dropped
                 // (and left out of the averages, which would be NaN too).
-                if !clip_gradients(&mut grads, &nets.vars.all_vars(), c.max_grad_norm)?.is_finite() {
+                if !clip_gradients(&mut grads, &nets.vars_by_name(), c.max_grad_norm)?.is_finite() {
                     stats.dropped_steps += 1;
                     continue;
                 }
@@ -657,7 +657,7 @@ mod tests {
         use crate::policy::{Manifest, Variant};
         use rand::{Rng, SeedableRng};
         let manifest = Manifest::paper(Variant::Fame, "test", HistoryOrder::NewestFirst);
-        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.7).unwrap();
+        let nets = ActorCritic::new(&manifest, manifest.step_size() + 3, 0.7, 1).unwrap();
         let c = PpoConfig::default();
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
         let batch = 12;

@@ -303,7 +303,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         config.threads
     };
     let mut venv = VecEnv::new(&manifest, &config.env, config.num_envs, config.seed, threads);
-    let nets = ActorCritic::new(&manifest, venv.envs[0].critic_size(), config.ppo.init_noise_std)?;
+    let nets = ActorCritic::new(&manifest, venv.envs[0].critic_size(), config.ppo.init_noise_std, config.seed)?;
     nets.scale_action_layer(config.ppo.action_init_scale)?;
     let (obs_mirror, encoder_mirror) = mirrors(&manifest);
     let mut ppo = Ppo::new(config.ppo.clone(), &nets, obs_mirror, encoder_mirror)?;
@@ -794,9 +794,31 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrainConfig> {
     match path {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+            let config: TrainConfig = toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+            // Every option has a default, so a misspelt or retired key would be ignored without a
+            // word: each key must come back when the parsed configuration is written out again.
+            let given: toml::Value = toml::from_str(&text)?;
+            let known = toml::Value::try_from(&config)?;
+            let mut unknown = Vec::new();
+            unknown_keys(&given, &known, "", &mut unknown);
+            if !unknown.is_empty() {
+                anyhow::bail!("{}: unknown option(s) {}", p.display(), unknown.join(", "));
+            }
+            Ok(config)
         }
         None => Ok(TrainConfig::default()),
+    }
+}
+
+/// The dotted paths of the keys of `given` that `known` lacks, tables followed down.
+fn unknown_keys(given: &toml::Value, known: &toml::Value, prefix: &str, out: &mut Vec<String>) {
+    let (Some(given), Some(known)) = (given.as_table(), known.as_table()) else { return };
+    for (key, value) in given {
+        let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        match known.get(key) {
+            Some(k) => unknown_keys(value, k, &path, out),
+            None => out.push(path),
+        }
     }
 }
 
