@@ -211,30 +211,37 @@ fn the_documented_config_is_the_default() {
     assert_eq!(documented, TrainConfig::default());
 }
 
+/// A FAME distillation small enough for a test: 4 environments x 24 steps per iteration,
+/// minibatches of 64, the encoder fed the dynamic estimate as in `assets/distill.toml`.
+fn small_fame_distillation(
+    iterations: usize,
+    checkpoint_every: usize,
+    beta_decay_iterations: usize,
+    updates_per_iteration: usize,
+) -> TrainConfig {
+    use fame::train::distill::DistillConfig;
+    use fame::train::env::EncoderForces;
+    use fame::train::run::Recipe;
+    let mut config = TrainConfig {
+        recipe: Recipe::Distill,
+        num_envs: 4,
+        steps_per_env: 24,
+        iterations,
+        checkpoint_every,
+        distill: DistillConfig { beta_decay_iterations, updates_per_iteration, minibatch: 64, ..Default::default() },
+        ..Default::default()
+    };
+    config.env.encoder_forces = EncoderForces::Dynamic;
+    config
+}
+
 /// Distillation (DAgger from force_balance): β falls from 1 to 0, the expert acts exactly as
 /// often as β says while it is 1 or 0, every row but the falls in progress joins the dataset, the
 /// run checkpoints a loadable FAME bundle and resumes.
 #[test]
 fn distillation_anneals_beta_checkpoints_and_resumes() {
-    use fame::train::distill::DistillConfig;
-    use fame::train::env::EncoderForces;
-    use fame::train::run::Recipe;
     let out = tmp("distill");
-    let mut config = TrainConfig {
-        recipe: Recipe::Distill,
-        num_envs: 4,
-        steps_per_env: 24,
-        iterations: 6,
-        checkpoint_every: 3,
-        distill: DistillConfig {
-            beta_decay_iterations: 4,
-            updates_per_iteration: 16,
-            minibatch: 64,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
-    config.env.encoder_forces = EncoderForces::Dynamic;
+    let config = small_fame_distillation(6, 3, 4, 16);
     train(Variant::Fame, &config, &out, false).unwrap();
     let rows = metrics_rows(&out);
     assert_eq!(rows.len(), 6);
@@ -268,27 +275,9 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
 /// the gradient's norm summed in a fixed order); another seed gives other networks.
 #[test]
 fn a_training_run_is_fixed_by_its_seed() {
-    use fame::train::distill::DistillConfig;
-    use fame::train::env::EncoderForces;
-    use fame::train::run::Recipe;
     let run = |name: &str, seed: u64| {
         let out = tmp(name);
-        let mut config = TrainConfig {
-            recipe: Recipe::Distill,
-            num_envs: 4,
-            steps_per_env: 24,
-            iterations: 3,
-            checkpoint_every: 3,
-            seed,
-            distill: DistillConfig {
-                beta_decay_iterations: 2,
-                updates_per_iteration: 8,
-                minibatch: 64,
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        config.env.encoder_forces = EncoderForces::Dynamic;
+        let config = TrainConfig { seed, ..small_fame_distillation(3, 3, 2, 8) };
         train(Variant::Fame, &config, &out, false).unwrap();
         let mut graphs: Vec<(String, Vec<u8>)> = std::fs::read_dir(out.join("bundle"))
             .unwrap()
