@@ -70,8 +70,9 @@ fn sdk_peer(args: &[&str], timeout: Duration) -> serde_json::Value {
 #[test]
 fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
     let _network = isolated_network();
+    let robot_run_s = 12.0;
     let virtual_robot = fame()
-        .args(["virtual-h12", "--gantry", "fixed", "--duration", "7"])
+        .args(["virtual-h12", "--gantry", "fixed", "--duration", &robot_run_s.to_string()])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -86,8 +87,14 @@ fn unitrees_sdk_reads_and_drives_the_virtual_h12() {
     assert!(peer["states"].as_u64().unwrap() > 500, "{peer}");
     assert_eq!(peer["mode_machine"], 6);
     assert!((peer["quaternion_norm"].as_f64().unwrap() - 1.0).abs() < 1e-5);
-    // 500 Hz: the robot's tick advances 2 ms per state over the ~4 s the peer watched.
-    assert!(peer["ticks"].as_u64().unwrap() > 3000, "{peer}");
+    // 500 Hz: the robot publishes a state every 2 ms of its run and its tick (ms) advances 2 a
+    // state. The peer's own view lags on a loaded machine (Python, a callback a state, in order):
+    // from it only that the stream is live (the tick advanced over at least half the wall time).
+    assert!(report["states_published"].as_f64().unwrap() > 0.97 * robot_run_s * 500.0, "{report}");
+    assert_eq!(peer["tick_step_median_ms"], 2, "{peer}");
+    let watched_ms = peer["watched_s"].as_f64().unwrap() * 1e3;
+    assert!(watched_ms > 4000.0, "{peer}");
+    assert!(peer["ticks"].as_f64().unwrap() > 0.5 * watched_ms, "{peer}");
     assert!(peer["max_joint_error_rad"].as_f64().unwrap() < 0.02, "{peer}");
     assert_eq!(report["commands_bad_crc"], 0);
     assert!(report["commands_applied"].as_u64().unwrap() > 200, "{report}");

@@ -7,7 +7,7 @@ project's DDS peer, for tests/dds.rs. Run inside a network namespace with `lo` u
                    500 Hz (CRC sealed here), records every rt/lowcmd, stops publishing for a while
                    and reports what the server commanded before, during and after.
 
-Prints one JSON object. Every message's CRC is checked with this file's own code (fast enough for
+Prints one JSON object. Every message's CRC is checked with this file's own code (table driven, to keep up with
 500 Hz): Unitree's CRC-32 over the message's C struct image, every 32-bit word but the crc itself.
 Every 25th is checked with Unitree's own CRC as well (`unitree_sdk2py.utils.crc.CRC` on its
 pure-Python path: the wheel lacks the compiled library its Linux path loads).
@@ -60,17 +60,30 @@ LOW_CMD_LAYOUT = "<2B2x" + "B3x5fI" * 35 + "5I"
 LOW_STATE_LAYOUT = "<2I2B2xI" + "13fh2x" + "B3x4f2hf7I" * 35 + "40B5I"
 
 
+def _crc32_table() -> list:
+    """Unitree's CRC-32 (polynomial 0x04C11DB7, MSB first, no reflection) a byte at a time."""
+    table = []
+    for byte in range(256):
+        crc = byte << 24
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x04C11DB7 if crc & 0x80000000 else crc << 1) & 0xFFFFFFFF
+        table.append(crc)
+    return table
+
+
+CRC32_TABLE = _crc32_table()
+
+
 def crc32_words(image: bytes) -> int:
+    """Unitree's CRC over the struct image's 32-bit little-endian words, all but the last (the crc
+    field), each fed most significant bit first. A table a byte at a time, not a loop a bit at a
+    time: the bitwise loop takes ~4 ms a message in Python, too slow for 500 states a second (the
+    peer then falls behind and reads ever older states)."""
+    words = len(image) // 4 - 1
+    big_endian = struct.pack(f">{words}I", *struct.unpack_from(f"<{words}I", image))
     crc = 0xFFFFFFFF
-    for k in range(len(image) // 4 - 1):
-        (word,) = struct.unpack_from("<I", image, 4 * k)
-        for bit in range(31, -1, -1):
-            carry = crc & 0x80000000
-            crc = (crc << 1) & 0xFFFFFFFF
-            if carry:
-                crc ^= 0x04C11DB7
-            if word >> bit & 1:
-                crc ^= 0x04C11DB7
+    for byte in big_endian:
+        crc = ((crc << 8) & 0xFFFFFFFF) ^ CRC32_TABLE[(crc >> 24) ^ byte]
     return crc
 
 
@@ -98,6 +111,8 @@ def drive(duration: float) -> dict:
     past the default) in the fixed-pelvis virtual robot; report the tracking."""
     latest = {}
     counts = {"states": 0, "bad_crc": 0, "sdk_crc_checked": 0, "sdk_crc_bad": 0}
+    # Tick advance from one received state to the next: 2 ms unless the peer dropped a state.
+    tick_steps_ms = []
 
     def on_state(m):
         counts["states"] += 1
@@ -107,6 +122,9 @@ def drive(duration: float) -> dict:
         if low_state_crc(m) != m.crc:
             counts["bad_crc"] += 1
             return
+        if "m" in latest:
+            tick_steps_ms.append(m.tick - latest["m"].tick)
+        latest["received_at"] = time.time()
         latest["m"] = m
 
     sub = ChannelSubscriber("rt/lowstate", LowState_)
@@ -118,12 +136,16 @@ def drive(duration: float) -> dict:
         target[j] = 0.3
     for j in (16, 23):  # elbows
         target[j] += 0.3
-    start = time.time()
-    while "m" not in latest and time.time() - start < 10:
+    waiting_since = time.time()
+    while "m" not in latest and time.time() - waiting_since < 10:
         time.sleep(0.01)
     if "m" not in latest:
         return {"error": "no rt/lowstate from the virtual H1_2"}
-    first_tick = latest["m"].tick
+    # The drive window starts at the first state, not at start-up: discovery takes seconds on a
+    # loaded machine, and the robot's clock is compared with this side's over that window.
+    start = time.time()
+    discovery_s = start - waiting_since
+    first_tick, first_received_at = latest["m"].tick, latest["received_at"]
     cmd = unitree_hg_msg_dds__LowCmd_()
     errors = []
     while time.time() - start < duration:
@@ -138,13 +160,16 @@ def drive(duration: float) -> dict:
         if time.time() - start > duration - 1.0:
             errors.append([abs(state.motor_state[j].q - target[j]) for j in range(MOTORS)])
         time.sleep(0.002)
-    last = latest["m"]
+    last, last_received_at = latest["m"], latest["received_at"]
     return {
+        "discovery_s": round(discovery_s, 3),
+        "watched_s": round(last_received_at - first_received_at, 3),
         "states": counts["states"],
         "bad_crc": counts["bad_crc"],
         "sdk_crc_checked": counts["sdk_crc_checked"],
         "sdk_crc_bad": counts["sdk_crc_bad"],
         "ticks": last.tick - first_tick,
+        "tick_step_median_ms": sorted(tick_steps_ms)[len(tick_steps_ms) // 2],
         "mode_machine": last.mode_machine,
         "max_joint_error_rad": max(max(e) for e in errors),
         "joint_errors_rad": [round(max(e[j] for e in errors), 4) for j in range(MOTORS)],
