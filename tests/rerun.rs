@@ -149,13 +149,22 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
     let received = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("rerun-live.rrd");
     let _ = std::fs::remove_file(&received);
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let mut child = std::process::Command::new(&viewer)
+    let mut viewer_command = std::process::Command::new(&viewer);
+    viewer_command
         .args(["--port", &port.to_string(), "--save"])
         .arg(&received)
         .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start the Rerun viewer");
+        .stderr(std::process::Stdio::null());
+    // A suite started in the background (`cmd &` without job control, nohup) hands its children
+    // SIGINT ignored, and the viewer would then never finish its file: restore the default.
+    // SAFETY: signal(2) is async-signal-safe, and the closure touches nothing else.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut viewer_command, || {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
+    let mut child = viewer_command.spawn().expect("start the Rerun viewer");
     // Wait for its gRPC port.
     for _ in 0..100 {
         if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
@@ -178,7 +187,14 @@ async fn a_live_session_streams_to_the_rerun_viewer() {
     // Let the last batches arrive, then stop the viewer (SIGINT finishes its file).
     tokio::time::sleep(Duration::from_millis(500)).await;
     let _ = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status();
-    let _ = child.wait();
+    let interrupted = std::time::Instant::now();
+    while child.try_wait().expect("wait for the viewer").is_none() {
+        if interrupted.elapsed() > Duration::from_secs(20) {
+            let _ = child.kill();
+            panic!("the Rerun viewer did not finish its file within 20 s of SIGINT");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
     let recording = read(&received);
     let e = &recording["entities"];
     let pelvis = rows(e, "/world/robot/pelvis");

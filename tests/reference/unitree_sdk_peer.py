@@ -7,8 +7,9 @@ project's DDS peer, for tests/dds.rs. Run inside a network namespace with `lo` u
                    500 Hz (CRC sealed here), records every rt/lowcmd, stops publishing for a while
                    and reports what the server commanded before, during and after.
 
-Prints one JSON object. Every message's CRC is checked with this file's own code (table driven, to keep up with
-500 Hz): Unitree's CRC-32 over the message's C struct image, every 32-bit word but the crc itself.
+Prints one JSON object. Every message's CRC is checked with this file's own code (table-driven, to
+keep up with 500 Hz): Unitree's CRC-32 over the message's C struct image, every 32-bit word but the
+crc itself.
 Every 25th is checked with Unitree's own CRC as well (`unitree_sdk2py.utils.crc.CRC` on its
 pure-Python path: the wheel lacks the compiled library its Linux path loads).
 """
@@ -77,7 +78,7 @@ CRC32_TABLE = _crc32_table()
 def crc32_words(image: bytes) -> int:
     """Unitree's CRC over the struct image's 32-bit little-endian words, all but the last (the crc
     field), each fed most significant bit first. A table a byte at a time, not a loop a bit at a
-    time: the bitwise loop takes ~4 ms a message in Python, too slow for 500 states a second (the
+    time: the bitwise loop takes ~2 ms a message in Python, too slow for 500 states a second (the
     peer then falls behind and reads ever older states)."""
     words = len(image) // 4 - 1
     big_endian = struct.pack(f">{words}I", *struct.unpack_from(f"<{words}I", image))
@@ -169,7 +170,7 @@ def drive(duration: float) -> dict:
         "sdk_crc_checked": counts["sdk_crc_checked"],
         "sdk_crc_bad": counts["sdk_crc_bad"],
         "ticks": last.tick - first_tick,
-        "tick_step_median_ms": sorted(tick_steps_ms)[len(tick_steps_ms) // 2],
+        "tick_step_median_ms": sorted(tick_steps_ms)[len(tick_steps_ms) // 2] if tick_steps_ms else None,
         "mode_machine": last.mode_machine,
         "max_joint_error_rad": max(max(e) for e in errors),
         "joint_errors_rad": [round(max(e[j] for e in errors), 4) for j in range(MOTORS)],
