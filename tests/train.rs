@@ -14,6 +14,15 @@ fn tmp(name: &str) -> PathBuf {
     dir
 }
 
+/// A fresh `tmp(dir)` holding `file` with `text`: the folder and the file's path.
+fn config_in_fresh_dir(dir: &str, file: &str, text: &str) -> (PathBuf, PathBuf) {
+    let dir = tmp(dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(file);
+    std::fs::write(&path, text).unwrap();
+    (dir, path)
+}
+
 #[test]
 fn exported_onnx_gives_the_training_networks_actions() {
     let manifest = Manifest::paper(Variant::Base, "base", HistoryOrder::NewestFirst);
@@ -305,10 +314,11 @@ fn a_training_run_is_fixed_by_its_seed() {
 #[test]
 fn an_unknown_training_option_is_an_error_that_names_it() {
     use fame::train::run::load_config;
-    let dir = tmp("unknown_option");
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("typo.toml");
-    std::fs::write(&path, "iterations = 3\nnum_env = 8\n[env.curriculum]\nposed_start_draw = \"shared\"\n").unwrap();
+    let (_, path) = config_in_fresh_dir(
+        "unknown_option",
+        "typo.toml",
+        "iterations = 3\nnum_env = 8\n[env.curriculum]\nposed_start_draw = \"shared\"\n",
+    );
     let error = format!("{:#}", load_config(Some(&path)).unwrap_err());
     assert!(error.contains("unknown option(s)") && error.contains("num_env"), "{error}");
     assert!(error.contains("env.curriculum.posed_start_draw"), "{error}");
@@ -443,10 +453,11 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
 /// an uninterrupted run, and a bundle that loads.
 #[test]
 fn training_killed_at_random_moments_resumes_and_loses_nothing() {
-    let out = tmp("train_sigkill");
-    std::fs::create_dir_all(&out).unwrap();
-    let config = out.join("tiny.toml");
-    std::fs::write(&config, "num_envs = 4\nsteps_per_env = 6\ncheckpoint_every = 1\nseed = 3\n").unwrap();
+    let (out, config) = config_in_fresh_dir(
+        "train_sigkill",
+        "tiny.toml",
+        "num_envs = 4\nsteps_per_env = 6\ncheckpoint_every = 1\nseed = 3\n",
+    );
     let iterations = 20;
     let run = || {
         std::process::Command::new(env!("CARGO_BIN_EXE_fame"))

@@ -49,10 +49,9 @@ pub struct CurriculumConfig {
 
 /// How the joints' ranges a_j of an upper-body draw relate (see
 /// [`CurriculumConfig::posed_start_shared_share`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoseDraw {
     /// a_j ~ U(0, ρ') independently per joint [paper].
-    #[default]
     PerJoint,
     /// a_j = ρ' for every joint: the joints move out together.
     Shared,
