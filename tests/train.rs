@@ -447,6 +447,47 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
     assert_ne!(actor_actions(&out), before, "PPO moved the actor after the warm-up");
 }
 
+/// Distilling on from a distilled run (`--init-from`) keeps the pose curriculum where the source
+/// left it: the continuation's first iteration trains at the source's last ratio, not at zero.
+#[test]
+fn distilling_on_from_a_distilled_run_keeps_its_curriculum() {
+    use fame::train::distill::DistillConfig;
+    use fame::train::run::Recipe;
+    let mut config = TrainConfig {
+        recipe: Recipe::Distill,
+        num_envs: 4,
+        steps_per_env: 12,
+        iterations: 3,
+        checkpoint_every: 3,
+        distill: DistillConfig {
+            beta_decay_iterations: 1,
+            updates_per_iteration: 2,
+            minibatch: 32,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    // Raised after every iteration, whatever the height reward.
+    config.env.curriculum.raise_threshold = -1.0;
+    let step = config.env.curriculum.raise_step;
+    let source = tmp("distill_on_source");
+    train(Variant::BaseCurr, &config, &source, false).unwrap();
+    let source_rows = metrics_rows(&source);
+    let trained_at: Vec<f64> = source_rows.iter().map(|r| r["curriculum_ratio"].as_f64().unwrap()).collect();
+    assert!((trained_at[2] - 2.0 * step).abs() < 1e-9, "the source trained at {trained_at:?}");
+    let out = tmp("distill_on");
+    let on = TrainConfig { iterations: 4, init_from: Some(source.clone()), ..config };
+    train(Variant::BaseCurr, &on, &out, false).unwrap();
+    let rows = metrics_rows(&out);
+    assert_eq!(rows.len(), 4, "the source's three lines, then the continuation's one");
+    let ratio = rows[3]["curriculum_ratio"].as_f64().unwrap();
+    assert!(
+        (ratio - 3.0 * step).abs() < 1e-9,
+        "the continuation trains at {ratio}; the source ended at {}",
+        3.0 * step
+    );
+}
+
 /// `fame train` killed with SIGKILL at five random moments, rerun each time, loses nothing: it
 /// resumes from its last checkpoint (written to temporaries and renamed, so never torn), and
 /// the finished run has every iteration's metrics exactly once, in order, with the env-steps of

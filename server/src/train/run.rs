@@ -322,15 +322,22 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         state = warm_start(&nets, source, out)?;
         state.run_start_iteration = state.iteration;
         ppo.learning_rate = state.learning_rate;
+        let from_distilled = source_recipe(source) == Some(Recipe::Distill);
         // Distillation trains no action noise and no learning-rate schedule: a PPO run from a
         // distilled policy starts both at its own configuration's values.
-        if config.recipe == Recipe::Ppo && source_recipe(source) == Some(Recipe::Distill) {
+        if config.recipe == Recipe::Ppo && from_distilled {
             let actions = nets.log_std.as_tensor().dims1()?;
             let log_std = vec![config.ppo.init_noise_std.ln() as f32; actions];
             nets.log_std.set(&candle_core::Tensor::from_vec(log_std, actions, &nets.device)?)?;
             ppo.learning_rate = config.ppo.learning_rate;
             state.learning_rate = config.ppo.learning_rate;
-            // The distilled student already met the whole curriculum: it goes on from there.
+        }
+        // A distilled student already met its curriculum: fine-tuning or distilling on goes on
+        // from there. (Restarted at zero, a continued distillation spent its first hundred
+        // iterations on near-nominal poses and lost its posed stance: C3 65 -> 0-31 % on
+        // validation.) A run from a PPO-trained Base starts the curriculum afresh, as the
+        // paper's Base+Curr and FAME do.
+        if from_distilled {
             state.curriculum_ratio = source_state(source)?.curriculum_ratio;
             for env in &mut venv.envs {
                 env.curriculum_ratio = state.curriculum_ratio;
@@ -521,7 +528,8 @@ fn checkpoint_if_due(
 
 /// Starts a run from another run's checkpoint (see [`TrainConfig::init_from`]): its weights,
 /// with FAME's widened first layers embedded; its iteration count, env-steps, wall time and
-/// learning rate; its metrics log (so the curve shows the whole history). ρ_a starts at 0.
+/// learning rate; its metrics log (so the curve shows the whole history). ρ_a starts at 0 (the
+/// caller carries a distilled source's on).
 pub fn warm_start(nets: &ActorCritic, source: &Path, out: &Path) -> anyhow::Result<RunState> {
     let (path, mut state) =
         intact_checkpoint(source)?.with_context(|| format!("{}: no checkpoint to start from", source.display()))?;
