@@ -946,6 +946,10 @@ fn main() -> Result<()> {
     if trains {
         one_thread_per_tensor_operation();
     }
+    if matches!(command, Command::Train { .. }) {
+        // (`fame bench train` times the update both ways and applies it in between.)
+        fame::train::alloc::keep_tensor_buffers_on_the_heap();
+    }
     match command {
         Command::Serve(mut args) => {
             if let Some(dir) = &args.meshes {
@@ -1198,23 +1202,33 @@ fn one_thread_per_tensor_operation() {
     }
 }
 
-/// Three iterations of the default training configuration; prints env-steps/s and where the time goes.
+/// Three iterations of the default training configuration; prints env-steps/s and where the time
+/// goes, first with the C library's default allocation thresholds, then with training's
+/// (`train::alloc`), side by side.
 fn train_bench(json: bool) -> Result<()> {
     use fame::train::run::{IterationMetrics, TrainConfig, train};
-    let dir = std::env::temp_dir().join(format!("fame-bench-train-{}", std::process::id()));
     let config = TrainConfig { iterations: 3, checkpoint_every: 1000, ..Default::default() };
-    train(fame::policy::Variant::Base, &config, &dir, false)?;
-    let rows: Vec<IterationMetrics> = std::fs::read_to_string(dir.join("metrics.jsonl"))?
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
-    let _ = std::fs::remove_dir_all(&dir);
-    // The first iteration warms caches and allocators; report the others.
-    let steady: Vec<&IterationMetrics> = rows.iter().skip(1).collect();
-    let n = steady.len().max(1) as f64;
-    let steps_per_s = steady.iter().map(|r| r.env_steps_per_s).sum::<f64>() / n;
-    let rollout = steady.iter().map(|r| r.rollout_s).sum::<f64>() / n;
-    let update = steady.iter().map(|r| r.update_s).sum::<f64>() / n;
+    // env-steps/s, rollout s and update s per iteration, averaged over the iterations after the
+    // first (which warms caches and allocators).
+    let run = |label: &str| -> Result<(f64, f64, f64)> {
+        let dir = std::env::temp_dir().join(format!("fame-bench-train-{}-{label}", std::process::id()));
+        train(fame::policy::Variant::Base, &config, &dir, false)?;
+        let rows: Vec<IterationMetrics> = std::fs::read_to_string(dir.join("metrics.jsonl"))?
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
+        let _ = std::fs::remove_dir_all(&dir);
+        let steady: Vec<&IterationMetrics> = rows.iter().skip(1).collect();
+        let n = steady.len().max(1) as f64;
+        Ok((
+            steady.iter().map(|r| r.env_steps_per_s).sum::<f64>() / n,
+            steady.iter().map(|r| r.rollout_s).sum::<f64>() / n,
+            steady.iter().map(|r| r.update_s).sum::<f64>() / n,
+        ))
+    };
+    let (default_steps_per_s, default_rollout, default_update) = run("default")?;
+    let heap_settings_taken = fame::train::alloc::keep_tensor_buffers_on_the_heap();
+    let (steps_per_s, rollout, update) = run("heap")?;
     // What the update's matrix products amount to, against candle's own GEMM rate here.
     let manifest = fame::train::run::run_manifest(fame::policy::Variant::Base, &config);
     // The critic sees o_t and the base velocity (as `TrainEnv::critic_size`).
@@ -1227,6 +1241,9 @@ fn train_bench(json: bool) -> Result<()> {
         println!(
             "{}",
             serde_json::json!({"env_steps_per_s": steps_per_s, "rollout_s": rollout, "update_s": update,
+                "default_allocation": {"env_steps_per_s": default_steps_per_s, "rollout_s": default_rollout,
+                    "update_s": default_update},
+                "heap_settings_taken": heap_settings_taken,
                 "samples_per_iteration": config.num_envs * config.steps_per_env,
                 "update_gflop": update_gflop, "update_gflops": update_gflop / update,
                 "gemm": gemm})
@@ -1235,6 +1252,11 @@ fn train_bench(json: bool) -> Result<()> {
         println!(
             "training, {} envs x {} steps per iteration: {steps_per_s:.0} env-steps/s (rollout {rollout:.2} s, PPO update {update:.2} s per iteration)",
             config.num_envs, config.steps_per_env
+        );
+        println!(
+            "  with the C library's default allocation thresholds, same run: {default_steps_per_s:.0} env-steps/s (rollout {default_rollout:.2} s, PPO update {default_update:.2} s); update {:.2}x faster with training's{}",
+            default_update / update,
+            if heap_settings_taken { "" } else { " (not taken by this C library)" }
         );
         for g in &gemm {
             println!(

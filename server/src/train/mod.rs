@@ -3,6 +3,7 @@
 //! (DAgger), symmetry, checkpoints, metrics and export.
 
 pub mod adam;
+pub mod alloc;
 pub mod curriculum;
 pub mod distill;
 pub mod env;
