@@ -384,21 +384,17 @@ fn the_distillation_config_differs_from_the_default_only_where_it_says() {
     assert_eq!(distill, expected);
 }
 
-/// PPO fine-tuning from a distilled run: the action noise starts at the fine-tuning's own std
-/// (distillation never trains it), the first iterations train the critic alone (the actor's
-/// actions do not move), then the expert term decays while PPO trains the actor.
-#[test]
-fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term() {
+/// A distillation of a few seconds: 4 envs × 12 steps, the expert acting only in the first
+/// iteration, a checkpoint at the end (a source for `init_from`).
+fn small_distillation(iterations: usize) -> TrainConfig {
     use fame::train::distill::DistillConfig;
-    use fame::train::ppo::PpoConfig;
     use fame::train::run::Recipe;
-    let distilled = tmp("finetune_source");
-    let source = TrainConfig {
+    TrainConfig {
         recipe: Recipe::Distill,
         num_envs: 4,
         steps_per_env: 12,
-        iterations: 2,
-        checkpoint_every: 2,
+        iterations,
+        checkpoint_every: iterations,
         distill: DistillConfig {
             beta_decay_iterations: 1,
             updates_per_iteration: 4,
@@ -406,8 +402,18 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
             ..Default::default()
         },
         ..Default::default()
-    };
-    train(Variant::Base, &source, &distilled, false).unwrap();
+    }
+}
+
+/// PPO fine-tuning from a distilled run: the action noise starts at the fine-tuning's own std
+/// (distillation never trains it), the first iterations train the critic alone (the actor's
+/// actions do not move), then the expert term decays while PPO trains the actor.
+#[test]
+fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term() {
+    use fame::train::ppo::PpoConfig;
+    use fame::train::run::Recipe;
+    let distilled = tmp("finetune_source");
+    train(Variant::Base, &small_distillation(2), &distilled, false).unwrap();
     let actor_actions = |dir: &std::path::Path| {
         let bundle = PolicyBundle::load(&dir.join("bundle")).unwrap();
         let Actor::OneGraph { mut net, .. } = bundle.actor else { panic!("one graph") };
@@ -451,22 +457,7 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
 /// left it: the continuation's first iteration trains at the source's last ratio, not at zero.
 #[test]
 fn distilling_on_from_a_distilled_run_keeps_its_curriculum() {
-    use fame::train::distill::DistillConfig;
-    use fame::train::run::Recipe;
-    let mut config = TrainConfig {
-        recipe: Recipe::Distill,
-        num_envs: 4,
-        steps_per_env: 12,
-        iterations: 3,
-        checkpoint_every: 3,
-        distill: DistillConfig {
-            beta_decay_iterations: 1,
-            updates_per_iteration: 2,
-            minibatch: 32,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let mut config = small_distillation(3);
     // Raised after every iteration, whatever the height reward.
     config.env.curriculum.raise_threshold = -1.0;
     let step = config.env.curriculum.raise_step;
