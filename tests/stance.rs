@@ -47,22 +47,24 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
 }
 
 /// The UI's demo (issue 17), 30 s at h_cmd 1.0 fed the dynamic estimate as deployed, under the
-/// FAME distilled with hand forces to 55 N (README, "Hand forces to 55 N"; not the default): it
-/// holds 5 kg (49 N) in both hands at C1 and in the left hand at C5. (With 5 kg in C5's right,
-/// full-reach hand it falls at 1.5 s; the shipped FAME, trained to 45 N, falls in all three.)
+/// shipped FAME (`policies/fame`: distilled on under hand forces to 55 N): it holds 5 kg (49 N) in
+/// both hands at C1 and in either hand at C5. (The FAME shipped before it, trained to 45 N, held
+/// only C5's right hand; the 55 N continuation without its dataset two of the three.)
 #[test]
-fn fame_trained_to_55_n_holds_5_kg_in_the_hands_for_30_s() {
+fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
     use fame::model::STANDARD_GRAVITY_MPS2;
 
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("results/train-fame-distill-55n-seed2/bundle");
-    let mut rig = ProbeRig::new(&[("fame_55n".to_string(), dir)]).unwrap();
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
+    let mut rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
     let protocol = Protocol { horizon_s: 30.0, ..Protocol::default() };
     let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
-    for (label, config, forces_n) in
-        [("C1, 5 kg in both hands", "C1", [load, load]), ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]])]
-    {
+    for (label, config, forces_n) in [
+        ("C1, 5 kg in both hands", "C1", [load, load]),
+        ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]]),
+        ("C5, 5 kg in the right hand", "C5", [[0.0; 3], load]),
+    ] {
         // The stance probe's trial: h_cmd 1.0, the forces from the start, the protocol's horizon.
-        let q = stance_quality(&mut rig, "fame_55n", config, forces_n, &protocol).unwrap();
+        let q = stance_quality(&mut rig, "fame", config, forces_n, &protocol).unwrap();
         eprintln!("{label}: {q:?}");
         assert!(q.stood, "{label}: fell within {} s", protocol.horizon_s);
     }

@@ -264,18 +264,46 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
     assert_eq!(d(5, "dataset_samples"), 6.0 * 96.0 - left_out);
     let bundle = PolicyBundle::load(&out.join("bundle")).unwrap();
     assert!(bundle.encoder.is_some());
-    // Resume: two more iterations continue the count; the dataset refills from the student before
-    // updates resume (for `REFILL_ITERATIONS`, 16: neither of these two takes a gradient step).
-    train(Variant::Fame, &TrainConfig { iterations: 8, ..config }, &out, false).unwrap();
+    let at_checkpoint = d(5, "dataset_samples") as u64;
+    // The same run without its dataset file: resumed, it must refill first.
+    let bare = tmp("distill_bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    for entry in std::fs::read_dir(&out).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_file() && path.file_name().unwrap() != fame::train::distill::DATASET_FILE {
+            std::fs::copy(&path, bare.join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    // Resume: two more iterations continue the count and go on with the checkpoint's dataset,
+    // updating from the first.
+    let resumed = TrainConfig { iterations: 8, ..config };
+    train(Variant::Fame, &resumed, &out, false).unwrap();
     let rows = metrics_rows(&out);
     let last = rows.last().unwrap();
     assert_eq!(last["iteration"], 8);
     assert_eq!(last["distill"]["beta"], 0.0);
-    let left_out: u64 = rows[6..]
-        .iter()
-        .map(|r| r["distill"]["unrecoverable_rows"].as_u64().unwrap() + r["distill"]["dropped_rows"].as_u64().unwrap())
-        .sum();
-    assert_eq!(last["distill"]["dataset_samples"].as_u64().unwrap(), 2 * 96 - left_out, "the dataset restarts empty");
+    let new_rows = |rows: &[serde_json::Value]| -> u64 {
+        rows[6..]
+            .iter()
+            .map(|r| {
+                96 - r["distill"]["unrecoverable_rows"].as_u64().unwrap()
+                    - r["distill"]["dropped_rows"].as_u64().unwrap()
+            })
+            .sum()
+    };
+    assert_eq!(
+        last["distill"]["dataset_samples"].as_u64().unwrap(),
+        at_checkpoint + new_rows(&rows),
+        "the resumed run goes on with the checkpoint's dataset"
+    );
+    assert!(rows[6]["distill"]["imitation_loss"].as_f64().unwrap() > 0.0, "it updates at once");
+    // Without the file the dataset restarts empty and refills from the student before updates
+    // resume (for `REFILL_ITERATIONS`, 16: neither of these two takes a gradient step).
+    train(Variant::Fame, &resumed, &bare, false).unwrap();
+    let rows = metrics_rows(&bare);
+    let last = rows.last().unwrap();
+    assert_eq!(last["iteration"], 8);
+    assert_eq!(last["distill"]["dataset_samples"].as_u64().unwrap(), new_rows(&rows), "the dataset restarts empty");
     assert_eq!(last["distill"]["imitation_loss"], 0.0, "no update while it refills");
 }
 
@@ -454,7 +482,8 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
 }
 
 /// Distilling on from a distilled run (`--init-from`) keeps the pose curriculum where the source
-/// left it: the continuation's first iteration trains at the source's last ratio, not at zero.
+/// left it (the continuation's first iteration trains at the source's last ratio, not at zero)
+/// and goes on with the source's dataset.
 #[test]
 fn distilling_on_from_a_distilled_run_keeps_its_curriculum() {
     let mut config = small_distillation(3);
@@ -477,6 +506,11 @@ fn distilling_on_from_a_distilled_run_keeps_its_curriculum() {
         "the continuation trains at {ratio}; the source ended at {}",
         3.0 * step
     );
+    // It goes on with the source's dataset too, and updates from its first iteration.
+    let d = |row: &serde_json::Value, f: &str| row["distill"][f].as_u64().unwrap();
+    let added = 48 - d(&rows[3], "unrecoverable_rows") - d(&rows[3], "dropped_rows");
+    assert_eq!(d(&rows[3], "dataset_samples"), d(&source_rows[2], "dataset_samples") + added);
+    assert!(rows[3]["distill"]["imitation_loss"].as_f64().unwrap() > 0.0);
 }
 
 /// `fame train` killed with SIGKILL at five random moments, rerun each time, loses nothing: it

@@ -341,3 +341,50 @@ pub fn gemm_rates(budget: Duration) -> Vec<GemmRate> {
         })
         .collect()
 }
+
+/// One forward and backward pass of an MLP of the policy head's widths (252 -> 512 -> 256 -> 256
+/// -> 12, ELU between) over a PPO minibatch of 384 rows, built three ways in alternating rounds:
+/// candle's own nodes (matmul, transpose, bias, ELU), with the fused ELU, and with the fused
+/// dense layer (`train::fused`). Median seconds, in that order.
+pub fn layer_pass_times(budget: Duration) -> [f64; 3] {
+    use crate::train::fused;
+    use candle_core::{DType, Device, Tensor, Var};
+    let device = Device::Cpu;
+    let widths = [252, 512, 256, 256, 12];
+    let layers: Vec<(Var, Var)> = widths
+        .windows(2)
+        .map(|w| {
+            let weight = Tensor::randn(0.0f32, 0.05, (w[1], w[0]), &device).expect("weights");
+            let bias = Tensor::zeros(w[1], DType::F32, &device).expect("bias");
+            (Var::from_tensor(&weight).expect("var"), Var::from_tensor(&bias).expect("var"))
+        })
+        .collect();
+    let x = Tensor::randn(0.0f32, 1.0, (384, widths[0]), &device).expect("input");
+    let pass = |how: usize| {
+        let mut h = x.clone();
+        for (k, (w, b)) in layers.iter().enumerate() {
+            let (w, b, elu) = (w.as_tensor(), b.as_tensor(), k + 1 < layers.len());
+            h = if how == 2 {
+                fused::dense(&h, w, b, elu).expect("dense")
+            } else {
+                let pre = h.matmul(&w.t().expect("t")).and_then(|h| h.broadcast_add(b)).expect("layer");
+                match (elu, how) {
+                    (false, _) => pre,
+                    (true, 0) => pre.elu(1.0).expect("elu"),
+                    (true, _) => fused::elu(&pre).expect("elu"),
+                }
+            };
+        }
+        black_box(h.sqr().and_then(|s| s.mean_all()).and_then(|l| l.backward()).expect("backward"));
+    };
+    let mut times = [Vec::new(), Vec::new(), Vec::new()];
+    for _ in 0..5 {
+        for (how, t) in times.iter_mut().enumerate() {
+            t.push(measure("mlp pass", budget / 15, || pass(how)).median_ns * 1e-9);
+        }
+    }
+    times.map(|mut v| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    })
+}

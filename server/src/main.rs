@@ -1236,6 +1236,7 @@ fn train_bench(json: bool) -> Result<()> {
     let samples = (config.num_envs * config.steps_per_env) as f64;
     let update_gflop = nets.update_flops_per_sample() * samples * config.ppo.epochs as f64 / 1e9;
     let gemm = bench::gemm_rates(Duration::from_millis(500));
+    let [candle_layers_s, fused_elu_s, fused_dense_s] = bench::layer_pass_times(Duration::from_secs(3));
     let peak = gemm.iter().map(|g| g.two_threads_gflops).fold(0.0, f64::max);
     if json {
         println!(
@@ -1246,6 +1247,7 @@ fn train_bench(json: bool) -> Result<()> {
                 "heap_settings_taken": heap_settings_taken,
                 "samples_per_iteration": config.num_envs * config.steps_per_env,
                 "update_gflop": update_gflop, "update_gflops": update_gflop / update,
+                "mlp_pass_s": {"candle": candle_layers_s, "fused_elu": fused_elu_s, "fused_dense": fused_dense_s},
                 "gemm": gemm})
         );
     } else {
@@ -1264,6 +1266,14 @@ fn train_bench(json: bool) -> Result<()> {
                 g.shape, g.one_thread_gflops, g.two_threads_gflops
             );
         }
+        println!(
+            "  an MLP of the head's widths, forward + backward over 384 rows: {:.2} ms from candle's nodes, {:.2} ms with the fused ELU ({:.2}x), {:.2} ms with the fused dense layer ({:.2}x; training's)",
+            candle_layers_s * 1e3,
+            fused_elu_s * 1e3,
+            candle_layers_s / fused_elu_s,
+            fused_dense_s * 1e3,
+            candle_layers_s / fused_dense_s
+        );
         println!(
             "  PPO update: {update_gflop:.1} GFLOP of layer products per iteration ({} epochs), {:.1} GFLOP/s = {:.0} % of the best two-thread matmul rate above",
             config.ppo.epochs,

@@ -58,6 +58,12 @@ pub struct DistillConfig {
     /// the last 25 iterations). The student that acts and the checkpoint keep the trained
     /// weights.
     pub weight_average_decay: f64,
+    /// Keep the aggregated dataset with each checkpoint (`dataset.bin` in the run folder, written
+    /// whole and renamed; ~650 MB at 400,000 samples), so that a resumed run, or one started from
+    /// this run with `--init-from`, goes on with it. Off (or the file missing, torn or of another
+    /// iteration): the run refills an empty dataset from the current student first (see
+    /// [`REFILL_ITERATIONS`]), and its first updates fit a few thousand fresh samples only.
+    pub checkpoint_dataset: bool,
 }
 
 impl Default for DistillConfig {
@@ -76,6 +82,7 @@ impl Default for DistillConfig {
             estimator_coef: 1.0,
             swap_coef: 1.0,
             weight_average_decay: 0.0,
+            checkpoint_dataset: true,
         }
     }
 }
@@ -162,6 +169,93 @@ impl Dataset {
         }
         self.len = (self.len + 1).min(self.capacity);
         self.next = (self.next + 1) % self.capacity;
+    }
+
+    /// Writes the rows, oldest first, after a header (iteration, rows, the columns' widths) and
+    /// before a CRC-32 of everything before it; to a temporary first, renamed into place.
+    fn save(&self, path: &std::path::Path, iteration: usize) -> std::io::Result<()> {
+        use std::io::Write;
+        let tmp = path.with_extension("bin.tmp");
+        let mut file = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp)?);
+        let mut crc = crc32fast::Hasher::new();
+        let mut put = |file: &mut std::io::BufWriter<std::fs::File>, bytes: &[u8]| -> std::io::Result<()> {
+            crc.update(bytes);
+            file.write_all(bytes)
+        };
+        put(&mut file, DATASET_MAGIC)?;
+        for v in [iteration, self.len].into_iter().chain(self.columns.iter().map(|c| c.width)) {
+            put(&mut file, &(v as u64).to_le_bytes())?;
+        }
+        // Full, the ring's oldest row sits at `next`.
+        let oldest = if self.len == self.capacity { self.next } else { 0 };
+        let mut bytes = Vec::new();
+        for c in &self.columns {
+            let (newer, older) = c.data[..self.len * c.width].split_at(oldest * c.width);
+            for part in [older, newer] {
+                for chunk in part.chunks(1 << 16) {
+                    bytes.clear();
+                    bytes.extend(chunk.iter().flat_map(|v| v.to_le_bytes()));
+                    put(&mut file, &bytes)?;
+                }
+            }
+        }
+        let crc = crc.finalize();
+        file.write_all(&crc.to_le_bytes())?;
+        file.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, path)
+    }
+
+    /// The dataset `save` wrote at `iteration`, in a ring of `capacity` (the newest rows kept
+    /// where it holds fewer). Errors say why it cannot be used: absent, torn, another
+    /// iteration's, or rows of other widths.
+    fn load(path: &std::path::Path, iteration: usize, capacity: usize, widths: [usize; 7]) -> anyhow::Result<Dataset> {
+        use anyhow::Context;
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let header = DATASET_MAGIC.len() + 9 * 8;
+        anyhow::ensure!(
+            bytes.len() >= header + 4 && bytes.starts_with(DATASET_MAGIC),
+            "{}: not a dataset file",
+            path.display()
+        );
+        let (body, stored_crc) = bytes.split_at(bytes.len() - 4);
+        anyhow::ensure!(
+            crc32fast::hash(body) == u32::from_le_bytes(stored_crc.try_into().expect("4 bytes")),
+            "{}: torn (its checksum does not match)",
+            path.display()
+        );
+        let word = |k: usize| {
+            let at = DATASET_MAGIC.len() + 8 * k;
+            u64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes")) as usize
+        };
+        let (saved_iteration, rows) = (word(0), word(1));
+        let saved_widths: Vec<usize> = (0..7).map(|k| word(2 + k)).collect();
+        anyhow::ensure!(
+            saved_iteration == iteration,
+            "{}: saved at iteration {saved_iteration}, the checkpoint is at {iteration}",
+            path.display()
+        );
+        anyhow::ensure!(
+            saved_widths == widths,
+            "{}: rows of widths {saved_widths:?}, this run's are {widths:?}",
+            path.display()
+        );
+        let row_width: usize = widths.iter().sum();
+        anyhow::ensure!(body.len() == header + 4 * rows * row_width, "{}: truncated", path.display());
+        let kept = rows.min(capacity);
+        let mut at = header;
+        let columns = widths
+            .iter()
+            .map(|&width| {
+                let column = &body[at..at + 4 * rows * width];
+                at += column.len();
+                let data = column[4 * (rows - kept) * width..]
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+                    .collect();
+                Column { width, data }
+            })
+            .collect();
+        Ok(Dataset { capacity, len: kept, next: kept % capacity, columns })
     }
 
     /// The rows `picks` of column `c` as a (rows, width) tensor (None for an empty column).
@@ -313,14 +407,21 @@ struct StepBatch<'t> {
     next_valid: &'t Tensor,
 }
 
-/// Iterations without updates after a resume (the dataset is not checkpointed).
+/// Iterations without updates after a resume or a warm start that found no dataset to go on with
+/// (see [`DistillConfig::checkpoint_dataset`]).
 pub const REFILL_ITERATIONS: usize = 16;
+
+/// The aggregated dataset's file in a run folder, and its first bytes.
+pub const DATASET_FILE: &str = "dataset.bin";
+const DATASET_MAGIC: &[u8; 8] = b"FAMEDAT1";
 
 /// The distillation loop (see the module's documentation), from `state` to `config.iterations`;
 /// `after_iteration` gets each iteration's metrics and the weight average, if one is kept (it
 /// logs them, and saves and exports at the run's checkpoint interval).
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     config: &TrainConfig,
+    out: &std::path::Path,
     venv: &mut VecEnv,
     nets: &ActorCritic,
     mirrors: (VectorMirror, Option<VectorMirror>),
@@ -347,14 +448,44 @@ pub fn run(
         3,
         1,
     ];
-    // The dataset starts empty on a resume (it is not checkpointed: hundreds of megabytes); the
-    // first iterations refill it from the current student (see `REFILL_ITERATIONS`).
-    let mut data = Dataset::new(d.dataset_samples.max(config.num_envs), widths);
+    let capacity = d.dataset_samples.max(config.num_envs);
+    let mut data = Dataset::new(capacity, widths);
+    let mut refill_until = 0;
+    if state.iteration > 0 && state.iteration < config.iterations {
+        // A resume goes on with the dataset of its own checkpoint; a warm start with its source's.
+        // Without one, the run refills the dataset from the current student for
+        // `REFILL_ITERATIONS` before it updates again: fitted to a few thousand fresh samples,
+        // the student would forget the rest.
+        let folders = [Some(out), config.init_from.as_deref()];
+        let found = if d.checkpoint_dataset {
+            folders.iter().flatten().find_map(|folder| {
+                let path = folder.join(DATASET_FILE);
+                match Dataset::load(&path, state.iteration, capacity, widths) {
+                    Ok(loaded) => Some((path, loaded)),
+                    Err(e) => {
+                        if path.exists() {
+                            eprintln!("the dataset is not used: {e:#}");
+                        }
+                        None
+                    }
+                }
+            })
+        } else {
+            None
+        };
+        match found {
+            Some((path, loaded)) => {
+                eprintln!("going on with the {} samples of {}", loaded.len, path.display());
+                data = loaded;
+            }
+            None => {
+                eprintln!("no dataset to go on with: refilling it for {REFILL_ITERATIONS} iterations before updating");
+                refill_until = state.iteration + REFILL_ITERATIONS;
+            }
+        }
+    }
     let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ 0xd15 ^ state.iteration as u64);
     let mut tally = super::run::EpisodeTally::new(n);
-    // A resumed run refills the dataset from the current student for `REFILL_ITERATIONS` before
-    // it updates again: fitted to a few thousand fresh samples, the student would forget the rest.
-    let refill_until = if state.iteration > 0 { state.iteration + REFILL_ITERATIONS } else { 0 };
     while state.iteration < config.iterations {
         let start = Instant::now();
         // β and the learning rate count from this run's start (a warm start's source iteration).
@@ -491,6 +622,9 @@ pub fn run(
             ));
         }
         after_iteration(state, &metrics, average.as_ref())?;
+        if d.checkpoint_dataset && super::run::checkpoint_due(state, config) {
+            data.save(&out.join(DATASET_FILE), state.iteration)?;
+        }
     }
     Ok(())
 }
@@ -523,6 +657,48 @@ mod tests {
         // Rows 3 and 4 overwrote rows 0 and 1.
         assert_eq!(data.columns[OBS].data, vec![3.0, 3.0, 4.0, 4.0, 2.0, 2.0]);
         assert_eq!(data.columns[LABEL].data, vec![3.0, 4.0, 2.0]);
+    }
+
+    /// The dataset a checkpoint keeps comes back row for row, oldest first, into a ring of the
+    /// same or a smaller capacity (the newest rows then); a torn file, another iteration's or
+    /// another width's is refused with the reason.
+    #[test]
+    fn the_checkpointed_dataset_comes_back_row_for_row() {
+        let widths = [2, 0, 1, 0, 1, 3, 1];
+        let mut data = Dataset::new(4, widths);
+        for k in 0..6 {
+            let v = k as f32 + 0.25;
+            data.push([&[v, -v], &[], &[v], &[], &[2.0 * v], &[v; 3], &[1.0]]);
+        }
+        let dir = std::env::temp_dir().join(format!("fame-dataset-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(DATASET_FILE);
+        data.save(&path, 7).unwrap();
+        let same = Dataset::load(&path, 7, 4, widths).unwrap();
+        assert_eq!((same.len, same.next), (4, 0));
+        // Oldest first: rows 2, 3, 4, 5.
+        assert_eq!(same.columns[OBS].data, vec![2.25, -2.25, 3.25, -3.25, 4.25, -4.25, 5.25, -5.25]);
+        assert_eq!(same.columns[LABEL].data, vec![4.5, 6.5, 8.5, 10.5]);
+        // Pushing on overwrites the oldest, as in the ring it was saved from.
+        let mut same = same;
+        same.push([&[9.0, 9.0], &[], &[9.0], &[], &[9.0], &[9.0; 3], &[1.0]]);
+        assert_eq!(same.columns[LABEL].data, vec![9.0, 6.5, 8.5, 10.5]);
+        let smaller = Dataset::load(&path, 7, 3, widths).unwrap();
+        assert_eq!((smaller.len, smaller.next), (3, 0));
+        assert_eq!(smaller.columns[LABEL].data, vec![6.5, 8.5, 10.5]);
+        let larger = Dataset::load(&path, 7, 10, widths).unwrap();
+        assert_eq!((larger.len, larger.next), (4, 4));
+
+        let refused = |iteration, widths| Dataset::load(&path, iteration, 4, widths).err().unwrap().to_string();
+        assert!(refused(8, widths).contains("saved at iteration 7"), "{}", refused(8, widths));
+        assert!(refused(7, [3, 0, 1, 0, 1, 3, 1]).contains("widths"));
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[60] ^= 1;
+        std::fs::write(&path, &bytes).unwrap();
+        assert!(refused(7, widths).contains("torn"), "{}", refused(7, widths));
+        std::fs::write(&path, &bytes[..20]).unwrap();
+        assert!(refused(7, widths).contains("not a dataset file"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// The two halves' gradient (policy losses on one thread, HIM's on the other) equals the

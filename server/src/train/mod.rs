@@ -7,6 +7,7 @@ pub mod alloc;
 pub mod curriculum;
 pub mod distill;
 pub mod env;
+pub mod fused;
 pub mod mirror;
 pub mod nets;
 pub mod ppo;

@@ -10,7 +10,7 @@
 //! (symmetry, estimator) short.
 
 use candle_core::{D, DType, Device, Result, Tensor, Var};
-use candle_nn::{Linear, Module, VarBuilder, VarMap};
+use candle_nn::{Linear, VarBuilder, VarMap};
 
 use crate::policy::Manifest;
 use crate::policy::onnx_writer::{Dense, HistoryOrder, Mlp};
@@ -37,13 +37,13 @@ impl MlpModule {
         Ok(MlpModule { layers })
     }
 
+    /// Each layer one node of candle's graph (`train::fused::dense`: the product, the bias and the
+    /// ELU in one pass forward, their gradients in one backward).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (i, l) in self.layers.iter().enumerate() {
-            h = l.forward(&h)?;
-            if i + 1 < self.layers.len() {
-                h = h.elu(1.0)?;
-            }
+            let bias = l.bias().expect("every layer has a bias");
+            h = super::fused::dense(&h, l.weight(), bias, i + 1 < self.layers.len())?;
         }
         Ok(h)
     }

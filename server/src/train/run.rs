@@ -370,6 +370,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     if config.recipe == Recipe::Distill {
         super::distill::run(
             config,
+            out,
             &mut venv,
             &nets,
             mirrors(&manifest),
@@ -483,6 +484,12 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
     Ok(())
 }
 
+/// Whether the iteration `state` just finished ends with a checkpoint: at the interval and at the
+/// last iteration.
+pub(super) fn checkpoint_due(state: &RunState, config: &TrainConfig) -> bool {
+    state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations
+}
+
 /// At the checkpoint interval and at the last iteration: the checkpoint (the trained weights),
 /// the bundle (the weight average's, when one is kept) and the curve.
 fn checkpoint_if_due(
@@ -494,7 +501,7 @@ fn checkpoint_if_due(
     threads: usize,
     average: Option<&super::nets::WeightAverage>,
 ) -> anyhow::Result<()> {
-    if !(state.iteration.is_multiple_of(config.checkpoint_every.max(1)) || state.iteration == config.iterations) {
+    if !checkpoint_due(state, config) {
         return Ok(());
     }
     save(nets, state, out)?;
