@@ -43,11 +43,15 @@ impl CustomOp1 for Elu {
     }
 
     fn bwd(&self, _x: &Tensor, y: &Tensor, grad_y: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(y.contiguous()?.apply_op2_no_bwd(&grad_y.contiguous()?, &EluGradient)?))
+        elu_gradient(y, grad_y).map(Some)
     }
 }
 
-/// dL/dx from the forward's output y and dL/dy.
+/// dL/dx from ELU's output y and dL/dy, in one pass.
+fn elu_gradient(y: &Tensor, grad_y: &Tensor) -> Result<Tensor> {
+    y.contiguous()?.apply_op2_no_bwd(&grad_y.contiguous()?, &EluGradient)
+}
+
 struct EluGradient;
 
 impl CustomOp2 for EluGradient {
@@ -126,11 +130,7 @@ impl CustomOp3 for Dense {
         grad_y: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         // The gradient at the pre-activation; detached operands, so these products add no nodes.
-        let grad_pre = if self.elu {
-            y.contiguous()?.apply_op2_no_bwd(&grad_y.contiguous()?, &EluGradient)?
-        } else {
-            grad_y.detach()
-        };
+        let grad_pre = if self.elu { elu_gradient(y, grad_y)? } else { grad_y.detach() };
         // The products candle's own nodes compute, operand for operand (dW as (xᵀ G)ᵀ, not Gᵀ x),
         // so that a run gives the same bits as before the fusion: training stays fixed by its seed.
         let grad_x = grad_pre.matmul(&weight.detach())?;
