@@ -135,8 +135,38 @@ impl CustomOp3 for Dense {
         // so that a run gives the same bits as before the fusion: training stays fixed by its seed.
         let grad_x = grad_pre.matmul(&weight.detach())?;
         let grad_weight = x.detach().t()?.matmul(&grad_pre)?.t()?;
-        let grad_bias = grad_pre.sum(0)?;
+        let grad_bias = column_sums(&grad_pre)?;
         Ok((Some(grad_x), Some(grad_weight), Some(grad_bias)))
+    }
+}
+
+/// The column sums of a matrix (the bias's gradient), row by row. candle's `sum(0)` adds the same
+/// elements in the same order (each column from the first row down, from zero), so the bits are
+/// the same; but it maps every element's index through two divisions first, which made it a
+/// seventh of the PPO update (perf, 2026-12-21).
+fn column_sums(matrix: &Tensor) -> Result<Tensor> {
+    matrix.contiguous()?.apply_op1_no_bwd(&ColumnSums)
+}
+
+struct ColumnSums;
+
+impl CustomOp1 for ColumnSums {
+    fn name(&self) -> &'static str {
+        "column-sums"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let &[_, columns] = layout.dims() else {
+            candle_core::bail!("column-sums: a matrix only, got {:?}", layout.shape());
+        };
+        let m = contiguous_f32(storage, layout, "column-sums")?;
+        let mut sums = vec![0.0f32; columns];
+        for row in m.chunks_exact(columns.max(1)) {
+            for (s, v) in sums.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+        Ok((CpuStorage::F32(sums), Shape::from(columns)))
     }
 }
 
@@ -211,6 +241,24 @@ mod tests {
             assert_eq!(a, b, "output/gradient {k} differs");
         }
         assert!(candle[0].iter().any(|v| *v < 0.0), "negative pre-activations exercised");
+    }
+
+    /// The column sums equal candle's `sum(0)` to the bit, on a matrix whose rows differ in scale
+    /// by orders of magnitude (so another order of addition would round differently).
+    #[test]
+    fn column_sums_are_candles_sum_over_rows() {
+        let device = Device::Cpu;
+        let (rows, cols) = (385, 37);
+        let v: Vec<f32> =
+            (0..rows * cols).map(|k| ((k as f32) * 0.913).sin() * 10f32.powi((k % 9) as i32 - 4)).collect();
+        let m = Tensor::from_vec(v, (rows, cols), &device).unwrap();
+        let ours = column_sums(&m).unwrap().to_vec1::<f32>().unwrap();
+        let candles = m.sum(0).unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(ours, candles);
+        let reversed: Vec<f32> = (0..cols)
+            .map(|j| (0..rows).rev().map(|i| m.get(i).unwrap().get(j).unwrap().to_scalar::<f32>().unwrap()).sum())
+            .collect();
+        assert_ne!(ours, reversed, "the test would see another order of addition");
     }
 
     #[test]
