@@ -255,9 +255,8 @@ mod tests {
         let ours = column_sums(&m).unwrap().to_vec1::<f32>().unwrap();
         let candles = m.sum(0).unwrap().to_vec1::<f32>().unwrap();
         assert_eq!(ours, candles);
-        let reversed: Vec<f32> = (0..cols)
-            .map(|j| (0..rows).rev().map(|i| m.get(i).unwrap().get(j).unwrap().to_scalar::<f32>().unwrap()).sum())
-            .collect();
+        let matrix = m.to_vec2::<f32>().unwrap();
+        let reversed: Vec<f32> = (0..cols).map(|j| matrix.iter().rev().map(|row| row[j]).sum()).collect();
         assert_ne!(ours, reversed, "the test would see another order of addition");
     }
 
