@@ -251,7 +251,9 @@ fn the_ui_drives_the_virtual_h12_through_the_safety_sequence() {
         c
     };
     let mut virtual_robot = niced()
-        .args(["virtual-h12", "--duration", "60"])
+        // Killed when the page is done; the duration only bounds it should the test die first
+        // (long enough for a loaded CI machine, where this test has taken over a minute).
+        .args(["virtual-h12", "--duration", "240"])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

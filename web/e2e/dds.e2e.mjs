@@ -55,7 +55,7 @@ try {
 
   // 2. Start: running, and the virtual robot stands under the controller for 3 s.
   await page.click('#safety-start');
-  const running = await until(() => window.fame.state.safety?.state === 'running', 5000);
+  const running = await until(() => window.fame.state.safety?.state === 'running', 10000);
   await page.waitForTimeout(3000);
   const after = await state();
   check('start runs the controller', startEnabled && running, { safety: after.safety?.state, controller: after.controller });
@@ -65,11 +65,23 @@ try {
   await page.screenshot({ path: join(artifacts, 'dds.png') });
 
   // 3. E-stop: damping, latched, and re-arm offered.
+  // A loaded machine (two cores, Chromium rendering in software beside the robot) can hold the
+  // page's frames back for seconds: the wait is generous, and what the page saw is printed
+  // (connection, frames, the server's reply to the e-stop) so a failure says where it stopped.
+  const framesBefore = await page.evaluate(() => window.fame.frames);
   await page.click('#safety-damp');
-  const damped = await until(() => window.fame.state.safety?.state === 'damping', 3000);
+  const clicked = Date.now();
+  const damped = await until(() => window.fame.state.safety?.state === 'damping', 10000);
+  const shownAfterMs = Date.now() - clicked;
   const rearm = await page.evaluate(() => !document.getElementById('safety-rearm').disabled);
-  const reason = (await state()).safety?.detail;
-  check('e-stop damps', damped && rearm && reason.includes('e-stop'), { reason });
+  const seen = await page.evaluate((before) => ({
+    safety: window.fame.state.safety?.state,
+    reason: window.fame.state.safety?.detail ?? '',
+    connected: window.fame.connected,
+    frames_since: window.fame.frames - before,
+    last_reply: window.fame.replies.at(-1) ?? null,
+  }), framesBefore);
+  check('e-stop damps', damped && rearm && seen.reason.includes('e-stop'), { ...seen, shown_after_ms: shownAfterMs });
   check('no page errors', errors.length === 0, errors);
 } finally {
   await browser.close();
