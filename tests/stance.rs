@@ -49,8 +49,7 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
 /// The UI's demo (issue 17), 30 s at h_cmd 1.0 fed the dynamic estimate as deployed, under the
 /// shipped FAME (`policies/fame`: two continuations under hand forces to 55 N, weights averaged): it
 /// holds 5 kg (49 N) in both hands at C1 and in either hand at C5. (A FAME trained to 45 N held only
-/// C5's right hand; the average of three seeds, one of them weak at C5, falls with the left hand
-/// loaded, 0 of 20 trials.)
+/// C5's right hand; the average of three seeds falls with the left hand loaded.)
 #[test]
 fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
     use fame::model::STANDARD_GRAVITY_MPS2;
