@@ -149,7 +149,7 @@ fn standing_state(tick: u32) -> LowState {
 
 /// The watchdog, measured in one process against a Rust robot peer: bad-CRC states are dropped
 /// and counted without a fault; when the states stop, the first damping command leaves between
-/// 100 ms (the deadline) and 120 ms after the last state.
+/// 100 ms (the deadline) and 120 ms after the last state received.
 #[test]
 fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
     let _network = isolated_network();
@@ -197,21 +197,28 @@ fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
     // The states stop: watch the commands until damping.
     let _ = peer.take_all();
     publish(&mut peer, &mut tick, false);
-    let last_state = Instant::now();
-    let damping_after = loop {
+    let last_sent = Instant::now();
+    // Measured from the last state the robot *received* (the supervisor's own clock, which is this
+    // process's): on a loaded machine this thread can be preempted between sending the state and
+    // reading the clock, so that the robot has it before `last_sent` (seen here under load: 98.5 ms
+    // after the last sent, 100.9 after the last received); and the watchdog counts from what came.
+    let damping_after_ms = loop {
         robot.command(&controller); // the control loop keeps posting: only the states are gone
         let damped = peer.take_all().iter().any(|c| {
             (0..H12_MOTORS).all(|j| c.motor_cmd[j].kp == 0.0 && c.motor_cmd[j].kd == 8.0) && c.crc == c.compute_crc()
         });
         if damped {
-            break last_state.elapsed();
+            break robot.status().state_age_ms.expect("states were received");
         }
-        assert!(last_state.elapsed() < Duration::from_secs(1), "no damping within 1 s of the last state");
+        assert!(last_sent.elapsed() < Duration::from_secs(1), "no damping within 1 s of the last state");
         std::thread::sleep(Duration::from_micros(200));
     };
-    println!("damping {:.1} ms after the last state (deadline 100 ms)", damping_after.as_secs_f64() * 1e3);
-    assert!(damping_after >= Duration::from_millis(100), "{damping_after:?}: damping before the deadline");
-    assert!(damping_after <= Duration::from_millis(120), "{damping_after:?}: more than 20 ms past the deadline");
+    println!(
+        "damping seen {damping_after_ms:.1} ms after the last state received, {:.1} ms after the last sent (deadline 100 ms)",
+        last_sent.elapsed().as_secs_f64() * 1e3
+    );
+    assert!(damping_after_ms >= 100.0, "{damping_after_ms:.1} ms: damping before the deadline");
+    assert!(damping_after_ms <= 120.0, "{damping_after_ms:.1} ms: more than 20 ms past the deadline");
     assert_eq!(robot.status().state, "damping");
 }
 
