@@ -196,26 +196,32 @@ fn the_watchdog_damps_within_20_ms_of_the_deadline_and_bad_crcs_are_counted() {
     assert_eq!(status.state, "running", "{status:?}");
     // The states stop: watch the commands until damping.
     let _ = peer.take_all();
+    // Two clocks. This test's, started *before* the last state goes out (the robot cannot have it
+    // earlier, so damping sooner than 100 ms on it is an early watchdog, whatever the supervisor
+    // recorded); started after the send instead, a preemption between the send and the clock read
+    // made it read 98.5 ms under load. And the supervisor's own record of the last state received
+    // (the same process's clock), from which the 20 ms past the deadline is counted.
+    let before_last_sent = Instant::now();
     publish(&mut peer, &mut tick, false);
     let last_sent = Instant::now();
-    // Measured from the last state the robot *received* (the supervisor's own clock, which is this
-    // process's): on a loaded machine this thread can be preempted between sending the state and
-    // reading the clock, so that the robot has it before `last_sent` (seen here under load: 98.5 ms
-    // after the last sent, 100.9 after the last received); and the watchdog counts from what came.
-    let damping_after_ms = loop {
+    let (since_sending, damping_after_ms) = loop {
         robot.command(&controller); // the control loop keeps posting: only the states are gone
         let damped = peer.take_all().iter().any(|c| {
             (0..H12_MOTORS).all(|j| c.motor_cmd[j].kp == 0.0 && c.motor_cmd[j].kd == 8.0) && c.crc == c.compute_crc()
         });
         if damped {
-            break robot.status().state_age_ms.expect("states were received");
+            break (before_last_sent.elapsed(), robot.status().state_age_ms.expect("states were received"));
         }
         assert!(last_sent.elapsed() < Duration::from_secs(1), "no damping within 1 s of the last state");
         std::thread::sleep(Duration::from_micros(200));
     };
     println!(
-        "damping seen {damping_after_ms:.1} ms after the last state received, {:.1} ms after the last sent (deadline 100 ms)",
-        last_sent.elapsed().as_secs_f64() * 1e3
+        "damping seen {damping_after_ms:.1} ms after the last state received, {:.1} ms after it was sent (deadline 100 ms)",
+        since_sending.as_secs_f64() * 1e3
+    );
+    assert!(
+        since_sending >= Duration::from_millis(100),
+        "{since_sending:?} since sending: damping before the deadline"
     );
     assert!(damping_after_ms >= 100.0, "{damping_after_ms:.1} ms: damping before the deadline");
     assert!(damping_after_ms <= 120.0, "{damping_after_ms:.1} ms: more than 20 ms past the deadline");
