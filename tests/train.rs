@@ -481,6 +481,107 @@ fn fine_tuning_a_distilled_policy_warms_the_critic_up_and_decays_the_expert_term
     assert_ne!(actor_actions(&out), before, "PPO moved the actor after the warm-up");
 }
 
+/// A run started from a policy bundle's folder (`--init-from policies/fame`; an averaged bundle
+/// has no checkpoint) begins exactly at the bundle's policy — the same actions for the same
+/// observations and encoder inputs — at iteration 0, the curriculum at its full range; a bundle
+/// of another variant is refused with what differs, and nothing is trained.
+#[test]
+fn a_run_starts_from_a_bundle_at_its_exact_policy() {
+    use fame::train::run::warm_start_from_bundle;
+    let config = TrainConfig::default();
+    let manifest = run_manifest(Variant::Fame, &config);
+    let source = ActorCritic::new(&manifest, 79, 1.0, 11).unwrap();
+    let bundle = tmp("bundle_source");
+    export_bundle(&source, &manifest, &bundle, serde_json::Value::Null).unwrap();
+    let nets = ActorCritic::new(&manifest, 79, 1.0, 12).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let obs = random_rows(&mut rng, 6, 228);
+    let encoder_obs = random_rows(&mut rng, 6, 63);
+    let wanted = actions_of(&source, &obs, Some(&encoder_obs)).unwrap();
+    let differs = |a: &[Vec<f32>], b: &[Vec<f32>]| {
+        a.iter().zip(b).flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs())).fold(0.0f32, f32::max)
+    };
+    assert!(
+        differs(&actions_of(&nets, &obs, Some(&encoder_obs)).unwrap(), &wanted) > 1e-2,
+        "another seed, other actions"
+    );
+    warm_start_from_bundle(&nets, &manifest, &bundle).unwrap();
+    let worst = differs(&actions_of(&nets, &obs, Some(&encoder_obs)).unwrap(), &wanted);
+    assert!(worst <= 1e-5, "started from the bundle: {worst}");
+    // The critic is not in a bundle: it keeps its own weights.
+    let critic = |n: &ActorCritic| n.critic.to_mlp().unwrap().layers[0].weight.clone();
+    assert_ne!(critic(&nets), critic(&source));
+
+    // A Base bundle does not start a FAME run.
+    let base_manifest = run_manifest(Variant::Base, &config);
+    let base_dir = tmp("bundle_base");
+    export_bundle(
+        &ActorCritic::new(&base_manifest, 79, 1.0, 3).unwrap(),
+        &base_manifest,
+        &base_dir,
+        serde_json::Value::Null,
+    )
+    .unwrap();
+    let e = warm_start_from_bundle(&nets, &manifest, &base_dir).unwrap_err().to_string();
+    assert!(e.contains("variant"), "{e}");
+    assert!(differs(&actions_of(&nets, &obs, Some(&encoder_obs)).unwrap(), &wanted) <= 1e-5, "nothing was set");
+
+    // Through `train`: a FAME distillation from the bundle starts at iteration 0 at the full curriculum.
+    let out = tmp("bundle_distill");
+    let run = TrainConfig { init_from: Some(bundle.clone()), ..small_distillation(1) };
+    train(Variant::Fame, &run, &out, false).unwrap();
+    let rows = metrics_rows(&out);
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0]["iteration"].as_u64(), Some(1));
+    assert_eq!(rows[0]["curriculum_ratio"].as_f64(), Some(1.0));
+    assert_eq!(rows[0]["distill"]["imitation_loss"].as_f64(), Some(0.0), "the refill iterations do not update");
+}
+
+/// The critic's warm-up trains at its own rate where one is set (a fresh critic, under a gentle
+/// fine-tuning rate): one critic-only iteration moves the critic's weights by about that rate
+/// (Adam's steps are the rate in size), and the actor not at all.
+#[test]
+fn the_critic_warm_up_trains_at_its_own_rate() {
+    use fame::train::ppo::PpoConfig;
+    use fame::train::run::Recipe;
+    let source = tmp("warmup_rate_source");
+    train(Variant::Base, &small_distillation(1), &source, false).unwrap();
+    let weights = |dir: &std::path::Path, name: &str| {
+        let t = candle_core::safetensors::load(dir.join("checkpoint.safetensors"), &candle_core::Device::Cpu).unwrap();
+        t[name].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    };
+    let moved = |dir: &std::path::Path, name: &str| {
+        weights(&source, name).iter().zip(weights(dir, name)).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max)
+    };
+    let run = |name: &str, warmup_rate: Option<f64>| {
+        let out = tmp(name);
+        let config = TrainConfig {
+            recipe: Recipe::Ppo,
+            num_envs: 4,
+            steps_per_env: 12,
+            iterations: 2,
+            checkpoint_every: 1,
+            init_from: Some(source.clone()),
+            ppo: PpoConfig {
+                learning_rate: 1e-6,
+                adaptive_lr: false,
+                critic_warmup_iterations: 1,
+                critic_warmup_learning_rate: warmup_rate,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        train(Variant::Base, &config, &out, false).unwrap();
+        (moved(&out, "critic.layer1.weight"), moved(&out, "head.layer1.weight"))
+    };
+    let (gentle, actor_gentle) = run("warmup_rate_none", None);
+    let (warm, actor_warm) = run("warmup_rate_set", Some(1e-3));
+    eprintln!("critic moved {gentle:.2e} at the run's rate, {warm:.2e} at the warm-up's");
+    // 20 Adam steps: at most about 20 x the rate each way (a few times that for spiky gradients).
+    assert!(gentle <= 1e-4 && warm >= 5e-4, "critic moved {gentle:.2e} / {warm:.2e}");
+    assert_eq!((actor_gentle, actor_warm), (0.0, 0.0), "the actor is frozen during the warm-up");
+}
+
 /// Distilling on from a distilled run (`--init-from`) keeps the pose curriculum where the source
 /// left it (the continuation's first iteration trains at the source's last ratio, not at zero)
 /// and goes on with the source's dataset.

@@ -88,8 +88,9 @@ enum Command {
         /// Override the config's iteration count.
         #[arg(long)]
         iterations: Option<usize>,
-        /// Start a new run from this run folder's checkpoint (e.g. the trained Base); ignored
-        /// when --out already holds a checkpoint (then the run resumes).
+        /// Start a new run from this run folder's checkpoint (e.g. the trained Base), or from a
+        /// policy bundle's folder (e.g. policies/fame: its actor and encoder, the critic fresh);
+        /// ignored when --out already holds a checkpoint (then the run resumes).
         #[arg(long)]
         init_from: Option<PathBuf>,
         /// Override the config's recipe: `ppo` (the paper's) or `distill` (DAgger from

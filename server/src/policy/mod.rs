@@ -5,6 +5,7 @@
 pub mod inspect;
 pub mod manifest;
 pub mod observation;
+pub mod onnx_weights;
 pub mod onnx_writer;
 pub mod runtime;
 

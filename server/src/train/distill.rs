@@ -451,7 +451,8 @@ pub fn run(
     let capacity = d.dataset_samples.max(config.num_envs);
     let mut data = Dataset::new(capacity, widths);
     let mut refill_until = 0;
-    if state.iteration > 0 && state.iteration < config.iterations {
+    // (A start from a bundle is at iteration 0 with `init_from` set, and has no dataset either.)
+    if (state.iteration > 0 || config.init_from.is_some()) && state.iteration < config.iterations {
         // A resume goes on with the dataset of its own checkpoint; a warm start with its source's.
         // Without one, the run refills the dataset from the current student for
         // `REFILL_ITERATIONS` before it updates again: fitted to a few thousand fresh samples,

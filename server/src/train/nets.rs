@@ -189,6 +189,26 @@ impl ActorCritic {
         })
     }
 
+    /// Sets the layers of the module registered under `prefix` ("estimator", "head", "encoder",
+    /// ...) from `layers` (the inverse of [`MlpModule::to_mlp`]); their count and every shape
+    /// must match the network's, or nothing is set.
+    pub fn set_layers(&self, prefix: &str, layers: &[Dense]) -> anyhow::Result<()> {
+        let data = self.vars.data().lock().expect("var map");
+        let var = |i: usize, part: &str| data.get(&format!("{prefix}.layer{i}.{part}"));
+        let ours: Vec<(usize, usize)> =
+            (0..).map_while(|i| var(i, "weight")).map(|w| w.dims2()).collect::<Result<_>>()?;
+        let theirs: Vec<(usize, usize)> = layers.iter().map(|d| (d.outputs, d.inputs)).collect();
+        let shapes =
+            |sizes: &[(usize, usize)]| sizes.iter().map(|(o, i)| format!("{i}->{o}")).collect::<Vec<_>>().join(", ");
+        anyhow::ensure!(ours == theirs, "{prefix}: layers {} where the network has {}", shapes(&theirs), shapes(&ours));
+        for (i, d) in layers.iter().enumerate() {
+            let (weight, bias) = (var(i, "weight").expect("counted"), var(i, "bias").expect("every layer has a bias"));
+            weight.set(&Tensor::from_vec(d.weight.clone(), (d.outputs, d.inputs), &self.device)?)?;
+            bias.set(&Tensor::from_vec(d.bias.clone(), d.outputs, &self.device)?)?;
+        }
+        Ok(())
+    }
+
     /// Every variable, in the order of their names: a sum over them (the gradient's norm) is
     /// then the same from run to run, which the map's own (hashed) order is not.
     pub fn vars_by_name(&self) -> Vec<Var> {

@@ -38,6 +38,11 @@ pub struct PpoConfig {
     /// with `init_from` train the critic alone, on the student's own rollouts, so that the first
     /// policy updates follow a critic that knows the policy instead of a random one.
     pub critic_warmup_iterations: usize,
+    /// The warm-up's learning rate, where it is not `learning_rate`: a critic that starts fresh
+    /// (a run from a bundle, which carries none) must fit returns of -200 at a fall, which the
+    /// actor's gentle fine-tuning rate would take thousands of steps to reach.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic_warmup_learning_rate: Option<f64>,
     /// Fine-tuning: the weight of a regression of the action mean onto the force-aware expert's
     /// label of each state (kickstarting), falling linearly to 0 over `expert_decay_iterations`
     /// after the warm-up. 0: no expert (the paper's recipe).
@@ -66,6 +71,7 @@ impl Default for PpoConfig {
             estimator_coef: 1.0,
             swap_coef: 1.0,
             critic_warmup_iterations: 0,
+            critic_warmup_learning_rate: None,
             expert_coef: 0.0,
             expert_decay_iterations: 0,
         }
@@ -233,6 +239,9 @@ impl Ppo {
         // (its moments are zero while the bias correction assumes hundreds of steps).
         if self.last_critic_only && !phase.critic_only {
             self.optimizer = Adam::new(nets.vars.all_vars(), self.learning_rate);
+        }
+        if phase.critic_only {
+            self.optimizer.set_learning_rate(c.critic_warmup_learning_rate.unwrap_or(self.learning_rate));
         }
         self.last_critic_only = phase.critic_only;
         let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);

@@ -16,6 +16,7 @@ use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
 use super::ppo::{Ppo, PpoConfig, Rollout};
 use crate::policy::onnx_writer::{HistoryOrder, him_actor_graph, mlp_graph};
+use crate::policy::{ActorSpec, onnx_weights};
 use crate::policy::{Manifest, Variant, write_bundle};
 
 /// Everything a run is made of; every default is the paper's value or, where the paper gives
@@ -41,7 +42,9 @@ pub struct TrainConfig {
     pub encoder_force_scale: f64,
     /// Start a new run from this run folder's checkpoint (and continue its iteration count):
     /// Base+Curr and FAME fine-tune the trained Base. Layers that FAME widens by z keep Base's
-    /// weights with zero weights for z, so the run starts from exactly Base's policy.
+    /// weights with zero weights for z, so the run starts from exactly Base's policy. A policy
+    /// bundle's folder (no checkpoint) starts the run at iteration 0 from the bundle's actor and
+    /// encoder ([`warm_start_from_bundle`]).
     pub init_from: Option<PathBuf>,
     /// How the policy learns: PPO from the paper's reward (the paper's recipe), or distillation
     /// from the force-aware expert (DAgger, [`super::distill`]).
@@ -318,6 +321,19 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         // Iterations logged after the last checkpoint are run again: drop their lines.
         copy_metrics_up_to(&out.join("metrics.jsonl"), &out.join("metrics.jsonl"), state.iteration)?;
         eprintln!("resuming from iteration {} ({} env-steps)", state.iteration, state.env_steps);
+    } else if let Some(source) = config.init_from.as_deref().filter(|s| is_bundle_without_checkpoint(s)) {
+        warm_start_from_bundle(&nets, &manifest, source)?;
+        // A bundle is a trained policy: it goes on at the curriculum's full range (a distilled
+        // student's ended there), from iteration 0 of this run with this configuration's
+        // learning rate and action noise (a bundle carries neither).
+        state.curriculum_ratio = 1.0;
+        for env in &mut venv.envs {
+            env.curriculum_ratio = state.curriculum_ratio;
+        }
+        eprintln!(
+            "starting from the bundle {} (its actor and encoder; the critic and HIM's target fresh)",
+            source.display()
+        );
     } else if let Some(source) = &config.init_from {
         state = warm_start(&nets, source, out)?;
         state.run_start_iteration = state.iteration;
@@ -529,6 +545,51 @@ fn checkpoint_if_due(
     }
     if let Err(e) = plot_curve(&out.join("metrics.jsonl"), &out.join("curve.png")) {
         eprintln!("curve skipped: {e}");
+    }
+    Ok(())
+}
+
+/// Whether `source` is a policy bundle (a folder with `manifest.json`) rather than a run folder
+/// with a checkpoint.
+fn is_bundle_without_checkpoint(source: &Path) -> bool {
+    source.join("manifest.json").is_file() && !CHECKPOINT_FILES.iter().any(|f| source.join(f).is_file())
+}
+
+/// Starts a run from a policy bundle in the layout [`export_bundle`] writes (`manifest.json`, the
+/// one-graph HIM actor, FAME's encoder): an averaged bundle, a shipped one, or one of this layout
+/// from elsewhere. Its estimator, head and encoder weights are set; the critic, HIM's target
+/// network and prototypes keep their fresh initial values (a bundle has none). The bundle must be
+/// the run's variant with the same observation, action and encoder layout.
+pub fn warm_start_from_bundle(nets: &ActorCritic, manifest: &Manifest, bundle: &Path) -> anyhow::Result<()> {
+    let path = bundle.join("manifest.json");
+    let theirs: Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?)
+            .with_context(|| format!("{}", path.display()))?;
+    let differs = |what: &str| {
+        anyhow::anyhow!("{}: its {what} differs from the run's ({:?} variant)", bundle.display(), manifest.variant)
+    };
+    anyhow::ensure!(theirs.variant == manifest.variant, differs("variant"));
+    anyhow::ensure!(theirs.observation == manifest.observation, differs("observation"));
+    anyhow::ensure!(theirs.action == manifest.action, differs("action"));
+    anyhow::ensure!(theirs.encoder.is_some() == manifest.encoder.is_some(), differs("encoder"));
+    let ActorSpec::OneGraph { graph, .. } = &theirs.actor else {
+        anyhow::bail!("{}: a two-graph actor cannot be trained on (the run's actor is one graph)", bundle.display());
+    };
+    let layers = onnx_weights::dense_layers(&bundle.join(graph))?;
+    let estimator_layers = nets.estimator.to_mlp()?.layers.len();
+    anyhow::ensure!(
+        layers.len() > estimator_layers,
+        "{}: {} dense layers, too few for the estimator and the head",
+        graph,
+        layers.len()
+    );
+    let context = |net: &str| format!("{}: the {net}", bundle.join(graph).display());
+    nets.set_layers("estimator", &layers[..estimator_layers]).with_context(|| context("estimator"))?;
+    nets.set_layers("head", &layers[estimator_layers..]).with_context(|| context("head"))?;
+    if let Some(spec) = &theirs.encoder {
+        let file = bundle.join(&spec.file);
+        nets.set_layers("encoder", &onnx_weights::dense_layers(&file)?)
+            .with_context(|| format!("{}", file.display()))?;
     }
     Ok(())
 }
