@@ -508,9 +508,9 @@ fn a_run_starts_from_a_bundle_at_its_exact_policy() {
     warm_start_from_bundle(&nets, &manifest, &bundle).unwrap();
     let worst = differs(&actions_of(&nets, &obs, Some(&encoder_obs)).unwrap(), &wanted);
     assert!(worst <= 1e-5, "started from the bundle: {worst}");
-    // The critic is not in a bundle: it keeps its own weights.
+    // The critic is not in a bundle: it keeps the weights it started with.
     let critic = |n: &ActorCritic| n.critic.to_mlp().unwrap().layers[0].weight.clone();
-    assert_ne!(critic(&nets), critic(&source));
+    assert_eq!(critic(&nets), critic(&ActorCritic::new(&manifest, 79, 1.0, 12).unwrap()));
 
     // A Base bundle does not start a FAME run.
     let base_manifest = run_manifest(Variant::Base, &config);
@@ -523,7 +523,14 @@ fn a_run_starts_from_a_bundle_at_its_exact_policy() {
     )
     .unwrap();
     let e = warm_start_from_bundle(&nets, &manifest, &base_dir).unwrap_err().to_string();
-    assert!(e.contains("variant"), "{e}");
+    assert!(e.contains("a `base` bundle, where the run trains `fame`"), "{e}");
+    // Nor does a FAME bundle whose encoder scales the forces otherwise.
+    let mut rescaled = manifest.clone();
+    rescaled.encoder.as_mut().unwrap().force_scale = 1.0;
+    let rescaled_dir = tmp("bundle_rescaled");
+    export_bundle(&source, &rescaled, &rescaled_dir, serde_json::Value::Null).unwrap();
+    let e = warm_start_from_bundle(&nets, &manifest, &rescaled_dir).unwrap_err().to_string();
+    assert!(e.contains("encoder"), "{e}");
     assert!(differs(&actions_of(&nets, &obs, Some(&encoder_obs)).unwrap(), &wanted) <= 1e-5, "nothing was set");
 
     // Through `train`: a FAME distillation from the bundle starts at iteration 0 at the full curriculum.
@@ -535,6 +542,10 @@ fn a_run_starts_from_a_bundle_at_its_exact_policy() {
     assert_eq!(rows[0]["iteration"].as_u64(), Some(1));
     assert_eq!(rows[0]["curriculum_ratio"].as_f64(), Some(1.0));
     assert_eq!(rows[0]["distill"]["imitation_loss"].as_f64(), Some(0.0), "the refill iterations do not update");
+    // Run again with more iterations, it resumes from its own checkpoint (not the bundle again).
+    train(Variant::Fame, &TrainConfig { iterations: 2, ..run }, &out, false).unwrap();
+    let iterations: Vec<u64> = metrics_rows(&out).iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
+    assert_eq!(iterations, vec![1, 2]);
 }
 
 /// The critic's warm-up trains at its own rate where one is set (a fresh critic, under a gentle
@@ -572,6 +583,8 @@ fn the_critic_warm_up_trains_at_its_own_rate() {
             ..Default::default()
         };
         train(Variant::Base, &config, &out, false).unwrap();
+        let logged = metrics_rows(&out).last().unwrap()["learning_rate"].as_f64().unwrap();
+        assert_eq!(logged, warmup_rate.unwrap_or(1e-6), "the log shows the rate the warm-up trained at");
         (moved(&out, "critic.layer1.weight"), moved(&out, "head.layer1.weight"))
     };
     let (gentle, actor_gentle) = run("warmup_rate_none", None);

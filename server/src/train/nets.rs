@@ -189,22 +189,30 @@ impl ActorCritic {
         })
     }
 
-    /// Sets the layers of the module registered under `prefix` ("estimator", "head", "encoder",
-    /// ...) from `layers` (the inverse of [`MlpModule::to_mlp`]); their count and every shape
-    /// must match the network's, or nothing is set.
-    pub fn set_layers(&self, prefix: &str, layers: &[Dense]) -> anyhow::Result<()> {
+    /// Whether `layers` fit the module registered under `prefix` ("estimator", "head", "encoder",
+    /// ...): the same count and every shape; the error says both.
+    pub fn check_layers(&self, prefix: &str, layers: &[Dense]) -> anyhow::Result<()> {
         let data = self.vars.data().lock().expect("var map");
-        let var = |i: usize, part: &str| data.get(&format!("{prefix}.layer{i}.{part}"));
-        let ours: Vec<(usize, usize)> =
-            (0..).map_while(|i| var(i, "weight")).map(|w| w.dims2()).collect::<Result<_>>()?;
+        let ours: Vec<(usize, usize)> = (0..)
+            .map_while(|i| data.get(&format!("{prefix}.layer{i}.weight")))
+            .map(|w| w.dims2())
+            .collect::<Result<_>>()?;
         let theirs: Vec<(usize, usize)> = layers.iter().map(|d| (d.outputs, d.inputs)).collect();
         let shapes =
             |sizes: &[(usize, usize)]| sizes.iter().map(|(o, i)| format!("{i}->{o}")).collect::<Vec<_>>().join(", ");
-        anyhow::ensure!(ours == theirs, "{prefix}: layers {} where the network has {}", shapes(&theirs), shapes(&ours));
+        anyhow::ensure!(ours == theirs, "layers {} where the network has {}", shapes(&theirs), shapes(&ours));
+        Ok(())
+    }
+
+    /// Sets the layers of the module registered under `prefix` from `layers` (the inverse of
+    /// [`MlpModule::to_mlp`]), once [`ActorCritic::check_layers`] holds (else nothing is set).
+    pub fn set_layers(&self, prefix: &str, layers: &[Dense]) -> anyhow::Result<()> {
+        self.check_layers(prefix, layers).map_err(|e| anyhow::anyhow!("{prefix}: {e}"))?;
+        let data = self.vars.data().lock().expect("var map");
         for (i, d) in layers.iter().enumerate() {
-            let (weight, bias) = (var(i, "weight").expect("counted"), var(i, "bias").expect("every layer has a bias"));
-            weight.set(&Tensor::from_vec(d.weight.clone(), (d.outputs, d.inputs), &self.device)?)?;
-            bias.set(&Tensor::from_vec(d.bias.clone(), d.outputs, &self.device)?)?;
+            let var = |part: &str| &data[&format!("{prefix}.layer{i}.{part}")];
+            var("weight").set(&Tensor::from_vec(d.weight.clone(), (d.outputs, d.inputs), &self.device)?)?;
+            var("bias").set(&Tensor::from_vec(d.bias.clone(), d.outputs, &self.device)?)?;
         }
         Ok(())
     }

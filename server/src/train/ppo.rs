@@ -240,8 +240,13 @@ impl Ppo {
         if self.last_critic_only && !phase.critic_only {
             self.optimizer = Adam::new(nets.vars.all_vars(), self.learning_rate);
         }
+        // The warm-up trains at its own rate where one is set, else at the run's current one.
+        let step_rate = match (phase.critic_only, c.critic_warmup_learning_rate) {
+            (true, Some(rate)) => rate,
+            _ => self.learning_rate,
+        };
         if phase.critic_only {
-            self.optimizer.set_learning_rate(c.critic_warmup_learning_rate.unwrap_or(self.learning_rate));
+            self.optimizer.set_learning_rate(step_rate);
         }
         self.last_critic_only = phase.critic_only;
         let (advantages, returns) = rollout.gae(last_values, c.gamma, c.lambda);
@@ -397,7 +402,8 @@ impl Ppo {
         ] {
             *v /= f64::max(count, 1.0);
         }
-        stats.learning_rate = self.learning_rate;
+        // (The rate the steps took: the warm-up's own while it lasts.)
+        stats.learning_rate = if phase.critic_only { step_rate } else { self.learning_rate };
         stats.expert_weight = phase.expert_weight;
         stats.critic_only = phase.critic_only;
         stats.noise_std = nets.std()?.mean_all()?.to_scalar::<f32>()? as f64;

@@ -15,6 +15,7 @@ use super::env::{EnvConfig, VecEnv};
 use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
 use super::ppo::{Ppo, PpoConfig, Rollout};
+use crate::policy::manifest::EncoderSpec;
 use crate::policy::onnx_writer::{HistoryOrder, him_actor_graph, mlp_graph};
 use crate::policy::{ActorSpec, onnx_weights};
 use crate::policy::{Manifest, Variant, write_bundle};
@@ -326,7 +327,7 @@ pub fn train(variant: Variant, config: &TrainConfig, out: &Path, progress: bool)
         // A bundle is a trained policy: it goes on at the curriculum's full range (a distilled
         // student's ended there), from iteration 0 of this run with this configuration's
         // learning rate and action noise (a bundle carries neither).
-        state.curriculum_ratio = 1.0;
+        state.curriculum_ratio = if config.env.curriculum.enabled { 1.0 } else { 0.0 };
         for env in &mut venv.envs {
             env.curriculum_ratio = state.curriculum_ratio;
         }
@@ -565,31 +566,64 @@ pub fn warm_start_from_bundle(nets: &ActorCritic, manifest: &Manifest, bundle: &
     let theirs: Manifest =
         serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?)
             .with_context(|| format!("{}", path.display()))?;
-    let differs = |what: &str| {
-        anyhow::anyhow!("{}: its {what} differs from the run's ({:?} variant)", bundle.display(), manifest.variant)
-    };
-    anyhow::ensure!(theirs.variant == manifest.variant, differs("variant"));
-    anyhow::ensure!(theirs.observation == manifest.observation, differs("observation"));
-    anyhow::ensure!(theirs.action == manifest.action, differs("action"));
-    anyhow::ensure!(theirs.encoder.is_some() == manifest.encoder.is_some(), differs("encoder"));
+    anyhow::ensure!(
+        theirs.variant == manifest.variant,
+        "{}: a `{}` bundle, where the run trains `{}`",
+        bundle.display(),
+        theirs.variant.label(),
+        manifest.variant.label()
+    );
+    // Everything that decides what the weights mean: the inputs, their scaling, the actions and
+    // the gains they act through (the names and notes aside).
+    let encoder_layout = |m: &Manifest| m.encoder.clone().map(|e| EncoderSpec { file: String::new(), ..e });
+    let layouts = [
+        ("observation", theirs.observation == manifest.observation),
+        ("action", theirs.action == manifest.action),
+        ("encoder (its inputs, force frame and scale, latent)", encoder_layout(&theirs) == encoder_layout(manifest)),
+        ("joints", theirs.joints == manifest.joints),
+        ("default pose", theirs.default_pose_rad == manifest.default_pose_rad),
+        ("gains", theirs.kp == manifest.kp && theirs.kd == manifest.kd),
+        ("control rate", theirs.control_rate_hz == manifest.control_rate_hz),
+    ];
+    if let Some((what, _)) = layouts.iter().find(|(_, same)| !same) {
+        anyhow::bail!(
+            "{}: its {what} differs from the run's `{}` networks",
+            bundle.display(),
+            manifest.variant.label()
+        );
+    }
     let ActorSpec::OneGraph { graph, .. } = &theirs.actor else {
         anyhow::bail!("{}: a two-graph actor cannot be trained on (the run's actor is one graph)", bundle.display());
     };
-    let layers = onnx_weights::dense_layers(&bundle.join(graph))?;
+    let graph = bundle.join(graph);
+    let layers = onnx_weights::dense_layers(&graph)?;
     let estimator_layers = nets.estimator.to_mlp()?.layers.len();
     anyhow::ensure!(
         layers.len() > estimator_layers,
         "{}: {} dense layers, too few for the estimator and the head",
-        graph,
+        graph.display(),
         layers.len()
     );
-    let context = |net: &str| format!("{}: the {net}", bundle.join(graph).display());
-    nets.set_layers("estimator", &layers[..estimator_layers]).with_context(|| context("estimator"))?;
-    nets.set_layers("head", &layers[estimator_layers..]).with_context(|| context("head"))?;
-    if let Some(spec) = &theirs.encoder {
-        let file = bundle.join(&spec.file);
-        nets.set_layers("encoder", &onnx_weights::dense_layers(&file)?)
-            .with_context(|| format!("{}", file.display()))?;
+    let encoder = match &theirs.encoder {
+        Some(spec) => {
+            let file = bundle.join(&spec.file);
+            Some((onnx_weights::dense_layers(&file)?, file))
+        }
+        None => None,
+    };
+    // Every shape checked before any weight is set: a refused bundle leaves the networks as they were.
+    let mut parts = vec![
+        ("estimator", &layers[..estimator_layers], graph.clone()),
+        ("head", &layers[estimator_layers..], graph.clone()),
+    ];
+    if let Some((encoder_layers, file)) = &encoder {
+        parts.push(("encoder", encoder_layers.as_slice(), file.clone()));
+    }
+    for (net, part, file) in &parts {
+        nets.check_layers(net, part).with_context(|| format!("{}: the {net}", file.display()))?;
+    }
+    for (net, part, _) in &parts {
+        nets.set_layers(net, part)?;
     }
     Ok(())
 }
