@@ -48,6 +48,10 @@ impl MlpModule {
         Ok(h)
     }
 
+    pub fn layer_count(&self) -> usize {
+        self.layers.len()
+    }
+
     /// Multiply-adds of one forward pass for one sample (the weights' count).
     pub fn multiply_adds(&self) -> usize {
         self.layers.iter().map(|l| l.weight().elem_count()).sum()

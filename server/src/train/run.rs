@@ -562,10 +562,9 @@ fn is_bundle_without_checkpoint(source: &Path) -> bool {
 /// network and prototypes keep their fresh initial values (a bundle has none). The bundle must be
 /// the run's variant with the same observation, action and encoder layout.
 pub fn warm_start_from_bundle(nets: &ActorCritic, manifest: &Manifest, bundle: &Path) -> anyhow::Result<()> {
-    let path = bundle.join("manifest.json");
-    let theirs: Manifest =
-        serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?)
-            .with_context(|| format!("{}", path.display()))?;
+    // Loaded as the runtime loads it: the manifest validated, its graphs read and checked
+    // against it and against the robot, so that only a bundle that runs can be trained on.
+    let theirs = crate::policy::PolicyBundle::load(bundle)?.manifest;
     anyhow::ensure!(
         theirs.variant == manifest.variant,
         "{}: a `{}` bundle, where the run trains `{}`",
@@ -597,7 +596,7 @@ pub fn warm_start_from_bundle(nets: &ActorCritic, manifest: &Manifest, bundle: &
     };
     let graph = bundle.join(graph);
     let layers = onnx_weights::dense_layers(&graph)?;
-    let estimator_layers = nets.estimator.to_mlp()?.layers.len();
+    let estimator_layers = nets.estimator.layer_count();
     anyhow::ensure!(
         layers.len() > estimator_layers,
         "{}: {} dense layers, too few for the estimator and the head",
