@@ -546,6 +546,23 @@ fn a_run_starts_from_a_bundle_at_its_exact_policy() {
     train(Variant::Fame, &TrainConfig { iterations: 2, ..run }, &out, false).unwrap();
     let iterations: Vec<u64> = metrics_rows(&out).iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
     assert_eq!(iterations, vec![1, 2]);
+
+    // A dataset put beside a bundle's manifest (here that run's, saved at its iteration 2) is
+    // gone on with: no refill, updates from the first iteration.
+    let with_data = tmp("bundle_with_dataset");
+    std::fs::create_dir_all(&with_data).unwrap();
+    for file in std::fs::read_dir(&bundle).unwrap() {
+        let file = file.unwrap();
+        std::fs::copy(file.path(), with_data.join(file.file_name())).unwrap();
+    }
+    std::fs::copy(out.join("dataset.bin"), with_data.join("dataset.bin")).unwrap();
+    let saved = metrics_rows(&out)[1]["distill"]["dataset_samples"].as_u64().unwrap();
+    let on = tmp("bundle_dataset_distill");
+    train(Variant::Fame, &TrainConfig { init_from: Some(with_data), ..small_distillation(1) }, &on, false).unwrap();
+    let row = &metrics_rows(&on)[0];
+    let d = |f: &str| row["distill"][f].as_u64().unwrap();
+    assert_eq!(d("dataset_samples"), saved + 48 - d("unrecoverable_rows") - d("dropped_rows"));
+    assert!(row["distill"]["imitation_loss"].as_f64().unwrap() > 0.0, "it updates from its first iteration");
 }
 
 /// The critic's warm-up trains at its own rate where one is set (a fresh critic, under a gentle

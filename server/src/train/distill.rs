@@ -64,6 +64,13 @@ pub struct DistillConfig {
     /// iteration): the run refills an empty dataset from the current student first (see
     /// [`REFILL_ITERATIONS`]), and its first updates fit a few thousand fresh samples only.
     pub checkpoint_dataset: bool,
+    /// Falls weigh more: when an episode ends in a fall, the dataset rows of its last
+    /// `fall_replay_steps` control steps (the states that led to it, each with the expert's
+    /// correction) are pushed `fall_replay_copies` more times. Not in DAgger (0: off): the states
+    /// where the student goes wrong are a small share of what it visits, and the uniform draw of
+    /// the minibatches weighs them by that share.
+    pub fall_replay_steps: usize,
+    pub fall_replay_copies: usize,
 }
 
 impl Default for DistillConfig {
@@ -83,6 +90,8 @@ impl Default for DistillConfig {
             swap_coef: 1.0,
             weight_average_decay: 0.0,
             checkpoint_dataset: true,
+            fall_replay_steps: 0,
+            fall_replay_copies: 0,
         }
     }
 }
@@ -124,6 +133,9 @@ pub struct DistillStats {
     pub nonfinite_actions: usize,
     #[serde(default)]
     pub nonfinite_states: usize,
+    /// Rows pushed again because their episode fell (`fall_replay_steps`), this iteration.
+    #[serde(default)]
+    pub replayed_rows: usize,
 }
 
 /// The aggregated dataset: fixed-width rows in flat ring buffers.
@@ -205,10 +217,15 @@ impl Dataset {
         std::fs::rename(&tmp, path)
     }
 
-    /// The dataset `save` wrote at `iteration`, in a ring of `capacity` (the newest rows kept
-    /// where it holds fewer). Errors say why it cannot be used: absent, torn, another
-    /// iteration's, or rows of other widths.
-    fn load(path: &std::path::Path, iteration: usize, capacity: usize, widths: [usize; 7]) -> anyhow::Result<Dataset> {
+    /// The dataset `save` wrote at `iteration` (`None`: at any), in a ring of `capacity` (the
+    /// newest rows kept where it holds fewer). Errors say why it cannot be used: absent, torn,
+    /// another iteration's, or rows of other widths.
+    fn load(
+        path: &std::path::Path,
+        iteration: Option<usize>,
+        capacity: usize,
+        widths: [usize; 7],
+    ) -> anyhow::Result<Dataset> {
         use anyhow::Context;
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let header = DATASET_MAGIC.len() + 9 * 8;
@@ -229,11 +246,13 @@ impl Dataset {
         };
         let (saved_iteration, rows) = (word(0), word(1));
         let saved_widths: Vec<usize> = (0..7).map(|k| word(2 + k)).collect();
-        anyhow::ensure!(
-            saved_iteration == iteration,
-            "{}: saved at iteration {saved_iteration}, the checkpoint is at {iteration}",
-            path.display()
-        );
+        if let Some(iteration) = iteration {
+            anyhow::ensure!(
+                saved_iteration == iteration,
+                "{}: saved at iteration {saved_iteration}, the checkpoint is at {iteration}",
+                path.display()
+            );
+        }
         anyhow::ensure!(
             saved_widths == widths,
             "{}: rows of widths {saved_widths:?}, this run's are {widths:?}",
@@ -273,6 +292,51 @@ impl Dataset {
 }
 
 /// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
+/// Each environment's newest dataset rows, to push again when its episode falls
+/// ([`DistillConfig::fall_replay_steps`]).
+struct FallReplay {
+    steps: usize,
+    copies: usize,
+    recent: Vec<std::collections::VecDeque<[Vec<f32>; 7]>>,
+}
+
+impl FallReplay {
+    fn new(envs: usize, steps: usize, copies: usize) -> FallReplay {
+        FallReplay { steps, copies, recent: vec![Default::default(); envs] }
+    }
+
+    fn on(&self) -> bool {
+        self.steps > 0 && self.copies > 0
+    }
+
+    /// Environment `env` pushed `row` into the dataset.
+    fn record(&mut self, env: usize, row: [&[f32]; 7]) {
+        if !self.on() {
+            return;
+        }
+        let recent = &mut self.recent[env];
+        if recent.len() == self.steps {
+            recent.pop_front();
+        }
+        recent.push_back(row.map(<[f32]>::to_vec));
+    }
+
+    /// Environment `env`'s episode ended; after a fall its recent rows go into `data` again.
+    /// Returns the rows pushed.
+    fn episode_ended(&mut self, env: usize, fell: bool, data: &mut Dataset) -> usize {
+        let recent = std::mem::take(&mut self.recent[env]);
+        if !fell {
+            return 0;
+        }
+        for _ in 0..self.copies {
+            for row in &recent {
+                data.push([&row[0], &row[1], &row[2], &row[3], &row[4], &row[5], &row[6]]);
+            }
+        }
+        recent.len() * self.copies
+    }
+}
+
 pub struct Distiller {
     pub config: DistillConfig,
     optimizer: Adam,
@@ -457,11 +521,18 @@ pub fn run(
         // Without one, the run refills the dataset from the current student for
         // `REFILL_ITERATIONS` before it updates again: fitted to a few thousand fresh samples,
         // the student would forget the rest.
-        let folders = [Some(out), config.init_from.as_deref()];
+        // A run's own dataset and a warm start's must be of the checkpoint's iteration; a bundle
+        // has no iteration, so a `dataset.bin` put beside its manifest (another run's, its rows
+        // labelled by the same expert) is taken as it is.
+        let bundle_start = state.iteration == 0;
+        let folders = [
+            (Some(out), Some(state.iteration)),
+            (config.init_from.as_deref(), (!bundle_start).then_some(state.iteration)),
+        ];
         let found = if d.checkpoint_dataset {
-            folders.iter().flatten().find_map(|folder| {
+            folders.iter().filter_map(|(folder, at)| folder.map(|f| (f, *at))).find_map(|(folder, at)| {
                 let path = folder.join(DATASET_FILE);
-                match Dataset::load(&path, state.iteration, capacity, widths) {
+                match Dataset::load(&path, at, capacity, widths) {
                     Ok(loaded) => Some((path, loaded)),
                     Err(e) => {
                         if path.exists() {
@@ -487,13 +558,15 @@ pub fn run(
     }
     let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ 0xd15 ^ state.iteration as u64);
     let mut tally = super::run::EpisodeTally::new(n);
+    let mut replay = FallReplay::new(n, d.fall_replay_steps, d.fall_replay_copies);
     while state.iteration < config.iterations {
         let start = Instant::now();
         // β and the learning rate count from this run's start (a warm start's source iteration).
         let into_run = state.iteration - state.run_start_iteration;
         let beta = d.beta(into_run);
         let (mut expert_steps, mut gap) = (0usize, 0.0f64);
-        let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows) = (0usize, 0usize, 0usize);
+        let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows, mut replayed_rows) =
+            (0usize, 0usize, 0usize, 0usize);
         for _ in 0..config.steps_per_env {
             let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
             let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
@@ -543,14 +616,16 @@ pub fn run(
                 // A row with a non-finite value (a state gone wild) would poison every later step.
                 if row.iter().any(|r| r.iter().any(|v| !v.is_finite())) {
                     dropped_rows += 1;
-                    continue;
-                }
-                // A fall in progress teaches nothing about balance (see `StandEnv::recoverable`).
-                if !recoverable[k] {
+                } else if !recoverable[k] {
+                    // A fall in progress teaches nothing about balance (see `StandEnv::recoverable`).
                     unrecoverable_rows += 1;
-                    continue;
+                } else {
+                    data.push(row);
+                    replay.record(k, row);
                 }
-                data.push(row);
+                if s.done {
+                    replayed_rows += replay.episode_ended(k, !s.timeout, &mut data);
+                }
             }
         }
         let rollout_s = start.elapsed().as_secs_f64();
@@ -610,6 +685,7 @@ pub fn run(
                 dropped_steps,
                 nonfinite_actions,
                 nonfinite_states,
+                replayed_rows,
             }),
         );
         if let Some(bar) = progress {
@@ -660,6 +736,40 @@ mod tests {
         assert_eq!(data.columns[LABEL].data, vec![3.0, 4.0, 2.0]);
     }
 
+    /// A fall pushes the rows of its episode's last steps again, as many times as asked; a
+    /// time-out pushes nothing, and an episode's rows are not replayed after the next one's fall.
+    #[test]
+    fn a_fall_pushes_its_last_rows_again() {
+        let widths = [1, 0, 1, 0, 1, 3, 1];
+        let mut data = Dataset::new(100, widths);
+        let mut replay = FallReplay::new(2, 3, 2);
+        let push = |data: &mut Dataset, replay: &mut FallReplay, env: usize, v: f32| {
+            let (obs, label, velocity) = ([v], [10.0 * v], [v; 3]);
+            let row: [&[f32]; 7] = [&obs, &[], &obs, &[], &label, &velocity, &[1.0]];
+            data.push(row);
+            replay.record(env, row);
+        };
+        for v in 1..=5 {
+            push(&mut data, &mut replay, 0, v as f32);
+            push(&mut data, &mut replay, 1, -v as f32);
+        }
+        // Environment 1 times out: nothing again, and its rows are forgotten.
+        assert_eq!(replay.episode_ended(1, false, &mut data), 0);
+        push(&mut data, &mut replay, 1, -6.0);
+        assert_eq!(data.len, 11);
+        // Environment 0 falls: its last three rows (3, 4, 5) twice, labels with them.
+        assert_eq!(replay.episode_ended(0, true, &mut data), 6);
+        assert_eq!(data.columns[OBS].data[11..], [3.0, 4.0, 5.0, 3.0, 4.0, 5.0]);
+        assert_eq!(data.columns[LABEL].data[11..], [30.0, 40.0, 50.0, 30.0, 40.0, 50.0]);
+        // Environment 1 falls: only the row of its new episode.
+        assert_eq!(replay.episode_ended(1, true, &mut data), 2);
+        assert_eq!(data.columns[OBS].data[17..], [-6.0, -6.0]);
+        // Off: nothing is kept or pushed.
+        let mut off = FallReplay::new(1, 0, 2);
+        off.record(0, [&[1.0], &[], &[1.0], &[], &[1.0], &[1.0; 3], &[1.0]]);
+        assert_eq!(off.episode_ended(0, true, &mut data), 0);
+    }
+
     /// The dataset a checkpoint keeps comes back row for row, oldest first, into a ring of the
     /// same or a smaller capacity (the newest rows then); a torn file, another iteration's or
     /// another width's is refused with the reason.
@@ -675,7 +785,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join(DATASET_FILE);
         data.save(&path, 7).unwrap();
-        let same = Dataset::load(&path, 7, 4, widths).unwrap();
+        let same = Dataset::load(&path, Some(7), 4, widths).unwrap();
         assert_eq!((same.len, same.next), (4, 0));
         // Oldest first: rows 2, 3, 4, 5.
         assert_eq!(same.columns[OBS].data, vec![2.25, -2.25, 3.25, -3.25, 4.25, -4.25, 5.25, -5.25]);
@@ -684,13 +794,13 @@ mod tests {
         let mut same = same;
         same.push([&[9.0, 9.0], &[], &[9.0], &[], &[9.0], &[9.0; 3], &[1.0]]);
         assert_eq!(same.columns[LABEL].data, vec![9.0, 6.5, 8.5, 10.5]);
-        let smaller = Dataset::load(&path, 7, 3, widths).unwrap();
+        let smaller = Dataset::load(&path, Some(7), 3, widths).unwrap();
         assert_eq!((smaller.len, smaller.next), (3, 0));
         assert_eq!(smaller.columns[LABEL].data, vec![6.5, 8.5, 10.5]);
-        let larger = Dataset::load(&path, 7, 10, widths).unwrap();
+        let larger = Dataset::load(&path, Some(7), 10, widths).unwrap();
         assert_eq!((larger.len, larger.next), (4, 4));
 
-        let refused = |iteration, widths| Dataset::load(&path, iteration, 4, widths).err().unwrap().to_string();
+        let refused = |iteration, widths| Dataset::load(&path, Some(iteration), 4, widths).err().unwrap().to_string();
         assert!(refused(8, widths).contains("saved at iteration 7"), "{}", refused(8, widths));
         assert!(refused(7, [3, 0, 1, 0, 1, 3, 1]).contains("widths"));
         let mut bytes = std::fs::read(&path).unwrap();
