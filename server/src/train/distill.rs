@@ -291,7 +291,6 @@ impl Dataset {
     }
 }
 
-/// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
 /// Each environment's newest dataset rows, to push again when its episode falls
 /// ([`DistillConfig::fall_replay_steps`]).
 struct FallReplay {
@@ -337,6 +336,7 @@ impl FallReplay {
     }
 }
 
+/// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
 pub struct Distiller {
     pub config: DistillConfig,
     optimizer: Adam,
