@@ -525,12 +525,12 @@ pub fn run(
         // has no iteration, so a `dataset.bin` put beside its manifest (another run's, its rows
         // labelled by the same expert) is taken as it is.
         let bundle_start = state.iteration == 0;
-        let folders = [
-            (Some(out), Some(state.iteration)),
-            (config.init_from.as_deref(), (!bundle_start).then_some(state.iteration)),
-        ];
+        let mut folders = vec![(out, Some(state.iteration))];
+        if let Some(source) = config.init_from.as_deref() {
+            folders.push((source, (!bundle_start).then_some(state.iteration)));
+        }
         let found = if d.checkpoint_dataset {
-            folders.iter().filter_map(|(folder, at)| folder.map(|f| (f, *at))).find_map(|(folder, at)| {
+            folders.into_iter().find_map(|(folder, at)| {
                 let path = folder.join(DATASET_FILE);
                 match Dataset::load(&path, at, capacity, widths) {
                     Ok(loaded) => Some((path, loaded)),
