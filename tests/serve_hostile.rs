@@ -155,6 +155,12 @@ async fn a_client_that_never_reads_is_pushed_back() {
                     }
                     std::thread::sleep(Duration::from_millis(10));
                 }
+                // Blocked, then reset: the server stopped reading and then dropped the client
+                // (its send timeout, 3 s, can fire first on a loaded machine). Pushed back too.
+                Err(e) if e.kind() == ErrorKind::ConnectionReset && blocked_since.is_some() => {
+                    eprintln!("dropped while blocked, after {:.1} MB", sent_bytes as f64 / 1e6);
+                    return;
+                }
                 Err(e) => panic!("write failed: {e}"),
             }
         }

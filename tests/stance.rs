@@ -1,8 +1,9 @@
 //! `fame probe stance`: how a controller stands (issue 17's "a stance people expect"): each
 //! foot's offset from the default pose's placement relative to the pelvis after 10 s, the pelvis's
 //! RMS velocity, the feet's travel. The expert `force_balance` stands as people expect; the
-//! paper-recipe FAME bundle (PPO from scratch) stands in a lunge and steps, and the probe says so.
-//! And the UI's "hold 5 kg" demo under a distilled FAME.
+//! paper-recipe FAME bundle (PPO from scratch) stands in a lunge and steps, and the probe says so;
+//! the shipped (distilled) three stand as the expert does. And the UI's "hold 5 kg" demo under the
+//! shipped FAME, the load from the start and arriving later, as a user's click does.
 
 use std::path::PathBuf;
 
@@ -47,9 +48,10 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
 }
 
 /// The UI's demo (issue 17), 30 s at h_cmd 1.0 fed the dynamic estimate as deployed, under the
-/// shipped FAME (`policies/fame`: two continuations under hand forces to 55 N, weights averaged): it
-/// holds 5 kg (49 N) in both hands at C1 and in either hand at C5. (A FAME trained to 45 N held only
-/// C5's right hand; the average of three seeds falls with the left hand loaded.)
+/// shipped FAME (`policies/fame`: three continuations under hand forces to 55 N without the domain
+/// randomization, weights averaged): it holds 5 kg (49 N) in both hands at C1 and in either hand
+/// at C5. (A FAME trained to 45 N held only C5's right hand; the average of three seeds falls with
+/// the left hand loaded.)
 #[test]
 fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
     use fame::model::STANDARD_GRAVITY_MPS2;
@@ -68,4 +70,47 @@ fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
         eprintln!("{label}: {q:?}");
         assert!(q.stood, "{label}: fell within {} s", protocol.horizon_s);
     }
+}
+
+/// Every shipped policy stands with the feet near the default placement (goal <= 5 cm), without
+/// stepping, the pelvis still, unloaded and under 20 N down on each hand (measured on the set
+/// shipped since 2026-12-22, evening: 1.1-4.1 cm, travel <= 0.3 cm, pelvis <= 0.3 cm/s; README).
+#[test]
+fn the_shipped_policies_stand_with_the_feet_in_place_and_the_pelvis_still() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies");
+    let names = ["fame", "base_curr", "base"];
+    let bundles: Vec<(String, PathBuf)> = names.iter().map(|n| (n.to_string(), root.join(n))).collect();
+    let mut rig = ProbeRig::new(&bundles).unwrap();
+    for name in names {
+        for load in [0.0, 20.0] {
+            let q = measure(&mut rig, name, load);
+            for k in 0..2 {
+                assert!(
+                    q.foot_offset_m[k] <= 0.05,
+                    "{name}, {load} N: foot {k} {:.3} m from its place",
+                    q.foot_offset_m[k]
+                );
+                assert!(q.foot_travel_m[k] <= 0.02, "{name}, {load} N: foot {k} travelled {:.3} m", q.foot_travel_m[k]);
+            }
+            assert!(q.pelvis_velocity_rms_mps <= 0.01, "{name}, {load} N: pelvis {:.4} m/s", q.pelvis_velocity_rms_mps);
+        }
+    }
+}
+
+/// The demo's load as a user applies it: a click some time after a reset, not at the first step.
+/// 5 kg in both hands at C1 from 0.3 to 2.0 s after the reset (the FAME shipped until 2026-12-22,
+/// evening, fell with the load arriving at 0.7-1.2 s: `results/demo_onset_sweep.sh`), 12 s each.
+#[test]
+fn the_shipped_fame_holds_5_kg_arriving_after_the_start() {
+    use fame::model::STANDARD_GRAVITY_MPS2;
+
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
+    let mut rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
+    let protocol = Protocol { horizon_s: 12.0, ..Protocol::default() };
+    let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
+    let fell: Vec<f64> = [0.3, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 2.0]
+        .into_iter()
+        .filter(|&onset_s| !rig.stands("fame", "C1", [load, load], onset_s, &protocol).unwrap())
+        .collect();
+    assert!(fell.is_empty(), "C1, 5 kg in both hands from these onsets (s) fell: {fell:?}");
 }

@@ -307,6 +307,24 @@ fn distillation_anneals_beta_checkpoints_and_resumes() {
     assert_eq!(last["distill"]["imitation_loss"], 0.0, "no update while it refills");
 }
 
+/// Onset weighting: the rows of an episode's first 0.31 s (16 control steps) go into the
+/// dataset twice more, and no later row does.
+#[test]
+fn the_rows_near_an_episodes_start_are_pushed_again() {
+    let out = tmp("distill_onset");
+    let mut config = small_fame_distillation(2, 2, 4, 4);
+    config.distill.onset_replay_s = 0.31;
+    config.distill.onset_replay_copies = 2;
+    train(Variant::Fame, &config, &out, false).unwrap();
+    let rows = metrics_rows(&out);
+    let d = |k: usize, f: &str| rows[k]["distill"][f].as_u64().unwrap();
+    // Under β = 1 the expert acts and no episode falls in the first 48 steps.
+    assert_eq!(d(0, "unrecoverable_rows") + d(1, "unrecoverable_rows"), 0);
+    assert_eq!(d(0, "onset_rows"), 4 * 16 * 2);
+    assert_eq!(d(1, "onset_rows"), 0, "steps 24-47 are 0.48 s and more after the start");
+    assert_eq!(d(1, "dataset_samples"), 2 * 96 + 4 * 16 * 2);
+}
+
 /// A run is fixed by its seed: two distillation runs of the same configuration export the same
 /// networks byte for byte and log the same losses (the initial weights are drawn from the seed,
 /// the gradient's norm summed in a fixed order); another seed gives other networks.

@@ -57,6 +57,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
         "dynamic estimate near the truth",
         "estimator menu switches to quasi_static",
         "force_balance holds 5 kg in both hands",
+        "fame holds 5 kg 30 s at C1 and C5",
         "control needs the token",
         "probe cloud follows the hand",
         "COM and support polygon drawn and moving",

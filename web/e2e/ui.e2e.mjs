@@ -198,8 +198,8 @@ try {
     check('switch controller', false, { options, why: 'only one controller offered' });
   }
 
-  // 4d. The force-aware controller holds the "hold" demo (5 kg in both hands at C1), which every
-  // other controller drops within a few seconds, and stays up while the left hand is dragged.
+  // 4d. The force-aware controller holds the "hold" demo (5 kg in both hands at C1), which the
+  // hand-written com_balance drops within a few seconds, and stays up while the left hand is dragged.
   if (options.includes('force_balance')) {
     await page.selectOption('#reset-preset', 'C1');
     await page.check('#reset-clear');
@@ -230,6 +230,40 @@ try {
     check('force_balance offered', false, { options });
   }
 
+  // 4e. The shipped FAME holds the demo's loads as a user applies them: 5 kg in both hands at C1,
+  // then 5 kg in the left hand at C5 (the harder of its two: C5 raises the left arm forward), 30 s each.
+  if (options.includes('fame')) {
+    const holds = async (preset, hand) => {
+      await page.selectOption('#controller', 'fame');
+      await waitState(() => window.fame.state.controller === 'fame');
+      await page.selectOption('#reset-preset', preset);
+      await page.check('#reset-clear');
+      await page.click('#reset');
+      const wasReset = await waitState(() => window.fame.state.time_s < 1.0, undefined, 20000);
+      // Loaded about 1 s after the reset, while it still settles: the FAME shipped before 2026-12-22,
+      // evening, dropped C1's load applied 0.7-1.2 s after a reset (results/demo_onset_sweep.sh).
+      await waitState(() => window.fame.state.time_s > 0.9);
+      await page.fill('#mass', '5');
+      await page.click(`[data-load="${hand}"]`);
+      const loaded = [hand === 'left' || hand === 'both', hand === 'right' || hand === 'both'];
+      const applied = await waitState((want) => window.fame.state.hands.every((h, k) =>
+        Math.abs(h.force_true_n[2] + (want[k] ? 5 * 9.81 : 0)) < 0.1), loaded);
+      const t0 = (await state()).time_s;
+      await waitState((t) => window.fame.state.fallen || window.fame.state.time_s > t + 30, t0, 60000);
+      const s30 = await state();
+      await page.click('#clear-forces');
+      return { wasReset, applied, t0_s: t0, time_s: s30.time_s, fallen: s30.fallen, controller: s30.controller, base_height_m: s30.base_height_m };
+    };
+    const c1 = await holds('C1', 'both');
+    const c5 = await holds('C5', 'left');
+    check('fame holds 5 kg 30 s at C1 and C5', [c1, c5].every((r) => r.wasReset && r.applied && !r.fallen && r.controller === 'fame'
+      && r.time_s > r.t0_s + 30 && r.base_height_m > 0.6), { c1, c5 });
+    await page.selectOption('#controller', 'com_balance');
+    await waitState(() => window.fame.state.controller === 'com_balance');
+  } else {
+    check('fame offered', false, { options });
+  }
+
   // 5. Reset to C3: time restarts near 0 and the arm targets are C3's.
   const c3 = await page.evaluate(() => window.fame.hello.presets.find((p) => p.id === 'C3').q);
   await page.selectOption('#reset-preset', 'C3');
@@ -239,6 +273,7 @@ try {
     (q) => window.fame.state.time_s < 1.0 && window.fame.state.upper_body_target_rad.every((v, i) => Math.abs(v - q[i]) < 1e-4)
       && window.fame.state.hands.every((x) => x.force_true_n.every((f) => f === 0)),
     c3,
+    20000,
   );
   const s5 = await state();
   check('reset to C3', reset, { time_s: s5.time_s, fallen: s5.fallen });
@@ -414,7 +449,7 @@ try {
   const refused = await viewer.evaluate(async () => {
     const before = window.fame.replies.length;
     document.getElementById('clear-forces').click();
-    for (let k = 0; k < 50 && window.fame.replies.length === before; k++) await new Promise((r) => setTimeout(r, 50));
+    for (let k = 0; k < 200 && window.fame.replies.length === before; k++) await new Promise((r) => setTimeout(r, 50));
     const r = window.fame.replies[window.fame.replies.length - 1];
     return r && r.type === 'error' && r.message.includes('read-only');
   });

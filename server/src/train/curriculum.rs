@@ -173,11 +173,16 @@ pub struct HandForceConfig {
     /// Each hand's force is redrawn after a time drawn from this range, s. Not given: 2 to 5 s,
     /// long enough for the force estimate (and the encoder's view of it) to settle.
     pub resample_s: [f64; 2],
+    /// An episode's first forces come after a time drawn from this range, on both hands at once,
+    /// with none before: a load that arrives while the robot still settles from its start, as a
+    /// user's click in the UI does. Not in the paper (whose protocol loads from the first step):
+    /// [0, 0], from the first step.
+    pub first_draw_s: [f64; 2],
 }
 
 impl Default for HandForceConfig {
     fn default() -> Self {
-        HandForceConfig { enabled: false, magnitude_n: [0.0, 45.0], resample_s: [2.0, 5.0] }
+        HandForceConfig { enabled: false, magnitude_n: [0.0, 45.0], resample_s: [2.0, 5.0], first_draw_s: [0.0, 0.0] }
     }
 }
 

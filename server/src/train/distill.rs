@@ -71,6 +71,15 @@ pub struct DistillConfig {
     /// the minibatches weighs them by that share.
     pub fall_replay_steps: usize,
     pub fall_replay_copies: usize,
+    /// Onsets weigh more: a row whose state is within `onset_replay_s` of its episode's latest
+    /// onset (the episode's start, where every evaluation trial meets its loads and pose; with
+    /// `onset_replay_force_steps` also each hand's force redrawn) is pushed `onset_replay_copies`
+    /// more times: the evaluation's falls come in a trial's first 3 s (0: off). An episode may last
+    /// 20 s, but the students' end sooner (3.1 s on average under the randomization), so most rows
+    /// already lie near a start (measured 78 %: results/experiments-2026-12-22c/README.md).
+    pub onset_replay_s: f64,
+    pub onset_replay_copies: usize,
+    pub onset_replay_force_steps: bool,
 }
 
 impl Default for DistillConfig {
@@ -92,6 +101,9 @@ impl Default for DistillConfig {
             checkpoint_dataset: true,
             fall_replay_steps: 0,
             fall_replay_copies: 0,
+            onset_replay_s: 0.0,
+            onset_replay_copies: 0,
+            onset_replay_force_steps: false,
         }
     }
 }
@@ -136,6 +148,9 @@ pub struct DistillStats {
     /// Rows pushed again because their episode fell (`fall_replay_steps`), this iteration.
     #[serde(default)]
     pub replayed_rows: usize,
+    /// Rows pushed again for being near an onset (`onset_replay_s`), this iteration.
+    #[serde(default)]
+    pub onset_rows: usize,
 }
 
 /// The aggregated dataset: fixed-width rows in flat ring buffers.
@@ -289,6 +304,12 @@ impl Dataset {
         }
         Tensor::from_vec(out, (picks.len(), col.width), &nets.device).map(Some)
     }
+}
+
+/// The extra copies of a row whose state is `since_onset_s` after its episode's latest onset
+/// ([`DistillConfig::onset_replay_s`]).
+fn onset_copies(since_onset_s: f64, d: &DistillConfig) -> usize {
+    if since_onset_s < d.onset_replay_s { d.onset_replay_copies } else { 0 }
 }
 
 /// Each environment's newest dataset rows, to push again when its episode falls
@@ -565,8 +586,8 @@ pub fn run(
         let into_run = state.iteration - state.run_start_iteration;
         let beta = d.beta(into_run);
         let (mut expert_steps, mut gap) = (0usize, 0.0f64);
-        let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows, mut replayed_rows) =
-            (0usize, 0usize, 0usize, 0usize);
+        let (mut dropped_rows, mut gap_rows, mut unrecoverable_rows, mut replayed_rows, mut onset_rows) =
+            (0usize, 0usize, 0usize, 0usize, 0usize);
         for _ in 0..config.steps_per_env {
             let obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.actor_obs.clone()).collect();
             let encoder_obs: Vec<Vec<f32>> = venv.envs.iter().map(|e| e.encoder_obs().to_vec()).collect();
@@ -598,6 +619,8 @@ pub fn run(
                 .collect();
             let velocities: Vec<[f32; 3]> = venv.envs.iter().map(|e| e.base_linvel).collect();
             let recoverable: Vec<bool> = venv.envs.iter().map(|e| e.recoverable()).collect();
+            let onset_copies: Vec<usize> =
+                venv.envs.iter().map(|e| onset_copies(e.since_onset_s(d.onset_replay_force_steps), &d)).collect();
             let steps = venv.step(&actions);
             for (k, s) in steps.iter().enumerate() {
                 tally.record(k, s, s.reward);
@@ -620,7 +643,10 @@ pub fn run(
                     // A fall in progress teaches nothing about balance (see `StandEnv::recoverable`).
                     unrecoverable_rows += 1;
                 } else {
-                    data.push(row);
+                    for _ in 0..=onset_copies[k] {
+                        data.push(row);
+                    }
+                    onset_rows += onset_copies[k];
                     replay.record(k, row);
                 }
                 if s.done {
@@ -686,6 +712,7 @@ pub fn run(
                 nonfinite_actions,
                 nonfinite_states,
                 replayed_rows,
+                onset_rows,
             }),
         );
         if let Some(bar) = progress {

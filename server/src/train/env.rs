@@ -152,6 +152,8 @@ pub struct StandEnv {
     next_upper_target_s: f64,
     hand_forces_n: [[f64; 3]; 2],
     next_force_s: [f64; 2],
+    /// When each hand's force was last redrawn (episode time, s).
+    last_force_step_s: [f64; 2],
     /// FAME: the context encoder's inputs, the newest H_z of them in the history's order.
     encoder: Option<EncoderInputs>,
     /// FAME fed by an estimator: it samples the simulated sensors every physics step.
@@ -238,6 +240,7 @@ impl StandEnv {
             next_upper_target_s: 0.0,
             hand_forces_n: [[0.0; 3]; 2],
             next_force_s: [0.0; 2],
+            last_force_step_s: [0.0; 2],
             encoder,
             estimators,
             expert: None,
@@ -353,7 +356,10 @@ impl StandEnv {
         self.upper_body = UpperBodyMotion::hold(start_ub, self.config.curriculum.period_s);
         self.next_upper_target_s = first_retarget_s;
         self.hand_forces_n = [[0.0; 3]; 2];
-        self.next_force_s = [0.0; 2];
+        let [lo, hi] = self.config.hand_forces.first_draw_s;
+        let first_draw_s = if hi > lo { self.rng.random_range(lo..hi) } else { lo };
+        self.next_force_s = [first_draw_s; 2];
+        self.last_force_step_s = [0.0; 2];
         self.update_upper_body();
         self.observe();
     }
@@ -384,6 +390,7 @@ impl StandEnv {
             for h in 0..2 {
                 if t >= self.next_force_s[h] - 1e-9 {
                     self.hand_forces_n[h] = curriculum::sample_force(&f, &mut self.rng);
+                    self.last_force_step_s[h] = t;
                     let [lo, hi] = f.resample_s;
                     self.next_force_s[h] = t + if hi > lo { self.rng.random_range(lo..hi) } else { lo };
                 }
@@ -462,6 +469,14 @@ impl StandEnv {
             e.flat.clear();
             e.history.extend_flat(&mut e.flat);
         }
+    }
+
+    /// Seconds since this episode's latest onset: its start (the first loads with the first
+    /// pose, as in every evaluation trial), or, with `force_steps`, a hand's force redrawn.
+    pub fn since_onset_s(&self, force_steps: bool) -> f64 {
+        let t = self.sim.time_s();
+        let onset = if force_steps { self.last_force_step_s.iter().fold(0.0, |a: f64, &b| a.max(b)) } else { 0.0 };
+        t - onset
     }
 
     /// Whether the robot is still in a state a balance controller can hold: the torso within 20°
@@ -765,6 +780,67 @@ mod tests {
         for (k, &j) in ub.iter().enumerate() {
             assert_eq!(still.command.q_target_rad[j], nominal[k]);
         }
+    }
+
+    /// The time since the episode's onset counts from its start, and, when asked, from the
+    /// latest hand force redrawn (here every 0.3 s); a new episode starts it again.
+    #[test]
+    fn the_onset_clock_restarts_with_the_episode_and_the_force_steps() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        let config = EnvConfig {
+            randomize: false,
+            hand_forces: HandForceConfig { enabled: true, resample_s: [0.3, 0.3], ..Default::default() },
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 5);
+        env.enable_expert(false);
+        assert_eq!(env.since_onset_s(false), 0.0);
+        assert_eq!(env.since_onset_s(true), 0.0);
+        let mut longest_since_force_step = 0.0f64;
+        for _ in 0..40 {
+            let action = env.expert_action.clone();
+            assert!(!env.step(&action).done, "the expert stands under these loads");
+            let t = env.sim.time_s();
+            assert!((env.since_onset_s(false) - t).abs() < 1e-12);
+            let since_step = env.since_onset_s(true);
+            // A force due at t acts from the step that starts at t: the state at t is the old force's.
+            assert!((0.0..=0.3 + 1e-9).contains(&since_step), "{since_step} s since a force step at t = {t} s");
+            longest_since_force_step = longest_since_force_step.max(since_step);
+        }
+        assert!(env.sim.time_s() > 0.79 && longest_since_force_step > 0.27);
+        env.reset();
+        assert_eq!((env.since_onset_s(false), env.since_onset_s(true)), (0.0, 0.0));
+    }
+
+    /// A delayed first draw: no force on either hand before it, forces on both from it.
+    #[test]
+    fn the_first_forces_can_wait_for_a_drawn_onset() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        let config = EnvConfig {
+            randomize: false,
+            hand_forces: HandForceConfig {
+                enabled: true,
+                magnitude_n: [10.0, 20.0],
+                first_draw_s: [0.4, 0.4],
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 6);
+        env.enable_expert(false);
+        for _ in 0..30 {
+            // The forces of a control step are those due at its start.
+            let t = env.sim.time_s();
+            let action = env.expert_action.clone();
+            assert!(!env.step(&action).done);
+            let [l, r] = env.sim.hand_forces();
+            if t < 0.4 - 1e-9 {
+                assert_eq!((l.norm(), r.norm()), (0.0, 0.0), "no force in the step from {t} s");
+            } else {
+                assert!(l.norm() >= 10.0 - 1e-9 && r.norm() >= 10.0 - 1e-9, "{l} and {r} N from {t} s");
+            }
+        }
+        assert!(env.since_onset_s(true) < 0.21 && env.since_onset_s(false) > 0.59);
     }
 
     #[test]
