@@ -74,7 +74,7 @@ fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
 
 /// Every shipped policy stands with the feet near the default placement (goal <= 5 cm), without
 /// stepping, the pelvis still, unloaded and under 20 N down on each hand (measured on the set
-/// shipped since 2026-12-22, evening: 1.1-4.1 cm, travel <= 0.3 cm, pelvis <= 0.3 cm/s; README).
+/// shipped since 2026-12-22, evening: 2.0-4.0 cm, travel <= 1.3 cm, pelvis <= 0.83 cm/s; README).
 #[test]
 fn the_shipped_policies_stand_with_the_feet_in_place_and_the_pelvis_still() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies");
