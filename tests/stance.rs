@@ -47,6 +47,13 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
     assert!(q.pelvis_velocity_rms_mps > 0.1, "{}", q.pelvis_velocity_rms_mps);
 }
 
+/// The shipped FAME (`policies/fame`) in a probe rig, and the demo's load: 5 kg hung from a hand.
+fn shipped_fame_and_5_kg() -> (ProbeRig, [f64; 3]) {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
+    let rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
+    (rig, [0.0, 0.0, -5.0 * fame::model::STANDARD_GRAVITY_MPS2])
+}
+
 /// The UI's demo (issue 17), 30 s at h_cmd 1.0 fed the dynamic estimate as deployed, under the
 /// shipped FAME (`policies/fame`: three continuations under hand forces to 55 N without the domain
 /// randomization, weights averaged): it holds 5 kg (49 N) in both hands at C1 and in either hand
@@ -54,12 +61,8 @@ fn the_probe_sees_the_paper_recipe_fames_lunge() {
 /// the left hand loaded.)
 #[test]
 fn the_shipped_fame_holds_5_kg_in_the_hands_for_30_s() {
-    use fame::model::STANDARD_GRAVITY_MPS2;
-
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
-    let mut rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
+    let (mut rig, load) = shipped_fame_and_5_kg();
     let protocol = Protocol { horizon_s: 30.0, ..Protocol::default() };
-    let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
     for (label, config, forces_n) in [
         ("C1, 5 kg in both hands", "C1", [load, load]),
         ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]]),
@@ -102,12 +105,8 @@ fn the_shipped_policies_stand_with_the_feet_in_place_and_the_pelvis_still() {
 /// evening, fell with the load arriving at 0.7-1.2 s: `results/demo_onset_sweep.sh`), 12 s each.
 #[test]
 fn the_shipped_fame_holds_5_kg_arriving_after_the_start() {
-    use fame::model::STANDARD_GRAVITY_MPS2;
-
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
-    let mut rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
+    let (mut rig, load) = shipped_fame_and_5_kg();
     let protocol = Protocol { horizon_s: 12.0, ..Protocol::default() };
-    let load = [0.0, 0.0, -5.0 * STANDARD_GRAVITY_MPS2];
     let fell: Vec<f64> = [0.3, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 2.0]
         .into_iter()
         .filter(|&onset_s| !rig.stands("fame", "C1", [load, load], onset_s, &protocol).unwrap())
