@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use fame::control::{Controller, PolicyController, Sensors, Targets, TickInput, TickOutput};
+use fame::control::{Controller, PolicyController, Targets, TickInput, TickOutput};
 use fame::eval::runner::PolicySource;
 use fame::eval::{Protocol, run_trial_observed};
 use fame::model::JointTables;
@@ -66,11 +66,7 @@ fn tick(c: &mut PolicyController, state: &RobotState, command: [f64; 3]) -> Tick
         base_height_m: 0.9,
         velocity_command: command,
     };
-    let input = TickInput {
-        sensors: Sensors::from_state(state),
-        targets: &targets,
-        hand_forces_world_n: [Vector3::zeros(); 2],
-    };
+    let input = TickInput { state, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     c.tick(&input).unwrap()
 }
 
@@ -163,9 +159,9 @@ fn the_derived_pelvis_imu_matches_the_simulated_pelvis() {
         let s = sim.state();
         let derive = |rate| {
             fame::control::policy_controller::pelvis_imu(
-                &s.imu.orientation,
-                &s.imu.gyroscope_radps,
-                s.q_rad[torso],
+                &s.measured.imu.orientation,
+                &s.measured.imu.gyroscope_radps,
+                s.measured.q_rad[torso],
                 rate,
             )
         };
@@ -353,7 +349,7 @@ fn fixed_forces_start_at_their_onset() {
     let spec = protocol.trial("C2", 0);
     let mut seen = Vec::new();
     run_trial_observed(&mut sim, &mut control, "com_balance", &spec, &protocol, &mut |tick| {
-        seen.push((tick.state.time_s, tick.state.hand_forces_world_n))
+        seen.push((tick.state.measured.time_s, tick.state.hand_forces_world_n))
     })
     .unwrap();
     for (t, f) in &seen {

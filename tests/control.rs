@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use fame::control::{ControlLoop, Controller, PolicyController, Sensors, Targets, TickReport};
+use fame::control::{ControlLoop, Controller, PolicyController, Targets, TickReport};
 use fame::model::{JointTables, urdf};
 use fame::policy::onnx_writer::HistoryOrder;
 use fame::policy::{Manifest, PaperNetworks, PolicyBundle, Variant, write_bundle};
@@ -183,9 +183,9 @@ fn switching_blends_without_a_jump() {
     let before = tick(&mut control, &mut sim, &targets).1.command;
     // What the fixture alone would command at the switch, from the same state.
     let mut solo = PolicyController::new("solo", PolicyBundle::load(&dir).unwrap(), tables);
-    let measured = sim.state().measured();
-    let sensors = Sensors { true_hand_forces_world_n: None, ..Sensors::from_state(&measured) };
-    let input = fame::control::TickInput { sensors, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
+    let measured = sim.state().measured;
+    let input =
+        fame::control::TickInput { state: &measured, targets: &targets, hand_forces_world_n: [Vector3::zeros(); 2] };
     let alone = solo.tick(&input).unwrap().command;
     control.switch_to("fixture").unwrap();
     let first = tick(&mut control, &mut sim, &targets).1;
@@ -250,10 +250,10 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         close(&o[3..4], &[0.85], 1e-6, "h_cmd");
         let gravity = imu_pose.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
         close(&o[7..10], gravity.as_slice(), 1e-6, "projected gravity");
-        let gyro = report_state.imu.gyroscope_radps * 0.5;
+        let gyro = report_state.measured.imu.gyroscope_radps * 0.5;
         close(&o[4..7], gyro.as_slice(), 1e-5, "angular velocity");
-        let dq_scaled: Vec<f64> = truth.dq_radps.iter().map(|v| v * 0.05).collect();
-        let q_rel: Vec<f64> = truth.q_rad.iter().zip(&q0).map(|(q, d)| q - d).collect();
+        let dq_scaled: Vec<f64> = truth.measured.dq_radps.iter().map(|v| v * 0.05).collect();
+        let q_rel: Vec<f64> = truth.measured.q_rad.iter().zip(&q0).map(|(q, d)| q - d).collect();
         close(&o[10..37], &q_rel, 1e-6, "q - q0");
         close(&o[37..64], &dq_scaled, 1e-5, "dq");
         let last: Vec<f64> = last_action.iter().map(|a| *a as f64).collect();
@@ -262,7 +262,7 @@ fn fixture_fame_bundle_end_to_end_with_observations_checked() {
         // The encoder saw q_ub and the low-passed estimate, in the heading frame (yaw 0 here);
         // the filter is recomputed here from the raw estimates.
         let enc = &report.output.encoder_input;
-        close(&enc[..15], &tables.upper_body_of(&truth.q_rad), 1e-6, "q_ub");
+        close(&enc[..15], &tables.upper_body_of(&truth.measured.q_rad), 1e-6, "q_ub");
         let alpha = 0.02 / (control.effective_encoder_force_filter_s() + 0.02);
         let raw = report.estimated_forces_world_n;
         let low_passed = filtered.get_or_insert(raw);

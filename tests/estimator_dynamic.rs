@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use fame::closed_loop::control_period_observed;
 use fame::control::{ControlLoop, Controller, PolicyController, Targets};
 use fame::dynamics::{self, Data, KinematicChain, RootMotion};
-use fame::estimator::{EstimatorKind, HandForceEstimators, SensorSample};
+use fame::estimator::{EstimatorKind, HandForceEstimators};
 use fame::model::{JointTables, urdf};
 use fame::policy::PolicyBundle;
 use fame::robot::RobotState;
@@ -153,13 +153,15 @@ fn standing_errors(
     let mut estimators = HandForceEstimators::h12();
     let mut errors = [Errors::default(); 2];
     let dt = sim.config().physics_dt_s;
+    // The truth the estimates are judged against: the simulator's own (held all along).
+    let applied = sim.hand_forces();
     while sim.time_s() < settle_s + measure_s {
         control_period_observed(&mut sim, control, &targets, &mut |s| {
             sample(&mut estimators, s, dt);
             if s.time_s > settle_s {
                 for kind in EstimatorKind::ALL {
                     let e = world_estimates(&estimators, s, kind);
-                    for (estimate, truth) in e.iter().zip(&s.true_hand_forces_world_n.expect("simulated")) {
+                    for (estimate, truth) in e.iter().zip(&applied) {
                         errors[kind as usize].add(&(estimate - truth));
                     }
                 }
@@ -173,8 +175,7 @@ fn standing_errors(
 }
 
 fn sample(estimators: &mut HandForceEstimators, s: &RobotState, dt: f64) {
-    let sample = SensorSample { q_rad: &s.q_rad, dq_radps: &s.dq_radps, tau_nm: &s.tau_est_nm, imu: &s.imu };
-    estimators.sample(&sample, dt);
+    estimators.sample(s, dt);
 }
 
 fn world_estimates(estimators: &HandForceEstimators, s: &RobotState, kind: EstimatorKind) -> [Vector3<f64>; 2] {

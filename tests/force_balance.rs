@@ -135,7 +135,7 @@ fn settled_com_shift_and_arm_feed_forward_match_statics() {
     let com_x = |r: &Run| {
         let (state, _) = r.last.as_ref().unwrap();
         let mut data = fame::dynamics::Data::new(model);
-        fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.q_rad);
+        fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.measured.q_rad);
         fame::dynamics::center_of_mass(model, &data).1.x
     };
     let (state, report) = loaded.last.as_ref().unwrap();
@@ -144,7 +144,7 @@ fn settled_com_shift_and_arm_feed_forward_match_statics() {
     let mass = model.total_mass_kg();
     let sole_middle = {
         let mut data = fame::dynamics::Data::new(model);
-        fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.q_rad);
+        fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.measured.q_rad);
         let mid = |b: &str| {
             let pose = data.world_from_body[model.body_index(b).unwrap()];
             (pose * nalgebra::Point3::new(fame::statics::SOLE_X_M.iter().sum::<f64>() / 2.0, 0.0, 0.0)).x
@@ -159,7 +159,7 @@ fn settled_com_shift_and_arm_feed_forward_match_statics() {
 
     // The arms' holding torques, joint by joint: -axis . sum over the subtree of r x f.
     let mut data = fame::dynamics::Data::new(model);
-    fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.q_rad);
+    fame::dynamics::forward_kinematics(model, &mut data, &state.base_pose, &state.measured.q_rad);
     let gravity = Vector3::new(0.0, 0.0, -G);
     let hands = [&tables.frames.left_hand, &tables.frames.right_hand].map(|f| model.frame(f).unwrap().body);
     let mut checked = 0;

@@ -90,7 +90,7 @@ fn z_follows_an_arriving_load_on_the_standing_robot() {
     let mut before = Vec::new();
     let mut after = Vec::new();
     let result = run_trial_observed(&mut sim, &mut control, "fame", &spec, &protocol, &mut |tick| {
-        let t = tick.state.time_s;
+        let t = tick.state.measured.time_s;
         assert_eq!(tick.report.controller, "fame", "{:?}", tick.report.fallback);
         if (1.5..2.5).contains(&t) {
             before.push(tick.report.output.latent.clone());

@@ -147,7 +147,7 @@ fn deterministic_and_snapshots_restore_exactly() {
         sim.state()
     };
     assert_eq!(run(3), run(3));
-    assert_ne!(run(3).tau_measured_nm, run(4).tau_measured_nm);
+    assert_ne!(run(3).measured.tau_measured_nm, run(4).measured.tau_measured_nm);
 
     let mut sim = Simulator::h12(SimConfig::default()).unwrap();
     for _ in 0..50 {
@@ -212,9 +212,9 @@ fn sensors_read_gravity_and_weight_at_rest() {
         fixed.step();
     }
     let s = fixed.state();
-    let specific_force_world = s.imu.orientation * s.imu.accelerometer_mps2;
+    let specific_force_world = s.measured.imu.orientation * s.measured.imu.accelerometer_mps2;
     assert!((specific_force_world - Vector3::new(0.0, 0.0, 9.81)).norm() < 0.01, "{specific_force_world:?}");
-    assert!(s.imu.gyroscope_radps.norm() < 1e-3);
+    assert!(s.measured.imu.gyroscope_radps.norm() < 1e-3);
     // The applied command is the default pose at the training gains.
     assert_eq!(sim.command(), &JointCommand::default_pose(JointTables::h12()));
 }
@@ -280,7 +280,7 @@ fn randomization_draws_within_ranges_and_acts() {
         for _ in 0..600 {
             fixed.step();
         }
-        fixed.state().q_rad[16]
+        fixed.state().measured.q_rad[16]
     };
     let mut soft = Randomization::none(model.nq());
     soft.kp_scale = vec![0.9; model.nq()];
@@ -324,9 +324,9 @@ fn split_at_the_waist_reads_and_places_the_joints_like_one_multibody() {
         sim.set_configuration(&base, &q);
     }
     let (a, b) = (one.state(), two.state());
-    let worst = a.q_rad.iter().zip(&b.q_rad).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let worst = a.measured.q_rad.iter().zip(&b.measured.q_rad).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
     assert!(worst < 1e-12, "joint angles read back differ by {worst} rad");
-    assert!((b.q_rad[waist] - 0.4).abs() < 1e-12, "waist {}", b.q_rad[waist]);
+    assert!((b.measured.q_rad[waist] - 0.4).abs() < 1e-12, "waist {}", b.measured.q_rad[waist]);
     let (open_m, turn_rad) = two.waist_joint_error();
     assert!(open_m < 1e-12 && turn_rad < 1e-12, "placed open by {open_m} m, {turn_rad} rad");
     assert_eq!(one.waist_joint_error(), (0.0, 0.0));
@@ -351,8 +351,8 @@ fn split_at_the_waist_reads_and_places_the_joints_like_one_multibody() {
         pelvis_gap * 1e3,
         torso_gap * 1e3,
         offset * 1e6,
-        b.q_rad[waist],
-        a.q_rad[waist]
+        b.measured.q_rad[waist],
+        a.measured.q_rad[waist]
     );
     assert!(a.base_pose.translation.vector.x > base.translation.vector.x + 0.01, "the push moved the robot");
     // Both multibodies move with the push (were only the pelvis pushed, the torso would lag by
@@ -360,5 +360,5 @@ fn split_at_the_waist_reads_and_places_the_joints_like_one_multibody() {
     // measured (docs/upstream-rapier.md): it is soft.
     assert!(pelvis_gap < 5e-3 && torso_gap < 5e-3, "the push moves both multibodies alike");
     assert!(offset < 2e-3 && turn < 1e-3, "waist joint open by {offset} m, {turn} rad");
-    assert!((a.q_rad[waist] - b.q_rad[waist]).abs() < 1e-2);
+    assert!((a.measured.q_rad[waist] - b.measured.q_rad[waist]).abs() < 1e-2);
 }

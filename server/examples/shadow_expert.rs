@@ -11,7 +11,7 @@
 //! `FAME_TRACE=C3` (a time series of two trials), `FAME_MOVE_ARMS=1` (the arms start nominal
 //! and move to the configuration's pose from t = 1 s; the student and the expert alone).
 
-use fame::control::{Controller, ForceBalanceController, Sensors, Targets, TickInput};
+use fame::control::{Controller, ForceBalanceController, Targets, TickInput};
 use fame::eval::{Protocol, run_trial_observed};
 use fame::model::JointTables;
 use fame::policy::PolicyBundle;
@@ -62,7 +62,7 @@ fn main() -> anyhow::Result<()> {
             let result = run_trial_observed(&mut sim, &mut control, "student", &spec, &protocol, &mut |view| {
                 let s = view.state;
                 let input = TickInput {
-                    sensors: Sensors::from_sim_state(s),
+                    state: &s.measured,
                     targets: view.targets,
                     hand_forces_world_n: s.hand_forces_world_n,
                 };
@@ -139,7 +139,7 @@ fn move_arms(
                 sim.reset(Some((&fame::sim::standing_base(sim.model(), &q, 0.0), &q)));
                 control.reset();
                 control.switch_to(controller).map_err(|e| anyhow::anyhow!(e))?;
-                control.estimator = protocol.estimator;
+                control.perception.estimator = protocol.estimator;
                 let [l, r] = spec.forces_n;
                 sim.set_hand_forces(l.into(), r.into());
                 let motion = fame::train::curriculum::UpperBodyMotion {

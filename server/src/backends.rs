@@ -16,7 +16,8 @@ pub enum RobotChoice {
 pub fn open(choice: &RobotChoice, seed: u64) -> anyhow::Result<Box<dyn Robot>> {
     Ok(match choice {
         RobotChoice::Simulated => {
-            Box::new(crate::sim::Simulator::h12(crate::sim::SimConfig { seed, ..Default::default() })?)
+            let engine = crate::sim::Physics::Rapier.open(crate::sim::SimConfig { seed, ..Default::default() })?;
+            engine as Box<dyn Robot>
         }
         RobotChoice::Dds(config) => Box::new(crate::unitree::DdsRobot::connect(config)?),
     })

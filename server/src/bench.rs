@@ -256,7 +256,7 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
 /// One control tick of a FAME bundle (estimator, observation history, encoder, actor) and its
 /// networks alone, on a fixture bundle of the paper's sizes written to `dir`.
 pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measurement> {
-    use crate::control::{ControlLoop, PolicyController, Sensors, Targets};
+    use crate::control::{ControlLoop, PolicyController, Targets};
     use crate::policy::onnx_writer::HistoryOrder;
     use crate::policy::{Manifest, PaperNetworks, PolicyBundle, Variant, write_bundle};
     use rand::SeedableRng;
@@ -283,17 +283,17 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
     let mut control = ControlLoop::new(model, tables, vec![Box::new(PolicyController::new("fame", bundle, tables))]);
     control.switch_to("fame").expect("fame controller");
     let q = tables.pose_with_upper_body(&tables.preset("C1").expect("C1").q_ub);
-    let dq = vec![0.0; q.len()];
-    let tau: Vec<f64> = (0..q.len()).map(|i| 0.3 * (i as f64).sin()).collect();
-    let imu = crate::sim::ImuReading {
+    let n = q.len();
+    let mut state = crate::robot::RobotState::at_rest(q);
+    state.tau_measured_nm = (0..n).map(|i| 0.3 * (i as f64).sin()).collect();
+    state.imu = crate::sim::ImuReading {
         orientation: UnitQuaternion::from_euler_angles(0.01, 0.03, 0.2),
         gyroscope_radps: Vector3::new(0.01, -0.02, 0.0),
         accelerometer_mps2: Vector3::new(0.0, 0.0, 9.81),
     };
     let targets = Targets::nominal(tables);
     out.push(measure("control tick: estimator + observation + encoder + actor", budget, || {
-        let sensors = Sensors { q_rad: &q, dq_radps: &dq, tau_nm: &tau, imu: &imu, true_hand_forces_world_n: None };
-        black_box(control.tick(black_box(&sensors), &targets));
+        black_box(control.tick(black_box(&state), &targets));
     }));
     out
 }

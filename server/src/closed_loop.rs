@@ -8,7 +8,7 @@
 //! every sensor sample on the way goes to the estimators, so the next tick uses an estimate as
 //! fresh as the last sample.
 
-use crate::control::{ControlLoop, Sensors, Targets, TickReport};
+use crate::control::{ControlLoop, Targets, TickReport};
 use crate::robot::{Robot, RobotState};
 
 /// One control period: the controller ticks on the sensors now, its command goes to the motors,
@@ -41,14 +41,14 @@ pub fn control_period_observed(
         let tick_now = part == 0 || control.ticks_per_period() == parts;
         if tick_now {
             let state = robot.state();
-            let report =
-                control.tick_after(&Sensors::from_state(&state), targets, crate::control::CONTROL_DT_S / parts as f64);
+            let truth = robot.simulated().map(|sim| sim.hand_forces());
+            let report = control.tick_after(&state, truth, targets, crate::control::CONTROL_DT_S / parts as f64);
             robot.command(&report.command);
             fallback = fallback.or_else(|| report.fallback.clone());
             ticked = Some((state, report));
         }
         robot.advance_part(parts, &mut |sample, dt_s| {
-            control.sense(&Sensors::from_state(sample), dt_s);
+            control.sense(sample, dt_s);
             observe(sample);
         });
     }

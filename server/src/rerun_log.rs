@@ -117,7 +117,7 @@ impl Sample {
                 .collect(),
             q_rad: state.q_rad.iter().map(|v| *v as f32).collect(),
             dq_radps: state.dq_radps.iter().map(|v| *v as f32).collect(),
-            tau_nm: state.tau_est_nm.iter().map(|v| *v as f32).collect(),
+            tau_nm: state.tau_measured_nm.iter().map(|v| *v as f32).collect(),
             hand_points_m: view.hand_points_world_m.map(|p| f(&p)),
             hand_forces_true_n: truth.map(|t| t.hand_forces_world_n.map(|v| f(&v))),
             hand_forces_estimated_n: report.estimated_forces_world_n.map(|v| f(&v)),

@@ -176,8 +176,8 @@ impl super::Controller for ComBalanceController {
     }
 
     fn tick(&mut self, input: &super::TickInput) -> Result<super::TickOutput, super::ControlError> {
-        let s = &input.sensors;
-        let offset = self.com.offset(s.q_rad, &s.imu.orientation);
+        let s = input.state;
+        let offset = self.com.offset(&s.q_rad, &s.imu.orientation);
         let [pitch, roll] = self.ankle.torques(&offset, super::CONTROL_DT_S);
         let mut command = self.base.clone();
         for (&j, &q) in self.upper_body.iter().zip(&input.targets.upper_body_rad) {

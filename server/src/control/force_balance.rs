@@ -174,9 +174,9 @@ impl super::Controller for ForceBalanceController {
 
     fn tick(&mut self, input: &super::TickInput) -> Result<super::TickOutput, super::ControlError> {
         let dt = super::CONTROL_DT_S;
-        let s = &input.sensors;
-        let (pelvis, yaw) = self.tilted_pelvis(s.q_rad, &s.imu.orientation);
-        let now = self.stance.measure(&pelvis, s.q_rad);
+        let s = input.state;
+        let (pelvis, yaw) = self.tilted_pelvis(&s.q_rad, &s.imu.orientation);
+        let now = self.stance.measure(&pelvis, &s.q_rad);
         // The hand forces in the stance frame, low-passed.
         let to_stance = (UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * now.world_from_stance.rotation).inverse();
         let measured = input.hand_forces_world_n.map(|f| to_stance * f);

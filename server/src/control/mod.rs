@@ -5,16 +5,18 @@
 
 pub mod com_balance;
 pub mod force_balance;
+pub mod perception;
 pub mod policy_controller;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::estimator::{EstimatorKind, ForceEstimate, HandForceEstimators, SensorSample};
+use crate::estimator::{EstimatorKind, ForceEstimate};
 use crate::model::{JointTables, RobotModel};
-use crate::robot::{ImuReading, JointCommand, RobotState};
+use crate::robot::{JointCommand, RobotState};
 pub use com_balance::ComBalanceController;
 pub use force_balance::ForceBalanceController;
-pub use policy_controller::{PolicyController, encoder_input_into};
+pub use perception::{Percept, Perception};
+pub use policy_controller::{PolicyController, encoder_input_into, observation_input};
 
 /// The controllers every loop has, with no bundle behind them (model-based).
 pub const BUILT_IN: [&str; 2] = ["com_balance", "force_balance"];
@@ -50,46 +52,11 @@ impl Targets {
     }
 }
 
-/// The robot's sensors as any backend reports them (motor order).
-#[derive(Clone, Copy, Debug)]
-pub struct Sensors<'a> {
-    pub q_rad: &'a [f64],
-    pub dq_radps: &'a [f64],
-    /// Measured joint torques (the motors' `tau_est`), N m.
-    pub tau_nm: &'a [f64],
-    pub imu: &'a ImuReading,
-    /// Ground-truth hand forces, world frame, where the backend has them (simulation).
-    pub true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
-}
-
-impl<'a> Sensors<'a> {
-    /// A measured state's sensors (with its true hand forces where the backend has them).
-    pub fn from_state(state: &'a RobotState) -> Sensors<'a> {
-        Sensors {
-            q_rad: &state.q_rad,
-            dq_radps: &state.dq_radps,
-            tau_nm: &state.tau_est_nm,
-            imu: &state.imu,
-            true_hand_forces_world_n: state.true_hand_forces_world_n,
-        }
-    }
-
-    /// A simulator state's sensors, exact, with the true hand forces (training, diagnostics).
-    pub fn from_sim_state(state: &'a crate::sim::SimState) -> Sensors<'a> {
-        Sensors {
-            q_rad: &state.q_rad,
-            dq_radps: &state.dq_radps,
-            tau_nm: &state.tau_measured_nm,
-            imu: &state.imu,
-            true_hand_forces_world_n: Some(state.hand_forces_world_n),
-        }
-    }
-}
-
 /// What a controller sees each tick.
 #[derive(Clone, Copy, Debug)]
 pub struct TickInput<'a> {
-    pub sensors: Sensors<'a>,
+    /// What the robot measured.
+    pub state: &'a RobotState,
     pub targets: &'a Targets,
     /// The hand forces for the encoder, world frame: estimated, or true with oracle forces.
     pub hand_forces_world_n: [Vector3<f64>; 2],
@@ -172,11 +139,9 @@ pub struct ControlLoop {
     tables: JointTables,
     lower_rad: Vec<f64>,
     upper_rad: Vec<f64>,
-    estimators: HandForceEstimators,
-    /// Sensor samples given to [`ControlLoop::sense`] since the last tick.
-    samples_since_tick: usize,
-    /// The estimator whose output the controllers get.
-    pub estimator: EstimatorKind,
+    /// Sensor samples → hand-force estimates → what the encoder sees (the same pipeline that
+    /// training drives); its `estimator` is the one whose output the controllers get.
+    pub perception: Perception,
     controllers: Vec<Box<dyn Controller>>,
     active: usize,
     /// Where `com_balance` is among `controllers` (the fallback).
@@ -185,17 +150,9 @@ pub struct ControlLoop {
     last_command: Option<JointCommand>,
     /// Feed the encoder the true forces instead of the estimate (debugging, simulation only).
     pub oracle_forces: bool,
-    /// Time constant of the first-order low-pass on the estimate the encoder sees, s (0: none);
-    /// `None`: the active estimator's own ([`EstimatorKind::encoder_force_filter_s`]). Not in the
-    /// paper. The quasi-static estimate ignores the arm's own dynamics, so on a robot that sways
-    /// under a trained policy it scatters by 7-15 N per axis around the true force (unbiased);
-    /// measured on FAME standing under 25 N: RMS error 17.2 N raw, 5.6 N at 0.2 s, 4.6 N at
-    /// 0.3 s, 4.9 N at 0.5 s.
-    pub encoder_force_filter_s: Option<f64>,
-    filtered_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
 
-/// The quasi-static estimator's encoder low-pass, s (see [`ControlLoop::encoder_force_filter_s`]).
+/// The quasi-static estimator's encoder low-pass, s (see [`Perception::encoder_force_filter_s`]).
 pub const ENCODER_FORCE_FILTER_S: f64 = 0.3;
 
 impl ControlLoop {
@@ -208,17 +165,13 @@ impl ControlLoop {
             tables: tables.clone(),
             lower_rad: model.lower_limits(),
             upper_rad: model.upper_limits(),
-            estimators: HandForceEstimators::new(model, tables).expect("model and tables agree"),
-            samples_since_tick: 0,
-            estimator: EstimatorKind::default(),
+            perception: Perception::new(model, tables, EstimatorKind::default()),
             controllers,
             active: 0,
             fallback: 0,
             blend: None,
             last_command: None,
             oracle_forces: false,
-            encoder_force_filter_s: None,
-            filtered_forces_world_n: None,
         }
     }
 
@@ -282,70 +235,45 @@ impl ControlLoop {
         }
         self.blend = None;
         self.last_command = None;
-        self.filtered_forces_world_n = None;
-        self.estimators.reset();
-        self.samples_since_tick = 0;
+        self.perception.reset();
     }
 
     /// The encoder's low-pass in force now, s.
     pub fn effective_encoder_force_filter_s(&self) -> f64 {
-        self.encoder_force_filter_s.unwrap_or(self.estimator.encoder_force_filter_s())
+        self.perception.effective_encoder_force_filter_s()
     }
 
     /// One sensor sample, `dt_s` after the previous one: the estimators run at the sensor rate
     /// (every physics step in simulation, every state message on a robot), the controllers at the
     /// next [`tick`](Self::tick), which uses the latest estimate.
-    pub fn sense(&mut self, sensors: &Sensors, dt_s: f64) {
-        let sample =
-            SensorSample { q_rad: sensors.q_rad, dq_radps: sensors.dq_radps, tau_nm: sensors.tau_nm, imu: sensors.imu };
-        self.estimators.sample(&sample, dt_s);
-        self.samples_since_tick += 1;
+    pub fn sense(&mut self, state: &RobotState, dt_s: f64) {
+        self.perception.sense(state, dt_s);
     }
 
-    /// The low-passed estimate (see [`ControlLoop::encoder_force_filter_s`]); a non-finite
-    /// estimate is skipped so that it cannot poison the filter.
-    fn filter_estimate(&mut self, estimated: [Vector3<f64>; 2], dt_s: f64) -> [Vector3<f64>; 2] {
-        let alpha = dt_s / (self.effective_encoder_force_filter_s().max(0.0) + dt_s);
-        let finite = |f: &Vector3<f64>| f.iter().all(|v| v.is_finite());
-        let filtered = match self.filtered_forces_world_n {
-            None => estimated.map(|f| if finite(&f) { f } else { Vector3::zeros() }),
-            Some(mut y) => {
-                for (y, x) in y.iter_mut().zip(&estimated) {
-                    if finite(x) {
-                        *y += alpha * (x - *y);
-                    }
-                }
-                y
-            }
-        };
-        self.filtered_forces_world_n = Some(filtered);
-        filtered
-    }
-
-    /// One control tick. Uses the estimate of the last [`sense`](Self::sense)d sample, which
-    /// should be `sensors`; a caller that does not sense between ticks gets the estimators run
-    /// here, once per tick.
-    pub fn tick(&mut self, sensors: &Sensors, targets: &Targets) -> TickReport {
-        self.tick_after(sensors, targets, CONTROL_DT_S)
+    /// One control tick on `state` (no ground truth at hand). Uses the estimate of the last
+    /// [`sense`](Self::sense)d sample, which should be `state`; a caller that does not sense
+    /// between ticks gets the estimators run here, once per tick.
+    pub fn tick(&mut self, state: &RobotState, targets: &Targets) -> TickReport {
+        self.tick_after(state, None, targets, CONTROL_DT_S)
     }
 
     /// [`tick`](Self::tick), `dt_s` after the previous one (a share of the period for a faster
-    /// policy: the closed loop says how it split the period).
-    pub fn tick_after(&mut self, sensors: &Sensors, targets: &Targets, dt_s: f64) -> TickReport {
-        if self.samples_since_tick == 0 {
-            self.sense(sensors, dt_s);
-        }
-        self.samples_since_tick = 0;
-        let torso = sensors.imu.orientation;
-        let estimates = self.estimators.latest(self.estimator).expect("sensed above");
-        let estimated = estimates.map(|e| torso * e.force_n);
-        let filtered = self.filter_estimate(estimated, dt_s);
-        let encoder_forces = match (self.oracle_forces, sensors.true_hand_forces_world_n) {
+    /// policy: the closed loop says how it split the period), with the true hand forces where
+    /// the backend has them (the oracle switch feeds them to the encoder instead of the estimate).
+    pub fn tick_after(
+        &mut self,
+        state: &RobotState,
+        true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
+        targets: &Targets,
+        dt_s: f64,
+    ) -> TickReport {
+        let percept = self.perception.perceive(state, dt_s);
+        let encoder_forces = match (self.oracle_forces, true_hand_forces_world_n) {
             (true, Some(truth)) => truth,
-            _ => filtered,
+            _ => percept.encoder_world_n,
         };
         let targets = self.safe_targets(targets);
-        let input = TickInput { sensors: *sensors, targets: &targets, hand_forces_world_n: encoder_forces };
+        let input = TickInput { state, targets: &targets, hand_forces_world_n: encoder_forces };
         let mut fallback = None;
         // A controller that panics (a bug in a brought policy's code path, a library assertion)
         // is treated as one that failed: the loop falls back instead of dying with it.
@@ -381,9 +309,9 @@ impl ControlLoop {
             controller: self.active_name().to_string(),
             command,
             output,
-            estimator: self.estimator,
-            estimates,
-            estimated_forces_world_n: estimated,
+            estimator: self.perception.estimator,
+            estimates: percept.estimates,
+            estimated_forces_world_n: percept.estimated_world_n,
             encoder_forces_world_n: encoder_forces,
             fallback,
             blend_remaining_s,
@@ -454,7 +382,7 @@ pub fn dry_run(dir: &std::path::Path, state: &crate::robot::RobotState) -> Resul
         base_height_m: 1.0,
         velocity_command: [0.0; 3],
     };
-    let report = control.tick(&Sensors::from_state(state), &targets);
+    let report = control.tick(state, &targets);
     match &report.fallback {
         Some(why) => Err(why.clone()),
         None => Ok(report),

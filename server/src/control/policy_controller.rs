@@ -3,12 +3,12 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use super::{ControlError, Controller, TickInput, TickOutput, pelvis_yaw};
+use super::{ControlError, Controller, Targets, TickInput, TickOutput, pelvis_yaw};
 use crate::model::JointTables;
 use crate::policy::manifest::{EncoderSpec, ImuSource};
 use crate::policy::observation::{ObservationBuilder, ObservationInput};
 use crate::policy::{Actor, ForceFrame, PolicyBundle};
-use crate::robot::JointCommand;
+use crate::robot::{JointCommand, RobotState};
 
 pub struct PolicyController {
     name: String,
@@ -61,7 +61,7 @@ impl PolicyController {
     /// The encoder's input [q_ub, F_L, F_R] in the manifest's force frame.
     fn encoder_input(&mut self, input: &TickInput) -> &[f32] {
         let spec = self.bundle.manifest.encoder.as_ref().expect("an encoder");
-        let s = &input.sensors;
+        let s = input.state;
         let q_ub = self.upper_body.iter().map(|&j| s.q_rad[j]);
         let torso_rad = s.q_rad[self.torso_joint];
         encoder_input_into(
@@ -102,6 +102,37 @@ pub fn encoder_input_into(
     }
 }
 
+/// The actor's one-step input from a measured state, read the way a bundle's manifest says
+/// (`imu`: the torso IMU as it is, or turned into the pelvis frame through the waist joint).
+/// One function for the deployed controller and the training environment (which adds its
+/// observation noise to what this returns).
+pub fn observation_input<'a>(
+    imu: ImuSource,
+    torso_joint: usize,
+    state: &'a RobotState,
+    targets: &Targets,
+    last_action: &'a [f32],
+) -> ObservationInput<'a> {
+    let (orientation, gyroscope_radps) = match imu {
+        ImuSource::Torso => (state.imu.orientation, state.imu.gyroscope_radps),
+        ImuSource::Pelvis => pelvis_imu(
+            &state.imu.orientation,
+            &state.imu.gyroscope_radps,
+            state.q_rad[torso_joint],
+            state.dq_radps[torso_joint],
+        ),
+    };
+    ObservationInput {
+        command: targets.velocity_command,
+        base_height_command_m: targets.base_height_m,
+        gyroscope_radps,
+        projected_gravity: orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
+        q_rad: &state.q_rad,
+        dq_radps: &state.dq_radps,
+        last_action,
+    }
+}
+
 /// The pelvis's orientation and angular velocity (its own frame) from the torso IMU and the torso
 /// (waist yaw) joint between them: R_pelvis = R_torso Rz(q)^T, ω_pelvis = Rz(q) ω_torso − q̇ z.
 pub fn pelvis_imu(
@@ -136,25 +167,13 @@ impl Controller for PolicyController {
             let encoder = self.bundle.encoder.as_mut().expect("an encoder");
             encoder.run_into(&x, &mut [&mut self.latent])?;
         }
-        let s = &input.sensors;
-        let (orientation, gyroscope_radps) = match self.bundle.manifest.observation.imu {
-            ImuSource::Torso => (s.imu.orientation, s.imu.gyroscope_radps),
-            ImuSource::Pelvis => pelvis_imu(
-                &s.imu.orientation,
-                &s.imu.gyroscope_radps,
-                s.q_rad[self.torso_joint],
-                s.dq_radps[self.torso_joint],
-            ),
-        };
-        let observation = ObservationInput {
-            command: input.targets.velocity_command,
-            base_height_command_m: input.targets.base_height_m,
-            gyroscope_radps,
-            projected_gravity: orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
-            q_rad: s.q_rad,
-            dq_radps: s.dq_radps,
-            last_action: &self.last_action,
-        };
+        let observation = observation_input(
+            self.bundle.manifest.observation.imu,
+            self.torso_joint,
+            input.state,
+            input.targets,
+            &self.last_action,
+        );
         let latent = if self.latent.is_empty() { None } else { Some(self.latent.as_slice()) };
         let actor_input = self.observation.push(&observation, latent).to_vec();
         match &mut self.bundle.actor {

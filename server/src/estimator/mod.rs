@@ -21,7 +21,7 @@ pub use quasi_static::{
 };
 
 use crate::model::{JointTables, RobotModel, STANDARD_GRAVITY_MPS2};
-use crate::robot::ImuReading;
+use crate::robot::RobotState;
 
 /// Which estimator feeds the controllers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
@@ -76,16 +76,6 @@ pub struct HandForceEstimators {
     latest: Option<[[ForceEstimate; 2]; 2]>,
 }
 
-/// One sensor sample in motor order.
-#[derive(Clone, Copy, Debug)]
-pub struct SensorSample<'a> {
-    pub q_rad: &'a [f64],
-    pub dq_radps: &'a [f64],
-    /// Measured joint torques (the motors' `tau_est`), N m.
-    pub tau_nm: &'a [f64],
-    pub imu: &'a ImuReading,
-}
-
 impl HandForceEstimators {
     pub fn new(model: &RobotModel, tables: &JointTables) -> Result<HandForceEstimators, crate::model::ModelError> {
         Ok(HandForceEstimators {
@@ -105,10 +95,10 @@ impl HandForceEstimators {
     }
 
     /// One sample, `dt_s` after the previous one: both estimators' [left, right], torso frame.
-    pub fn sample(&mut self, s: &SensorSample, dt_s: f64) -> [[ForceEstimate; 2]; 2] {
+    pub fn sample(&mut self, s: &RobotState, dt_s: f64) -> [[ForceEstimate; 2]; 2] {
         let g_torso = s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -STANDARD_GRAVITY_MPS2);
-        let quasi = self.quasi_static.estimate(s.q_rad, s.tau_nm, &g_torso);
-        let dynamic = self.dynamic.sample(s.q_rad, s.dq_radps, s.tau_nm, s.imu, dt_s);
+        let quasi = self.quasi_static.estimate(&s.q_rad, &s.tau_measured_nm, &g_torso);
+        let dynamic = self.dynamic.sample(&s.q_rad, &s.dq_radps, &s.tau_measured_nm, &s.imu, dt_s);
         let both = [quasi, dynamic];
         self.latest = Some(both);
         both

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::{ControlLoop, Targets};
 use crate::estimator::EstimatorKind;
 use crate::model::JointTables;
-use crate::sim::Simulator;
+use crate::sim::PhysicsEngine;
 
 /// The protocol's parameters (the paper's by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -147,7 +147,7 @@ pub fn is_configuration(config: &str) -> bool {
 }
 
 fn curriculum_pose(rng: &mut impl Rng) -> Vec<f64> {
-    use crate::train::curriculum::{CurriculumConfig, PoseDraw, sample_upper_body};
+    use crate::curriculum::{CurriculumConfig, PoseDraw, sample_upper_body};
     sample_upper_body(
         1.0,
         CurriculumConfig::default().kappa,
@@ -182,7 +182,7 @@ pub struct TrialResult {
 
 /// Runs one trial on `sim` with `control` (whose controller `controller` becomes active).
 pub fn run_trial(
-    sim: &mut Simulator,
+    sim: &mut dyn PhysicsEngine,
     control: &mut ControlLoop,
     controller: &str,
     spec: &TrialSpec,
@@ -195,7 +195,7 @@ pub fn run_trial(
 /// the targets, and the simulator after the step. (For a 100 or 200 Hz policy, one per 20 ms
 /// period: the state at the period's start, the report of its last tick.)
 pub struct TickView<'a> {
-    pub sim: &'a Simulator,
+    pub sim: &'a dyn PhysicsEngine,
     pub state: &'a crate::sim::SimState,
     pub report: &'a crate::control::TickReport,
     pub targets: &'a Targets,
@@ -203,7 +203,7 @@ pub struct TickView<'a> {
 
 /// [`run_trial`], calling `observe` after every control tick.
 pub fn run_trial_observed(
-    sim: &mut Simulator,
+    sim: &mut dyn PhysicsEngine,
     control: &mut ControlLoop,
     controller: &str,
     spec: &TrialSpec,
@@ -229,8 +229,8 @@ pub fn run_trial_observed(
     control.reset();
     control.switch_to(controller)?;
     control.oracle_forces = protocol.oracle_forces;
-    control.estimator = protocol.estimator;
-    control.encoder_force_filter_s = protocol.encoder_force_filter_s;
+    control.perception.estimator = protocol.estimator;
+    control.perception.encoder_force_filter_s = protocol.encoder_force_filter_s;
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
     let targets = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
@@ -238,12 +238,12 @@ pub fn run_trial_observed(
     let mut fall = None;
     while sim.time_s() < protocol.horizon_s - 1e-9 {
         if !forces_on && sim.time_s() >= spec.force_onset_s - 1e-9 {
-            sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
+            sim.set_hand_forces([Vector3::from(l), Vector3::from(r)]);
             forces_on = true;
         }
         // The state the controller sees, with the simulator's truth for observers (sensor noise
         // is off in the evaluation, so this reading and the controller's are the same).
-        let state = sim.state();
+        let state = sim.sim_state();
         let (_, report) = crate::closed_loop::control_period(sim, control, &targets);
         fell_back |= report.fallback.is_some();
         observe(&TickView { sim, state: &state, report: &report, targets: &targets });

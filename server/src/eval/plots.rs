@@ -1,41 +1,13 @@
 //! Figures as PNG, drawn with plotters: the force envelopes (success / failure over the sampled
-//! hand forces, as the paper's figure) and the directional probe's envelope.
-//!
-//! Text needs a TrueType font: the first of a few common system fonts found (Debian's
-//! `fonts-dejavu-core` provides one); without any, figures are skipped with a clear error.
+//! hand forces, as the paper's figure) and the directional probe's envelope. Text needs a font
+//! ([`crate::plots::ensure_font`]); without one, figures are skipped with a clear error.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
 use super::TrialResult;
-
-const FONT_CANDIDATES: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/System/Library/Fonts/Supplemental/Arial.ttf",
-];
-
-/// Registers a system font with plotters once; Err says none was found.
-pub fn ensure_font() -> Result<(), String> {
-    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
-    FONT.get_or_init(|| {
-        let path = std::env::var("FAME_FONT").ok().into_iter().chain(FONT_CANDIDATES.iter().map(|s| s.to_string()));
-        for p in path {
-            if let Ok(bytes) = std::fs::read(&p) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return Ok(());
-                }
-            }
-        }
-        Err("no TrueType font found for the figures (install fonts-dejavu-core, or set FAME_FONT)".to_string())
-    })
-    .clone()
-}
+use crate::plots::ensure_font;
 
 fn error<E: std::fmt::Display>(e: E) -> String {
     e.to_string()

@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::{Protocol, TrialSpec, run_trial};
 use crate::control::ControlLoop;
 use crate::model::{JointTables, urdf};
-use crate::sim::{SimConfig, Simulator};
+use crate::sim::{Physics, PhysicsEngine, SimConfig};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -44,7 +44,7 @@ pub fn sphere_directions(n: usize) -> Vec<[f64; 3]> {
 
 /// One probe worker's robot and controllers.
 pub struct ProbeRig {
-    sim: Simulator,
+    sim: Box<dyn PhysicsEngine>,
     control: ControlLoop,
     /// An upper-body pose that replaces the configuration's preset.
     pose_override: Option<Vec<f64>>,
@@ -54,7 +54,7 @@ impl ProbeRig {
     /// A rig with `com_balance` and the bundles at `bundles` (name, folder).
     pub fn new(bundles: &[(String, std::path::PathBuf)]) -> Result<ProbeRig, String> {
         Ok(ProbeRig {
-            sim: Simulator::h12(SimConfig::default()).map_err(|e| e.to_string())?,
+            sim: Physics::Rapier.open(SimConfig::default()).map_err(|e| e.to_string())?,
             control: ControlLoop::with_bundles(bundles)?,
             pose_override: None,
         })
@@ -82,7 +82,7 @@ impl ProbeRig {
             force_onset_s: onset_s,
             upper_body_rad: self.pose_override.clone(),
         };
-        Ok(run_trial(&mut self.sim, &mut self.control, controller, &spec, protocol)?.success)
+        Ok(run_trial(self.sim.as_mut(), &mut self.control, controller, &spec, protocol)?.success)
     }
 }
 
@@ -284,29 +284,30 @@ pub fn stance_quality(
         force_onset_s: 0.0,
         upper_body_rad: rig.pose_override.clone(),
     };
-    let result = super::run_trial_observed(&mut rig.sim, &mut rig.control, controller, &spec, protocol, &mut |view| {
-        let t = view.sim.time_s();
-        let pelvis = view.state.base_pose;
-        let now = feet.map(|f| view.sim.body_pose(f).translation.vector);
-        if t > 1.0 {
-            if let Some(prev) = last_feet {
-                for k in 0..2 {
-                    travel[k] += (now[k] - prev[k]).xy().norm();
+    let result =
+        super::run_trial_observed(rig.sim.as_mut(), &mut rig.control, controller, &spec, protocol, &mut |view| {
+            let t = view.sim.time_s();
+            let pelvis = view.state.base_pose;
+            let now = feet.map(|f| view.sim.body_pose(f).translation.vector);
+            if t > 1.0 {
+                if let Some(prev) = last_feet {
+                    for k in 0..2 {
+                        travel[k] += (now[k] - prev[k]).xy().norm();
+                    }
                 }
+                last_feet = Some(now);
             }
-            last_feet = Some(now);
-        }
-        if t >= 0.5 * horizon {
-            sum_v2 += view.state.base_linvel_world_mps.norm_squared();
-            samples += 1;
-        }
-        // The feet in the pelvis's heading frame (yaw only), against the default pose's.
-        let (_, _, yaw) = pelvis.rotation.euler_angles();
-        let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw).inverse();
-        for k in 0..2 {
-            offsets[k] = (heading * (now[k] - pelvis.translation.vector) - nominal[k]).xy().norm();
-        }
-    })?;
+            if t >= 0.5 * horizon {
+                sum_v2 += view.state.base_linvel_world_mps.norm_squared();
+                samples += 1;
+            }
+            // The feet in the pelvis's heading frame (yaw only), against the default pose's.
+            let (_, _, yaw) = pelvis.rotation.euler_angles();
+            let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw).inverse();
+            for k in 0..2 {
+                offsets[k] = (heading * (now[k] - pelvis.translation.vector) - nominal[k]).xy().norm();
+            }
+        })?;
     Ok(StanceQuality {
         controller: controller.into(),
         config: config.into(),

@@ -40,12 +40,7 @@ pub fn record_trial(
     let mut control = ControlLoop::with_bundles(&bundles).map_err(|e| anyhow::anyhow!(e))?;
     let mut samples = Vec::new();
     let result = run_trial_observed(&mut sim, &mut control, controller, spec, protocol, &mut |tick| {
-        samples.push(Sample::from_tick(
-            &tick.sim.view_of(tick.state),
-            &tick.state.measured(),
-            tick.report,
-            tick.targets,
-        ));
+        samples.push(Sample::from_tick(&tick.sim.view_of(tick.state), &tick.state.measured, tick.report, tick.targets));
     })
     .map_err(|e| anyhow::anyhow!(e))?;
     let mut events = vec![

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::{Protocol, TrialResult, run_trial};
 use crate::control::ControlLoop;
 use crate::policy::PolicyBundle;
-use crate::sim::{SimConfig, Simulator};
+use crate::sim::{Physics, SimConfig};
 
 #[derive(Clone, Debug)]
 pub struct EvalRequest {
@@ -278,7 +278,7 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             let (jobs, next, protocol) = (&jobs, &next, &request.protocol);
             let dirs: Vec<(String, PathBuf)> = bundles.iter().map(|(n, b)| (n.clone(), b.dir.clone())).collect();
             s.spawn(move || {
-                let mut sim = match Simulator::h12(SimConfig::default()) {
+                let mut sim = match Physics::Rapier.open(SimConfig::default()) {
                     Ok(sim) => sim,
                     Err(e) => {
                         let _ = tx.send(Err(e.to_string()));
@@ -297,7 +297,7 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some((controller, spec)) = jobs.get(i) else { break };
-                    if tx.send(run_trial(&mut sim, &mut control, controller, spec, protocol)).is_err() {
+                    if tx.send(run_trial(sim.as_mut(), &mut control, controller, spec, protocol)).is_err() {
                         break;
                     }
                 }

@@ -96,9 +96,8 @@ mod tests {
             time_s: 0.0,
             q_rad: q.clone(),
             dq_radps: vec![0.0; q.len()],
-            tau_est_nm: vec![0.0; q.len()],
+            tau_measured_nm: vec![0.0; q.len()],
             imu: ImuReading { orientation: imu_pose.rotation, ..ImuReading::level() },
-            true_hand_forces_world_n: None,
         };
         let estimated = estimated_body_poses(model, tables, &state);
         for (b, (e, t)) in estimated.iter().zip(&truth.world_from_body).enumerate() {

@@ -1,5 +1,5 @@
 //! The robot as the control side sees it, whichever backend is behind it: the simulator
-//! ([`crate::sim::Simulator`]) or a real H1_2 over Unitree's DDS interface
+//! (a [`crate::sim::PhysicsEngine`]) or a real H1_2 over Unitree's DDS interface
 //! ([`crate::unitree::DdsRobot`]).
 //!
 //! [`RobotState`] is what a real H1_2 reports (per motor q, q̇, τ_est in motor order, the torso
@@ -95,18 +95,19 @@ impl JointCommand {
     }
 }
 
-/// What the robot measured at one instant (motor order).
+/// What the robot measured at one instant (motor order): the one declaration of the measured
+/// state, which the estimators, the controllers and training read (as Pinocchio's algorithms
+/// read one `Data`). What only a simulator knows stays apart ([`GroundTruth`],
+/// [`crate::sim::SimState`]'s truth fields).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RobotState {
     /// The backend's clock: simulated time, or the robot's tick (ms) since it started, s.
     pub time_s: f64,
     pub q_rad: Vec<f64>,
     pub dq_radps: Vec<f64>,
-    /// The motors' torque estimate (`tau_est`), N m.
-    pub tau_est_nm: Vec<f64>,
+    /// The measured joint torques (on a real H1_2 the motors' `tau_est`), N m.
+    pub tau_measured_nm: Vec<f64>,
     pub imu: ImuReading,
-    /// The true hand forces, world frame, where the backend knows them (simulation only).
-    pub true_hand_forces_world_n: Option<[Vector3<f64>; 2]>,
 }
 
 impl RobotState {
@@ -117,9 +118,8 @@ impl RobotState {
             time_s: 0.0,
             q_rad: q,
             dq_radps: vec![0.0; n],
-            tau_est_nm: vec![0.0; n],
+            tau_measured_nm: vec![0.0; n],
             imu: ImuReading::level(),
-            true_hand_forces_world_n: None,
         }
     }
 }
@@ -226,8 +226,12 @@ pub trait Supervised {
 
 /// What only a simulated robot can do.
 pub trait SimulatedRobot {
-    /// World-frame forces at the left and right hand points, N (held until changed).
+    /// World-frame forces at the left and right hand points, N (held until changed). The
+    /// simulator is their one owner: whoever shows them reads them back ([`Self::hand_forces`]).
     fn set_hand_forces(&mut self, forces_world_n: [Vector3<f64>; 2]);
+    /// The forces acting at the hand points now, world frame, N (the truth the estimate is
+    /// judged against).
+    fn hand_forces(&self) -> [Vector3<f64>; 2];
     /// Adds to the pelvis's linear velocity (a push).
     fn push(&mut self, delta_mps: Vector3<f64>);
     /// Stands the robot at rest with joint angles `q`, soles on the ground.

@@ -16,6 +16,7 @@
 //! training) without shared state, and a [`Snapshot`] restores one in microseconds.
 
 mod build;
+pub mod engine;
 pub mod randomization;
 mod sensors;
 pub mod validation;
@@ -32,6 +33,7 @@ pub(crate) use rapier3d_f64 as rapier;
 use crate::model::{JointTables, ModelError, RobotModel};
 pub use crate::robot::kinematics::standing_base;
 pub use crate::robot::{ImuReading, JointCommand};
+pub use engine::{EngineSnapshot, Physics, PhysicsEngine};
 pub use randomization::Randomization;
 pub use sensors::{FallReason, FallStatus, SimState};
 
@@ -429,13 +431,15 @@ impl Simulator {
             (self.links.body_pose(&self.world, frame.body) * Point3::from(frame.placement.translation.vector)).coords
         });
         SimState {
-            time_s: self.time_s,
-            q_rad: q,
-            dq_radps: dq_measured,
+            measured: crate::robot::RobotState {
+                time_s: self.time_s,
+                q_rad: q,
+                dq_radps: dq_measured,
+                tau_measured_nm: tau_measured,
+                imu,
+            },
             dq_true_radps: dq,
-            tau_measured_nm: tau_measured,
             tau_applied_nm: self.tau_nm.clone(),
-            imu,
             base_pose: base,
             base_linvel_world_mps: base_linvel,
             base_angvel_world_radps: base_angvel,
@@ -491,20 +495,6 @@ fn add_noise<'v>(rng: &mut SmallRng, sigma: f64, values: impl Iterator<Item = &'
     }
 }
 
-impl SimState {
-    /// What a real robot would report of this state (with the true hand forces beside it).
-    pub fn measured(&self) -> crate::robot::RobotState {
-        crate::robot::RobotState {
-            time_s: self.time_s,
-            q_rad: self.q_rad.clone(),
-            dq_radps: self.dq_radps.clone(),
-            tau_est_nm: self.tau_measured_nm.clone(),
-            imu: self.imu,
-            true_hand_forces_world_n: Some(self.hand_forces_world_n),
-        }
-    }
-}
-
 /// The simulator as a robot: a control period is [`DECIMATION`] physics steps, the sensors
 /// sampled after each.
 impl crate::robot::Robot for Simulator {
@@ -513,7 +503,7 @@ impl crate::robot::Robot for Simulator {
     }
 
     fn state(&mut self) -> crate::robot::RobotState {
-        Simulator::state(self).measured()
+        Simulator::state(self).measured
     }
 
     fn command(&mut self, command: &JointCommand) {
@@ -531,7 +521,7 @@ impl crate::robot::Robot for Simulator {
     fn advance_part(&mut self, parts: usize, on_sample: &mut dyn FnMut(&crate::robot::RobotState, f64)) {
         for _ in 0..DECIMATION / parts.max(1) {
             self.step();
-            let after = Simulator::state(self).measured();
+            let after = Simulator::state(self).measured;
             on_sample(&after, self.config.physics_dt_s);
         }
     }
@@ -544,6 +534,10 @@ impl crate::robot::Robot for Simulator {
 impl crate::robot::SimulatedRobot for Simulator {
     fn set_hand_forces(&mut self, forces_world_n: [Vector3<f64>; 2]) {
         Simulator::set_hand_forces(self, forces_world_n[0], forces_world_n[1]);
+    }
+
+    fn hand_forces(&self) -> [Vector3<f64>; 2] {
+        Simulator::hand_forces(self)
     }
 
     fn push(&mut self, delta_mps: Vector3<f64>) {

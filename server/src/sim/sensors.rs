@@ -4,7 +4,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 use super::build::{Links, World};
 use crate::model::Frame;
-use crate::robot::ImuReading;
+use crate::robot::{ImuReading, RobotState};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FallReason {
@@ -53,20 +53,17 @@ pub fn fall_status(pelvis_height_m: f64, torso_up_world: Vector3<f64>, non_foot_
     FallStatus { fallen: reason.is_some(), reason }
 }
 
-/// Sensors and ground truth after a physics step (motor order for joints).
+/// What the sensors read after a physics step, and the ground truth beside it (motor order for
+/// joints). The measured part is the robot interface's own [`RobotState`], as a real H1_2 would
+/// report it; the fields after it are what only a simulator knows.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimState {
-    pub time_s: f64,
-    pub q_rad: Vec<f64>,
-    /// What the motors report as joint rates: the true rates plus the configured noise.
-    pub dq_radps: Vec<f64>,
+    /// What the sensors report: joint rates, torques and the IMU with the configured noise.
+    pub measured: RobotState,
     /// Ground truth: the joint rates.
     pub dq_true_radps: Vec<f64>,
-    /// What the motors report (`tau_est`): the applied torque plus the configured noise.
-    pub tau_measured_nm: Vec<f64>,
+    /// Ground truth: the torques applied (the measured ones without their noise), N m.
     pub tau_applied_nm: Vec<f64>,
-    /// The torso IMU, with the configured noise.
-    pub imu: ImuReading,
     pub base_pose: Isometry3<f64>,
     pub base_linvel_world_mps: Vector3<f64>,
     pub base_angvel_world_radps: Vector3<f64>,

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::{JointCommand, SimConfig, Simulator};
 use crate::dynamics::{self, Data};
-use crate::estimator::{EstimatorKind, HandForceEstimators, SensorSample};
+use crate::estimator::{EstimatorKind, HandForceEstimators};
 use crate::model::JointTables;
 use crate::model::tables::GainSet;
 
@@ -112,7 +112,7 @@ pub fn fixed_base_sag(settle_s: f64) -> Vec<JointComparison> {
         .enumerate()
         .map(|(j, joint)| JointComparison {
             joint: joint.name.clone(),
-            measured: state.q_rad[j] - q0[j],
+            measured: state.measured.q_rad[j] - q0[j],
             predicted: predicted[j] - q0[j],
         })
         .collect()
@@ -127,7 +127,8 @@ pub fn static_arm_torques(q_ub: &[f64], settle_s: f64) -> Vec<JointComparison> {
     run_for(&mut sim, settle_s);
     let state = sim.state();
     let mut data = Data::new(model);
-    let tau_g = dynamics::gravity_torques(model, &mut data, &state.base_pose, &state.q_rad, &sim.gravity()).clone();
+    let tau_g =
+        dynamics::gravity_torques(model, &mut data, &state.base_pose, &state.measured.q_rad, &sim.gravity()).clone();
     tables
         .groups
         .left_arm
@@ -135,7 +136,7 @@ pub fn static_arm_torques(q_ub: &[f64], settle_s: f64) -> Vec<JointComparison> {
         .chain(&tables.groups.right_arm)
         .map(|&j| JointComparison {
             joint: model.joints[j].name.clone(),
-            measured: state.tau_measured_nm[j],
+            measured: state.measured.tau_measured_nm[j],
             predicted: tau_g[6 + j],
         })
         .collect()
@@ -168,14 +169,7 @@ pub struct EstimatorCase {
 
 /// Feeds the estimators the simulator's sensors after a physics step, `dt_s` after the last sample.
 pub fn sample_estimators(sim: &mut Simulator, estimators: &mut HandForceEstimators, dt_s: f64) {
-    let state = sim.state();
-    let sample = SensorSample {
-        q_rad: &state.q_rad,
-        dq_radps: &state.dq_radps,
-        tau_nm: &state.tau_measured_nm,
-        imu: &state.imu,
-    };
-    estimators.sample(&sample, dt_s);
+    estimators.sample(&sim.state().measured, dt_s);
 }
 
 /// The latest estimate of `kind`, world frame, and whether either hand is near singular.
@@ -340,10 +334,16 @@ fn watch(
         each(sim, k);
         sim.step();
         let s = sim.state();
-        let finite = s.q_rad.iter().chain(&s.dq_radps).chain(&s.tau_measured_nm).all(|v| v.is_finite())
+        let finite = s
+            .measured
+            .q_rad
+            .iter()
+            .chain(&s.measured.dq_radps)
+            .chain(&s.measured.tau_measured_nm)
+            .all(|v| v.is_finite())
             && s.base_pose.translation.vector.iter().all(|v| v.is_finite());
         report.all_finite &= finite;
-        for (q, j) in s.q_rad.iter().zip(&model.joints) {
+        for (q, j) in s.measured.q_rad.iter().zip(&model.joints) {
             let beyond = (j.limits.lower_rad - q).max(q - j.limits.upper_rad).max(0.0);
             report.worst_limit_violation_rad = report.worst_limit_violation_rad.max(beyond);
             let step_travel = j.limits.velocity_radps * sim.config().physics_dt_s;

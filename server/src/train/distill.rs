@@ -18,140 +18,12 @@ use candle_core::Tensor;
 use candle_core::backprop::GradStore;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
-use serde::{Deserialize, Serialize};
 
+pub use super::bookkeeping::{DistillConfig, DistillStats};
+use super::bookkeeping::{EpisodeTally, IterationMetrics, RunState, TrainConfig, checkpoint_due};
 use super::env::VecEnv;
 use super::mirror::VectorMirror;
 use super::nets::{ActorCritic, WeightAverage};
-use super::run::{IterationMetrics, RunState, TrainConfig};
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct DistillConfig {
-    /// β (the expert's share of the actions) falls linearly from 1 to 0 over these iterations.
-    pub beta_decay_iterations: usize,
-    /// Capacity of the aggregated dataset, samples (the oldest go first beyond it).
-    pub dataset_samples: usize,
-    /// Gradient steps per iteration, and the minibatch of each (drawn from the whole dataset).
-    pub updates_per_iteration: usize,
-    pub minibatch: usize,
-    /// The learning rate falls linearly from `learning_rate` at the run's first iteration to
-    /// `learning_rate * final_learning_rate_ratio` at its last (a run extended with a larger
-    /// iteration count follows the new count: its rate steps back up).
-    pub learning_rate: f64,
-    pub final_learning_rate_ratio: f64,
-    pub max_grad_norm: f64,
-    /// Gaussian noise on the student's executed action (raw action units): a little, so that
-    /// the dataset also holds states just beside the student's path.
-    pub student_noise_std: f64,
-    /// Weight of the mirrored samples (the left-right mirror of each state with the mirror of
-    /// its label): the paper's symmetry, as data.
-    pub symmetry_coef: f64,
-    /// Label with a memoryless expert (`ForceBalanceConfig::memoryless`): its labels are then a
-    /// function of the state the student observes (an experiment; off).
-    pub expert_memoryless: bool,
-    /// HIM's velocity regression and swapped-prediction losses, as in PPO.
-    pub estimator_coef: f64,
-    pub swap_coef: f64,
-    /// Bundles export an exponential moving average of the student's weights, updated after
-    /// each iteration's gradient steps with this decay (0: off, the last weights; 0.96: about
-    /// the last 25 iterations). The student that acts and the checkpoint keep the trained
-    /// weights.
-    pub weight_average_decay: f64,
-    /// Keep the aggregated dataset with each checkpoint (`dataset.bin` in the run folder, written
-    /// whole and renamed; ~650 MB at 400,000 samples), so that a resumed run, or one started from
-    /// this run with `--init-from`, goes on with it. Off (or the file missing, torn or of another
-    /// iteration): the run refills an empty dataset from the current student first (see
-    /// [`REFILL_ITERATIONS`]), and its first updates fit a few thousand fresh samples only.
-    pub checkpoint_dataset: bool,
-    /// Falls weigh more: when an episode ends in a fall, the dataset rows of its last
-    /// `fall_replay_steps` control steps (the states that led to it, each with the expert's
-    /// correction) are pushed `fall_replay_copies` more times. Not in DAgger (0: off): the states
-    /// where the student goes wrong are a small share of what it visits, and the uniform draw of
-    /// the minibatches weighs them by that share.
-    pub fall_replay_steps: usize,
-    pub fall_replay_copies: usize,
-    /// Onsets weigh more: a row whose state is within `onset_replay_s` of its episode's latest
-    /// onset (the episode's start, where every evaluation trial meets its loads and pose; with
-    /// `onset_replay_force_steps` also each hand's force redrawn) is pushed `onset_replay_copies`
-    /// more times: the evaluation's falls come in a trial's first 3 s (0: off). An episode may last
-    /// 20 s, but the students' end sooner (3.1 s on average under the randomization), so most rows
-    /// already lie near a start (measured 78 %: results/experiments-2026-12-22c/README.md).
-    pub onset_replay_s: f64,
-    pub onset_replay_copies: usize,
-    pub onset_replay_force_steps: bool,
-}
-
-impl Default for DistillConfig {
-    fn default() -> Self {
-        DistillConfig {
-            beta_decay_iterations: 80,
-            dataset_samples: 400_000,
-            updates_per_iteration: 64,
-            minibatch: 256,
-            learning_rate: 1e-3,
-            final_learning_rate_ratio: 0.1,
-            max_grad_norm: 1.0,
-            student_noise_std: 0.1,
-            symmetry_coef: 0.0,
-            expert_memoryless: false,
-            estimator_coef: 1.0,
-            swap_coef: 1.0,
-            weight_average_decay: 0.0,
-            checkpoint_dataset: true,
-            fall_replay_steps: 0,
-            fall_replay_copies: 0,
-            onset_replay_s: 0.0,
-            onset_replay_copies: 0,
-            onset_replay_force_steps: false,
-        }
-    }
-}
-
-impl DistillConfig {
-    /// β at (0-based) `iteration`.
-    pub fn beta(&self, iteration: usize) -> f64 {
-        if self.beta_decay_iterations == 0 {
-            return 0.0;
-        }
-        (1.0 - iteration as f64 / self.beta_decay_iterations as f64).clamp(0.0, 1.0)
-    }
-}
-
-/// What a distillation iteration did (in `metrics.jsonl`, beside the shared fields).
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-pub struct DistillStats {
-    pub beta: f64,
-    /// Share of the executed actions that were the expert's.
-    pub expert_share: f64,
-    /// Mean squared difference between the student's mean action and the expert's label over the
-    /// states of this rollout (before the update; raw action units): the student's gap.
-    pub student_gap: f64,
-    /// The regression loss of the update (mean over its minibatches).
-    pub imitation_loss: f64,
-    pub dataset_samples: usize,
-    /// Rollout rows left out of the dataset for a non-finite value, and gradient steps dropped
-    /// for a non-finite gradient (this iteration).
-    #[serde(default)]
-    pub dropped_rows: usize,
-    #[serde(default)]
-    pub dropped_steps: usize,
-    /// Rollout rows of falls in progress, left out of the dataset.
-    #[serde(default)]
-    pub unrecoverable_rows: usize,
-    /// Since the run (re)started: non-finite actions replaced by zero, and non-finite simulator
-    /// states that ended an episode.
-    #[serde(default)]
-    pub nonfinite_actions: usize,
-    #[serde(default)]
-    pub nonfinite_states: usize,
-    /// Rows pushed again because their episode fell (`fall_replay_steps`), this iteration.
-    #[serde(default)]
-    pub replayed_rows: usize,
-    /// Rows pushed again for being near an onset (`onset_replay_s`), this iteration.
-    #[serde(default)]
-    pub onset_rows: usize,
-}
 
 /// The aggregated dataset: fixed-width rows in flat ring buffers.
 struct Dataset {
@@ -578,7 +450,7 @@ pub fn run(
         }
     }
     let mut rng = rand::rngs::StdRng::seed_from_u64(config.seed ^ 0xd15 ^ state.iteration as u64);
-    let mut tally = super::run::EpisodeTally::new(n);
+    let mut tally = EpisodeTally::new(n);
     let mut replay = FallReplay::new(n, d.fall_replay_steps, d.fall_replay_copies);
     while state.iteration < config.iterations {
         let start = Instant::now();
@@ -726,29 +598,16 @@ pub fn run(
             ));
         }
         after_iteration(state, &metrics, average.as_ref())?;
-        if d.checkpoint_dataset && super::run::checkpoint_due(state, config) {
+        if d.checkpoint_dataset && checkpoint_due(state, config) {
             data.save(&out.join(DATASET_FILE), state.iteration)?;
         }
     }
     Ok(())
 }
 
-/// Whether a run folder's metrics come from distillation (for the curve).
-pub fn is_distillation(rows: &[IterationMetrics]) -> bool {
-    rows.iter().any(|r| r.distill.is_some())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn beta_falls_linearly_to_zero_and_stays() {
-        let d = DistillConfig { beta_decay_iterations: 4, ..Default::default() };
-        let betas: Vec<f64> = (0..6).map(|i| d.beta(i)).collect();
-        assert_eq!(betas, vec![1.0, 0.75, 0.5, 0.25, 0.0, 0.0]);
-        assert_eq!(DistillConfig { beta_decay_iterations: 0, ..Default::default() }.beta(0), 0.0);
-    }
 
     #[test]
     fn the_dataset_is_a_ring_of_rows() {

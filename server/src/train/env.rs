@@ -8,41 +8,15 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::curriculum::{self, CurriculumConfig, HandForceConfig, UpperBodyMotion};
+use super::observe::PolicyInputs;
+pub use super::observe::{EncoderForces, NoiseConfig};
 use super::rewards::{RewardConfig, RewardState, evaluate};
 use crate::control::{Controller, ForceBalanceController, Targets, TickInput};
 use crate::model::tables::GainSet;
 use crate::model::{JointTables, RobotModel};
 use crate::policy::Manifest;
-use crate::policy::observation::{History, ObservationBuilder, ObservationInput};
 use crate::sim::randomization::{Randomization, RandomizationRanges};
-use crate::sim::{JointCommand, SimConfig, Simulator, standing_base};
-
-/// Uniform noise on the actor's inputs (SPEC 3), before scaling, at noise level 1.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct NoiseConfig {
-    pub level: f64,
-    pub joint_position_rad: f64,
-    pub joint_velocity_radps: f64,
-    pub angular_velocity_radps: f64,
-    pub gravity: f64,
-    /// On each hand force the context encoder sees, N (not in the paper: at deployment the
-    /// encoder sees the torque-based estimate, never the exact force).
-    pub hand_force_n: f64,
-}
-
-impl Default for NoiseConfig {
-    fn default() -> Self {
-        NoiseConfig {
-            level: 1.0,
-            joint_position_rad: 0.02,
-            joint_velocity_radps: 2.0,
-            angular_velocity_radps: 0.5,
-            gravity: 0.05,
-            hand_force_n: 2.0,
-        }
-    }
-}
+use crate::sim::{JointCommand, Physics, PhysicsEngine, SimConfig, standing_base};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -67,28 +41,6 @@ pub struct EnvConfig {
     pub hand_forces: HandForceConfig,
     /// Where FAME's encoder gets the hand forces.
     pub encoder_forces: EncoderForces,
-}
-
-/// The hand forces FAME's encoder sees in training.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EncoderForces {
-    /// The forces applied, plus `noise.hand_force_n` (the paper's setting, as far as it says).
-    #[default]
-    Truth,
-    /// An estimator run on the simulated sensors at the physics rate, as at deployment.
-    QuasiStatic,
-    Dynamic,
-}
-
-impl EncoderForces {
-    fn estimator(self) -> Option<crate::estimator::EstimatorKind> {
-        match self {
-            EncoderForces::Truth => None,
-            EncoderForces::QuasiStatic => Some(crate::estimator::EstimatorKind::QuasiStatic),
-            EncoderForces::Dynamic => Some(crate::estimator::EstimatorKind::Dynamic),
-        }
-    }
 }
 
 impl Default for EnvConfig {
@@ -123,12 +75,14 @@ pub struct Step {
 }
 
 pub struct StandEnv {
-    sim: Simulator,
+    /// The physics engine the episodes run on (rapier unless told otherwise).
+    sim: Box<dyn PhysicsEngine>,
     model: RobotModel,
     tables: JointTables,
     config: EnvConfig,
     ranges: RandomizationRanges,
-    observation: ObservationBuilder,
+    /// The actor's and FAME's encoder inputs: the deployed perception and builders, with noise.
+    inputs: PolicyInputs,
     manifest: Manifest,
     rng: SmallRng,
     command: JointCommand,
@@ -144,7 +98,6 @@ pub struct StandEnv {
     /// The base linear velocity in the pelvis frame (the HIM estimator's target), m/s.
     pub base_linvel: [f32; 3],
     knees: [usize; 2],
-    torso_joint: usize,
     feet: [usize; 2],
     /// The curriculum's ρ_a (set by the trainer for all environments).
     pub curriculum_ratio: f64,
@@ -154,42 +107,25 @@ pub struct StandEnv {
     next_force_s: [f64; 2],
     /// When each hand's force was last redrawn (episode time, s).
     last_force_step_s: [f64; 2],
-    /// FAME: the context encoder's inputs, the newest H_z of them in the history's order.
-    encoder: Option<EncoderInputs>,
-    /// FAME fed by an estimator: it samples the simulated sensors every physics step.
-    estimators: Option<crate::estimator::HandForceEstimators>,
     /// Distillation: the force-aware expert, ticked on every state the environment visits
     /// (whoever acts), so that its filters and held stance follow the episode.
     expert: Option<ForceBalanceController>,
     /// The expert's action for the current state, as the policy's raw output (12; empty without
     /// an expert).
     pub expert_action: Vec<f32>,
-    /// The last finite force estimate the encoder saw (world frame).
-    last_estimate_n: [Vector3<f64>; 2],
     /// Non-finite values met since the environment was made: actions replaced by zero, and
     /// simulator states that ended an episode.
     pub nonfinite_actions: usize,
     pub nonfinite_states: usize,
 }
 
-/// The context encoder's input history. The environment keeps the encoder's *inputs*, not z:
-/// the trainer recomputes z with the current encoder so that it trains end to end.
-struct EncoderInputs {
-    spec: crate::policy::manifest::EncoderSpec,
-    history: History,
-    /// Flattened, in the actor history's order.
-    flat: Vec<f32>,
-}
-
-/// One sample of the simulated sensors for the estimators.
-fn sample_estimators(estimators: &mut crate::estimator::HandForceEstimators, s: &crate::sim::SimState, dt_s: f64) {
-    let sample = crate::estimator::SensorSample {
-        q_rad: &s.q_rad,
-        dq_radps: &s.dq_radps,
-        tau_nm: &s.tau_measured_nm,
-        imu: &s.imu,
-    };
-    estimators.sample(&sample, dt_s);
+/// The manifest of the part of a policy the environment observes for: the actor's
+/// proprioceptive history, without FAME's encoder and latents (the trainer joins z).
+fn proprioceptive(manifest: &Manifest) -> Manifest {
+    let mut manifest = manifest.clone();
+    manifest.encoder = None;
+    manifest.observation.latent_in_step = false;
+    manifest
 }
 
 /// Toe and heel of the sole outline in the ankle-roll frame (SPEC 1), m.
@@ -200,28 +136,22 @@ impl StandEnv {
     /// For FAME the environment builds the proprioceptive part of the actor's input (o_t
     /// history) and the encoder's input history; the trainer joins them with z.
     pub fn new(manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
-        let order = manifest.observation.history_order;
-        let encoder = manifest.encoder.clone().map(|spec| EncoderInputs {
-            history: History::new(spec.latent_history, order),
-            spec,
-            flat: Vec::new(),
-        });
-        let estimators = (encoder.is_some() && config.encoder_forces.estimator().is_some())
-            .then(crate::estimator::HandForceEstimators::h12);
-        let mut manifest = manifest.clone();
-        manifest.encoder = None;
-        manifest.observation.latent_in_step = false;
-        let manifest = &manifest;
+        StandEnv::on(Physics::Rapier, manifest, config, seed)
+    }
+
+    /// [`StandEnv::new`] on the physics engine `physics`.
+    pub fn on(physics: Physics, manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
+        let inputs = StandEnv::policy_inputs(manifest, &config);
+        let manifest = &proprioceptive(manifest);
         let model = crate::model::urdf::h12().clone();
         let tables = JointTables::h12().clone();
         let body = |n: &str| model.body_index(n).expect("H12 body");
         let mut env = StandEnv {
-            sim: Simulator::h12(SimConfig { seed, ..Default::default() }).expect("H12 simulator"),
+            sim: physics.open(SimConfig { seed, ..Default::default() }).expect("H12 simulator"),
             knees: [body("left_knee_link"), body("right_knee_link")],
-            torso_joint: tables.index("torso_joint").expect("H12 torso joint"),
             feet: [body("left_ankle_roll_link"), body("right_ankle_roll_link")],
             command: JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training)),
-            observation: ObservationBuilder::new(manifest),
+            inputs,
             manifest: manifest.clone(),
             ranges: RandomizationRanges::default(),
             rng: SmallRng::seed_from_u64(seed),
@@ -241,11 +171,8 @@ impl StandEnv {
             hand_forces_n: [[0.0; 3]; 2],
             next_force_s: [0.0; 2],
             last_force_step_s: [0.0; 2],
-            encoder,
-            estimators,
             expert: None,
             expert_action: Vec::new(),
-            last_estimate_n: [Vector3::zeros(); 2],
             nonfinite_actions: 0,
             nonfinite_states: 0,
             model,
@@ -254,6 +181,20 @@ impl StandEnv {
         };
         env.reset();
         env
+    }
+
+    /// The policy inputs an environment with `config` builds for `manifest`'s policy: the
+    /// proprioceptive actor history, and FAME's encoder inputs from the hand forces that
+    /// `config.encoder_forces` names (public so that a test can drive the training path on a
+    /// recorded trajectory and hold it against the deployed one).
+    pub fn policy_inputs(manifest: &Manifest, config: &EnvConfig) -> PolicyInputs {
+        PolicyInputs::new(
+            &proprioceptive(manifest),
+            manifest.encoder.clone(),
+            config.encoder_forces,
+            config.noise.clone(),
+            JointTables::h12(),
+        )
     }
 
     pub fn actor_size(&self) -> usize {
@@ -277,12 +218,12 @@ impl StandEnv {
 
     /// FAME: the encoder's inputs [q_ub, F_L, F_R] x H_z, in the history's order (else empty).
     pub fn encoder_obs(&self) -> &[f32] {
-        self.encoder.as_ref().map_or(&[], |e| e.flat.as_slice())
+        self.inputs.encoder_obs()
     }
 
     /// FAME: the newest encoder input (else empty).
     pub fn newest_encoder_input(&self) -> &[f32] {
-        self.encoder.as_ref().map_or(&[], |e| e.history.newest())
+        self.inputs.newest_encoder_input()
     }
 
     /// A new episode: randomization, initial pose, h_cmd; fills the observations.
@@ -339,17 +280,10 @@ impl StandEnv {
         self.dq_previous.fill(0.0);
         self.steps = 0;
         self.next_push_s = self.ranges.push_interval_s;
-        self.observation.reset();
-        if let Some(e) = &mut self.encoder {
-            e.history.clear();
-        }
-        if let Some(estimators) = &mut self.estimators {
-            estimators.reset();
-        }
+        self.inputs.reset();
         if let Some(expert) = &mut self.expert {
             expert.reset();
         }
-        self.last_estimate_n = [Vector3::zeros(); 2];
         self.command = JointCommand::hold(&q0, &self.tables.gains(GainSet::Training));
         self.sim.set_command(self.command.clone());
         // The first curriculum target comes after T_ub (a posed start: after its hold).
@@ -396,79 +330,28 @@ impl StandEnv {
                 }
             }
             let [l, r] = self.hand_forces_n;
-            self.sim.set_hand_forces(Vector3::from(l), Vector3::from(r));
+            self.sim.set_hand_forces([Vector3::from(l), Vector3::from(r)]);
         }
-    }
-
-    fn noise(&mut self, half_width: f64) -> f64 {
-        let w = half_width * self.config.noise.level;
-        if w > 0.0 { self.rng.random_range(-w..w) } else { 0.0 }
     }
 
     /// Builds the actor's (noisy) and the critic's (clean, privileged) observations.
     fn observe(&mut self) {
-        let s = self.sim.state();
+        let s = self.sim.sim_state();
         self.label(&s);
-        let n = &self.config.noise.clone();
-        let q: Vec<f64> = s.q_rad.iter().map(|v| v + self.noise(n.joint_position_rad)).collect();
-        let dq: Vec<f64> = s.dq_radps.iter().map(|v| v + self.noise(n.joint_velocity_radps)).collect();
-        let gyro = s.imu.gyroscope_radps.map(|v| v + self.noise(n.angular_velocity_radps));
-        let gravity = (s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0)).map(|v| v + self.noise(n.gravity));
         let last_action: Vec<f32> = self.action.iter().map(|a| *a as f32).collect();
-        let input = ObservationInput {
-            command: [0.0; 3],
-            base_height_command_m: self.base_height_command_m,
-            gyroscope_radps: gyro,
-            projected_gravity: gravity,
-            q_rad: &q,
-            dq_radps: &dq,
-            last_action: &last_action,
-        };
-        self.actor_obs = self.observation.push(&input, None).to_vec();
-        let clean = ObservationInput {
-            gyroscope_radps: s.imu.gyroscope_radps,
-            projected_gravity: s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0),
-            q_rad: &s.q_rad,
-            dq_radps: &s.dq_true_radps,
-            ..input
-        };
+        let targets = self.policy_targets();
+        self.actor_obs = self.inputs.observe(&s.measured, &self.hand_forces_n, &targets, &last_action, &mut self.rng);
         let pelvis = s.base_pose.rotation;
         let v = pelvis.inverse() * s.base_linvel_world_mps;
         self.base_linvel = [v.x as f32, v.y as f32, v.z as f32];
-        self.critic_obs = self.observation.step(&clean);
+        self.critic_obs = self.inputs.clean_step(&s.measured, &s.dq_true_radps, &targets, &last_action);
         self.critic_obs.extend(v.iter().map(|x| (x * self.config.critic_linvel_scale) as f32));
-        if self.encoder.is_some() {
-            // As the deployed controller builds it, from the measured upper-body joints (here
-            // with the actor's noise) and hand forces (with their own noise).
-            let estimated = self.config.encoder_forces.estimator().and_then(|kind| {
-                let estimators = self.estimators.as_mut()?;
-                if estimators.latest(kind).is_none() {
-                    sample_estimators(estimators, &s, crate::control::CONTROL_DT_S);
-                }
-                estimators.latest(kind).map(|e| e.map(|e| s.imu.orientation * e.force_n))
-            });
-            // A non-finite estimate (the estimator on a state gone wild) is not shown to the encoder:
-            // it keeps the last finite one, as the deployed loop's filter does.
-            let estimated = estimated.map(|forces| {
-                let finite = forces.iter().all(|f| f.iter().all(|v| v.is_finite()));
-                if finite {
-                    self.last_estimate_n = forces;
-                }
-                self.last_estimate_n
-            });
-            let forces = match estimated {
-                Some(forces) => forces,
-                None => [0, 1].map(|h| Vector3::from(self.hand_forces_n[h]).map(|f| f + self.noise(n.hand_force_n))),
-            };
-            let q_ub = self.tables.groups.upper_body.iter().map(|&j| q[j]);
-            let torso_rad = s.q_rad[self.torso_joint];
-            let e = self.encoder.as_mut().expect("encoder");
-            let mut x = Vec::with_capacity(21);
-            crate::control::encoder_input_into(&e.spec, q_ub, &forces, &s.imu.orientation, torso_rad, &mut x);
-            e.history.push(x);
-            e.flat.clear();
-            e.history.extend_flat(&mut e.flat);
-        }
+    }
+
+    /// What the policy is asked for: h_cmd of the episode, standing still (the upper body is
+    /// driven by the environment, not through the policy's input).
+    fn policy_targets(&self) -> Targets {
+        Targets { upper_body_rad: Vec::new(), base_height_m: self.base_height_command_m, velocity_command: [0.0; 3] }
     }
 
     /// Seconds since this episode's latest onset: its start (the first loads with the first
@@ -492,7 +375,7 @@ impl StandEnv {
     pub fn enable_expert(&mut self, memoryless: bool) {
         let config = crate::control::force_balance::ForceBalanceConfig { memoryless, ..Default::default() };
         self.expert = Some(ForceBalanceController::new(&self.model, &self.tables).with_config(config));
-        let s = self.sim.state();
+        let s = self.sim.sim_state();
         self.label(&s);
     }
 
@@ -509,11 +392,7 @@ impl StandEnv {
             base_height_m: self.base_height_command_m,
             velocity_command: [0.0; 3],
         };
-        let input = TickInput {
-            sensors: crate::control::Sensors::from_sim_state(s),
-            targets: &targets,
-            hand_forces_world_n: s.hand_forces_world_n,
-        };
+        let input = TickInput { state: &s.measured, targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
         match expert.tick(&input) {
             Ok(out) => self.expert_action = command_as_action(&out.command, &self.tables, &self.manifest),
             // force_balance does not fail; should it, the student is told to hold its last action.
@@ -522,7 +401,7 @@ impl StandEnv {
     }
 
     fn reward_state(&mut self) -> RewardState {
-        let s_q = self.sim.state();
+        let s_q = self.sim.sim_state();
         let base = s_q.base_pose;
         let pelvis = base.rotation;
         let (_, _, yaw) = pelvis.euler_angles();
@@ -567,7 +446,7 @@ impl StandEnv {
             foot_velocity_mps: feet.map(|f| self.sim.body_velocity(f, &Vector3::new(0.045, 0.0, -0.045)).0),
             foot_force_n: s_q.foot_forces_world_n,
             knee_m: self.knees.map(|k| point(k, [0.0; 3]).coords),
-            q_rad: s_q.q_rad,
+            q_rad: s_q.measured.q_rad,
             dq_radps: s_q.dq_true_radps,
         }
     }
@@ -586,27 +465,26 @@ impl StandEnv {
                 0.0
             };
         }
-        self.dq_previous = self.sim.state().dq_true_radps;
+        self.dq_previous = self.sim.sim_state().dq_true_radps;
         for j in 0..12 {
             self.command.q_target_rad[j] =
                 self.tables.joints[j].default + self.manifest.action.scale.at(j) * self.action[j];
         }
         self.update_upper_body();
         self.sim.set_command(self.command.clone());
-        match &mut self.estimators {
-            Some(estimators) => {
-                let dt = self.sim.config().physics_dt_s;
-                for _ in 0..crate::sim::DECIMATION {
-                    self.sim.step();
-                    sample_estimators(estimators, &self.sim.state(), dt);
-                }
+        if self.inputs.senses() {
+            let dt = self.sim.config().physics_dt_s;
+            for _ in 0..crate::sim::DECIMATION {
+                self.sim.step();
+                self.inputs.sense(&self.sim.sim_state().measured, dt);
             }
-            None => self.sim.step_control(),
+        } else {
+            self.sim.step_control();
         }
         self.steps += 1;
         if self.config.randomize && self.sim.time_s() >= self.next_push_s {
             let push = Randomization::push(&self.ranges, &mut self.rng);
-            self.sim.push_base(push);
+            self.sim.push(push);
             self.next_push_s += self.ranges.push_interval_s;
         }
         // A simulator state that is not finite ends the episode as a fall; its reward terms are
@@ -855,7 +733,7 @@ mod tests {
         let mut far = 0;
         for _ in 0..6 {
             env.reset();
-            let start: Vec<f64> = ub.iter().map(|&j| env.sim.state().q_rad[j]).collect();
+            let start: Vec<f64> = ub.iter().map(|&j| env.sim.sim_state().measured.q_rad[j]).collect();
             // Placed where it is commanded, feet on the ground: the pelvis at a standing height.
             for (k, &j) in ub.iter().enumerate() {
                 assert!((start[k] - env.command.q_target_rad[j]).abs() < 1e-9, "joint {j}");
@@ -905,9 +783,9 @@ mod tests {
             env.step(&[0.0; 12]);
             let x = env.newest_encoder_input().to_vec();
             assert_eq!(&env.encoder_obs()[..21], x.as_slice(), "newest first");
-            let s = env.sim.state();
+            let s = env.sim.sim_state();
             for (k, &j) in env.tables.groups.upper_body.iter().enumerate() {
-                assert!((x[k] as f64 - s.q_rad[j]).abs() <= 0.02 + 1e-6, "joint noise within 0.02 rad");
+                assert!((x[k] as f64 - s.measured.q_rad[j]).abs() <= 0.02 + 1e-6, "joint noise within 0.02 rad");
             }
             let (_, _, yaw) = s.base_pose.rotation.euler_angles();
             let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
@@ -943,7 +821,7 @@ mod tests {
         for step in 0..25 {
             env.step(&[0.0; 12]);
             let x = env.newest_encoder_input().to_vec();
-            let s = env.sim.state();
+            let s = env.sim.sim_state();
             let (_, _, yaw) = s.base_pose.rotation.euler_angles();
             let to_heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw);
             for h in 0..2 {
@@ -1014,7 +892,7 @@ mod tests {
         use crate::control::Controller;
         let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
         let mut env = StandEnv::new(&manifest, EnvConfig::default(), 3);
-        let mut s = env.sim.state();
+        let mut s = env.sim.sim_state();
         s.hand_forces_world_n = [Vector3::new(0.0, 0.0, -40.0), Vector3::new(10.0, 0.0, 0.0)];
         let targets = Targets {
             upper_body_rad: env.tables.upper_body_of(&env.command.q_target_rad),
@@ -1024,11 +902,7 @@ mod tests {
         let commands = |memoryless: bool| {
             let config = crate::control::force_balance::ForceBalanceConfig { memoryless, ..Default::default() };
             let mut expert = ForceBalanceController::new(&env.model, &env.tables).with_config(config);
-            let input = TickInput {
-                sensors: crate::control::Sensors::from_sim_state(&s),
-                targets: &targets,
-                hand_forces_world_n: s.hand_forces_world_n,
-            };
+            let input = TickInput { state: &s.measured, targets: &targets, hand_forces_world_n: s.hand_forces_world_n };
             let out: Vec<Vec<f64>> = (0..10).map(|_| expert.tick(&input).unwrap().command.q_target_rad).collect();
             out[0].iter().zip(&out[9]).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
         };

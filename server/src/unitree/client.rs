@@ -36,13 +36,12 @@ pub fn state_from_message(m: &LowState) -> RobotState {
         time_s: f64::from(m.tick) * 1e-3,
         q_rad: motors.iter().map(|s| f64::from(s.q)).collect(),
         dq_radps: motors.iter().map(|s| f64::from(s.dq)).collect(),
-        tau_est_nm: motors.iter().map(|s| f64::from(s.tau_est)).collect(),
+        tau_measured_nm: motors.iter().map(|s| f64::from(s.tau_est)).collect(),
         imu: ImuReading {
             orientation: nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
             gyroscope_radps: v(m.imu_state.gyroscope),
             accelerometer_mps2: v(m.imu_state.accelerometer),
         },
-        true_hand_forces_world_n: None,
     }
 }
 

@@ -136,7 +136,7 @@ impl Supervisor {
     pub fn valid_state(&mut self, now_s: f64, state: &RobotState) -> bool {
         let imu = &state.imu;
         let finite = state.q_rad.len() == self.default_rad.len()
-            && state.q_rad.iter().chain(&state.dq_radps).chain(&state.tau_est_nm).all(|v| v.is_finite())
+            && state.q_rad.iter().chain(&state.dq_radps).chain(&state.tau_measured_nm).all(|v| v.is_finite())
             && imu
                 .orientation
                 .coords

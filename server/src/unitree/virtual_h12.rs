@@ -67,23 +67,23 @@ pub struct VirtualReport {
 /// The LowState for a simulator state.
 pub fn state_message(s: &SimState, tick: u32, enabled: &[bool]) -> LowState {
     let mut m = LowState { tick, mode_machine: H12_MODE_MACHINE, ..LowState::default() };
-    let q = s.imu.orientation;
+    let q = s.measured.imu.orientation;
     let (roll, pitch, yaw) = q.euler_angles();
     let f3 = |v: &nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
     m.imu_state = ImuState {
         quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        gyroscope: f3(&s.imu.gyroscope_radps),
-        accelerometer: f3(&s.imu.accelerometer_mps2),
+        gyroscope: f3(&s.measured.imu.gyroscope_radps),
+        accelerometer: f3(&s.measured.imu.accelerometer_mps2),
         rpy: [roll as f32, pitch as f32, yaw as f32],
         temperature: 40,
     };
-    let motors = H12_MOTORS.min(s.q_rad.len());
+    let motors = H12_MOTORS.min(s.measured.q_rad.len());
     for (j, (slot, on)) in m.motor_state.iter_mut().zip(enabled).enumerate().take(motors) {
         *slot = MotorState {
             mode: if *on { MOTOR_ENABLED } else { 0 },
-            q: s.q_rad[j] as f32,
-            dq: s.dq_radps[j] as f32,
-            tau_est: s.tau_measured_nm[j] as f32,
+            q: s.measured.q_rad[j] as f32,
+            dq: s.measured.dq_radps[j] as f32,
+            tau_est: s.measured.tau_measured_nm[j] as f32,
             temperature: [35, 35],
             vol: 58.0,
             ..MotorState::default()

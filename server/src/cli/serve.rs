@@ -1,0 +1,91 @@
+//! `fame serve`: its options and the browser UI's server over the simulated (or a real) H12.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Parser;
+
+/// `fame serve`'s options (also parsed alone for the no-subcommand default).
+#[derive(Parser)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: std::net::SocketAddr,
+    /// A folder of Unitree's STL meshes (e.g. ../shared/h1_2/meshes) to draw the links with.
+    #[arg(long)]
+    meshes: Option<PathBuf>,
+    /// Folder of policy bundles to offer.
+    #[arg(long, default_value = "policies")]
+    policies: PathBuf,
+    /// A bundle outside --policies to offer as well: NAME=DIR, or a path (its folder names it);
+    /// repeatable.
+    #[arg(long = "bundle")]
+    bundles: Vec<String>,
+    /// Controller at start (default: fame, else the best bundle present, else com_balance).
+    #[arg(long)]
+    controller: Option<String>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Log to Rerun: connect[=HOST:PORT] (a running viewer), save=FILE.rrd, or spawn.
+    #[arg(long)]
+    rerun: Option<fame::rerun_log::RerunTarget>,
+    /// Folder for the UI's recordings (record button).
+    #[arg(long, default_value = "recordings")]
+    recordings: PathBuf,
+    /// A recording stops by itself after this many seconds ...
+    #[arg(long, default_value_t = 600.0)]
+    recording_max_s: f64,
+    /// ... or once its file is this large, MB.
+    #[arg(long, default_value_t = 500.0)]
+    recording_max_mb: f64,
+    /// The control token (default: a random one, printed in the control URL; required to bind an
+    /// address other than loopback). Viewers without it only watch.
+    #[arg(long, env = "FAME_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Host names besides the bound address and localhost under which browsers reach the server
+    /// (e.g. the machine's name on a lab network).
+    #[arg(long = "allow-host", value_delimiter = ',')]
+    allowed_hosts: Vec<String>,
+    /// `sim`: the simulated H1_2; `dds`: a real H1_2 (or `fame virtual-h12`) over Unitree's DDS
+    /// interface, under the safety supervisor (see the README's real-robot section).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "dds"])]
+    robot: String,
+    /// With `--robot dds`: the network interface wired to the robot (`lo` for the virtual one).
+    #[arg(long)]
+    iface: Option<String>,
+    /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
+    #[arg(long, default_value_t = 0)]
+    domain: u16,
+}
+
+impl From<ServeArgs> for fame::serve::ServeOptions {
+    fn from(a: ServeArgs) -> Self {
+        fame::serve::ServeOptions {
+            addr: a.addr,
+            meshes: a.meshes,
+            bundles: a.bundles,
+            policies: a.policies,
+            controller: a.controller,
+            seed: a.seed,
+            rerun: a.rerun,
+            recordings: a.recordings,
+            recording_cap: (a.recording_max_s, (a.recording_max_mb * 1e6) as u64),
+            token: a.token,
+            allowed_hosts: a.allowed_hosts,
+            robot: match a.robot.as_str() {
+                "dds" => {
+                    fame::backends::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
+                }
+                _ => fame::backends::RobotChoice::Simulated,
+            },
+        }
+    }
+}
+
+pub fn run(mut args: ServeArgs) -> Result<()> {
+    if let Some(dir) = &args.meshes {
+        anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
+    }
+    args.policies = super::find_policies(args.policies);
+    fame::serve::run(args.into())
+}

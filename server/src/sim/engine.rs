@@ -1,0 +1,199 @@
+//! The seam between the simulated H12 and the physics engine behind it. Everything that runs
+//! the robot in simulation (the simulator robot of `serve`, the training environment, the
+//! evaluation and the probes) reaches the engine through [`PhysicsEngine`]: step, state, hand
+//! forces, pushes, snapshot/restore and randomization. rapier ([`super::Simulator`]) is the one
+//! engine today; a second one (MuJoCo) implements the same trait and is picked by [`Physics`].
+
+use std::any::Any;
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use super::{FallStatus, JointCommand, Randomization, SimConfig, SimState, Simulator};
+use crate::model::RobotModel;
+use crate::robot::{GroundTruth, Robot, RobotView, SimulatedRobot};
+
+/// Which physics engine simulates the robot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Physics {
+    /// rapier3d (f64), embedded: the robot as one reduced-coordinate multibody.
+    #[default]
+    Rapier,
+}
+
+impl Physics {
+    pub fn name(self) -> &'static str {
+        match self {
+            Physics::Rapier => "rapier",
+        }
+    }
+
+    /// The project's H12 on this engine with `config`, in the default pose.
+    pub fn open(self, config: SimConfig) -> Result<Box<dyn PhysicsEngine>, crate::model::ModelError> {
+        match self {
+            Physics::Rapier => Ok(Box::new(Simulator::h12(config)?)),
+        }
+    }
+}
+
+/// A full copy of an engine's dynamic state, to go back to ([`PhysicsEngine::restore`]); only
+/// the engine that took it can read it.
+#[derive(Clone)]
+pub struct EngineSnapshot(Arc<dyn Any + Send + Sync>);
+
+impl EngineSnapshot {
+    pub fn new<T: Any + Send + Sync>(state: T) -> EngineSnapshot {
+        EngineSnapshot(Arc::new(state))
+    }
+
+    /// The engine's own snapshot, if this is one of `T`.
+    pub fn get<T: Any>(&self) -> Option<&T> {
+        self.0.downcast_ref()
+    }
+}
+
+/// A physics engine simulating the H12, as the robot interface sees it ([`Robot`],
+/// [`SimulatedRobot`]) and with what training and evaluation need beyond it. Units SI, joints in
+/// motor order, frames as in [`SimState`].
+pub trait PhysicsEngine: Robot + SimulatedRobot + Send {
+    /// The engine's name as the command line writes it.
+    fn physics(&self) -> Physics;
+    fn model(&self) -> &RobotModel;
+    fn config(&self) -> &SimConfig;
+    /// Simulated time since the last reset, s.
+    fn time_s(&self) -> f64;
+    /// The command the motors follow from now on, or after the randomized control delay.
+    fn set_command(&mut self, command: JointCommand);
+    /// The command being followed now.
+    fn current_command(&self) -> &JointCommand;
+    /// One physics step ([`SimConfig::physics_dt_s`]).
+    fn step(&mut self);
+    /// One control period: [`super::DECIMATION`] physics steps.
+    fn step_control(&mut self) {
+        for _ in 0..super::DECIMATION {
+            self.step();
+        }
+    }
+    /// The sensors (with their configured noise, drawn anew each call) and the ground truth.
+    fn sim_state(&mut self) -> SimState;
+    /// The evaluation's definition of fallen, now.
+    fn fall_status(&self) -> FallStatus;
+    /// Pose of a model body in the world.
+    fn body_pose(&self, body: usize) -> Isometry3<f64>;
+    /// World velocity of a point fixed to a model body (given in the body frame) and the body's
+    /// angular velocity.
+    fn body_velocity(&self, body: usize, point_in_body: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>);
+    /// The torso's world orientation (noiseless).
+    fn torso_orientation(&self) -> UnitQuaternion<f64>;
+    fn randomization(&self) -> &Randomization;
+    /// Installs domain randomization; physical properties take effect now.
+    fn set_randomization(&mut self, randomization: Randomization);
+    /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
+    fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]);
+    /// Back to the state right after construction, or to a given configuration after that.
+    fn reset(&mut self, configuration: Option<(&Isometry3<f64>, &[f64])>);
+    fn snapshot_state(&self) -> EngineSnapshot;
+    /// Back to `snapshot`; one taken by another engine is refused.
+    fn restore_state(&mut self, snapshot: &EngineSnapshot) -> Result<(), String>;
+    /// The ground truth of state `s` (taken of this engine now), as the UI and Rerun show it.
+    fn truth_of(&self, s: &SimState) -> GroundTruth;
+    /// What the UI and Rerun draw: the bodies now, with the truth of `s`.
+    fn view_of(&self, s: &SimState) -> RobotView {
+        let truth = self.truth_of(s);
+        RobotView {
+            bodies: truth.body_poses.clone(),
+            hand_points_world_m: truth.hand_points_world_m,
+            truth: Some(truth),
+        }
+    }
+}
+
+/// rapier behind the seam (the inherent methods of [`Simulator`]).
+impl PhysicsEngine for Simulator {
+    fn physics(&self) -> Physics {
+        Physics::Rapier
+    }
+    fn model(&self) -> &RobotModel {
+        Simulator::model(self)
+    }
+    fn config(&self) -> &SimConfig {
+        Simulator::config(self)
+    }
+    fn time_s(&self) -> f64 {
+        Simulator::time_s(self)
+    }
+    fn set_command(&mut self, command: JointCommand) {
+        Simulator::set_command(self, command)
+    }
+    fn current_command(&self) -> &JointCommand {
+        Simulator::command(self)
+    }
+    fn step(&mut self) {
+        Simulator::step(self)
+    }
+    fn step_control(&mut self) {
+        Simulator::step_control(self)
+    }
+    fn sim_state(&mut self) -> SimState {
+        Simulator::state(self)
+    }
+    fn fall_status(&self) -> FallStatus {
+        Simulator::fall_status(self)
+    }
+    fn body_pose(&self, body: usize) -> Isometry3<f64> {
+        Simulator::body_pose(self, body)
+    }
+    fn body_velocity(&self, body: usize, point_in_body: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        Simulator::body_velocity(self, body, point_in_body)
+    }
+    fn torso_orientation(&self) -> UnitQuaternion<f64> {
+        Simulator::torso_orientation(self)
+    }
+    fn randomization(&self) -> &Randomization {
+        Simulator::randomization(self)
+    }
+    fn set_randomization(&mut self, randomization: Randomization) {
+        Simulator::set_randomization(self, randomization)
+    }
+    fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
+        Simulator::set_configuration(self, world_from_base, q)
+    }
+    fn reset(&mut self, configuration: Option<(&Isometry3<f64>, &[f64])>) {
+        Simulator::reset(self, configuration)
+    }
+    fn snapshot_state(&self) -> EngineSnapshot {
+        EngineSnapshot::new(Simulator::snapshot(self))
+    }
+    fn restore_state(&mut self, snapshot: &EngineSnapshot) -> Result<(), String> {
+        let own = snapshot.get::<super::Snapshot>().ok_or("a snapshot of another physics engine")?;
+        Simulator::restore(self, own);
+        Ok(())
+    }
+    fn truth_of(&self, s: &SimState) -> GroundTruth {
+        Simulator::truth_of(self, s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Through the seam the engine steps, snapshots and restores as the simulator itself does.
+    #[test]
+    fn rapier_behind_the_seam_restores_a_snapshot_exactly() {
+        let mut engine = Physics::Rapier.open(SimConfig::default()).unwrap();
+        assert_eq!(engine.physics().name(), "rapier");
+        engine.step_control();
+        let start = engine.snapshot_state();
+        let before = engine.sim_state();
+        engine.set_hand_forces([Vector3::new(0.0, 0.0, -30.0), Vector3::zeros()]);
+        for _ in 0..10 {
+            engine.step_control();
+        }
+        assert!((engine.time_s() - before.measured.time_s - 0.2).abs() < 1e-9);
+        engine.restore_state(&start).unwrap();
+        assert_eq!(engine.sim_state(), before);
+        assert!(engine.restore_state(&EngineSnapshot::new(3u8)).is_err());
+    }
+}
