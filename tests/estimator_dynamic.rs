@@ -66,7 +66,7 @@ fn arm_inverse_dynamics_equals_the_whole_tree_arm_rows() {
             let mut chain_data = chain.data();
             let gather = |x: &[f64], offset: usize| chain.joints.iter().map(|&j| x[offset + j]).collect::<Vec<_>>();
             chain.forward(&mut chain_data, &gather(&q, 0));
-            chain.inverse_dynamics(&mut chain_data, &gather(&v, 6), &gather(&a, 6), &motion, 0.0);
+            chain.inverse_dynamics(&mut chain_data, &gather(&v, 6), &gather(&a, 6), &motion, &vec![0.0; chain.len()]);
             for (k, &j) in chain.joints.iter().enumerate() {
                 let error = (chain_data.inverse_dynamics_torques[k] - whole[6 + j]).abs();
                 worst = worst.max(error);
@@ -94,14 +94,14 @@ fn arm_inverse_dynamics_at_rest_is_gravity_and_armature_adds_rotor_inertia() {
     chain.gravity_torques(&mut data, &g);
     let at_rest = RootMotion { specific_force_mps2: -g, ..Default::default() };
     let zeros = [0.0; 7];
-    chain.inverse_dynamics(&mut data, &zeros, &zeros, &at_rest, 0.01);
+    chain.inverse_dynamics(&mut data, &zeros, &zeros, &at_rest, &vec![0.01; chain.len()]);
     for k in 0..7 {
         assert!((data.inverse_dynamics_torques[k] - data.gravity_torques[k]).abs() < 1e-12, "joint {k}");
     }
     let ddq = [1.0, -2.0, 0.5, 3.0, 0.0, 1.5, -1.0];
-    chain.inverse_dynamics(&mut data, &zeros, &ddq, &at_rest, 0.0);
+    chain.inverse_dynamics(&mut data, &zeros, &ddq, &at_rest, &vec![0.0; chain.len()]);
     let without: Vec<f64> = data.inverse_dynamics_torques.clone();
-    chain.inverse_dynamics(&mut data, &zeros, &ddq, &at_rest, 0.01);
+    chain.inverse_dynamics(&mut data, &zeros, &ddq, &at_rest, &vec![0.01; chain.len()]);
     for k in 0..7 {
         assert!((data.inverse_dynamics_torques[k] - without[k] - 0.01 * ddq[k]).abs() < 1e-12);
     }

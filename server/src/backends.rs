@@ -12,11 +12,12 @@ pub enum RobotChoice {
     Dds(crate::unitree::DdsConfig),
 }
 
-/// Opens the chosen robot (`seed`: the simulator's).
-pub fn open(choice: &RobotChoice, seed: u64) -> anyhow::Result<Box<dyn Robot>> {
+/// Opens the chosen robot (`seed` and `joint_model`: the simulator's).
+pub fn open(choice: &RobotChoice, seed: u64, joint_model: &crate::model::JointModel) -> anyhow::Result<Box<dyn Robot>> {
     Ok(match choice {
         RobotChoice::Simulated => {
-            let engine = crate::sim::Physics::Rapier.open(crate::sim::SimConfig { seed, ..Default::default() })?;
+            let config = crate::sim::SimConfig { seed, joint_model: joint_model.clone(), ..Default::default() };
+            let engine = crate::sim::Physics::Rapier.open(config)?;
             engine as Box<dyn Robot>
         }
         RobotChoice::Dds(config) => Box::new(crate::unitree::DdsRobot::connect(config)?),

@@ -45,6 +45,10 @@ enum Command {
         /// first command (a position hold topples it); `fixed`: the pelvis fixed in the air.
         #[arg(long, default_value = "on", value_parser = ["on", "off", "fixed"])]
         gantry: String,
+        /// The joint model the simulated robot has (`project`, `menagerie`, `unitree_mujoco`, or a
+        /// .toml file): a stand-in for a real H1_2 whose joints are not the project's.
+        #[arg(long, default_value = "project", value_parser = cli::serve::parse_joint_model)]
+        joint_model: fame::model::JointModel,
     },
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
@@ -156,8 +160,8 @@ fn main() -> Result<()> {
     }
     match command {
         Command::Serve(args) => cli::serve::run(args),
-        Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry } => {
-            cli::virtual_h12::run(domain, iface, duration, hand_forces, seed, gantry)
+        Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry, joint_model } => {
+            cli::virtual_h12::run(domain, iface, duration, hand_forces, seed, gantry, joint_model)
         }
         Command::Model { urdf, meshes, json } => cli::model::run(urdf, meshes, json),
         Command::SimCheck { json, mujoco, python } => cli::sim_check::run(json, mujoco, python),

@@ -285,6 +285,7 @@ fn dds_bench(seconds: f64, json: bool) -> Result<()> {
         hand_forces_n: [[0.0; 3]; 2],
         seed: 1,
         gantry: Gantry::UntilRunning,
+        joint_model: fame::model::JointModel::project(),
     };
     let virtual_robot = std::thread::spawn(move || virtual_h12::run(&options).map_err(|e| e.to_string()));
     let mut robot = fame::unitree::DdsRobot::connect(&dds)?;

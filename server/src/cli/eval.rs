@@ -60,6 +60,13 @@ pub struct EvalArgs {
     /// When the forces start, s (the paper: 0, from the first step).
     #[arg(long, default_value_t = 0.0)]
     force_onset: f64,
+    /// The joint model the simulator applies: `project`, `menagerie`, `unitree_mujoco`
+    /// (assets/joint_models.toml) or a .toml file of one set (what `fame identify` writes).
+    #[arg(long, default_value = "project")]
+    joint_model: String,
+    /// The joint model the dynamic estimator assumes (default: the simulator's).
+    #[arg(long)]
+    estimator_joint_model: Option<String>,
     /// Run only the K-th of N disjoint, balanced slices of the trials (0 <= K < N), e.g. one task
     /// of a Slurm job array; `fame report` merges the slices' folders.
     #[arg(long)]
@@ -86,6 +93,8 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         heights,
         fixed_forces,
         force_onset,
+        joint_model,
+        estimator_joint_model,
         shard,
     } = args;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
@@ -120,7 +129,12 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         base_height_range_m,
         fixed_forces_n,
         force_onset_s: force_onset,
+        joint_model,
+        estimator_joint_model,
     };
+    for name in std::iter::once(&protocol.joint_model).chain(&protocol.estimator_joint_model) {
+        fame::model::JointModel::named(name).map_err(|e| anyhow::anyhow!(e))?;
+    }
     let request = runner::EvalRequest {
         controllers: controllers.clone(),
         configs: configs.clone(),

@@ -26,6 +26,11 @@ pub struct ServeArgs {
     controller: Option<String>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The joint model (armature, damping, friction): `project`, `menagerie`, `unitree_mujoco`
+    /// (assets/joint_models.toml) or a .toml file of one set (`fame identify`'s). The simulator
+    /// applies it; the estimator assumes it (on a real robot only the latter).
+    #[arg(long, default_value = "project", value_parser = parse_joint_model)]
+    joint_model: fame::model::JointModel,
     /// Log to Rerun: connect[=HOST:PORT] (a running viewer), save=FILE.rrd, or spawn.
     #[arg(long)]
     rerun: Option<fame::rerun_log::RerunTarget>,
@@ -72,6 +77,7 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             recording_cap: (a.recording_max_s, (a.recording_max_mb * 1e6) as u64),
             token: a.token,
             allowed_hosts: a.allowed_hosts,
+            joint_model: a.joint_model,
             robot: match a.robot.as_str() {
                 "dds" => {
                     fame::backends::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
@@ -88,4 +94,9 @@ pub fn run(mut args: ServeArgs) -> Result<()> {
     }
     args.policies = super::find_policies(args.policies);
     fame::serve::run(args.into())
+}
+
+/// `--joint-model`: a named set or a file, read now so that a wrong name stops the command.
+pub fn parse_joint_model(name: &str) -> Result<fame::model::JointModel, String> {
+    fame::model::JointModel::named(name)
 }

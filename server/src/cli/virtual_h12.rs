@@ -9,6 +9,7 @@ pub fn run(
     hand_forces: Option<Vec<f64>>,
     seed: u64,
     gantry: String,
+    joint_model: fame::model::JointModel,
 ) -> Result<()> {
     let f = hand_forces.unwrap_or_else(|| vec![0.0; 6]);
     let options = fame::unitree::virtual_h12::VirtualOptions {
@@ -16,6 +17,7 @@ pub fn run(
         duration_s: duration,
         hand_forces_n: [[f[0], f[1], f[2]], [f[3], f[4], f[5]]],
         seed,
+        joint_model,
         gantry: match gantry.as_str() {
             "off" => fame::unitree::virtual_h12::Gantry::Off,
             "fixed" => fame::unitree::virtual_h12::Gantry::Fixed,

@@ -7,6 +7,7 @@ pub mod com_balance;
 pub mod force_balance;
 pub mod perception;
 pub mod policy_controller;
+pub mod targets;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -17,6 +18,7 @@ pub use com_balance::ComBalanceController;
 pub use force_balance::ForceBalanceController;
 pub use perception::{Percept, Perception};
 pub use policy_controller::{PolicyController, encoder_input_into, observation_input};
+pub use targets::TargetShaper;
 
 /// The controllers every loop has, with no bundle behind them (model-based).
 pub const BUILT_IN: [&str; 2] = ["com_balance", "force_balance"];
@@ -123,6 +125,8 @@ pub struct TickReport {
     pub estimated_forces_world_n: [Vector3<f64>; 2],
     /// What the encoder was given.
     pub encoder_forces_world_n: [Vector3<f64>; 2],
+    /// How far each hand's estimate can be trusted this tick ([`perception::Confidence`]).
+    pub confidence: [f64; 2],
     /// Set on the tick a controller failed and `com_balance` took over.
     pub fallback: Option<String>,
     /// Time left in a blend between controllers, s.
@@ -142,6 +146,8 @@ pub struct ControlLoop {
     /// Sensor samples → hand-force estimates → what the encoder sees (the same pipeline that
     /// training drives); its `estimator` is the one whose output the controllers get.
     pub perception: Perception,
+    /// The arms' targets on their way to the operator's, at bounded speed and acceleration.
+    pub target_shaper: TargetShaper,
     controllers: Vec<Box<dyn Controller>>,
     active: usize,
     /// Where `com_balance` is among `controllers` (the fallback).
@@ -166,6 +172,7 @@ impl ControlLoop {
             lower_rad: model.lower_limits(),
             upper_rad: model.upper_limits(),
             perception: Perception::new(model, tables, EstimatorKind::default()),
+            target_shaper: TargetShaper::default(),
             controllers,
             active: 0,
             fallback: 0,
@@ -236,6 +243,7 @@ impl ControlLoop {
         self.blend = None;
         self.last_command = None;
         self.perception.reset();
+        self.target_shaper.reset();
     }
 
     /// The encoder's low-pass in force now, s.
@@ -272,7 +280,8 @@ impl ControlLoop {
             (true, Some(truth)) => truth,
             _ => percept.encoder_world_n,
         };
-        let targets = self.safe_targets(targets);
+        let mut targets = self.safe_targets(targets);
+        targets.upper_body_rad = self.target_shaper.follow(&targets.upper_body_rad, dt_s);
         let input = TickInput { state, targets: &targets, hand_forces_world_n: encoder_forces };
         let mut fallback = None;
         // A controller that panics (a bug in a brought policy's code path, a library assertion)
@@ -312,6 +321,7 @@ impl ControlLoop {
             estimator: self.perception.estimator,
             estimates: percept.estimates,
             estimated_forces_world_n: percept.estimated_world_n,
+            confidence: percept.confidence,
             encoder_forces_world_n: encoder_forces,
             fallback,
             blend_remaining_s,

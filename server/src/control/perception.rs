@@ -25,6 +25,42 @@ pub struct Percept {
     pub estimated_world_n: [Vector3<f64>; 2],
     /// The estimate low-passed for the encoder, world frame, N (finite always).
     pub encoder_world_n: [Vector3<f64>; 2],
+    /// How far each hand's estimate can be trusted now, in [0, 1] ([`Confidence`]).
+    pub confidence: [f64; 2],
+}
+
+/// When the estimate is not to be trusted: while the arm moves fast, a joint model that is off
+/// (its damping, friction, rotor inertia) reads as hand force in proportion to the arm's speed
+/// and acceleration, and near a singular pose the pseudo-inverse amplifies any error. The
+/// confidence of a hand is 1 up to `trusted_speed_radps` of its fastest arm joint, falls linearly
+/// to 0 at `untrusted_speed_radps`, and is 0 near a singular pose. The bounds (0.2, 0.6 rad/s)
+/// are measured: with them an estimator whose joint model is off by 2x gives the encoder 8.0 N
+/// of phantom force during the shaped C1 swing (17.0 N ungated; at 0.5, 1.5 rad/s: 13.8 N).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Confidence {
+    pub trusted_speed_radps: f64,
+    pub untrusted_speed_radps: f64,
+    /// Hold the encoder's input while the estimate is not trusted: the encoder sees
+    /// `c × estimate + (1 − c) × the last estimate seen while trusted`. Off by default (the
+    /// shipped policies were trained and evaluated without it).
+    pub gate_encoder: bool,
+}
+
+impl Default for Confidence {
+    fn default() -> Self {
+        Confidence { trusted_speed_radps: 0.2, untrusted_speed_radps: 0.6, gate_encoder: false }
+    }
+}
+
+impl Confidence {
+    /// The confidence of an estimate on an arm whose fastest joint turns at `speed_radps`.
+    pub fn of(&self, speed_radps: f64, near_singular: bool) -> f64 {
+        if near_singular || !speed_radps.is_finite() {
+            return 0.0;
+        }
+        let span = (self.untrusted_speed_radps - self.trusted_speed_radps).max(1e-9);
+        (1.0 - (speed_radps - self.trusted_speed_radps) / span).clamp(0.0, 1.0)
+    }
 }
 
 /// The hand-force perception of one robot: both estimators, the choice between them and the
@@ -44,6 +80,11 @@ pub struct Perception {
     /// 0.3 s, 4.9 N at 0.5 s.
     pub encoder_force_filter_s: Option<f64>,
     filtered_world_n: Option<[Vector3<f64>; 2]>,
+    /// When to trust the estimate, and whether the encoder's input is held when not.
+    pub confidence: Confidence,
+    /// The encoder's input last seen with full confidence (world frame, N).
+    trusted_world_n: Option<[Vector3<f64>; 2]>,
+    arms: [Vec<usize>; 2],
 }
 
 impl Perception {
@@ -54,6 +95,9 @@ impl Perception {
             estimator,
             encoder_force_filter_s: None,
             filtered_world_n: None,
+            confidence: Confidence::default(),
+            trusted_world_n: None,
+            arms: [tables.groups.left_arm.clone(), tables.groups.right_arm.clone()],
         }
     }
 
@@ -67,6 +111,16 @@ impl Perception {
         self.estimators.reset();
         self.samples_since_tick = 0;
         self.filtered_world_n = None;
+        self.trusted_world_n = None;
+    }
+
+    /// The joint model the dynamic estimator assumes (armature, damping, friction per joint).
+    pub fn set_joint_model(&mut self, joint_model: &crate::model::JointModel) {
+        self.estimators.set_joint_model(joint_model);
+    }
+
+    pub fn joint_model(&self) -> &crate::model::JointModel {
+        self.estimators.joint_model()
     }
 
     /// The encoder's low-pass in force now, s.
@@ -92,8 +146,24 @@ impl Perception {
         let torso = state.imu.orientation;
         let estimates = self.estimators.latest(self.estimator).expect("sensed above");
         let estimated_world_n = estimates.map(|e| torso * e.force_n);
-        let encoder_world_n = self.filter(estimated_world_n, dt_s);
-        Percept { estimates, estimated_world_n, encoder_world_n }
+        let mut encoder_world_n = self.filter(estimated_world_n, dt_s);
+        let confidence = [0, 1].map(|h| {
+            let speed =
+                self.arms[h].iter().map(|&j| state.dq_radps.get(j).map_or(f64::NAN, |v| v.abs())).fold(0.0, f64::max);
+            self.confidence.of(speed, estimates[h].near_singular)
+        });
+        if self.confidence.gate_encoder {
+            let trusted = self.trusted_world_n.get_or_insert(encoder_world_n);
+            for h in 0..2 {
+                let c = confidence[h];
+                if c >= 1.0 {
+                    trusted[h] = encoder_world_n[h];
+                } else {
+                    encoder_world_n[h] = encoder_world_n[h] * c + trusted[h] * (1.0 - c);
+                }
+            }
+        }
+        Percept { estimates, estimated_world_n, encoder_world_n, confidence }
     }
 
     /// The low-passed estimate; a non-finite estimate is skipped so that it cannot poison the
@@ -120,6 +190,18 @@ impl Perception {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Full trust up to 0.2 rad/s, none from 0.6 rad/s or near a singular pose.
+    #[test]
+    fn confidence_falls_with_the_arms_speed_and_near_singular_poses() {
+        let c = Confidence::default();
+        assert_eq!(c.of(0.0, false), 1.0);
+        assert_eq!(c.of(0.2, false), 1.0);
+        assert!((c.of(0.4, false) - 0.5).abs() < 1e-12);
+        assert_eq!(c.of(0.6, false), 0.0);
+        assert_eq!(c.of(0.1, true), 0.0);
+        assert_eq!(c.of(f64::NAN, false), 0.0);
+    }
 
     fn at_rest() -> RobotState {
         let tables = JointTables::h12();

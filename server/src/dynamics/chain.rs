@@ -168,8 +168,8 @@ impl KinematicChain {
     /// Newton-Euler inverse dynamics of the chain on a moving root, after
     /// [`forward`](Self::forward): the joint torques (into `data.inverse_dynamics_torques`) that
     /// give joint rates `dq` and accelerations `ddq` (chain order) while the root moves as `root`
-    /// says, with nothing touching the chain; `armature_kgm2` adds a rotor's reflected inertia
-    /// times `ddq` to each joint. With a force F on the tip the motors exert these torques minus
+    /// says, with nothing touching the chain; `armature_kgm2` (chain order) adds each joint's
+    /// rotor inertia times its `ddq`. With a force F on the tip the motors exert these torques minus
     /// `J^T F`. At rest this equals [`gravity_torques`](Self::gravity_torques) for gravity
     /// `-root.specific_force_mps2`.
     ///
@@ -182,10 +182,11 @@ impl KinematicChain {
         dq: &[f64],
         ddq: &[f64],
         root: &RootMotion,
-        armature_kgm2: f64,
+        armature_kgm2: &[f64],
     ) {
         assert_eq!(dq.len(), self.len(), "chain inverse dynamics: dq has the wrong length");
         assert_eq!(ddq.len(), self.len(), "chain inverse dynamics: ddq has the wrong length");
+        assert_eq!(armature_kgm2.len(), self.len(), "chain inverse dynamics: the armature has the wrong length");
         let (mut omega, mut alpha, mut acc) =
             (root.angular_velocity_radps, root.angular_acceleration_radps2, root.specific_force_mps2);
         let mut origin = Vector3::zeros();
@@ -224,7 +225,7 @@ impl KinematicChain {
             force += body_force;
             outer_origin = o;
             let axis = body.rotation * self.axes[k];
-            data.inverse_dynamics_torques[k] = axis.dot(&moment) + armature_kgm2 * ddq[k];
+            data.inverse_dynamics_torques[k] = axis.dot(&moment) + armature_kgm2[k] * ddq[k];
         }
     }
 }

@@ -12,7 +12,10 @@
 //! arm chain on the moving torso (`KinematicChain::inverse_dynamics`) evaluates the right-hand
 //! side without forming M: the torso's motion comes from the IMU on it (gyroscope, its finite
 //! difference, and the accelerometer, which already holds gravity), `ddq` from the finite
-//! difference of the measured joint rates, plus the motors' rotor inertia (armature).
+//! difference of the measured joint rates, plus the motors' rotor inertia (armature). The joint
+//! model (`crate::model::JointModel`: armature, damping, friction per joint) says what the
+//! motor's torque loses before it reaches the link: `tau_link = tau - damping dq - friction
+//! tanh(dq / v_s)`, so the residual is taken on that.
 //!
 //! Differencing amplifies sensor noise, so the residual `r = ID(q, dq, ddq, torso) - tau_meas`
 //! goes through a first-order low-pass before the same damped `(J^T)^+` as the paper's
@@ -29,7 +32,7 @@ use nalgebra::{Isometry3, Vector3};
 
 use super::{EstimatorConfig, ForceEstimate, force_from_joint_residual};
 use crate::dynamics::{ChainData, KinematicChain, RootMotion};
-use crate::model::{JointTables, ModelError, RobotModel};
+use crate::model::{JointDynamics, JointModel, JointTables, ModelError, RobotModel};
 use crate::robot::ImuReading;
 
 /// Tuning of the dynamic estimator.
@@ -39,9 +42,6 @@ pub struct DynamicConfig {
     /// a real H1_2 (README) it keeps the force noise near 1 N while a step of load reaches 90 %
     /// within about 30 ms.
     pub filter_s: f64,
-    /// Reflected rotor inertia of each arm motor, kg m^2 (0.01, as Unitree's MJCF and the
-    /// simulator use).
-    pub armature_kgm2: f64,
     /// Longest sample interval whose finite differences are trusted, s: after a gap (a lost
     /// state message, a pause) the accelerations are taken as zero for one sample.
     pub max_sample_interval_s: f64,
@@ -51,12 +51,7 @@ pub struct DynamicConfig {
 
 impl Default for DynamicConfig {
     fn default() -> Self {
-        DynamicConfig {
-            filter_s: 0.01,
-            armature_kgm2: 0.01,
-            max_sample_interval_s: 0.05,
-            pseudo_inverse: EstimatorConfig::default(),
-        }
+        DynamicConfig { filter_s: 0.01, max_sample_interval_s: 0.05, pseudo_inverse: EstimatorConfig::default() }
     }
 }
 
@@ -72,6 +67,9 @@ struct ArmState {
     previous_dq: Option<Vec<f64>>,
     residual: Vec<f64>,
     filtered: Option<Vec<f64>>,
+    /// The joint model's figures for this arm's joints (chain order).
+    armature_kgm2: Vec<f64>,
+    losses: Vec<JointDynamics>,
 }
 
 impl ArmState {
@@ -87,6 +85,8 @@ impl ArmState {
             previous_dq: None,
             residual: vec![0.0; n],
             filtered: None,
+            armature_kgm2: vec![0.0; n],
+            losses: Vec::new(),
         }
     }
 }
@@ -99,6 +99,7 @@ pub struct DynamicEstimator {
     torso_from_imu: Isometry3<f64>,
     previous_angular_velocity: Option<Vector3<f64>>,
     config: DynamicConfig,
+    joint_model: JointModel,
 }
 
 impl DynamicEstimator {
@@ -114,12 +115,33 @@ impl DynamicEstimator {
             return Err(ModelError::Tables(format!("the IMU `{}` is not fixed to the torso `{}`", f.imu, f.torso)));
         }
         let arm = |hand: &str| KinematicChain::new(model, &f.torso, hand).map(ArmState::new);
-        Ok(DynamicEstimator {
+        let mut estimator = DynamicEstimator {
             arms: [arm(&f.left_hand)?, arm(&f.right_hand)?],
             torso_from_imu: imu.placement,
             previous_angular_velocity: None,
             config,
-        })
+            joint_model: JointModel::project(),
+        };
+        estimator.set_joint_model(&JointModel::project());
+        Ok(estimator)
+    }
+
+    /// The joint model the estimate assumes (the project's until told otherwise).
+    pub fn joint_model(&self) -> &JointModel {
+        &self.joint_model
+    }
+
+    /// Assume `joint_model` (motor order) from the next sample on.
+    pub fn set_joint_model(&mut self, joint_model: &JointModel) {
+        for arm in &mut self.arms {
+            let armature = joint_model.armatures_kgm2();
+            arm.chain.gather(&armature, &mut arm.armature_kgm2);
+            let indices: Vec<f64> = (0..joint_model.joints.len()).map(|j| j as f64).collect();
+            let mut chain_joints = vec![0.0; arm.chain.len()];
+            arm.chain.gather(&indices, &mut chain_joints);
+            arm.losses = chain_joints.iter().map(|&j| joint_model.joints[j as usize]).collect();
+        }
+        self.joint_model = joint_model.clone();
     }
 
     pub fn h12() -> DynamicEstimator {
@@ -183,10 +205,15 @@ impl DynamicEstimator {
             }
             arm.previous_dq.get_or_insert_with(Vec::new).clone_from(&arm.dq);
             arm.chain.forward(&mut arm.data, &arm.q);
-            arm.chain.inverse_dynamics(&mut arm.data, &arm.dq, &arm.ddq, &torso, config.armature_kgm2);
-            // J^T F = ID - tau.
-            for (r, (id, t)) in arm.residual.iter_mut().zip(arm.data.inverse_dynamics_torques.iter().zip(&arm.tau)) {
-                *r = id - t;
+            arm.chain.inverse_dynamics(&mut arm.data, &arm.dq, &arm.ddq, &torso, &arm.armature_kgm2);
+            // J^T F = ID - tau_link, with tau_link = tau - the joint's losses at its rate.
+            let torques = arm.data.inverse_dynamics_torques.iter().zip(&arm.tau);
+            for (((r, (id, t)), losses), dq) in arm.residual.iter_mut().zip(torques).zip(&arm.losses).zip(&arm.dq) {
+                *r = if losses.damping_nms == 0.0 && losses.friction_nm == 0.0 {
+                    id - t
+                } else {
+                    id - (t - losses.loss_torque_nm(*dq))
+                };
             }
             // A non-finite sample (bad sensor data) leaves the filter as it was.
             if arm.residual.iter().all(|v| v.is_finite()) {

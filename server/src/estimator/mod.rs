@@ -94,6 +94,15 @@ impl HandForceEstimators {
         self.latest = None;
     }
 
+    /// The joint model the dynamic estimator assumes (the quasi-static one models no joint).
+    pub fn set_joint_model(&mut self, joint_model: &crate::model::JointModel) {
+        self.dynamic.set_joint_model(joint_model);
+    }
+
+    pub fn joint_model(&self) -> &crate::model::JointModel {
+        self.dynamic.joint_model()
+    }
+
     /// One sample, `dt_s` after the previous one: both estimators' [left, right], torso frame.
     pub fn sample(&mut self, s: &RobotState, dt_s: f64) -> [[ForceEstimate; 2]; 2] {
         let g_torso = s.imu.orientation.inverse() * Vector3::new(0.0, 0.0, -STANDARD_GRAVITY_MPS2);

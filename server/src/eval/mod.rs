@@ -51,6 +51,21 @@ pub struct Protocol {
     /// When the forces start, s (the paper: from the first step).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub force_onset_s: f64,
+    /// The joint model the simulator applies (a set of `assets/joint_models.toml` or a file);
+    /// results written before it existed ran on `project`, and it is left out of their reports.
+    #[serde(default = "project_joints", skip_serializing_if = "is_project_joints")]
+    pub joint_model: String,
+    /// The joint model the dynamic estimator assumes; `None`: the simulator's (matched).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimator_joint_model: Option<String>,
+}
+
+fn project_joints() -> String {
+    "project".into()
+}
+
+fn is_project_joints(name: &String) -> bool {
+    name == "project"
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -77,6 +92,8 @@ impl Default for Protocol {
             encoder_force_filter_s: None,
             fixed_forces_n: None,
             force_onset_s: 0.0,
+            joint_model: project_joints(),
+            estimator_joint_model: None,
         }
     }
 }
@@ -231,6 +248,17 @@ pub fn run_trial_observed(
     control.oracle_forces = protocol.oracle_forces;
     control.perception.estimator = protocol.estimator;
     control.perception.encoder_force_filter_s = protocol.encoder_force_filter_s;
+    if sim.config().joint_model.name != protocol.joint_model {
+        return Err(format!(
+            "the simulator runs the joint model `{}`, the protocol asks for `{}`",
+            sim.config().joint_model.name,
+            protocol.joint_model
+        ));
+    }
+    let assumed = protocol.estimator_joint_model.as_deref().unwrap_or(&protocol.joint_model);
+    if control.perception.joint_model().name != assumed {
+        control.perception.set_joint_model(&crate::model::JointModel::named(assumed)?);
+    }
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
     let targets = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };

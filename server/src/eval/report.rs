@@ -279,8 +279,13 @@ pub fn write_run_reports(
     results: &[TrialResult],
     figures: bool,
 ) -> anyhow::Result<String> {
+    let joints = match (protocol.joint_model.as_str(), &protocol.estimator_joint_model) {
+        ("project", None) => String::new(),
+        (model, None) => format!(", joint model {model}"),
+        (model, Some(assumed)) => format!(", joint model {model} (the estimator assumes {assumed})"),
+    };
     let title = format!(
-        "Standing success under the paper's protocol ({} trials per cell, seed {}{})",
+        "Standing success under the paper's protocol ({} trials per cell, seed {}{}{joints})",
         grid.trials,
         protocol.seed,
         if protocol.oracle_forces { ", oracle forces" } else { "" }

@@ -278,7 +278,14 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             let (jobs, next, protocol) = (&jobs, &next, &request.protocol);
             let dirs: Vec<(String, PathBuf)> = bundles.iter().map(|(n, b)| (n.clone(), b.dir.clone())).collect();
             s.spawn(move || {
-                let mut sim = match Physics::Rapier.open(SimConfig::default()) {
+                let joint_model = match crate::model::JointModel::named(&protocol.joint_model) {
+                    Ok(model) => model,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut sim = match Physics::Rapier.open(SimConfig { joint_model, ..Default::default() }) {
                     Ok(sim) => sim,
                     Err(e) => {
                         let _ = tx.send(Err(e.to_string()));

@@ -9,11 +9,13 @@
 //! - fixed links are not bodies: their inertia is lumped into the parent body and they remain
 //!   as [`Frame`]s (imu_link, the hand points, ...).
 
+pub mod joint_model;
 pub mod tables;
 pub mod urdf;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Unit, Vector3};
 
+pub use joint_model::{JointDynamics, JointModel};
 pub use tables::{JointTables, Preset};
 
 /// Standard gravity, m/s^2, along -z of the world frame.

@@ -54,6 +54,9 @@ pub struct ServeOptions {
     /// Host names besides the bound address, `localhost` and the loopback addresses under which
     /// browsers may reach the server (the `Host` and `Origin` checks).
     pub allowed_hosts: Vec<String>,
+    /// The joint model: the simulator applies it and the estimator assumes it; on a real robot
+    /// only the estimator (`--joint-model`, e.g. an identified set).
+    pub joint_model: crate::model::JointModel,
 }
 
 impl ServeOptions {
@@ -72,6 +75,7 @@ impl ServeOptions {
             recordings,
             token: Some(LOOPBACK_TOKEN.to_string()),
             allowed_hosts: Vec::new(),
+            joint_model: crate::model::JointModel::project(),
         }
     }
 }
@@ -182,8 +186,9 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
             seed: options.seed,
             recordings: options.recordings.clone(),
             recording_cap: options.recording_cap,
+            joint_model: options.joint_model.clone(),
         },
-        crate::backends::open(&options.robot, options.seed)?,
+        crate::backends::open(&options.robot, options.seed, &options.joint_model)?,
     )?;
     let controllers = session.controller_names();
     let model = urdf::h12_with(&urdf::LoadOptions { base_dir: None, mesh_dir: options.meshes.clone() })?;

@@ -270,7 +270,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
         mb.forward_kinematics(bodies, true);
         mb.damping_mut().fill(0.0);
     }
-    links.set_armature(&mut world, config.armature_kgm2);
+    links.set_armature(&mut world, &config.joint_model.armatures_kgm2());
     (world, links)
 }
 
@@ -280,23 +280,26 @@ impl Links {
         (mb, &mut world.bodies)
     }
 
-    pub fn set_armature(&self, world: &mut World, armature_kgm2: f64) {
+    /// Each joint's rotor inertia (motor order, kg m^2) on its degree of freedom of the
+    /// multibody (a joint held by a constraint, the split waist, has none).
+    pub fn set_armature(&self, world: &mut World, armature_kgm2: &[f64]) {
         for p in 0..self.parts.len() {
             let (mb, _) = self.part_mut(world, p);
-            let dofs: Vec<usize> = self
+            let dofs: Vec<(usize, f64)> = self
                 .joints
                 .iter()
-                .filter_map(|slot| match slot {
+                .zip(armature_kgm2)
+                .filter_map(|(slot, armature)| match slot {
                     JointSlot::Reduced { part, link } if *part == p => {
-                        Some(mb.link(*link).expect("joint link").assembly_id())
+                        Some((mb.link(*link).expect("joint link").assembly_id(), *armature))
                     }
                     _ => None,
                 })
                 .collect();
             let armature = mb.armature_mut();
             armature.fill(0.0);
-            for d in dofs {
-                armature[d] = armature_kgm2 as Real;
+            for (d, value) in dofs {
+                armature[d] = value as Real;
             }
         }
     }

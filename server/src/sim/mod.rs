@@ -48,8 +48,9 @@ pub const DECIMATION: usize = 4;
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
     pub physics_dt_s: f64,
-    /// Reflected rotor inertia on every joint, kg m^2 (0.01, as Unitree's MJCF for MuJoCo).
-    pub armature_kgm2: f64,
+    /// Each joint's rotor inertia, damping and friction (`assets/joint_models.toml`; the
+    /// project's set by default: armature 0.01 kg m^2, no damping, no friction).
+    pub joint_model: crate::model::JointModel,
     /// Hold the pelvis fixed in the air (for tests of the arms and of the standing PD).
     pub fixed_base: bool,
     /// Pelvis pose at reset; `None` stands the default pose with its soles flat on the ground.
@@ -83,7 +84,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             physics_dt_s: PHYSICS_DT_S,
-            armature_kgm2: 0.01,
+            joint_model: crate::model::JointModel::project(),
             fixed_base: false,
             initial_base: None,
             friction: 1.0,
@@ -163,6 +164,8 @@ pub struct Simulator {
     hand_forces_world_n: [Vector3<f64>; 2],
     /// Torques applied at the last step, motor order, N m.
     tau_nm: Vec<f64>,
+    /// What reaches the links of that torque after the joints' damping and friction, N m.
+    tau_link_nm: Vec<f64>,
     sensors: sensors::SensorMemory,
     time_s: f64,
     steps: u64,
@@ -182,6 +185,12 @@ impl Simulator {
 
     pub fn new(model: RobotModel, tables: &JointTables, config: SimConfig) -> Result<Simulator, ModelError> {
         tables.check_against(&model)?;
+        assert_eq!(
+            config.joint_model.joints.len(),
+            model.nq(),
+            "the joint model `{}` is not this robot's",
+            config.joint_model.name
+        );
         let (world, links) = build::build_world(&model, &config);
         let (lower_rad, upper_rad) = (model.lower_limits(), model.upper_limits());
         let mut params = IntegrationParameters { dt: config.physics_dt_s as Real, ..Default::default() };
@@ -210,6 +219,7 @@ impl Simulator {
             pending: Default::default(),
             hand_forces_world_n: [Vector3::zeros(); 2],
             tau_nm: vec![0.0; nq],
+            tau_link_nm: vec![0.0; nq],
             time_s: 0.0,
             steps: 0,
             rng: SmallRng::seed_from_u64(config.seed),
@@ -361,6 +371,14 @@ impl Simulator {
                 limit *= (1.0 - dq[j].abs() / limits.velocity_radps).max(0.0);
             }
             self.tau_nm[j] = tau.clamp(-limit, limit);
+            // The joint's losses (damping, friction) act between the motor and the link: the motor's
+            // torque is what it reports, the link gets the rest.
+            let losses = &self.config.joint_model.joints[j];
+            self.tau_link_nm[j] = if losses.damping_nms == 0.0 && losses.friction_nm == 0.0 {
+                self.tau_nm[j]
+            } else {
+                self.tau_nm[j] - losses.loss_torque_nm(dq[j])
+            };
         }
         self.links.arm_limits_near(
             &mut self.world,
@@ -369,7 +387,7 @@ impl Simulator {
             (&self.lower_rad, &self.upper_rad),
         );
         self.links.clear_forces(&mut self.world);
-        self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_nm);
+        self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_link_nm);
         for (hand, force) in self.hand_frames.iter().zip(self.hand_forces_world_n) {
             if force != Vector3::zeros() {
                 let frame = &self.model.frames[*hand];

@@ -41,6 +41,14 @@ pub struct EnvConfig {
     pub hand_forces: HandForceConfig,
     /// Where FAME's encoder gets the hand forces.
     pub encoder_forces: EncoderForces,
+    /// The joint model the simulator applies and the estimator assumes (`assets/joint_models.toml`
+    /// or a file); `project` unless told.
+    #[serde(default = "project_joints")]
+    pub joint_model: String,
+}
+
+fn project_joints() -> String {
+    "project".into()
 }
 
 impl Default for EnvConfig {
@@ -57,6 +65,7 @@ impl Default for EnvConfig {
             curriculum: CurriculumConfig::default(),
             hand_forces: HandForceConfig::default(),
             encoder_forces: EncoderForces::Truth,
+            joint_model: project_joints(),
         }
     }
 }
@@ -141,13 +150,17 @@ impl StandEnv {
 
     /// [`StandEnv::new`] on the physics engine `physics`.
     pub fn on(physics: Physics, manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
-        let inputs = StandEnv::policy_inputs(manifest, &config);
+        let joint_model = crate::model::JointModel::named(&config.joint_model).expect("a known joint model");
+        let mut inputs = StandEnv::policy_inputs(manifest, &config);
+        inputs.set_joint_model(&joint_model);
         let manifest = &proprioceptive(manifest);
         let model = crate::model::urdf::h12().clone();
         let tables = JointTables::h12().clone();
         let body = |n: &str| model.body_index(n).expect("H12 body");
         let mut env = StandEnv {
-            sim: physics.open(SimConfig { seed, ..Default::default() }).expect("H12 simulator"),
+            sim: physics
+                .open(SimConfig { seed, joint_model: joint_model.clone(), ..Default::default() })
+                .expect("H12 simulator"),
             knees: [body("left_knee_link"), body("right_knee_link")],
             feet: [body("left_ankle_roll_link"), body("right_ankle_roll_link")],
             command: JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training)),

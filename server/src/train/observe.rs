@@ -214,6 +214,13 @@ impl PolicyInputs {
         self.encoder.as_ref().map_or(&[], |e| e.history.newest())
     }
 
+    /// The joint model the estimator assumes (the simulator's, in training).
+    pub fn set_joint_model(&mut self, joint_model: &crate::model::JointModel) {
+        if let Some(p) = &mut self.perception {
+            p.set_joint_model(joint_model);
+        }
+    }
+
     /// FAME fed by an estimator: the perception, for its settings (the estimator, the filter).
     pub fn perception_mut(&mut self) -> Option<&mut Perception> {
         self.perception.as_mut()

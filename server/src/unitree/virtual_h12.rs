@@ -34,6 +34,8 @@ pub struct VirtualOptions {
     pub hand_forces_n: [[f64; 3]; 2],
     pub seed: u64,
     pub gantry: Gantry,
+    /// The joints' armature, damping and friction (`assets/joint_models.toml`).
+    pub joint_model: crate::model::JointModel,
 }
 
 /// How the virtual robot hangs (see the module's doc).
@@ -132,6 +134,7 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
         seed: options.seed,
         fixed_base,
         initial_base,
+        joint_model: options.joint_model.clone(),
         ..SimConfig::default()
     });
     let mut sim = Simulator::h12(config)?;

@@ -307,8 +307,9 @@ mod tests {
             seed: 1,
             recordings: std::env::temp_dir().join("fame-session-command-tests"),
             recording_cap: (limits::RECORDING_S, limits::RECORDING_BYTES),
+            joint_model: crate::model::JointModel::project(),
         };
-        let robot = crate::backends::open(&crate::backends::RobotChoice::Simulated, options.seed)
+        let robot = crate::backends::open(&crate::backends::RobotChoice::Simulated, options.seed, &options.joint_model)
             .expect("the simulator builds");
         Session::new(&options, robot).expect("a session over the simulator")
     }

@@ -74,6 +74,8 @@ pub struct SessionOptions {
     /// When a recording stops by itself: (seconds, bytes); default [`limits::RECORDING_S`],
     /// [`limits::RECORDING_BYTES`].
     pub recording_cap: (f64, u64),
+    /// The joint model the dynamic estimator assumes (in simulation the simulator's own).
+    pub joint_model: crate::model::JointModel,
 }
 
 /// Per hand: IK chain and workspace.
@@ -182,6 +184,7 @@ impl Session {
         let model = urdf::h12();
         let tables = JointTables::h12();
         let mut control = ControlLoop::with_bundles(&options.bundles).map_err(|e| anyhow::anyhow!(e))?;
+        control.perception.set_joint_model(&options.joint_model);
         // A policy faster than the robot's loop (100 Hz on the real robot) does not start: the
         // session starts on com_balance and says why.
         let mut start_notice = None;

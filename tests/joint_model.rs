@@ -1,0 +1,163 @@
+//! The joint model (armature, damping, friction per joint, `assets/joint_models.toml`) in the
+//! simulator and in the dynamic estimator: the simulator applies a set's losses between motor and
+//! link, and an estimator that assumes the robot's set reads no phantom force while the arms
+//! swing, where one that assumes the project's lossless set does.
+
+use fame::closed_loop::control_period_observed;
+use fame::control::{ControlLoop, Targets};
+use fame::estimator::{EstimatorKind, HandForceEstimators};
+use fame::model::tables::GainSet;
+use fame::model::{JointModel, JointTables};
+use fame::robot::JointCommand;
+use fame::sim::{SimConfig, Simulator};
+use nalgebra::Vector3;
+
+/// The waist (yaw, about the vertical: no gravity torque) driven by a constant motor torque with
+/// no PD on it, the rest held: the joint's speed after `seconds`, rad/s.
+fn waist_speed_under_torque(joint_model: JointModel, torque_nm: f64, seconds: f64) -> f64 {
+    let tables = JointTables::h12();
+    let mut sim = Simulator::h12(SimConfig { fixed_base: true, joint_model, ..Default::default() }).unwrap();
+    let waist = tables.index("torso_joint").unwrap();
+    let mut command = JointCommand::hold(&tables.default_pose(), &tables.gains(GainSet::Training));
+    command.kp[waist] = 0.0;
+    command.kd[waist] = 0.0;
+    command.tau_ff_nm[waist] = torque_nm;
+    sim.set_command(command);
+    while sim.time_s() < seconds - 1e-9 {
+        sim.step();
+    }
+    let s = sim.state();
+    // The motor reports its own torque, not what reaches the link.
+    assert!((s.measured.tau_measured_nm[waist] - torque_nm).abs() < 1e-9);
+    s.dq_true_radps[waist]
+}
+
+/// Under Unitree's set (damping 1 N m s/rad, friction 0.2 N m) 0.7 N m on the waist settles at
+/// the speed where the losses take all of it: 1.0 ω + 0.2 tanh(ω / 0.03) = 0.7, ω = 0.50 rad/s.
+/// Without losses (the project's set) the waist keeps accelerating past it.
+#[test]
+fn the_simulator_applies_the_joints_damping_and_friction() {
+    let unitree = waist_speed_under_torque(JointModel::named("unitree_mujoco").unwrap(), 0.7, 4.0);
+    let project = waist_speed_under_torque(JointModel::project(), 0.7, 1.5);
+    eprintln!(
+        "waist under 0.7 N m: {unitree:.3} rad/s after 4 s (unitree_mujoco), {project:.3} rad/s after 1.5 s (project)"
+    );
+    assert!((unitree - 0.5).abs() < 0.03, "the damped waist turns at {unitree} rad/s, not 0.50");
+    assert!(project > 0.6, "the lossless waist turns at only {project} rad/s after 1.5 s");
+    // Friction holds most of a torque below it: 0.15 N m against 0.2 N m creeps at 0.022 rad/s
+    // (the smooth law: 1.0 ω + 0.2 tanh(ω / 0.03) = 0.15), where damping alone would give 0.15.
+    let held = waist_speed_under_torque(JointModel::named("unitree_mujoco").unwrap(), 0.15, 3.0);
+    assert!((held - 0.0226).abs() < 0.003, "0.15 N m against 0.2 N m of friction turns the waist at {held} rad/s");
+}
+
+/// The largest estimated hand force (world frame, both hands) while the arms swing from the
+/// nominal pose to C1, unloaded, on the fixed-base robot simulating `robot`, with the dynamic
+/// estimator assuming `assumed`; the targets shaped by the control loop (bounded speed and
+/// acceleration) or, with `step`, as a step.
+fn phantom_during_the_c1_swing_n(robot: &JointModel, assumed: &JointModel, step: bool) -> f64 {
+    let tables = JointTables::h12();
+    let mut sim =
+        Simulator::h12(SimConfig { fixed_base: true, joint_model: robot.clone(), ..Default::default() }).unwrap();
+    let mut control = ControlLoop::with_bundles(&[]).unwrap();
+    control.switch_to("com_balance").unwrap();
+    if step {
+        control.target_shaper.max_speed_radps = f64::INFINITY;
+        control.target_shaper.max_acceleration_radps2 = f64::INFINITY;
+    }
+    let mut estimators = HandForceEstimators::h12();
+    estimators.set_joint_model(assumed);
+    let nominal = Targets::nominal(tables);
+    for _ in 0..25 {
+        control_period_observed(&mut sim, &mut control, &nominal, &mut |s| {
+            estimators.sample(s, fame::sim::PHYSICS_DT_S);
+        });
+    }
+    let c1 = Targets { upper_body_rad: tables.preset("C1").unwrap().q_ub.clone(), ..nominal };
+    let mut peak = 0.0f64;
+    for _ in 0..100 {
+        control_period_observed(&mut sim, &mut control, &c1, &mut |s| {
+            estimators.sample(s, fame::sim::PHYSICS_DT_S);
+            let torso = s.imu.orientation;
+            for e in estimators.latest(EstimatorKind::Dynamic).unwrap() {
+                peak = peak.max((torso * e.force_n).norm());
+            }
+        });
+    }
+    assert_eq!(sim.hand_forces(), [Vector3::zeros(); 2]);
+    peak
+}
+
+#[test]
+fn the_estimator_that_knows_the_joints_reads_no_phantom_force_while_the_arms_swing() {
+    let unitree = JointModel::named("unitree_mujoco").unwrap();
+    let project = JointModel::project();
+    let mut figures = Vec::new();
+    for step in [true, false] {
+        let matched = phantom_during_the_c1_swing_n(&unitree, &unitree, step);
+        let lossless = phantom_during_the_c1_swing_n(&unitree, &project, step);
+        let doubled = phantom_during_the_c1_swing_n(&unitree, &unitree.scaled(2.0), step);
+        let halved = phantom_during_the_c1_swing_n(&unitree, &unitree.scaled(0.5), step);
+        let project_matched = phantom_during_the_c1_swing_n(&project, &project, step);
+        eprintln!(
+            "peak phantom force during the C1 swing ({}), unitree_mujoco robot: matched {matched:.1} N, \
+             assuming project {lossless:.1} N, assuming x2 {doubled:.1} N, assuming x0.5 {halved:.1} N; \
+             project robot, matched {project_matched:.1} N",
+            if step { "a step of the targets" } else { "the shaped targets" }
+        );
+        figures.push((matched, lossless, doubled, halved, project_matched));
+    }
+    // Measured, step / shaped: matched 3.5 / 0.8 N; assuming the project's lossless set 73 / 17 N
+    // (the phantom of issue 40); off by 2x 86 / 19 N, by 0.5x 38 / 8.7 N; the project's robot
+    // with its own set 1.9 / 0.3 N. A model off by 2x still reads too much: what issue 40's
+    // confidence flag is for.
+    let (step, shaped) = (figures[0], figures[1]);
+    assert!(step.1 > 10.0 * step.0, "assuming no losses {} N against matched {} N", step.1, step.0);
+    assert!(shaped.0 <= 5.0 && shaped.4 <= 5.0, "matched estimators read {} N and {} N", shaped.0, shaped.4);
+    assert!(shaped.3 <= 10.0, "an estimator assuming half the losses reads {} N", shaped.3);
+    assert!(shaped.1 < 0.5 * step.1, "shaping the targets left {} N of {} N", shaped.1, step.1);
+}
+
+/// The largest hand force the encoder is given (world frame, both hands) during the shaped C1
+/// swing, robot on `unitree_mujoco`, the estimator assuming `assumed`, with or without the
+/// confidence gate holding the encoder's input while the arm moves fast.
+fn encoder_phantom_during_the_c1_swing_n(assumed: &JointModel, gate: bool) -> (f64, f64) {
+    let tables = JointTables::h12();
+    let robot = JointModel::named("unitree_mujoco").unwrap();
+    let mut sim = Simulator::h12(SimConfig { fixed_base: true, joint_model: robot, ..Default::default() }).unwrap();
+    let mut control = ControlLoop::with_bundles(&[]).unwrap();
+    control.switch_to("com_balance").unwrap();
+    control.perception.set_joint_model(assumed);
+    control.perception.confidence.gate_encoder = gate;
+    let nominal = Targets::nominal(tables);
+    for _ in 0..25 {
+        fame::closed_loop::control_period(&mut sim, &mut control, &nominal);
+    }
+    let c1 = Targets { upper_body_rad: tables.preset("C1").unwrap().q_ub.clone(), ..nominal };
+    let (mut peak, mut lowest_confidence) = (0.0f64, 1.0f64);
+    for _ in 0..100 {
+        let (_, report) = fame::closed_loop::control_period(&mut sim, &mut control, &c1);
+        for f in report.encoder_forces_world_n {
+            peak = peak.max(f.norm());
+        }
+        lowest_confidence = lowest_confidence.min(report.confidence[0].min(report.confidence[1]));
+    }
+    (peak, lowest_confidence)
+}
+
+/// With the gate, an estimator whose joint model is off by a factor of 2 gives the encoder less
+/// than 10 N of phantom force during the swing (without it, what the estimate reads). Measured:
+/// 17.0 N ungated, 8.0 N gated, 0.4 N matched and gated.
+#[test]
+fn the_confidence_gate_holds_the_encoders_input_while_the_arms_swing() {
+    let off = JointModel::named("unitree_mujoco").unwrap().scaled(2.0);
+    let (ungated, lowest) = encoder_phantom_during_the_c1_swing_n(&off, false);
+    let (gated, _) = encoder_phantom_during_the_c1_swing_n(&off, true);
+    let (matched, _) = encoder_phantom_during_the_c1_swing_n(&JointModel::named("unitree_mujoco").unwrap(), true);
+    eprintln!(
+        "encoder's peak phantom force, C1 swing, estimator's model x2: {ungated:.1} N ungated, {gated:.1} N gated \
+         (lowest confidence {lowest:.2}); matched and gated {matched:.1} N"
+    );
+    assert!(lowest < 0.5, "the swing never lowered the confidence ({lowest})");
+    assert!(gated <= 10.0 && gated < 0.6 * ungated, "gated {gated} N against {ungated} N ungated");
+    assert!(matched <= 5.0, "matched and gated {matched} N");
+}
