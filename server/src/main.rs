@@ -105,6 +105,10 @@ enum Command {
         /// force_balance; see assets/distill.toml).
         #[arg(long)]
         recipe: Option<String>,
+        /// Override the config's `[env] joint_model`: the joint model the simulator applies and
+        /// the estimator assumes (`project`, `menagerie`, `unitree_mujoco`, or a .toml file).
+        #[arg(long)]
+        joint_model: Option<String>,
     },
     /// Probes beyond the paper: the directional force envelope and step loads.
     Probe {
@@ -169,8 +173,8 @@ fn main() -> Result<()> {
         Command::Eval(args) => cli::eval::run(args),
         Command::Report { out, folders, no_figures } => cli::report::run(&out, &folders, no_figures),
         Command::Probe { probe } => cli::probe::run(probe),
-        Command::Train { variant, config, out, iterations, init_from, recipe } => {
-            cli::train::run(variant, config, out, iterations, init_from, recipe)
+        Command::Train { variant, config, out, iterations, init_from, recipe, joint_model } => {
+            cli::train::run(variant, config, out, iterations, init_from, recipe, joint_model)
         }
         Command::Bench { which, seconds, no_reference, python, json } => {
             cli::bench::run(&which, seconds, !no_reference, python, json)

@@ -26,6 +26,7 @@ pub fn run(
     iterations: Option<usize>,
     init_from: Option<PathBuf>,
     recipe: Option<String>,
+    joint_model: Option<String>,
 ) -> Result<()> {
     let variant = parse_variant(&variant)?;
     anyhow::ensure!(
@@ -42,6 +43,10 @@ pub fn run(
     }
     if init_from.is_some() {
         config.init_from = init_from;
+    }
+    if let Some(name) = joint_model {
+        fame::model::JointModel::named(&name).map_err(|e| anyhow::anyhow!("--joint-model: {e}"))?;
+        config.env.joint_model = name;
     }
     let out = out.unwrap_or_else(|| fame::train::run::default_out(variant));
     fame::train::run::train(variant, &config, &out, true)

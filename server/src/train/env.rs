@@ -673,6 +673,23 @@ mod tests {
         }
     }
 
+    /// `[env] joint_model` reaches the simulator and the estimator the encoder is fed by.
+    #[test]
+    fn the_joint_model_of_the_config_is_the_simulators_and_the_estimators() {
+        let manifest = Manifest::paper(Variant::Fame, "t", HistoryOrder::NewestFirst);
+        let config = EnvConfig {
+            randomize: false,
+            encoder_forces: EncoderForces::Dynamic,
+            joint_model: "unitree_mujoco".into(),
+            ..Default::default()
+        };
+        let mut env = StandEnv::new(&manifest, config, 3);
+        assert_eq!(env.sim.config().joint_model.name, "unitree_mujoco");
+        assert_eq!(env.sim.config().joint_model.joints[20].damping_nms, 1.0);
+        assert_eq!(env.inputs.perception_mut().unwrap().joint_model().name, "unitree_mujoco");
+        assert!(!env.step(&[0.0; 12]).done);
+    }
+
     /// The time since the episode's onset counts from its start, and, when asked, from the
     /// latest hand force redrawn (here every 0.3 s); a new episode starts it again.
     #[test]
