@@ -134,12 +134,9 @@ impl DynamicEstimator {
     /// Assume `joint_model` (motor order) from the next sample on.
     pub fn set_joint_model(&mut self, joint_model: &JointModel) {
         for arm in &mut self.arms {
-            let armature = joint_model.armatures_kgm2();
-            arm.chain.gather(&armature, &mut arm.armature_kgm2);
-            let indices: Vec<f64> = (0..joint_model.joints.len()).map(|j| j as f64).collect();
-            let mut chain_joints = vec![0.0; arm.chain.len()];
-            arm.chain.gather(&indices, &mut chain_joints);
-            arm.losses = chain_joints.iter().map(|&j| joint_model.joints[j as usize]).collect();
+            // The chain's joints are motor indices, in chain order.
+            arm.losses = arm.chain.joints.iter().map(|&j| joint_model.joints[j]).collect();
+            arm.armature_kgm2 = arm.losses.iter().map(|d| d.armature_kgm2).collect();
         }
         self.joint_model = joint_model.clone();
     }
