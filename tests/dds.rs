@@ -312,3 +312,70 @@ fn the_ui_drives_the_virtual_h12_through_the_safety_sequence() {
     }
     assert!(output.status.success(), "{stdout}");
 }
+
+/// `fame identify` on the real-robot path: the virtual H1_2 in a fixed gantry, its arm joints
+/// each with their own figures (drawn within ±50 % of Unitree's set), driven over DDS through
+/// the safety supervisor (wait for `hold`, Start) at the robot's 500 Hz for 20 s of excitation:
+/// every armature, damping and friction comes back within 10 %.
+#[test]
+fn fame_identify_recovers_the_virtual_robots_joints_over_dds() {
+    use fame::model::JointModel;
+    use rand::{Rng, SeedableRng};
+    let _network = isolated_network();
+    let tables = fame::model::JointTables::h12();
+    let mut truth = JointModel::named("unitree_mujoco").unwrap();
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(41);
+    for &j in tables.groups.left_arm.iter().chain(&tables.groups.right_arm) {
+        let d = &mut truth.joints[j];
+        for value in [&mut d.armature_kgm2, &mut d.damping_nms, &mut d.friction_nm] {
+            *value *= rng.random_range(0.5..1.5);
+        }
+    }
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("identify-dds");
+    std::fs::create_dir_all(&dir).unwrap();
+    let truth_file = dir.join("truth.toml");
+    std::fs::write(&truth_file, truth.to_toml("truth", "drawn for the test")).unwrap();
+    let mut virtual_robot = fame()
+        .args(["virtual-h12", "--gantry", "fixed", "--duration", "120", "--joint-model"])
+        .arg(&truth_file)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("fame virtual-h12");
+    let start = Instant::now();
+    let output = fame()
+        .args(["identify", "--robot", "dds", "--iface", "lo", "--domain", "1", "--duration", "20", "--json", "--out"])
+        .arg(dir.join("identified.toml"))
+        .output()
+        .expect("fame identify");
+    let _ = virtual_robot.kill();
+    let _ = virtual_robot.wait();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "fame identify failed: {}", String::from_utf8_lossy(&output.stderr));
+    let report: serde_json::Value = serde_json::from_str(&stdout).expect("identify's JSON");
+    let identified = JointModel::named(dir.join("identified.toml").to_str().unwrap()).unwrap();
+    let mut worst = [0.0f64; 3];
+    for j in report["fit"]["joints"].as_array().unwrap() {
+        let motor = j["motor"].as_u64().unwrap() as usize;
+        let (t, got) = (truth.joints[motor], identified.joints[motor]);
+        let errors = [
+            (got.armature_kgm2 - t.armature_kgm2) / t.armature_kgm2,
+            (got.damping_nms - t.damping_nms) / t.damping_nms,
+            (got.friction_nm - t.friction_nm) / t.friction_nm,
+        ];
+        for (w, e) in worst.iter_mut().zip(errors) {
+            *w = w.max(e.abs());
+        }
+    }
+    eprintln!(
+        "identify over DDS: {} samples in {:.0} s, lag {}, worst errors armature {:.1} %, damping {:.1} %, friction {:.1} %",
+        report["fit"]["samples"],
+        start.elapsed().as_secs_f64(),
+        report["fit"]["lag_samples"],
+        100.0 * worst[0],
+        100.0 * worst[1],
+        100.0 * worst[2]
+    );
+    assert_eq!(report["fit"]["joints"].as_array().unwrap().len(), 14);
+    assert!(worst.iter().all(|w| *w <= 0.10), "worst relative errors (armature, damping, friction): {worst:?}");
+}

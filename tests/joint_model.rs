@@ -161,3 +161,80 @@ fn the_confidence_gate_holds_the_encoders_input_while_the_arms_swing() {
     assert!(gated <= 10.0 && gated < 0.6 * ungated, "gated {gated} N against {ungated} N ungated");
     assert!(matched <= 5.0, "matched and gated {matched} N");
 }
+
+/// `fame identify`'s procedure on a simulated robot in its gantry whose arm joints each have
+/// their own figures, every one drawn within ±50 % of Unitree's set, with a real H1_2's sensor
+/// noise: every armature, damping and friction comes back within 10 %, and the estimator
+/// assuming the identified set reads no more phantom force during the C1 swing than item 2's
+/// matched bound (5 N).
+#[test]
+fn identification_recovers_a_known_joint_model() {
+    use fame::identify::{self, Excitation, ExcitationConfig, FitConfig, RecordOptions};
+    use rand::{Rng, SeedableRng};
+    let tables = JointTables::h12();
+    let model = fame::model::urdf::h12();
+    let reference = JointModel::named("unitree_mujoco").unwrap();
+    let mut truth = JointModel { name: "drawn".into(), ..reference.clone() };
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(40);
+    let arms: Vec<usize> = tables.groups.left_arm.iter().chain(&tables.groups.right_arm).copied().collect();
+    for &j in &arms {
+        let d = &mut truth.joints[j];
+        for value in [&mut d.armature_kgm2, &mut d.damping_nms, &mut d.friction_nm] {
+            *value *= rng.random_range(0.5..1.5);
+        }
+    }
+    let config = fame::sim::SensorNoise::h12().apply(SimConfig {
+        fixed_base: true,
+        initial_base: Some(fame::sim::hanging_base(model, &tables.default_pose())),
+        joint_model: truth.clone(),
+        seed: 3,
+        ..Default::default()
+    });
+    let mut sim = Simulator::h12(config).unwrap();
+    let excitation = Excitation::arms(model, tables, &ExcitationConfig::default());
+    let options = RecordOptions::new(tables.gains(GainSet::RealRobot), 3.0);
+    let recording = identify::record(&mut sim, &excitation, &options).unwrap();
+    let fit = identify::fit(&recording.samples, model, tables, &FitConfig::default()).unwrap();
+    eprintln!(
+        "identify: {} samples, torque lag {} samples, peaks {:.0} % of effort, {:.2} rad/s",
+        fit.samples,
+        fit.lag_samples,
+        100.0 * recording.peak_torque_fraction,
+        recording.peak_speed_radps
+    );
+    let mut worst = [0.0f64; 3];
+    for j in &fit.joints {
+        let t = truth.joints[j.motor];
+        let errors = [
+            (j.armature_kgm2 - t.armature_kgm2) / t.armature_kgm2,
+            (j.damping_nms - t.damping_nms) / t.damping_nms,
+            (j.friction_nm - t.friction_nm) / t.friction_nm,
+        ];
+        eprintln!(
+            "{:<28} armature {:.4} ({:.4}) damping {:.3} ({:.3}) friction {:.3} ({:.3})  errors {:+.1} {:+.1} {:+.1} %",
+            j.name,
+            j.armature_kgm2,
+            t.armature_kgm2,
+            j.damping_nms,
+            t.damping_nms,
+            j.friction_nm,
+            t.friction_nm,
+            100.0 * errors[0],
+            100.0 * errors[1],
+            100.0 * errors[2]
+        );
+        for (w, e) in worst.iter_mut().zip(errors) {
+            *w = w.max(e.abs());
+        }
+    }
+    assert_eq!(fit.joints.len(), 14);
+    assert!(worst.iter().all(|w| *w <= 0.10), "worst relative errors (armature, damping, friction): {worst:?}");
+    let identified = fit.joint_model(&reference, "identified");
+    let with_identified = phantom_during_the_c1_swing_n(&truth, &identified, false);
+    let with_reference = phantom_during_the_c1_swing_n(&truth, &reference, false);
+    eprintln!(
+        "C1 swing on the drawn robot: phantom {with_identified:.1} N assuming the identified set, \
+         {with_reference:.1} N assuming Unitree's"
+    );
+    assert!(with_identified <= 5.0, "the identified set leaves {with_identified} N of phantom force");
+}

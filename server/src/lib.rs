@@ -12,6 +12,7 @@ pub mod curriculum;
 pub mod dynamics;
 pub mod estimator;
 pub mod eval;
+pub mod identify;
 pub mod ik;
 pub mod model;
 pub mod plots;

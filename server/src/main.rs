@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 use cli::bundle::BundleAction;
 use cli::eval::EvalArgs;
+use cli::identify::IdentifyArgs;
 use cli::probe::ProbeKind;
 use cli::serve::ServeArgs;
 
@@ -106,10 +107,14 @@ enum Command {
         #[arg(long)]
         recipe: Option<String>,
         /// Override the config's `[env] joint_model`: the joint model the simulator applies and
-        /// the estimator assumes (`project`, `menagerie`, `unitree_mujoco`, or a .toml file).
+        /// the estimator assumes (`project`, `menagerie`, `unitree_mujoco`, or a .toml file), or
+        /// `random`: one drawn per episode within ±50 % of `unitree_mujoco`.
         #[arg(long)]
         joint_model: Option<String>,
     },
+    /// Identify each arm joint's rotor inertia, damping and friction from an excitation (the
+    /// simulator in a gantry, or a real H1_2 over DDS) and write the set for `--joint-model FILE`.
+    Identify(IdentifyArgs),
     /// Probes beyond the paper: the directional force envelope and step loads.
     Probe {
         #[command(subcommand)]
@@ -125,6 +130,10 @@ enum Command {
         mujoco: bool,
         #[arg(long)]
         python: Option<String>,
+        /// The joint model the simulator applies and the estimators assume (`project`,
+        /// `menagerie`, `unitree_mujoco` or a .toml file).
+        #[arg(long, default_value = "project", value_parser = cli::serve::parse_joint_model)]
+        joint_model: fame::model::JointModel,
     },
     /// Time the hot paths (and their independent references, side by side).
     Bench {
@@ -168,10 +177,13 @@ fn main() -> Result<()> {
             cli::virtual_h12::run(domain, iface, duration, hand_forces, seed, gantry, joint_model)
         }
         Command::Model { urdf, meshes, json } => cli::model::run(urdf, meshes, json),
-        Command::SimCheck { json, mujoco, python } => cli::sim_check::run(json, mujoco, python),
+        Command::SimCheck { json, mujoco, python, joint_model } => {
+            cli::sim_check::run(json, mujoco, python, joint_model)
+        }
         Command::Bundle { action } => cli::bundle::run(action),
         Command::Eval(args) => cli::eval::run(args),
         Command::Report { out, folders, no_figures } => cli::report::run(&out, &folders, no_figures),
+        Command::Identify(args) => cli::identify::run(args),
         Command::Probe { probe } => cli::probe::run(probe),
         Command::Train { variant, config, out, iterations, init_from, recipe, joint_model } => {
             cli::train::run(variant, config, out, iterations, init_from, recipe, joint_model)

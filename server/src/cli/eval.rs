@@ -61,12 +61,17 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0.0)]
     force_onset: f64,
     /// The joint model the simulator applies: `project`, `menagerie`, `unitree_mujoco`
-    /// (assets/joint_models.toml) or a .toml file of one set (what `fame identify` writes).
+    /// (assets/joint_models.toml), a .toml file of one set (what `fame identify` writes), or
+    /// `random`: each trial its own, every parameter within ±50 % of `unitree_mujoco`.
     #[arg(long, default_value = "project")]
     joint_model: String,
-    /// The joint model the dynamic estimator assumes (default: the simulator's).
+    /// The joint model the dynamic estimator assumes (default: the simulator's; for `random`,
+    /// `unitree_mujoco`).
     #[arg(long)]
     estimator_joint_model: Option<String>,
+    /// `paper`: every trial draws the paper's domain randomization from its seed (not the pushes).
+    #[arg(long, value_parser = ["paper"])]
+    randomize: Option<String>,
     /// Run only the K-th of N disjoint, balanced slices of the trials (0 <= K < N), e.g. one task
     /// of a Slurm job array; `fame report` merges the slices' folders.
     #[arg(long)]
@@ -95,6 +100,7 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         force_onset,
         joint_model,
         estimator_joint_model,
+        randomize,
         shard,
     } = args;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
@@ -131,10 +137,9 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         force_onset_s: force_onset,
         joint_model,
         estimator_joint_model,
+        randomize,
     };
-    for name in std::iter::once(&protocol.joint_model).chain(&protocol.estimator_joint_model) {
-        fame::model::JointModel::named(name).map_err(|e| anyhow::anyhow!(e))?;
-    }
+    protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
     let request = runner::EvalRequest {
         controllers: controllers.clone(),
         configs: configs.clone(),

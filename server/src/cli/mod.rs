@@ -9,6 +9,7 @@ use serde::Serialize;
 pub mod bench;
 pub mod bundle;
 pub mod eval;
+pub mod identify;
 pub mod model;
 pub mod probe;
 pub mod report;

@@ -30,6 +30,10 @@ pub enum ProbeKind {
         jobs: Option<usize>,
         #[arg(long, default_value = "probe-out")]
         out: PathBuf,
+        /// The joint model the simulated robot has (and the estimator assumes): `project`,
+        /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
+        #[arg(long, default_value = "project")]
+        joint_model: String,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
@@ -61,6 +65,10 @@ pub enum ProbeKind {
         load: f64,
         #[arg(long, default_value_t = 10.0)]
         horizon: f64,
+        /// The joint model the simulated robot has (and the estimator assumes): `project`,
+        /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
+        #[arg(long, default_value = "project")]
+        joint_model: String,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
         /// Also write the figures as JSON here.
@@ -98,6 +106,10 @@ pub enum ProbeKind {
         tolerance: f64,
         #[arg(long, default_value_t = 10.0)]
         horizon: f64,
+        /// The joint model the simulated robot has (and the estimator assumes): `project`,
+        /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
+        #[arg(long, default_value = "project")]
+        joint_model: String,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
@@ -130,11 +142,13 @@ pub fn run(probe: ProbeKind) -> Result<()> {
             horizon,
             jobs,
             out,
+            joint_model,
             policies,
         } => {
             let hands = parse_hands(&hands)?;
             let (controller, bundles) = bundle_dirs(&controller, &policies)?;
-            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let bar = indicatif::ProgressBar::new(directions as u64);
             let points = probes::directional_envelope(
                 &bundles,
@@ -200,7 +214,7 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 println!("wrote {}", out.join("feasibility.json").display());
             }
         }
-        ProbeKind::Stance { controllers, config, load, horizon, policies, out } => {
+        ProbeKind::Stance { controllers, config, load, horizon, joint_model, policies, out } => {
             let mut bundles = Vec::new();
             let mut names = Vec::new();
             for c in &controllers {
@@ -209,7 +223,8 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 bundles.extend(dirs);
             }
             let controllers = names;
-            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let mut rows = Vec::new();
             println!(
@@ -269,10 +284,11 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 print!("{}", sweep::write_merged(&out, &plan, &results)?);
             }
         }
-        ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, policies } => {
+        ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, joint_model, policies } => {
             let hands = parse_hands(&hands)?;
             let (controller, bundles) = bundle_dirs(&controller, &policies)?;
-            let protocol = Protocol { horizon_s: horizon, ..Default::default() };
+            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let kg =
                 probes::largest_step_load(&mut rig, &controller, &config, hands, max_mass, tolerance, 1.0, &protocol)

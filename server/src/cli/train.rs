@@ -45,7 +45,7 @@ pub fn run(
         config.init_from = init_from;
     }
     if let Some(name) = joint_model {
-        fame::model::JointModel::named(&name).map_err(|e| anyhow::anyhow!("--joint-model: {e}"))?;
+        fame::model::JointModel::check_choice(&name).map_err(|e| anyhow::anyhow!("--joint-model: {e}"))?;
         config.env.joint_model = name;
     }
     let out = out.unwrap_or_else(|| fame::train::run::default_out(variant));

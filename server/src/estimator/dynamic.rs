@@ -162,23 +162,13 @@ impl DynamicEstimator {
     /// The torso's motion in torso axes from the IMU, differencing the gyroscope over `dt_s`
     /// (`None`: no previous sample, angular acceleration taken as zero).
     fn torso_motion(&mut self, imu: &ImuReading, dt_s: Option<f64>) -> RootMotion {
-        let to_torso = self.torso_from_imu.rotation;
-        let omega = to_torso * imu.gyroscope_radps;
+        let omega = self.torso_from_imu.rotation * imu.gyroscope_radps;
         let alpha = match (self.previous_angular_velocity, dt_s) {
             (Some(previous), Some(dt)) => (omega - previous) / dt,
             _ => Vector3::zeros(),
         };
         self.previous_angular_velocity = Some(omega);
-        // The accelerometer reads at the IMU; the torso origin is offset from it by -p on the
-        // same rigid body.
-        let offset = -self.torso_from_imu.translation.vector;
-        let specific_force =
-            to_torso * imu.accelerometer_mps2 + alpha.cross(&offset) + omega.cross(&omega.cross(&offset));
-        RootMotion {
-            angular_velocity_radps: omega,
-            angular_acceleration_radps2: alpha,
-            specific_force_mps2: specific_force,
-        }
+        torso_motion_from_imu(&self.torso_from_imu, &imu.gyroscope_radps, &imu.accelerometer_mps2, alpha)
     }
 
     /// One sensor sample: joint angles, rates and measured torques (motor order), the torso IMU,
@@ -226,5 +216,28 @@ impl DynamicEstimator {
             let filtered = arm.filtered.as_deref().unwrap_or(&arm.residual);
             force_from_joint_residual(&arm.data.linear_jacobian, filtered, &config.pseudo_inverse)
         })
+    }
+}
+
+/// The torso's motion in torso axes from an IMU fixed to it (`torso_from_imu`): its gyroscope
+/// and accelerometer in the IMU's axes and the torso's angular acceleration (the gyroscope's
+/// difference, torso axes), as the arm chain's inverse dynamics takes it.
+pub fn torso_motion_from_imu(
+    torso_from_imu: &Isometry3<f64>,
+    gyroscope_radps: &Vector3<f64>,
+    accelerometer_mps2: &Vector3<f64>,
+    angular_acceleration_radps2: Vector3<f64>,
+) -> RootMotion {
+    let to_torso = torso_from_imu.rotation;
+    let omega = to_torso * gyroscope_radps;
+    let alpha = angular_acceleration_radps2;
+    // The accelerometer reads at the IMU; the torso origin is offset from it by -p on the same
+    // rigid body.
+    let offset = -torso_from_imu.translation.vector;
+    let specific_force = to_torso * accelerometer_mps2 + alpha.cross(&offset) + omega.cross(&omega.cross(&offset));
+    RootMotion {
+        angular_velocity_radps: omega,
+        angular_acceleration_radps2: alpha,
+        specific_force_mps2: specific_force,
     }
 }

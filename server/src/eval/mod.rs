@@ -24,8 +24,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{ControlLoop, Targets};
 use crate::estimator::EstimatorKind;
-use crate::model::JointTables;
-use crate::sim::PhysicsEngine;
+use crate::model::{JointModel, JointTables, joint_model};
+use crate::sim::randomization::RandomizationRanges;
+use crate::sim::{PhysicsEngine, Randomization};
 
 /// The protocol's parameters (the paper's by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,10 +56,21 @@ pub struct Protocol {
     /// results written before it existed ran on `project`, and it is left out of their reports.
     #[serde(default = "project_joints", skip_serializing_if = "is_project_joints")]
     pub joint_model: String,
-    /// The joint model the dynamic estimator assumes; `None`: the simulator's (matched).
+    /// The joint model the dynamic estimator assumes; `None`: the simulator's (matched), or,
+    /// for the `random` joint model, the reference set it is drawn around.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimator_joint_model: Option<String>,
+    /// `paper`: each trial draws the paper's domain randomization (SPEC 5: friction,
+    /// restitution, link masses, payload, centre of mass, PD gains, joint noise, actuation
+    /// offsets, control delay; not the pushes) from its own seed; `None`: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub randomize: Option<String>,
 }
+
+/// Salts of the per-trial streams beside the protocol's own draw (so that adding one leaves the
+/// forces and h_cmd as they were).
+const JOINT_MODEL_SALT: u64 = 0x4a4f_494e_545f_4d44;
+const RANDOMIZATION_SALT: u64 = 0x5241_4e44_4f4d_495a;
 
 fn project_joints() -> String {
     "project".into()
@@ -94,6 +106,7 @@ impl Default for Protocol {
             force_onset_s: 0.0,
             joint_model: project_joints(),
             estimator_joint_model: None,
+            randomize: None,
         }
     }
 }
@@ -149,6 +162,48 @@ impl Protocol {
             force_onset_s: self.force_onset_s,
             upper_body_rad,
         }
+    }
+}
+
+impl Protocol {
+    /// The joint model the simulated robot has in `spec`'s trial: the named set, or for
+    /// `random` one drawn from the trial's own seed around the reference set.
+    pub fn robot_joint_model(&self, spec: &TrialSpec) -> Result<JointModel, String> {
+        if self.joint_model == joint_model::RANDOM {
+            let reference = JointModel::named(joint_model::REFERENCE)?;
+            let seed = trial_seed(self.seed ^ JOINT_MODEL_SALT, &spec.config, spec.trial);
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            Ok(JointModel::drawn(&reference, joint_model::RANDOM_SPREAD, &mut rng))
+        } else {
+            JointModel::named(&self.joint_model)
+        }
+    }
+
+    /// The name of the joint model the estimator assumes.
+    pub fn assumed_joint_model(&self) -> &str {
+        match (&self.estimator_joint_model, self.joint_model.as_str()) {
+            (Some(assumed), _) => assumed,
+            (None, joint_model::RANDOM) => joint_model::REFERENCE,
+            (None, robot) => robot,
+        }
+    }
+
+    /// Every name the protocol holds resolves (a wrong one stops a run before its trials).
+    pub fn check_names(&self) -> Result<(), String> {
+        JointModel::check_choice(&self.joint_model)?;
+        JointModel::named(self.assumed_joint_model())?;
+        match self.randomize.as_deref() {
+            None | Some("paper") => Ok(()),
+            Some(other) => Err(format!("unknown randomization `{other}` (paper, or none)")),
+        }
+    }
+
+    /// The domain randomization of `spec`'s trial (none unless the protocol asks for it).
+    pub fn randomization(&self, spec: &TrialSpec, model: &crate::model::RobotModel) -> Option<Randomization> {
+        self.randomize.as_ref()?;
+        let seed = trial_seed(self.seed ^ RANDOMIZATION_SALT, &spec.config, spec.trial);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        Some(Randomization::sample(&RandomizationRanges::default(), model, &mut rng))
     }
 }
 
@@ -248,16 +303,16 @@ pub fn run_trial_observed(
     control.oracle_forces = protocol.oracle_forces;
     control.perception.estimator = protocol.estimator;
     control.perception.encoder_force_filter_s = protocol.encoder_force_filter_s;
-    if sim.config().joint_model.name != protocol.joint_model {
-        return Err(format!(
-            "the simulator runs the joint model `{}`, the protocol asks for `{}`",
-            sim.config().joint_model.name,
-            protocol.joint_model
-        ));
+    // The robot's joints as the protocol has them (a `random` set drawn anew for every trial).
+    if protocol.joint_model == joint_model::RANDOM || sim.config().joint_model.name != protocol.joint_model {
+        sim.set_joint_model(protocol.robot_joint_model(spec)?);
     }
-    let assumed = protocol.estimator_joint_model.as_deref().unwrap_or(&protocol.joint_model);
+    let assumed = protocol.assumed_joint_model();
     if control.perception.joint_model().name != assumed {
-        control.perception.set_joint_model(&crate::model::JointModel::named(assumed)?);
+        control.perception.set_joint_model(&JointModel::named(assumed)?);
+    }
+    if let Some(randomization) = protocol.randomization(spec, sim.model()) {
+        sim.set_randomization(randomization);
     }
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
@@ -317,5 +372,40 @@ mod tests {
         assert_eq!(protocol.trial(CURRICULUM_POSES, 3).upper_body_rad.unwrap(), poses[3]);
         assert!(protocol.trial("C1", 0).upper_body_rad.is_none());
         assert!(is_configuration(CURRICULUM_POSES) && is_configuration("C3") && !is_configuration("C9"));
+    }
+
+    /// `--joint-model random` and `--randomize paper`: each trial its own draw, the same draw for
+    /// the same trial, within the stated ranges, and the protocol's forces and h_cmd as without them.
+    #[test]
+    fn the_random_joint_model_and_the_papers_randomization_are_drawn_per_trial() {
+        let protocol =
+            Protocol { joint_model: joint_model::RANDOM.into(), randomize: Some("paper".into()), ..Default::default() };
+        protocol.check_names().unwrap();
+        assert_eq!(protocol.assumed_joint_model(), joint_model::REFERENCE);
+        let (a, b) = (protocol.trial("C1", 0), protocol.trial("C1", 1));
+        assert_eq!(a, Protocol::default().trial("C1", 0), "the forces and h_cmd are the protocol's own draw");
+        let (ja, jb) = (protocol.robot_joint_model(&a).unwrap(), protocol.robot_joint_model(&b).unwrap());
+        assert_eq!(ja, protocol.robot_joint_model(&a).unwrap());
+        assert_ne!(ja.joints, jb.joints);
+        let reference = JointModel::named(joint_model::REFERENCE).unwrap();
+        let ratios: Vec<f64> = ja
+            .joints
+            .iter()
+            .zip(&reference.joints)
+            .flat_map(|(d, r)| {
+                [d.armature_kgm2 / r.armature_kgm2, d.damping_nms / r.damping_nms, d.friction_nm / r.friction_nm]
+            })
+            .collect();
+        assert!(ratios.iter().all(|r| (0.5..1.5).contains(r)), "{ratios:?}");
+        assert!(ratios.iter().any(|r| *r < 0.7) && ratios.iter().any(|r| *r > 1.3), "the draw spans the range");
+        let model = crate::model::urdf::h12();
+        let (ra, rb) = (protocol.randomization(&a, model).unwrap(), protocol.randomization(&b, model).unwrap());
+        assert_eq!(ra, protocol.randomization(&a, model).unwrap());
+        assert_ne!(ra.kp_scale, rb.kp_scale);
+        assert!(Protocol::default().randomization(&a, model).is_none());
+        let unknown = Protocol { randomize: Some("legged_gym".into()), ..Default::default() };
+        assert!(unknown.check_names().unwrap_err().contains("unknown randomization"));
+        let missing = Protocol { joint_model: "nope".into(), ..Default::default() };
+        assert!(missing.check_names().is_err());
     }
 }

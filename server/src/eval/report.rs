@@ -279,11 +279,15 @@ pub fn write_run_reports(
     results: &[TrialResult],
     figures: bool,
 ) -> anyhow::Result<String> {
-    let joints = match (protocol.joint_model.as_str(), &protocol.estimator_joint_model) {
-        ("project", None) => String::new(),
-        (model, None) => format!(", joint model {model}"),
-        (model, Some(assumed)) => format!(", joint model {model} (the estimator assumes {assumed})"),
+    let assumed = protocol.assumed_joint_model();
+    let mut joints = match protocol.joint_model.as_str() {
+        "project" if assumed == "project" => String::new(),
+        model if model == assumed => format!(", joint model {model}"),
+        model => format!(", joint model {model} (the estimator assumes {assumed})"),
     };
+    if let Some(randomize) = &protocol.randomize {
+        joints.push_str(&format!(", {randomize}'s domain randomization"));
+    }
     let title = format!(
         "Standing success under the paper's protocol ({} trials per cell, seed {}{}{joints})",
         grid.trials,

@@ -278,7 +278,11 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
             let (jobs, next, protocol) = (&jobs, &next, &request.protocol);
             let dirs: Vec<(String, PathBuf)> = bundles.iter().map(|(n, b)| (n.clone(), b.dir.clone())).collect();
             s.spawn(move || {
-                let joint_model = match crate::model::JointModel::named(&protocol.joint_model) {
+                // (A `random` joint model is drawn per trial; the worker starts on the reference.)
+                let joint_model = match crate::model::JointModel::named(match protocol.joint_model.as_str() {
+                    crate::model::joint_model::RANDOM => crate::model::joint_model::REFERENCE,
+                    name => name,
+                }) {
                     Ok(model) => model,
                     Err(e) => {
                         let _ = tx.send(Err(e));

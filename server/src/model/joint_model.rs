@@ -19,6 +19,15 @@ pub const JOINT_MODELS_TOML: &str = include_str!("../../../assets/joint_models.t
 /// 5 ms physics step (an effective damping of friction / this = 6.7 N m s/rad at 0.2 N m).
 pub const FRICTION_SMOOTHING_RADPS: f64 = 0.03;
 
+/// The set the field's reference models of the H1_2 agree on (Unitree's own MJCF).
+pub const REFERENCE: &str = "unitree_mujoco";
+/// The name of a joint model drawn anew per trial or episode around [`REFERENCE`]
+/// ([`JointModel::drawn`], within [`RANDOM_SPREAD`]).
+pub const RANDOM: &str = "random";
+/// How far a drawn joint model's parameters stray from the reference's: ±50 %, what a real
+/// robot's unknown motors are allowed to differ by (issue 40's identification range).
+pub const RANDOM_SPREAD: f64 = 0.5;
+
 /// One joint's losses between its motor and its link.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct JointDynamics {
@@ -85,6 +94,12 @@ impl JointModel {
             .filter_map(|line| line.trim().strip_prefix('[')?.strip_suffix(']').map(str::to_string))
             .filter(|name| !name.contains('.') && !name.starts_with('['))
             .collect()
+    }
+
+    /// `name` is a set [`JointModel::named`] reads, or [`RANDOM`] (a draw per trial or episode,
+    /// where evaluation and training take one).
+    pub fn check_choice(name: &str) -> Result<(), String> {
+        if name == RANDOM { Ok(()) } else { JointModel::named(name).map(|_| ()) }
     }
 
     /// The project's own set (armature 0.01, no damping, no friction).
@@ -157,6 +172,24 @@ impl JointModel {
                     armature_kgm2: d.armature_kgm2 * factor,
                     damping_nms: d.damping_nms * factor,
                     friction_nm: d.friction_nm * factor,
+                })
+                .collect(),
+        }
+    }
+
+    /// A robot whose joints nobody knows exactly: every parameter of every joint of `reference`
+    /// times its own factor drawn uniformly from `1 ± spread` (named [`RANDOM`]).
+    pub fn drawn(reference: &JointModel, spread: f64, rng: &mut impl rand::Rng) -> JointModel {
+        let mut factor = || if spread > 0.0 { rng.random_range(1.0 - spread..1.0 + spread) } else { 1.0 };
+        JointModel {
+            name: RANDOM.to_string(),
+            joints: reference
+                .joints
+                .iter()
+                .map(|d| JointDynamics {
+                    armature_kgm2: d.armature_kgm2 * factor(),
+                    damping_nms: d.damping_nms * factor(),
+                    friction_nm: d.friction_nm * factor(),
                 })
                 .collect(),
         }

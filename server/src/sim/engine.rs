@@ -89,6 +89,8 @@ pub trait PhysicsEngine: Robot + SimulatedRobot + Send {
     fn randomization(&self) -> &Randomization;
     /// Installs domain randomization; physical properties take effect now.
     fn set_randomization(&mut self, randomization: Randomization);
+    /// The joints' rotor inertia, damping and friction from now on, resets included.
+    fn set_joint_model(&mut self, joint_model: crate::model::JointModel);
     /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
     fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]);
     /// Back to the state right after construction, or to a given configuration after that.
@@ -155,6 +157,9 @@ impl PhysicsEngine for Simulator {
     }
     fn set_randomization(&mut self, randomization: Randomization) {
         Simulator::set_randomization(self, randomization)
+    }
+    fn set_joint_model(&mut self, joint_model: crate::model::JointModel) {
+        Simulator::set_joint_model(self, joint_model)
     }
     fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
         Simulator::set_configuration(self, world_from_base, q)

@@ -37,6 +37,14 @@ pub use engine::{EngineSnapshot, Physics, PhysicsEngine};
 pub use randomization::Randomization;
 pub use sensors::{FallReason, FallStatus, SimState};
 
+/// The pelvis pose of a robot hanging in a gantry (`SimConfig::fixed_base`): upright, 0.3 m
+/// above where it would stand with joint angles `q`, its feet swinging free.
+pub fn hanging_base(model: &RobotModel, q: &[f64]) -> Isometry3<f64> {
+    let mut base = standing_base(model, q, 0.0);
+    base.translation.z += 0.3;
+    base
+}
+
 /// Physics time step of the paper, s.
 pub const PHYSICS_DT_S: f64 = 0.005;
 /// A joint's hard stop is handed to the solver once the joint is this close to it (rad), plus
@@ -299,6 +307,23 @@ impl Simulator {
         self.randomization = randomization;
     }
 
+    /// The joints' rotor inertia, damping and friction from now on (and after a reset: a drawn
+    /// joint model per episode or per trial).
+    pub fn set_joint_model(&mut self, joint_model: crate::model::JointModel) {
+        assert_eq!(
+            joint_model.joints.len(),
+            self.model.nq(),
+            "the joint model `{}` is not this robot's",
+            joint_model.name
+        );
+        let armature = joint_model.armatures_kgm2();
+        self.links.set_armature(&mut self.world, &armature);
+        if let Some(initial) = &mut self.initial {
+            self.links.set_armature(&mut initial.world, &armature);
+        }
+        self.config.joint_model = joint_model;
+    }
+
     /// Puts the robot at `world_from_base` with joint angles `q`, at rest.
     pub fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]) {
         self.links.set_configuration(&mut self.world, &self.model, world_from_base, q);
@@ -333,6 +358,8 @@ impl Simulator {
 
     pub fn restore(&mut self, snapshot: &Snapshot) {
         self.world.clone_from(&snapshot.world);
+        // A snapshot taken under another joint model keeps this one's rotor inertia.
+        self.links.set_armature(&mut self.world, &self.config.joint_model.armatures_kgm2());
         self.sensors.clone_from(&snapshot.sensors);
         self.time_s = snapshot.time_s;
         self.steps = snapshot.steps;

@@ -7,8 +7,8 @@ use serde::Serialize;
 use super::{JointCommand, SimConfig, Simulator};
 use crate::dynamics::{self, Data};
 use crate::estimator::{EstimatorKind, HandForceEstimators};
-use crate::model::JointTables;
 use crate::model::tables::GainSet;
+use crate::model::{JointModel, JointTables};
 
 /// Pelvis height that counts as fallen in the passive-fall comparison with MuJoCo, m.
 pub const PASSIVE_FALL_HEIGHT_M: f64 = 0.6;
@@ -24,8 +24,9 @@ pub struct PassiveFall {
 
 /// Joint PD at the training gains holding the default pose, released from rest with the soles
 /// flat on the ground: the ankles cannot hold the robot up, and it tips over.
-pub fn passive_fall(horizon_s: f64) -> PassiveFall {
-    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+pub fn passive_fall(horizon_s: f64, joint_model: &JointModel) -> PassiveFall {
+    let mut sim =
+        Simulator::h12(SimConfig { joint_model: joint_model.clone(), ..Default::default() }).expect("H12 simulator");
     let start = sim.body_pose(0).translation.vector;
     let mut out = PassiveFall { initial_pelvis_z_m: start.z, time_to_fall_s: None, displacement_at_fall_m: None };
     while sim.time_s() < horizon_s {
@@ -75,7 +76,11 @@ pub fn gravity_equilibrium(base: &Isometry3<f64>, q_target: &[f64]) -> Vec<f64> 
 /// The pelvis fixed 0.5 m above its standing height, PD at the training gains holding an
 /// upper-body preset (or the default pose). The arms' lightly damped modes take seconds to die
 /// out from a step, so `start_at_equilibrium` starts them where gravity balances the PD.
-fn fixed_base(preset_q_ub: Option<&[f64]>, start_at_equilibrium: bool) -> (Simulator, Vec<f64>) {
+fn fixed_base(
+    preset_q_ub: Option<&[f64]>,
+    start_at_equilibrium: bool,
+    joint_model: &JointModel,
+) -> (Simulator, Vec<f64>) {
     let tables = JointTables::h12();
     let q = match preset_q_ub {
         Some(q_ub) => tables.pose_with_upper_body(q_ub),
@@ -83,8 +88,13 @@ fn fixed_base(preset_q_ub: Option<&[f64]>, start_at_equilibrium: bool) -> (Simul
     };
     let mut base = super::standing_base(crate::model::urdf::h12(), &q, 0.0);
     base.translation.vector.z += 0.5;
-    let mut sim = Simulator::h12(SimConfig { fixed_base: true, initial_base: Some(base), ..Default::default() })
-        .expect("H12 simulator");
+    let config = SimConfig {
+        fixed_base: true,
+        initial_base: Some(base),
+        joint_model: joint_model.clone(),
+        ..Default::default()
+    };
+    let mut sim = Simulator::h12(config).expect("H12 simulator");
     let start = if start_at_equilibrium { gravity_equilibrium(&base, &q) } else { q.clone() };
     sim.set_configuration(&base, &start);
     sim.set_command(JointCommand::hold(&q, &tables.gains(GainSet::Training)));
@@ -100,9 +110,9 @@ fn run_for(sim: &mut Simulator, duration_s: f64) {
 
 /// With the pelvis fixed in the air the PD settles where its torque balances gravity:
 /// `kp (q0 - q) = tau_g(q)`. Predicted by iterating that on the dynamics module's gravity torques.
-pub fn fixed_base_sag(settle_s: f64) -> Vec<JointComparison> {
+pub fn fixed_base_sag(settle_s: f64, joint_model: &JointModel) -> Vec<JointComparison> {
     let model = crate::model::urdf::h12();
-    let (mut sim, q0) = fixed_base(None, false);
+    let (mut sim, q0) = fixed_base(None, false, joint_model);
     run_for(&mut sim, settle_s);
     let state = sim.state();
     let predicted = gravity_equilibrium(&state.base_pose, &q0);
@@ -120,10 +130,10 @@ pub fn fixed_base_sag(settle_s: f64) -> Vec<JointComparison> {
 
 /// Measured arm torques after settling in a preset, against the dynamics module's gravity
 /// torques at the measured pose.
-pub fn static_arm_torques(q_ub: &[f64], settle_s: f64) -> Vec<JointComparison> {
+pub fn static_arm_torques(q_ub: &[f64], settle_s: f64, joint_model: &JointModel) -> Vec<JointComparison> {
     let tables = JointTables::h12();
     let model = crate::model::urdf::h12();
-    let (mut sim, _) = fixed_base(Some(q_ub), true);
+    let (mut sim, _) = fixed_base(Some(q_ub), true, joint_model);
     run_for(&mut sim, settle_s);
     let state = sim.state();
     let mut data = Data::new(model);
@@ -195,12 +205,19 @@ fn run_sampling(sim: &mut Simulator, estimators: &mut HandForceEstimators, durat
 
 /// Pelvis fixed, arms in a preset, a force on each hand: `kind`'s estimate once settled.
 /// The left hand gets direction `i`, the right one the direction opposite in the list.
-pub fn estimator_static(preset: &str, magnitude_n: f64, settle_s: f64, kind: EstimatorKind) -> Vec<EstimatorCase> {
+pub fn estimator_static(
+    preset: &str,
+    magnitude_n: f64,
+    settle_s: f64,
+    kind: EstimatorKind,
+    joint_model: &JointModel,
+) -> Vec<EstimatorCase> {
     let tables = JointTables::h12();
     let q_ub = &tables.preset(preset).expect("known preset").q_ub;
-    let (mut sim, _) = fixed_base(Some(q_ub), true);
+    let (mut sim, _) = fixed_base(Some(q_ub), true, joint_model);
     let start = sim.snapshot();
     let mut estimators = HandForceEstimators::h12();
+    estimators.set_joint_model(joint_model);
     let directions = cube_directions();
     let n = directions.len();
     let mut out = Vec::new();
@@ -240,8 +257,9 @@ pub fn estimator_sweep(
     speed_radps: f64,
     duration_s: f64,
     noise: Option<super::SensorNoise>,
+    joint_model: &JointModel,
 ) -> Vec<SweepReport> {
-    let (mut sim, q_nominal) = fixed_base(None, true);
+    let (mut sim, q_nominal) = fixed_base(None, true, joint_model);
     if let Some(noise) = noise {
         let config = noise.apply(sim.config().clone());
         let start = sim.snapshot();
@@ -250,6 +268,7 @@ pub fn estimator_sweep(
     }
     sim.set_hand_forces(force_n, force_n);
     let mut estimators = HandForceEstimators::h12();
+    estimators.set_joint_model(joint_model);
     // Let the force settle before the sweep starts.
     run_sampling(&mut sim, &mut estimators, 2.0);
     let amplitude = 0.5;
@@ -359,10 +378,11 @@ fn watch(
 
 /// No NaN or blow-up: +-60 N on the hands, full-speed sweeps across the arm limits, a fall,
 /// and a reset afterwards (which must give back the initial state exactly).
-pub fn robustness() -> (Vec<RobustnessReport>, bool) {
+pub fn robustness(joint_model: &JointModel) -> (Vec<RobustnessReport>, bool) {
     let tables = JointTables::h12();
     let mut reports = Vec::new();
-    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
+    let mut sim =
+        Simulator::h12(SimConfig { joint_model: joint_model.clone(), ..Default::default() }).expect("H12 simulator");
     let initial = sim.state();
     // 60 N each way on both hands while standing (it may fall: that is allowed, NaN is not).
     reports.push(watch(&mut sim, "hand forces +-60 N", 800, |sim, k| {
@@ -377,6 +397,7 @@ pub fn robustness() -> (Vec<RobustnessReport>, bool) {
     let mut fixed = Simulator::h12(SimConfig {
         fixed_base: true,
         initial_base: Some(Isometry3::translation(0.0, 0.0, 1.6)),
+        joint_model: joint_model.clone(),
         ..Default::default()
     })
     .expect("H12 simulator");

@@ -42,7 +42,9 @@ pub struct EnvConfig {
     /// Where FAME's encoder gets the hand forces.
     pub encoder_forces: EncoderForces,
     /// The joint model the simulator applies and the estimator assumes (`assets/joint_models.toml`
-    /// or a file); `project` unless told.
+    /// or a file); `project` unless told. `random`: every episode draws the robot's own, every
+    /// parameter within ±50 % of `unitree_mujoco`, which the estimator assumes (as it would on
+    /// a real robot whose motors nobody has measured); on for the whole run.
     #[serde(default = "project_joints")]
     pub joint_model: String,
 }
@@ -94,6 +96,8 @@ pub struct StandEnv {
     inputs: PolicyInputs,
     manifest: Manifest,
     rng: SmallRng,
+    /// With the `random` joint model: the reference set the draws scale and their stream.
+    joint_model_draws: Option<(crate::model::JointModel, SmallRng)>,
     command: JointCommand,
     base_height_command_m: f64,
     action: Vec<f64>,
@@ -150,7 +154,10 @@ impl StandEnv {
 
     /// [`StandEnv::new`] on the physics engine `physics`.
     pub fn on(physics: Physics, manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
-        let joint_model = crate::model::JointModel::named(&config.joint_model).expect("a known joint model");
+        use crate::model::joint_model::{RANDOM, REFERENCE};
+        let random_joints = config.joint_model == RANDOM;
+        let joint_model = crate::model::JointModel::named(if random_joints { REFERENCE } else { &config.joint_model })
+            .expect("a known joint model");
         let mut inputs = StandEnv::policy_inputs(manifest, &config);
         inputs.set_joint_model(&joint_model);
         let manifest = &proprioceptive(manifest);
@@ -168,6 +175,9 @@ impl StandEnv {
             manifest: manifest.clone(),
             ranges: RandomizationRanges::default(),
             rng: SmallRng::seed_from_u64(seed),
+            // A stream of its own, so that the other draws stay as they were without it.
+            joint_model_draws: random_joints
+                .then(|| (joint_model.clone(), SmallRng::seed_from_u64(seed ^ 0x4a4f_494e_545f_4d44))),
             base_height_command_m: 1.0,
             action: vec![0.0; 12],
             action_previous: vec![0.0; 12],
@@ -251,6 +261,10 @@ impl StandEnv {
             self.sim.reset(None);
             q0.clone()
         };
+        if let Some((reference, rng)) = &mut self.joint_model_draws {
+            let spread = crate::model::joint_model::RANDOM_SPREAD;
+            self.sim.set_joint_model(crate::model::JointModel::drawn(reference, spread, rng));
+        }
         // Episodes start at the nominal arm pose, or (a share of them) at a curriculum pose
         // held until the first retarget after T_ub.
         let nominal_ub = self.tables.upper_body_of(&q0);

@@ -205,7 +205,7 @@ fn dds_loop(
         }
         for (t, phase, detail) in transitions {
             let why = if detail.is_empty() { String::new() } else { format!(": {detail}") };
-            let _ = log.try_send(format!("fame serve: safety -> {phase} at {t:.3} s{why}"));
+            let _ = log.try_send(format!("fame: safety -> {phase} at {t:.3} s{why}"));
         }
         if stopping {
             // A few more damping commands, then the link closes (best effort: each is a fresh

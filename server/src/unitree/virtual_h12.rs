@@ -123,12 +123,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
     let fixed_base = options.gantry == Gantry::Fixed;
     // A fixed pelvis hangs 0.3 m above standing height: the feet swing free.
-    let initial_base = fixed_base.then(|| {
-        let tables = crate::model::JointTables::h12();
-        let mut base = crate::sim::standing_base(crate::model::urdf::h12(), &tables.default_pose(), 0.0);
-        base.translation.z += 0.3;
-        base
-    });
+    let initial_base = fixed_base
+        .then(|| crate::sim::hanging_base(crate::model::urdf::h12(), &crate::model::JointTables::h12().default_pose()));
     let config = SensorNoise::h12().apply(SimConfig {
         physics_dt_s: STATE_DT_S,
         seed: options.seed,

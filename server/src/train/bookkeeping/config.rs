@@ -198,7 +198,7 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrainConfig> {
             if !unknown.is_empty() {
                 anyhow::bail!("{}: unknown option(s) {}", p.display(), unknown.join(", "));
             }
-            crate::model::JointModel::named(&config.env.joint_model)
+            crate::model::JointModel::check_choice(&config.env.joint_model)
                 .map_err(|e| anyhow::anyhow!("{}: env.joint_model: {e}", p.display()))?;
             Ok(config)
         }
