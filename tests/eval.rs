@@ -67,6 +67,7 @@ fn success_means_standing_the_whole_horizon() {
         base_height_m: 1.0,
         force_onset_s: 0.0,
         upper_body_rad: None,
+        pose_chosen_at_s: None,
     };
     let r = run_trial(&mut sim, &mut control, "com_balance", &calm, &protocol).unwrap();
     assert!(r.success && r.time_of_fall_s.is_none());
@@ -148,6 +149,7 @@ fn success_by_commanded_height_is_binned_per_5_cm() {
             base_height_m: h,
             force_onset_s: 0.0,
             upper_body_rad: None,
+            pose_chosen_at_s: None,
         },
         success,
         time_of_fall_s: (!success).then_some(2.0),

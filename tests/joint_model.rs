@@ -238,3 +238,86 @@ fn identification_recovers_a_known_joint_model() {
     );
     assert!(with_identified <= 5.0, "the identified set leaves {with_identified} N of phantom force");
 }
+
+/// The 5 kg demo as an operator runs it, on Unitree's joint model with the estimator assuming it:
+/// standing at nominal, C1 or C5 chosen at 1 s (the arms swing on the shaped targets), the load
+/// 0 or 3 s later, 30 s; and C1 chosen with nothing in the hands. The shipped FAME and
+/// `force_balance` stand every case (`fame probe demo --joint-model unitree_mujoco`: also at 1.5 s).
+#[test]
+fn the_demo_stands_on_unitrees_joint_model() {
+    use fame::eval::Protocol;
+    use fame::eval::probes::{ProbeRig, demo_cases};
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("policies/fame");
+    let mut rig = ProbeRig::new(&[("fame".to_string(), dir)]).unwrap();
+    let protocol = Protocol { horizon_s: 30.0, joint_model: "unitree_mujoco".into(), ..Protocol::default() };
+    let mut fell = Vec::new();
+    for controller in ["fame", "force_balance"] {
+        for (label, config, forces) in demo_cases() {
+            for delay in [0.0, 3.0] {
+                let trial = rig.demo(controller, config, forces, delay, 0, &protocol).unwrap();
+                if !trial.success {
+                    fell.push(format!(
+                        "{controller}, {label}, load {delay} s after: fell at {:?} s",
+                        trial.time_of_fall_s
+                    ));
+                }
+            }
+        }
+    }
+    assert!(fell.is_empty(), "{fell:?}");
+}
+
+/// The RMS of the dynamic estimate (world frame, both hands) on the standing robot under
+/// `force_balance`, unloaded, with a real H1_2's sensor noise, over 5 s after 1 s of settling:
+/// the robot has `robot`, the estimator assumes `assumed`.
+fn standing_estimate_rms_n(robot: &JointModel, assumed: &JointModel) -> f64 {
+    let tables = JointTables::h12();
+    let config =
+        fame::sim::SensorNoise::h12().apply(SimConfig { joint_model: robot.clone(), seed: 5, ..Default::default() });
+    let mut sim = Simulator::h12(config).unwrap();
+    let mut control = ControlLoop::with_bundles(&[]).unwrap();
+    control.switch_to("force_balance").unwrap();
+    control.perception.set_joint_model(assumed);
+    let mut estimators = HandForceEstimators::h12();
+    estimators.set_joint_model(assumed);
+    let nominal = Targets::nominal(tables);
+    let (mut sum, mut count) = (0.0, 0usize);
+    for period in 0..300 {
+        control_period_observed(&mut sim, &mut control, &nominal, &mut |s| {
+            estimators.sample(s, fame::sim::PHYSICS_DT_S);
+            if period >= 50 {
+                for e in estimators.latest(EstimatorKind::Dynamic).unwrap() {
+                    sum += (s.imu.orientation * e.force_n).norm_squared();
+                    count += 1;
+                }
+            }
+        });
+    }
+    assert!(!sim.fall_status().fallen);
+    (sum / count as f64).sqrt()
+}
+
+/// Issue 40's estimator table per joint-model set: settled under 40 N in 26 directions at C1
+/// (pelvis fixed), standing under `force_balance` with sensor noise, and the shaped C1 swing
+/// unloaded, the estimator matched and off by 2x. Matched: static <= 0.5 N, standing <= 3 N RMS,
+/// swing <= 5 N on every set (the x2 swing is reported: above the issue's 10 N; the confidence
+/// gate is what brings the encoder's input under it, see above).
+#[test]
+fn the_estimator_table_per_joint_model() {
+    let mut failures = Vec::new();
+    eprintln!("| joint model | static, worst axis (N) | standing RMS (N) | C1 swing, matched (N) | C1 swing, x2 (N) |");
+    eprintln!("|---|---|---|---|---|");
+    for name in ["project", "menagerie", "unitree_mujoco"] {
+        let set = JointModel::named(name).unwrap();
+        let statics = fame::sim::validation::estimator_static("C1", 40.0, 3.0, EstimatorKind::Dynamic, &set);
+        let static_n = statics.iter().map(|c| c.max_axis_error_n).fold(0.0, f64::max);
+        let standing = standing_estimate_rms_n(&set, &set);
+        let matched = phantom_during_the_c1_swing_n(&set, &set, false);
+        let doubled = phantom_during_the_c1_swing_n(&set, &set.scaled(2.0), false);
+        eprintln!("| {name} | {static_n:.3} | {standing:.2} | {matched:.1} | {doubled:.1} |");
+        if !(static_n <= 0.5 && standing <= 3.0 && matched <= 5.0) {
+            failures.push(format!("{name}: static {static_n} N, standing {standing} N, swing {matched} N"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}

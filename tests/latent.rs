@@ -86,6 +86,7 @@ fn z_follows_an_arriving_load_on_the_standing_robot() {
         base_height_m: 1.0,
         force_onset_s: 2.5,
         upper_body_rad: None,
+        pose_chosen_at_s: None,
     };
     let mut before = Vec::new();
     let mut after = Vec::new();

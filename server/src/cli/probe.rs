@@ -92,6 +92,39 @@ pub enum ProbeKind {
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
+    /// The UI's 5 kg demo as an operator runs it: standing at the nominal pose, the pose chosen at
+    /// 1 s (the arms swing to it), the load arriving some seconds later; C1 with both hands loaded,
+    /// C5 with either; per controller, load delay and joint-model draw, whether it stood.
+    Demo {
+        /// Controllers, comma-separated (built-in ones or bundle folders of --policies).
+        #[arg(long, value_delimiter = ',', default_values_t = ["fame".to_string(), "force_balance".into()])]
+        controllers: Vec<String>,
+        /// Seconds from choosing the pose to the load, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.5, 3.0])]
+        delays: Vec<f64>,
+        /// Trials per case (at least one per delay; trial k takes the k-th delay in turn and the
+        /// k-th draw of `--joint-model random` or `--randomize`).
+        #[arg(long, default_value_t = 1)]
+        draws: usize,
+        #[arg(long, default_value_t = 30.0)]
+        horizon: f64,
+        /// `paper`: the paper's domain randomization per draw.
+        #[arg(long, value_parser = ["paper"])]
+        randomize: Option<String>,
+        /// The joint model the simulated robot has (and the estimator assumes): `project`,
+        /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
+        #[arg(long, default_value = "project")]
+        joint_model: String,
+        /// The joint model the dynamic estimator assumes (default: the robot's; for `random`,
+        /// `unitree_mujoco`).
+        #[arg(long)]
+        estimator_joint_model: Option<String>,
+        #[arg(long, default_value = "policies")]
+        policies: PathBuf,
+        /// Also write the trials as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The largest mass suddenly hung from the hands (at 1 s) that the robot survives.
     StepLoad {
         #[arg(long, default_value = "com_balance")]
@@ -282,6 +315,66 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 );
             } else {
                 print!("{}", sweep::write_merged(&out, &plan, &results)?);
+            }
+        }
+        ProbeKind::Demo {
+            controllers,
+            delays,
+            draws,
+            horizon,
+            randomize,
+            joint_model,
+            estimator_joint_model,
+            policies,
+            out,
+        } => {
+            anyhow::ensure!(
+                !delays.is_empty() && delays.iter().all(|d| d.is_finite() && *d >= 0.0),
+                "--delays takes times >= 0 s"
+            );
+            let mut bundles = Vec::new();
+            let mut names = Vec::new();
+            for c in &controllers {
+                let (name, dirs) = bundle_dirs(c, &policies)?;
+                names.push(name);
+                bundles.extend(dirs);
+            }
+            let protocol =
+                Protocol { horizon_s: horizon, joint_model, estimator_joint_model, randomize, ..Default::default() };
+            protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
+            let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
+            println!(
+                "The 5 kg demo: nominal pose, the pose chosen at {} s, the load {delays:?} s later, {horizon} s, joint model {} \
+                 (the estimator assumes {}){}\n",
+                probes::DEMO_POSE_CHOSEN_AT_S,
+                protocol.joint_model,
+                protocol.assumed_joint_model(),
+                if protocol.randomize.is_some() { ", the paper's randomization" } else { "" }
+            );
+            println!("| controller | case | stood | falls (delay s, draw: time s) |\n|---|---|---|---|");
+            let mut trials = Vec::new();
+            for c in &names {
+                for (label, config, forces) in probes::demo_cases() {
+                    let mut stood = 0;
+                    let mut falls = Vec::new();
+                    let total = draws.max(delays.len());
+                    for draw in 0..total {
+                        let delay = delays[draw % delays.len()];
+                        let t = rig.demo(c, config, forces, delay, draw, &protocol).map_err(|e| anyhow::anyhow!(e))?;
+                        if t.success {
+                            stood += 1;
+                        } else {
+                            falls.push(format!("{delay}, {draw}: {:.1}", t.time_of_fall_s.unwrap_or(f64::NAN)));
+                        }
+                        trials.push(t);
+                    }
+                    println!("| {c} | {label} | {stood} of {total} | {} |", falls.join("; "));
+                }
+            }
+            if let Some(out) = out {
+                std::fs::create_dir_all(&out)?;
+                std::fs::write(out.join("demo.json"), serde_json::to_string_pretty(&trials)?)?;
+                println!("\nwrote {}", out.join("demo.json").display());
             }
         }
         ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, joint_model, policies } => {

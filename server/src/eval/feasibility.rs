@@ -204,7 +204,15 @@ mod tests {
     use super::*;
 
     fn trial(config: &str, forces_n: [[f64; 3]; 2], base_height_m: f64) -> TrialSpec {
-        TrialSpec { config: config.into(), trial: 0, forces_n, base_height_m, force_onset_s: 0.0, upper_body_rad: None }
+        TrialSpec {
+            config: config.into(),
+            trial: 0,
+            forces_n,
+            base_height_m,
+            force_onset_s: 0.0,
+            upper_body_rad: None,
+            pose_chosen_at_s: None,
+        }
     }
 
     #[test]

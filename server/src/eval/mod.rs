@@ -126,6 +126,10 @@ pub struct TrialSpec {
     /// probe of the pose on screen); `config` then only names the trial.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub upper_body_rad: Option<Vec<f64>>,
+    /// The trial starts at the nominal pose and its pose is chosen at this time, s (the UI's
+    /// demo: a preset clicked while running); `None`: it starts at its pose (the paper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_chosen_at_s: Option<f64>,
 }
 
 /// A trial's seed from the protocol's seed, the configuration and the index (SplitMix64 mixing,
@@ -161,6 +165,7 @@ impl Protocol {
             base_height_m,
             force_onset_s: self.force_onset_s,
             upper_body_rad,
+            pose_chosen_at_s: None,
         }
     }
 }
@@ -296,7 +301,14 @@ pub fn run_trial_observed(
             tables.preset(&spec.config).ok_or_else(|| format!("unknown configuration `{}`", spec.config))?.q_ub.clone()
         }
     };
-    let q = tables.pose_with_upper_body(&q_ub);
+    // The operator's demo: the robot starts at the nominal pose and the pose is chosen later (the
+    // arms then swing to it along the control loop's shaped targets).
+    let posed = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
+    let waiting = match spec.pose_chosen_at_s {
+        Some(_) => Targets { upper_body_rad: Targets::nominal(tables).upper_body_rad, ..posed.clone() },
+        None => posed.clone(),
+    };
+    let q = tables.pose_with_upper_body(&waiting.upper_body_rad);
     sim.reset(Some((&crate::sim::standing_base(sim.model(), &q, 0.0), &q)));
     control.reset();
     control.switch_to(controller)?;
@@ -316,7 +328,6 @@ pub fn run_trial_observed(
     }
     let [l, r] = spec.forces_n;
     let mut forces_on = false;
-    let targets = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
     let mut fell_back = false;
     let mut fall = None;
     while sim.time_s() < protocol.horizon_s - 1e-9 {
@@ -327,9 +338,13 @@ pub fn run_trial_observed(
         // The state the controller sees, with the simulator's truth for observers (sensor noise
         // is off in the evaluation, so this reading and the controller's are the same).
         let state = sim.sim_state();
-        let (_, report) = crate::closed_loop::control_period(sim, control, &targets);
+        let targets = match spec.pose_chosen_at_s {
+            Some(t) if sim.time_s() < t - 1e-9 => &waiting,
+            _ => &posed,
+        };
+        let (_, report) = crate::closed_loop::control_period(sim, control, targets);
         fell_back |= report.fallback.is_some();
-        observe(&TickView { sim, state: &state, report: &report, targets: &targets });
+        observe(&TickView { sim, state: &state, report: &report, targets });
         let status = sim.fall_status();
         if status.fallen {
             fall = Some((sim.time_s(), status.reason.map(|r| format!("{r:?}"))));

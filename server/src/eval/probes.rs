@@ -81,8 +81,51 @@ impl ProbeRig {
             base_height_m: 1.0,
             force_onset_s: onset_s,
             upper_body_rad: self.pose_override.clone(),
+            pose_chosen_at_s: None,
         };
         Ok(run_trial(self.sim.as_mut(), &mut self.control, controller, &spec, protocol)?.success)
+    }
+}
+
+/// When the demo's pose is chosen after the start, s: the robot has settled at the nominal pose.
+pub const DEMO_POSE_CHOSEN_AT_S: f64 = 1.0;
+
+/// The UI's "hold 5 kg" demo: C1 with 5 kg in both hands, C5 with 5 kg in either hand (world
+/// frame, N), and C1 chosen with nothing in the hands (the swing alone).
+pub fn demo_cases() -> Vec<(&'static str, &'static str, [[f64; 3]; 2])> {
+    let load = [0.0, 0.0, -5.0 * crate::model::STANDARD_GRAVITY_MPS2];
+    vec![
+        ("C1, unloaded", "C1", [[0.0; 3]; 2]),
+        ("C1, 5 kg in both hands", "C1", [load, load]),
+        ("C5, 5 kg in the left hand", "C5", [load, [0.0; 3]]),
+        ("C5, 5 kg in the right hand", "C5", [[0.0; 3], load]),
+    ]
+}
+
+impl ProbeRig {
+    /// The demo as an operator runs it: the robot stands at the nominal pose, the pose `config`
+    /// is chosen at [`DEMO_POSE_CHOSEN_AT_S`] (the arms swing to it on the shaped targets) and the
+    /// load arrives `load_delay_s` later, h_cmd 1.0, for the protocol's horizon; `trial` picks the
+    /// draw of a `random` joint model (or of `--randomize`).
+    pub fn demo(
+        &mut self,
+        controller: &str,
+        config: &str,
+        forces_n: [[f64; 3]; 2],
+        load_delay_s: f64,
+        trial: usize,
+        protocol: &Protocol,
+    ) -> Result<super::TrialResult, String> {
+        let spec = TrialSpec {
+            config: config.into(),
+            trial,
+            forces_n,
+            base_height_m: 1.0,
+            force_onset_s: DEMO_POSE_CHOSEN_AT_S + load_delay_s,
+            upper_body_rad: self.pose_override.clone(),
+            pose_chosen_at_s: Some(DEMO_POSE_CHOSEN_AT_S),
+        };
+        run_trial(self.sim.as_mut(), &mut self.control, controller, &spec, protocol)
     }
 }
 
@@ -283,6 +326,7 @@ pub fn stance_quality(
         base_height_m: 1.0,
         force_onset_s: 0.0,
         upper_body_rad: rig.pose_override.clone(),
+        pose_chosen_at_s: None,
     };
     let result =
         super::run_trial_observed(rig.sim.as_mut(), &mut rig.control, controller, &spec, protocol, &mut |view| {
