@@ -145,3 +145,28 @@ fn the_oracle_reads_the_simulators_own_hand_force() {
         assert!((seen - estimated).norm() < 1e-9, "{seen} vs the estimate {estimated}");
     }
 }
+
+/// `[env] confidence_gate`: training's perception gates the encoder, the run's bundle records it,
+/// and the deployed loop turns the same gate on for a bundle that says so (off for the shipped
+/// FAME, trained without it).
+#[test]
+fn the_confidence_gate_is_trained_recorded_and_deployed_together() {
+    use fame::train::bookkeeping::{TrainConfig, run_manifest};
+    let tables = JointTables::h12();
+    let gated = EnvConfig { encoder_forces: EncoderForces::Dynamic, confidence_gate: true, ..Default::default() };
+    let mut bundle = PolicyBundle::load(std::path::Path::new("policies/fame")).unwrap();
+    let mut training = StandEnv::policy_inputs(&bundle.manifest, &gated);
+    assert!(training.perception_mut().unwrap().confidence.gate_encoder);
+    let mut plain = StandEnv::policy_inputs(&bundle.manifest, &EnvConfig { confidence_gate: false, ..gated.clone() });
+    assert!(!plain.perception_mut().unwrap().confidence.gate_encoder);
+    let manifest = run_manifest(fame::policy::Variant::Fame, &TrainConfig { env: gated, ..Default::default() });
+    assert!(manifest.encoder.unwrap().gate_on_confidence);
+    assert!(!fame_loop(EstimatorKind::Dynamic).perception.confidence.gate_encoder);
+    bundle.manifest.encoder.as_mut().unwrap().gate_on_confidence = true;
+    let mut control =
+        ControlLoop::new(urdf::h12(), tables, vec![Box::new(PolicyController::new("fame_gated", bundle, tables))]);
+    control.switch_to("fame_gated").unwrap();
+    assert!(control.perception.confidence.gate_encoder);
+    control.switch_to("com_balance").unwrap();
+    assert!(!control.perception.confidence.gate_encoder);
+}

@@ -109,6 +109,11 @@ pub trait Controller: Send {
     fn ticks_per_period(&self) -> usize {
         1
     }
+    /// Whether the controller's encoder was trained behind the estimate's confidence gate (a
+    /// bundle's `encoder.gate_on_confidence`): the loop then gates its input the same way.
+    fn gates_encoder_on_confidence(&self) -> bool {
+        false
+    }
 }
 
 /// Everything the loop did in one tick, for the UI, logs and tests.
@@ -230,6 +235,8 @@ impl ControlLoop {
     fn activate(&mut self, index: usize) {
         self.controllers[index].reset();
         self.active = index;
+        // Deploy what the policy was trained on (training drives the same `Perception`).
+        self.perception.confidence.gate_encoder = self.controllers[index].gates_encoder_on_confidence();
         if let Some(from) = self.last_command.clone() {
             self.blend = Some(Blend { from, remaining_s: SWITCH_BLEND_S });
         }

@@ -156,6 +156,10 @@ impl Controller for PolicyController {
         (self.bundle.manifest.control_rate_hz * super::CONTROL_DT_S).round().max(1.0) as usize
     }
 
+    fn gates_encoder_on_confidence(&self) -> bool {
+        self.bundle.manifest.encoder.as_ref().is_some_and(|e| e.gate_on_confidence)
+    }
+
     fn reset(&mut self) {
         self.observation.reset();
         self.last_action.fill(0.0);

@@ -219,6 +219,11 @@ pub struct EncoderSpec {
     /// Multiplies the forces (N) before the encoder.
     #[serde(default = "one")]
     pub force_scale: f64,
+    /// Trained with the estimate's confidence gate on (`[env] confidence_gate`): the encoder saw
+    /// the last trusted estimate while the arms moved fast, so the deployed loop turns the same
+    /// gate on for it (`control::perception::Confidence::gate_encoder`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub gate_on_confidence: bool,
 }
 
 /// The actor: one graph (HIM estimator + policy head) or two.

@@ -252,6 +252,7 @@ impl Manifest {
                 latent_history: 3,
                 force_frame: ForceFrame::Heading,
                 force_scale: 1.0,
+                gate_on_confidence: false,
             }),
             actor: ActorSpec::OneGraph {
                 graph: "actor.onnx".into(),

@@ -47,6 +47,11 @@ pub struct EnvConfig {
     /// a real robot whose motors nobody has measured); on for the whole run.
     #[serde(default = "project_joints")]
     pub joint_model: String,
+    /// FAME's encoder fed through the estimate's confidence gate (`control::perception::
+    /// Confidence`): while an arm moves fast the encoder sees the last trusted estimate. The
+    /// bundle records it and the deployed loop gates the same way. Off unless told.
+    #[serde(default)]
+    pub confidence_gate: bool,
 }
 
 fn project_joints() -> String {
@@ -68,6 +73,7 @@ impl Default for EnvConfig {
             hand_forces: HandForceConfig::default(),
             encoder_forces: EncoderForces::Truth,
             joint_model: project_joints(),
+            confidence_gate: false,
         }
     }
 }
@@ -211,13 +217,17 @@ impl StandEnv {
     /// `config.encoder_forces` names (public so that a test can drive the training path on a
     /// recorded trajectory and hold it against the deployed one).
     pub fn policy_inputs(manifest: &Manifest, config: &EnvConfig) -> PolicyInputs {
-        PolicyInputs::new(
+        let mut inputs = PolicyInputs::new(
             &proprioceptive(manifest),
             manifest.encoder.clone(),
             config.encoder_forces,
             config.noise.clone(),
             JointTables::h12(),
-        )
+        );
+        if let Some(perception) = inputs.perception_mut() {
+            perception.confidence.gate_encoder = config.confidence_gate;
+        }
+        inputs
     }
 
     pub fn actor_size(&self) -> usize {

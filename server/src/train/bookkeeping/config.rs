@@ -174,6 +174,7 @@ pub fn run_manifest(variant: Variant, config: &TrainConfig) -> Manifest {
     let mut manifest = Manifest::paper(variant, variant.label(), config.history_order);
     if let Some(e) = &mut manifest.encoder {
         e.force_scale = config.encoder_force_scale;
+        e.gate_on_confidence = config.env.confidence_gate;
     }
     manifest
 }
