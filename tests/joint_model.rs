@@ -194,6 +194,7 @@ fn identification_recovers_a_known_joint_model() {
     let excitation = Excitation::arms(model, tables, &ExcitationConfig::default());
     let options = RecordOptions::new(tables.gains(GainSet::RealRobot), 3.0);
     let recording = identify::record(&mut sim, &excitation, &options).unwrap();
+    assert_eq!(recording.stopped, None, "the run stopped early");
     let fit = identify::fit(&recording.samples, model, tables, &FitConfig::default()).unwrap();
     eprintln!(
         "identify: {} samples, torque lag {} samples, peaks {:.0} % of effort, {:.2} rad/s",

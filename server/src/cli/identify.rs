@@ -58,6 +58,17 @@ pub struct IdentifyArgs {
 }
 
 pub fn run(args: IdentifyArgs) -> Result<()> {
+    let defaults = ExcitationConfig::default();
+    anyhow::ensure!(
+        args.duration.is_finite() && args.duration >= 2.0 * defaults.fade_s + 10.0,
+        "--duration takes at least {} s (the fades and 10 s of excitation)",
+        2.0 * defaults.fade_s + 10.0
+    );
+    anyhow::ensure!(
+        args.max_speed.is_finite() && args.max_speed > 0.0 && args.max_speed <= 3.0,
+        "--max-speed takes a speed in (0, 3] rad/s"
+    );
+    anyhow::ensure!(args.cutoff.is_finite() && args.cutoff > 0.0, "--cutoff takes a frequency > 0 Hz");
     let model = fame::model::urdf::h12();
     let tables = JointTables::h12();
     let excitation_config = ExcitationConfig {
@@ -109,12 +120,16 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
                 identify::recording::save(path, &recording.samples)?;
                 eprintln!("identify: {} samples written to {}", recording.samples.len(), path.display());
             }
+            if let Some(reason) = &recording.stopped {
+                anyhow::bail!("identification stopped, the motors damped: {reason}");
+            }
             let peaks = (recording.peak_torque_fraction, recording.peak_speed_radps);
             (recording.samples, Some(peaks))
         }
     };
     let fit = identify::fit(&samples, model, tables, &FitConfig { cutoff_hz: args.cutoff, ..Default::default() })?;
-    let name = args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "identified".into());
+    // The set's key in the file (its name, once read back, is the file's path).
+    let set_key = args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "identified".into());
     let identified = fit.joint_model(&args.prior, &args.out.display().to_string());
     let source = match &args.from_recording {
         Some(path) => format!("the recording {}", path.display()),
@@ -128,7 +143,7 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         fit.lag_samples,
         args.prior.name
     );
-    std::fs::write(&args.out, identified.to_toml(&name, &description))
+    std::fs::write(&args.out, identified.to_toml(&set_key, &description))
         .with_context(|| format!("writing {}", args.out.display()))?;
     if args.json {
         let truth = (args.robot == "sim" && args.from_recording.is_none())

@@ -364,7 +364,11 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                         if t.success {
                             stood += 1;
                         } else {
-                            falls.push(format!("{delay}, {draw}: {:.1}", t.time_of_fall_s.unwrap_or(f64::NAN)));
+                            let when = match t.time_of_fall_s {
+                                Some(s) => format!("{s:.1}"),
+                                None => "fell back".into(),
+                            };
+                            falls.push(format!("{delay}, {draw}: {when}"));
                         }
                         trials.push(t);
                     }

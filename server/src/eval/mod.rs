@@ -293,8 +293,8 @@ pub fn run_trial_observed(
         Some(q_ub) => {
             return Err(format!(
                 "an upper-body pose has {} angles, not {}",
-                tables.groups.upper_body.len(),
-                q_ub.len()
+                q_ub.len(),
+                tables.groups.upper_body.len()
             ));
         }
         None => {
@@ -303,6 +303,9 @@ pub fn run_trial_observed(
     };
     // The operator's demo: the robot starts at the nominal pose and the pose is chosen later (the
     // arms then swing to it along the control loop's shaped targets).
+    if spec.pose_chosen_at_s.is_some_and(|t| !(t.is_finite() && (0.0..protocol.horizon_s).contains(&t))) {
+        return Err(format!("the pose is chosen at {:?} s: not within the horizon", spec.pose_chosen_at_s));
+    }
     let posed = Targets { upper_body_rad: q_ub, base_height_m: spec.base_height_m, velocity_command: [0.0; 3] };
     let waiting = match spec.pose_chosen_at_s {
         Some(_) => Targets { upper_body_rad: Targets::nominal(tables).upper_body_rad, ..posed.clone() },
@@ -323,8 +326,13 @@ pub fn run_trial_observed(
     if control.perception.joint_model().name != assumed {
         control.perception.set_joint_model(&JointModel::named(assumed)?);
     }
-    if let Some(randomization) = protocol.randomization(spec, sim.model()) {
-        sim.set_randomization(randomization);
+    match protocol.randomization(spec, sim.model()) {
+        Some(randomization) => sim.set_randomization(randomization),
+        // A simulator reused from a randomized protocol keeps no gains, offsets or delay of it.
+        None if *sim.randomization() != Randomization::none(sim.model().nq()) => {
+            sim.set_randomization(Randomization::none(sim.model().nq()))
+        }
+        None => {}
     }
     let [l, r] = spec.forces_n;
     let mut forces_on = false;

@@ -2,12 +2,12 @@
 //! three sines about a centre pose, faded in and out, within a bounded joint speed and
 //! acceleration and a margin from the joint limits.
 //!
-//! Three sines per joint, at frequencies a decade apart in ratio (0.2-0.8, 0.9-1.5 and 1.6-2.2 Hz,
-//! each a multiple of 0.1 Hz so the whole motion repeats every 10 s), give each joint rates
-//! that are sometimes slow and sometimes fast: what tells friction (the same torque at any
-//! speed) from damping (torque in proportion to speed), and accelerations large enough for the
-//! rotor inertia to show. Each joint of an arm has its own frequencies, so no two joints move in
-//! step and the fit of one is not confused with another's.
+//! Three sines per joint, one in each of the bands 0.2-0.8, 0.9-1.5 and 1.6-2.2 Hz (each a
+//! multiple of 0.1 Hz, so the whole motion repeats every 10 s), give each joint rates that are
+//! sometimes slow and sometimes fast: what tells friction (the same torque at any speed) from
+//! damping (torque in proportion to speed), and accelerations large enough for the rotor inertia
+//! to show. Each joint of an arm has its own frequencies (the other arm's mirror joint the same
+//! ones at other phases), so no two joints of an arm move in step.
 
 use crate::model::{JointTables, RobotModel};
 

@@ -99,8 +99,10 @@ impl Identification {
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum FitError {
-    #[error("the recording has {0} samples: too short to fit (record at least 10 s)")]
+    #[error("the recording leaves {0} usable samples: too short to fit (the excitation is 40 s)")]
     TooShort(usize),
+    #[error("the filter's cut-off {0} Hz is not between 0 and 0.9 of the sampling's Nyquist frequency ({1:.0} Hz)")]
+    BadCutoff(f64, f64),
     #[error("the recording's sample interval is not usable ({0} s)")]
     BadInterval(f64),
     #[error("sample {0} holds a value that is not finite")]
@@ -151,7 +153,7 @@ pub fn fit(
     if let Some(bad) = samples.iter().position(|s| {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let imu = s.imu.gyroscope_radps.iter().chain(&s.imu.accelerometer_mps2).copied().collect::<Vec<_>>();
-        !(finite(&s.q_rad) && finite(&s.dq_radps) && finite(&s.tau_measured_nm) && finite(&imu))
+        !(s.time_s.is_finite() && finite(&s.q_rad) && finite(&s.tau_measured_nm) && finite(&imu))
     }) {
         return Err(FitError::NotFinite(bad));
     }
@@ -160,6 +162,10 @@ pub fn fit(
     let dt = intervals[intervals.len() / 2];
     if !(dt.is_finite() && dt > 0.0 && dt < 0.1) {
         return Err(FitError::BadInterval(dt));
+    }
+    let nyquist_hz = 0.5 / dt;
+    if !(config.cutoff_hz > 0.0 && config.cutoff_hz < 0.9 * nyquist_hz) {
+        return Err(FitError::BadCutoff(config.cutoff_hz, nyquist_hz));
     }
     let filter = |x: Vec<f64>| zero_phase_low_pass(&x, config.cutoff_hz, dt);
     let series = |pick: &dyn Fn(&RobotState) -> f64| filter(samples.iter().map(pick).collect());
@@ -176,10 +182,11 @@ pub fn fit(
     if last <= trim + 50 {
         return Err(FitError::TooShort(n));
     }
-    // A lost sample (a state message that never came) breaks the differences around it: the
-    // rows within a few samples of an interval off the median by more than half are left out.
+    // A lost sample (a state message that never came) is a jump the filter spreads over about
+    // two periods of its cut-off: the rows that near an interval off the median by more than
+    // half are left out.
     let gap = |k: usize| ((samples[k + 1].time_s - samples[k].time_s) - dt).abs() > 0.5 * dt;
-    let reach = config.max_lag_samples + 2;
+    let reach = (2.0 / (config.cutoff_hz * dt)).ceil() as usize + config.max_lag_samples + 2;
     let mut near_gap = vec![false; n];
     for k in (0..n - 1).filter(|&k| gap(k)) {
         for flag in &mut near_gap[k.saturating_sub(reach)..(k + reach + 1).min(n)] {
@@ -269,11 +276,20 @@ struct JointColumns {
     tau_nm: Vec<f64>,
 }
 
+/// The least RMS joint acceleration (rad/s^2) and rate (rad/s) a joint's fit needs: a tenth of
+/// what the excitation gives the least excited joint.
+const MIN_EXCITATION: [f64; 2] = [0.3, 0.03];
+
 const PARAMETER_NAMES: [&str; 3] = ["armature", "damping", "friction"];
 
 /// Least squares of `y = x . (armature, damping, friction)` with the three held non-negative
 /// (a negative one is dropped and the rest refitted).
 fn fit_joint(motor: usize, name: &str, xs: &[[f64; 3]], ys: &[f64]) -> Result<JointFit, FitError> {
+    // A joint that barely moved says nothing about its losses (encoder noise would still fit).
+    let rms = |i: usize| (xs.iter().map(|x| x[i] * x[i]).sum::<f64>() / xs.len().max(1) as f64).sqrt();
+    if !(rms(0) >= MIN_EXCITATION[0] && rms(1) >= MIN_EXCITATION[1]) {
+        return Err(FitError::NotExcited(name.to_string()));
+    }
     let mut free = [true; 3];
     loop {
         let mut normal = Matrix3::zeros();
@@ -294,6 +310,9 @@ fn fit_joint(motor: usize, name: &str, xs: &[[f64; 3]], ys: &[f64]) -> Result<Jo
             return Err(FitError::NotExcited(name.to_string()));
         }
         let theta = inverse * rhs;
+        if theta.iter().any(|v| !v.is_finite()) {
+            return Err(FitError::NotExcited(name.to_string()));
+        }
         if let Some(negative) = (0..3).find(|&i| free[i] && theta[i] < 0.0) {
             free[negative] = false;
             continue;
@@ -363,5 +382,8 @@ mod tests {
         let fit = fit_joint(3, "j", &xs, &ys).unwrap();
         assert_eq!(fit.held_at_zero, ["friction"]);
         assert_eq!(fit.friction_nm, 0.0);
+        // A joint that hardly moved is refused, not fitted.
+        let still: Vec<[f64; 3]> = xs.iter().map(|x| [1e-3 * x[0], 1e-3 * x[1], x[2]]).collect();
+        assert_eq!(fit_joint(3, "j", &still, &ys), Err(FitError::NotExcited("j".into())));
     }
 }

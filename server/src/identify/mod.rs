@@ -63,12 +63,16 @@ pub struct Recording {
     pub peak_torque_fraction: f64,
     /// The largest joint speed measured, rad/s.
     pub peak_speed_radps: f64,
+    /// Why the run stopped early (the motors were damped), if it did; the samples up to then
+    /// are kept (a real robot's run is worth keeping even when cut short).
+    pub stopped: Option<String>,
 }
 
 /// Drives `robot` through `excitation` and keeps its sensor samples. A robot with a safety
 /// supervisor is first waited on until its soft move holds the default pose, then started; the
 /// run stops with the motors damped as soon as a torque or a speed passes its bound or the
-/// supervisor leaves `running`.
+/// supervisor leaves `running` (`Recording::stopped` says why; an error is only for a run that
+/// could not start).
 pub fn record(robot: &mut dyn Robot, excitation: &Excitation, options: &RecordOptions) -> Result<Recording> {
     let model = crate::model::urdf::h12();
     let effort: Vec<f64> = model.joints.iter().map(|j| j.limits.effort_nm).collect();
@@ -128,13 +132,14 @@ pub fn record(robot: &mut dyn Robot, excitation: &Excitation, options: &RecordOp
                 fault = Some(format!("the supervisor is `{}`: {}", status.state, status.detail));
             }
         }
-        if let Some(reason) = &fault {
+        if let Some(reason) = fault {
             let q = robot.state().q_rad;
             robot.command(&JointCommand::damping(&q, 2.0));
             if let Some(supervisor) = robot.supervisor() {
                 let _ = supervisor.request(OperatorRequest::Damp(format!("fame identify: {reason}")));
             }
-            bail!("identification stopped: {reason}");
+            recording.stopped = Some(reason);
+            return Ok(recording);
         }
         pace.wait();
     }
