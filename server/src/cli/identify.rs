@@ -12,16 +12,10 @@ use fame::model::{JointModel, JointTables};
 
 #[derive(Args)]
 pub struct IdentifyArgs {
-    /// `sim`: the simulator with its pelvis fixed in the air (a gantry); `dds`: a real H1_2 (or
-    /// `fame virtual-h12 --gantry fixed`) over Unitree's DDS interface, under the supervisor.
-    #[arg(long, default_value = "sim", value_parser = ["sim", "dds"])]
-    robot: String,
-    /// With `--robot dds`: the network interface wired to the robot (`lo` for the virtual one).
-    #[arg(long)]
-    iface: Option<String>,
-    /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
-    #[arg(long, default_value_t = 0)]
-    domain: u16,
+    /// The robot: the simulator with its pelvis fixed in the air, or over DDS a real H1_2 in its
+    /// gantry (or `fame virtual-h12 --gantry fixed`).
+    #[command(flatten)]
+    robot: super::RobotArgs,
     /// With `--robot sim`: the joint model the simulated robot has (what the fit should find).
     #[arg(long, default_value = "unitree_mujoco", value_parser = super::serve::parse_joint_model)]
     joint_model: JointModel,
@@ -82,21 +76,15 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
         Some(path) => (identify::recording::load(path, model.nq())?, None),
         None => {
             let mut options = RecordOptions::new(tables.gains(GainSet::RealRobot), 2.0 * args.max_speed);
-            let mut robot: Box<dyn fame::robot::Robot> = match args.robot.as_str() {
-                "dds" => {
+            let mut robot: Box<dyn fame::robot::Robot> = match args.robot.dds() {
+                Some(config) => {
                     options.real_time = true;
-                    let config = fame::unitree::DdsConfig { domain: args.domain, interface: args.iface.clone() };
                     Box::new(fame::unitree::DdsRobot::connect(&config)?)
                 }
-                _ => {
+                None => {
                     let noise = match args.noise.as_str() {
                         "h12" => fame::sim::SensorNoise::h12(),
-                        _ => fame::sim::SensorNoise {
-                            torque_nm: 0.0,
-                            velocity_radps: 0.0,
-                            gyroscope_radps: 0.0,
-                            accelerometer_mps2: 0.0,
-                        },
+                        _ => fame::sim::SensorNoise::none(),
                     };
                     let config = fame::sim::SimConfig {
                         fixed_base: true,
@@ -133,7 +121,7 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     let identified = fit.joint_model(&args.prior, &args.out.display().to_string());
     let source = match &args.from_recording {
         Some(path) => format!("the recording {}", path.display()),
-        None if args.robot == "sim" => format!("the simulator with `{}`", args.joint_model.name),
+        None if args.robot.dds().is_none() => format!("the simulator with `{}`", args.joint_model.name),
         None => "the robot over DDS".to_string(),
     };
     let description = format!(
@@ -145,13 +133,15 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
     );
     std::fs::write(&args.out, identified.to_toml(&set_key, &description))
         .with_context(|| format!("writing {}", args.out.display()))?;
+    // A fit of the simulator's own run is printed against the joint model it simulated.
+    let truth_known = args.robot.dds().is_none() && args.from_recording.is_none();
     if args.json {
-        let truth = (args.robot == "sim" && args.from_recording.is_none())
-            .then(|| fit.joints.iter().map(|j| args.joint_model.joints[j.motor]).collect::<Vec<_>>());
+        let truth =
+            truth_known.then(|| fit.joints.iter().map(|j| args.joint_model.joints[j.motor]).collect::<Vec<_>>());
         let report = serde_json::json!({ "fit": fit, "truth": truth, "peaks": peaks, "out": args.out });
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print_fit(&fit, (args.robot == "sim" && args.from_recording.is_none()).then_some(&args.joint_model));
+        print_fit(&fit, truth_known.then_some(&args.joint_model));
         if let Some((torque, speed)) = peaks {
             println!("peaks: {:.0} % of a motor's effort limit, {speed:.2} rad/s", 100.0 * torque);
         }

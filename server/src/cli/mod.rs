@@ -18,6 +18,29 @@ pub mod sim_check;
 pub mod train;
 pub mod virtual_h12;
 
+/// Which robot a command drives (`serve`, `identify`).
+#[derive(clap::Args)]
+pub struct RobotArgs {
+    /// `sim`: the simulated H1_2 (`identify`: hanging in a gantry); `dds`: a real H1_2 (or `fame
+    /// virtual-h12`) over Unitree's DDS interface, under the safety supervisor (see the README's
+    /// real-robot section).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "dds"])]
+    robot: String,
+    /// With `--robot dds`: the network interface wired to the robot (`lo` for the virtual one).
+    #[arg(long)]
+    iface: Option<String>,
+    /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
+    #[arg(long, default_value_t = 0)]
+    domain: u16,
+}
+
+impl RobotArgs {
+    /// The DDS link to open, or `None` for the simulator.
+    pub fn dds(&self) -> Option<fame::unitree::DdsConfig> {
+        (self.robot == "dds").then(|| fame::unitree::DdsConfig { domain: self.domain, interface: self.iface.clone() })
+    }
+}
+
 pub fn default_jobs(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
 }

@@ -162,6 +162,20 @@ fn bundle_dirs(controller: &str, policies: &std::path::Path) -> Result<(String, 
     Ok((names[0].clone(), loaded.into_iter().map(|(n, b)| (n, b.dir)).collect()))
 }
 
+/// Bundle folders by name, as `ControlLoop::with_bundles` takes them.
+type BundleDirs = Vec<(String, PathBuf)>;
+
+/// [`bundle_dirs`] of several controllers: their names, and every bundle folder they need.
+fn bundles_of(controllers: &[String], policies: &std::path::Path) -> Result<(Vec<String>, BundleDirs)> {
+    let (mut names, mut bundles) = (Vec::new(), Vec::new());
+    for c in controllers {
+        let (name, dirs) = bundle_dirs(c, policies)?;
+        names.push(name);
+        bundles.extend(dirs);
+    }
+    Ok((names, bundles))
+}
+
 pub fn run(probe: ProbeKind) -> Result<()> {
     use fame::eval::{Protocol, plots, probes};
     match probe {
@@ -248,14 +262,7 @@ pub fn run(probe: ProbeKind) -> Result<()> {
             }
         }
         ProbeKind::Stance { controllers, config, load, horizon, joint_model, policies, out } => {
-            let mut bundles = Vec::new();
-            let mut names = Vec::new();
-            for c in &controllers {
-                let (name, dirs) = bundle_dirs(c, &policies)?;
-                names.push(name);
-                bundles.extend(dirs);
-            }
-            let controllers = names;
+            let (controllers, bundles) = bundles_of(&controllers, &policies)?;
             let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
@@ -332,13 +339,7 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 !delays.is_empty() && delays.iter().all(|d| d.is_finite() && *d >= 0.0),
                 "--delays takes times >= 0 s"
             );
-            let mut bundles = Vec::new();
-            let mut names = Vec::new();
-            for c in &controllers {
-                let (name, dirs) = bundle_dirs(c, &policies)?;
-                names.push(name);
-                bundles.extend(dirs);
-            }
+            let (names, bundles) = bundles_of(&controllers, &policies)?;
             let protocol =
                 Protocol { horizon_s: horizon, joint_model, estimator_joint_model, randomize, ..Default::default() };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;

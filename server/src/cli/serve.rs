@@ -51,16 +51,8 @@ pub struct ServeArgs {
     /// (e.g. the machine's name on a lab network).
     #[arg(long = "allow-host", value_delimiter = ',')]
     allowed_hosts: Vec<String>,
-    /// `sim`: the simulated H1_2; `dds`: a real H1_2 (or `fame virtual-h12`) over Unitree's DDS
-    /// interface, under the safety supervisor (see the README's real-robot section).
-    #[arg(long, default_value = "sim", value_parser = ["sim", "dds"])]
-    robot: String,
-    /// With `--robot dds`: the network interface wired to the robot (`lo` for the virtual one).
-    #[arg(long)]
-    iface: Option<String>,
-    /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
-    #[arg(long, default_value_t = 0)]
-    domain: u16,
+    #[command(flatten)]
+    robot: super::RobotArgs,
 }
 
 impl From<ServeArgs> for fame::serve::ServeOptions {
@@ -78,12 +70,7 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             token: a.token,
             allowed_hosts: a.allowed_hosts,
             joint_model: a.joint_model,
-            robot: match a.robot.as_str() {
-                "dds" => {
-                    fame::backends::RobotChoice::Dds(fame::unitree::DdsConfig { domain: a.domain, interface: a.iface })
-                }
-                _ => fame::backends::RobotChoice::Simulated,
-            },
+            robot: a.robot.dds().map_or(fame::backends::RobotChoice::Simulated, fame::backends::RobotChoice::Dds),
         }
     }
 }

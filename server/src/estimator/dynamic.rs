@@ -168,7 +168,7 @@ impl DynamicEstimator {
             _ => Vector3::zeros(),
         };
         self.previous_angular_velocity = Some(omega);
-        torso_motion_from_imu(&self.torso_from_imu, &imu.gyroscope_radps, &imu.accelerometer_mps2, alpha)
+        torso_motion_from_imu(&self.torso_from_imu, omega, &imu.accelerometer_mps2, alpha)
     }
 
     /// One sensor sample: joint angles, rates and measured torques (motor order), the torso IMU,
@@ -219,18 +219,17 @@ impl DynamicEstimator {
     }
 }
 
-/// The torso's motion in torso axes from an IMU fixed to it (`torso_from_imu`): its gyroscope
-/// and accelerometer in the IMU's axes and the torso's angular acceleration (the gyroscope's
-/// difference, torso axes), as the arm chain's inverse dynamics takes it.
+/// The torso's motion in torso axes from an IMU fixed to it (`torso_from_imu`): its angular
+/// velocity and acceleration (the gyroscope turned into torso axes, and its difference) and the
+/// accelerometer in the IMU's axes, as the arm chain's inverse dynamics takes it.
 pub fn torso_motion_from_imu(
     torso_from_imu: &Isometry3<f64>,
-    gyroscope_radps: &Vector3<f64>,
+    angular_velocity_radps: Vector3<f64>,
     accelerometer_mps2: &Vector3<f64>,
     angular_acceleration_radps2: Vector3<f64>,
 ) -> RootMotion {
     let to_torso = torso_from_imu.rotation;
-    let omega = to_torso * gyroscope_radps;
-    let alpha = angular_acceleration_radps2;
+    let (omega, alpha) = (angular_velocity_radps, angular_acceleration_radps2);
     // The accelerometer reads at the IMU; the torso origin is offset from it by -p on the same
     // rigid body.
     let offset = -torso_from_imu.translation.vector;

@@ -67,9 +67,8 @@ pub struct Protocol {
     pub randomize: Option<String>,
 }
 
-/// Salts of the per-trial streams beside the protocol's own draw (so that adding one leaves the
-/// forces and h_cmd as they were).
-const JOINT_MODEL_SALT: u64 = 0x4a4f_494e_545f_4d44;
+/// The salt of the per-trial randomization stream beside the protocol's own draw (so that adding
+/// it leaves the forces and h_cmd as they were; the joint model's is `joint_model::DRAW_STREAM_SALT`).
 const RANDOMIZATION_SALT: u64 = 0x5241_4e44_4f4d_495a;
 
 fn project_joints() -> String {
@@ -168,15 +167,13 @@ impl Protocol {
             pose_chosen_at_s: None,
         }
     }
-}
 
-impl Protocol {
     /// The joint model the simulated robot has in `spec`'s trial: the named set, or for
     /// `random` one drawn from the trial's own seed around the reference set.
     pub fn robot_joint_model(&self, spec: &TrialSpec) -> Result<JointModel, String> {
         if self.joint_model == joint_model::RANDOM {
             let reference = JointModel::named(joint_model::REFERENCE)?;
-            let seed = trial_seed(self.seed ^ JOINT_MODEL_SALT, &spec.config, spec.trial);
+            let seed = trial_seed(self.seed ^ joint_model::DRAW_STREAM_SALT, &spec.config, spec.trial);
             let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
             Ok(JointModel::drawn(&reference, joint_model::RANDOM_SPREAD, &mut rng))
         } else {

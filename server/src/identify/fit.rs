@@ -229,8 +229,7 @@ pub fn fit(
                 ddqk[i] = (dq[i][k + 1] - dq[i][k]) / dt;
             }
             let alpha = (omega[k + 1] - omega[k]) / dt;
-            let root: RootMotion =
-                torso_motion_from_imu(&torso_from_imu, &imu_at(k, &gyroscope), &imu_at(k, &accelerometer), alpha);
+            let root: RootMotion = torso_motion_from_imu(&torso_from_imu, omega[k], &imu_at(k, &accelerometer), alpha);
             chain.forward(&mut data, &qk);
             chain.inverse_dynamics(&mut data, &dqk, &ddqk, &root, &zeros);
             for i in 0..m {

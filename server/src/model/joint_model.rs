@@ -27,6 +27,9 @@ pub const RANDOM: &str = "random";
 /// How far a drawn joint model's parameters stray from the reference's: ±50 %, what a real
 /// robot's unknown motors are allowed to differ by (issue 40's identification range).
 pub const RANDOM_SPREAD: f64 = 0.5;
+/// Mixed into a trial's or an episode's seed for its joint-model draw: a stream of its own, so
+/// that drawing a joint model leaves every other draw as it was.
+pub const DRAW_STREAM_SALT: u64 = 0x4a4f_494e_545f_4d44;
 
 /// One joint's losses between its motor and its link.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -122,6 +122,11 @@ pub struct SensorNoise {
 }
 
 impl SensorNoise {
+    /// Exact sensors.
+    pub fn none() -> SensorNoise {
+        SensorNoise { torque_nm: 0.0, velocity_radps: 0.0, gyroscope_radps: 0.0, accelerometer_mps2: 0.0 }
+    }
+
     /// Figures for a real H1_2 (chosen, not measured on one; see the README's estimator section):
     /// `tau_est` is the motor current times a torque constant, about 0.2 N m of noise on the arm
     /// motors; joint rates from high-resolution encoders differentiated by the motor driver,
@@ -316,11 +321,8 @@ impl Simulator {
             "the joint model `{}` is not this robot's",
             joint_model.name
         );
-        let armature = joint_model.armatures_kgm2();
-        self.links.set_armature(&mut self.world, &armature);
-        if let Some(initial) = &mut self.initial {
-            self.links.set_armature(&mut initial.world, &armature);
-        }
+        // (`restore`, and so `reset`, apply the current set's armature to the world they bring back.)
+        self.links.set_armature(&mut self.world, &joint_model.armatures_kgm2());
         self.config.joint_model = joint_model;
     }
 

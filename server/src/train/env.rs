@@ -181,9 +181,9 @@ impl StandEnv {
             manifest: manifest.clone(),
             ranges: RandomizationRanges::default(),
             rng: SmallRng::seed_from_u64(seed),
-            // A stream of its own, so that the other draws stay as they were without it.
-            joint_model_draws: random_joints
-                .then(|| (joint_model.clone(), SmallRng::seed_from_u64(seed ^ 0x4a4f_494e_545f_4d44))),
+            joint_model_draws: random_joints.then(|| {
+                (joint_model.clone(), SmallRng::seed_from_u64(seed ^ crate::model::joint_model::DRAW_STREAM_SALT))
+            }),
             base_height_command_m: 1.0,
             action: vec![0.0; 12],
             action_previous: vec![0.0; 12],
