@@ -1,5 +1,5 @@
 //! Bundles brought from other code bases: every manifest field of the legged_gym-style HIM layout
-//! changes the observation or the action exactly as `policies/README.md` documents (numbers
+//! changes the observation or the action exactly as `docs/reference/policy-bundle.md` documents (numbers
 //! asserted on random-weight fixtures written by the project's ONNX writer), a 100 Hz bundle
 //! ticks at 100 Hz, what the runtime cannot run is refused with a clear error, and in the
 //! evaluation a trial the controller under test gave up on is a failure.
@@ -402,11 +402,11 @@ fn the_cli_writes_the_template_and_checks_it() {
     assert!(rows >= 12, "one row per action joint:\n{text}");
 }
 
-/// The two complete manifests in `policies/README.md` are what the templates print: the paper's
+/// The two complete manifests in `docs/reference/policy-bundle.md` are what the templates print: the paper's
 /// FAME and the legged_gym-style layout (the documentation cannot drift from the code).
 #[test]
 fn the_documented_manifests_are_the_templates() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/policies/README.md")).unwrap();
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/reference/policy-bundle.md")).unwrap();
     let blocks: Vec<Manifest> = readme
         .split("```json")
         .skip(1)

@@ -3,7 +3,7 @@
 # of each binary in turn, ROUNDS times, so that the machine's drift falls on all of them alike,
 # then prints each binary's fastest and median physics step and its median 2-instance rate.
 #   tests/reference/bench_sim_interleaved.sh ROUNDS SECONDS BINARY...
-# (docs/upstream-rapier.md: stock rapier against a patched local copy, one binary per step.)
+# (docs/design/upstream-rapier.md: stock rapier against a patched local copy, one binary per step.)
 set -euo pipefail
 if [ $# -lt 3 ]; then
   echo "usage: $0 ROUNDS SECONDS BINARY..." >&2

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::{Protocol, TrialResult, run_trial};
 use crate::control::ControlLoop;
 use crate::policy::PolicyBundle;
-use crate::sim::{Physics, SimConfig};
+use crate::sim::SimConfig;
 
 #[derive(Clone, Debug)]
 pub struct EvalRequest {
@@ -289,7 +289,7 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
                         return;
                     }
                 };
-                let mut sim = match Physics::Rapier.open(SimConfig { joint_model, ..Default::default() }) {
+                let mut sim = match protocol.physics.open(SimConfig { joint_model, ..Default::default() }) {
                     Ok(sim) => sim,
                     Err(e) => {
                         let _ = tx.send(Err(e.to_string()));
@@ -343,11 +343,16 @@ pub fn run(request: &EvalRequest) -> anyhow::Result<EvalSummary> {
     Ok(EvalSummary { results, new_trials, wall_s: start.elapsed().as_secs_f64(), sim_s })
 }
 
-/// A CRC-32 of a bundle folder's files (names and bytes, in name order).
+/// A CRC-32 of a bundle's manifest and ONNX graphs (names and bytes, in name order).
 fn bundle_crc32(dir: &Path) -> u32 {
     let mut files: Vec<PathBuf> =
         std::fs::read_dir(dir).map(|e| e.filter_map(|e| e.ok()).map(|e| e.path()).collect()).unwrap_or_default();
-    files.retain(|p| p.is_file());
+    // What the runtime loads decides a bundle's identity: its manifest and graphs. A model card,
+    // curves or notes beside them may change without making evaluations of the bundle stale.
+    files.retain(|p| {
+        p.is_file()
+            && (p.file_name().is_some_and(|n| n == "manifest.json") || p.extension().is_some_and(|e| e == "onnx"))
+    });
     files.sort();
     let mut hasher = crc32fast::Hasher::new();
     for f in files {

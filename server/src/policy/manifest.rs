@@ -1,5 +1,5 @@
 //! The policy bundle's manifest (`manifest.json`): everything a runtime needs to run a policy
-//! trained here or elsewhere (PyTorch / RSL-RL -> ONNX). See `policies/README.md` for a complete,
+//! trained here or elsewhere (PyTorch / RSL-RL -> ONNX). See `docs/reference/policy-bundle.md` for a complete,
 //! commented example.
 
 use serde::{Deserialize, Serialize};
