@@ -14,6 +14,7 @@ fn main() {
         println!("cargo:rerun-if-changed=web/{watched}");
     }
     println!("cargo:rerun-if-env-changed=FAME_WEB_DIST");
+    link_mujoco();
     let out = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
     let dist = match std::env::var_os("FAME_WEB_DIST") {
         Some(dir) => PathBuf::from(dir),
@@ -34,6 +35,19 @@ fn main() {
     }
     table.push_str("];\n");
     std::fs::write(out.join("web_assets.rs"), table).expect("write web_assets.rs");
+}
+
+/// With the `mujoco` feature, the binaries and tests find the MuJoCo library they were linked
+/// against (mujoco-rs links it from MUJOCO_DYNAMIC_LINK_DIR but sets no run-time path), so they
+/// run without LD_LIBRARY_PATH.
+fn link_mujoco() {
+    println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
+    if std::env::var_os("CARGO_FEATURE_MUJOCO").is_none() {
+        return;
+    }
+    if let Some(dir) = std::env::var_os("MUJOCO_DYNAMIC_LINK_DIR") {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", Path::new(&dir).display());
+    }
 }
 
 fn build_ui(web: &Path, dist: &Path) {

@@ -406,7 +406,8 @@ fn the_cli_writes_the_template_and_checks_it() {
 /// FAME and the legged_gym-style layout (the documentation cannot drift from the code).
 #[test]
 fn the_documented_manifests_are_the_templates() {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/reference/policy-bundle.md")).unwrap();
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/reference/policy-bundle.md")).unwrap();
     let blocks: Vec<Manifest> = readme
         .split("```json")
         .skip(1)

@@ -310,7 +310,14 @@ fn the_estimator_table_per_joint_model() {
     eprintln!("|---|---|---|---|---|");
     for name in ["project", "menagerie", "unitree_mujoco"] {
         let set = JointModel::named(name).unwrap();
-        let statics = fame::sim::validation::estimator_static("C1", 40.0, 3.0, EstimatorKind::Dynamic, &set);
+        let statics = fame::sim::validation::estimator_static(
+            fame::sim::Physics::Rapier,
+            "C1",
+            40.0,
+            3.0,
+            EstimatorKind::Dynamic,
+            &set,
+        );
         let static_n = statics.iter().map(|c| c.max_axis_error_n).fold(0.0, f64::max);
         let standing = standing_estimate_rms_n(&set, &set);
         let matched = phantom_during_the_c1_swing_n(&set, &set, false);

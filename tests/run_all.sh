@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project. Sets up the independent references the tests compare against
-# (Pinocchio from PyPI, in a virtual environment under target/) and runs the Rust test suite.
+# (Pinocchio from PyPI, in a virtual environment under target/; MuJoCo 3.17.0's library) and runs
+# the Rust test suite with the `mujoco` feature (both physics engines).
 # Needs: the Rust toolchain and Python 3 with venv. Used as is by .ci/run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,4 +22,8 @@ if ! sha256sum --status -c "$stamp" 2>/dev/null; then
 fi
 export FAME_PYTHON="$venv/bin/python"
 
-cargo test --release --locked "$@"
+# MuJoCo 3.17.0 (the `mujoco` feature's C library) from PyPI's wheel, into target/mujoco-3.17.0/.
+MUJOCO_DYNAMIC_LINK_DIR="$(bash tools/mujoco-lib.sh)"
+export MUJOCO_DYNAMIC_LINK_DIR
+
+cargo test --release --locked --features mujoco "$@"

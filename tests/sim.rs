@@ -18,7 +18,7 @@ fn passive_fall_matches_mujoco() {
     let reference: serde_json::Value = serde_json::from_str(&out).unwrap();
     let mujoco_s = reference["time_to_fall_s"].as_f64().expect("MuJoCo's robot falls");
     let mujoco_dx = reference["displacement_at_fall_m"][0].as_f64().unwrap();
-    let ours = validation::passive_fall(5.0, &JointModel::project());
+    let ours = validation::passive_fall(fame::sim::Physics::Rapier, 5.0, &JointModel::project());
     let ours_s = ours.time_to_fall_s.expect("the project's robot falls");
     let [dx, dy, _] = ours.displacement_at_fall_m.unwrap();
     eprintln!(
@@ -38,7 +38,7 @@ fn passive_fall_matches_mujoco() {
 /// 7a: pelvis fixed in the air: the PD settles at the default pose minus gravity's sag.
 #[test]
 fn fixed_base_pd_sags_as_gravity_predicts() {
-    let comparisons = validation::fixed_base_sag(6.0, &JointModel::project());
+    let comparisons = validation::fixed_base_sag(fame::sim::Physics::Rapier, 6.0, &JointModel::project());
     let mut worst = (0.0f64, String::new());
     for c in &comparisons {
         let tolerance = (0.1 * c.predicted.abs()).max(0.002);
@@ -58,7 +58,7 @@ fn static_arm_torques_equal_gravity_torques() {
     let tables = JointTables::h12();
     let mut worst = 0.0f64;
     for preset in tables.presets.iter().filter(|p| p.id.starts_with('C')) {
-        for c in validation::static_arm_torques(&preset.q_ub, 2.0, &JointModel::project()) {
+        for c in validation::static_arm_torques(fame::sim::Physics::Rapier, &preset.q_ub, 2.0, &JointModel::project()) {
             // 1 % of the torque, with a floor of 1 % of a newton-metre for the wrists that carry
             // almost nothing (a few thousandths of a newton-metre).
             let tolerance = (0.01 * c.predicted.abs()).max(0.01);
@@ -84,7 +84,14 @@ fn estimator_matches_true_forces_in_c1_to_c5() {
         .filter(|p| p.id.starts_with('C'))
         .flat_map(|p| fame::estimator::EstimatorKind::ALL.map(|k| (p, k)))
     {
-        for case in validation::estimator_static(&preset.id, 40.0, 3.0, kind, &JointModel::project()) {
+        for case in validation::estimator_static(
+            fame::sim::Physics::Rapier,
+            &preset.id,
+            40.0,
+            3.0,
+            kind,
+            &JointModel::project(),
+        ) {
             cases += 1;
             assert!(
                 case.max_axis_error_n <= 0.5,
@@ -105,8 +112,14 @@ fn estimator_matches_true_forces_in_c1_to_c5() {
 #[test]
 fn estimator_during_a_sweep() {
     for noise in [None, Some(fame::sim::SensorNoise::h12())] {
-        let reports =
-            validation::estimator_sweep(Vector3::new(0.0, 12.0, -16.0), 1.0, 6.0, noise, &JointModel::project());
+        let reports = validation::estimator_sweep(
+            fame::sim::Physics::Rapier,
+            Vector3::new(0.0, 12.0, -16.0),
+            1.0,
+            6.0,
+            noise,
+            &JointModel::project(),
+        );
         for report in &reports {
             eprintln!("sweep, noise {noise:?}: {report:?}");
             assert!(report.peak_joint_speed_radps > 0.8, "the sweep moves: {report:?}");
@@ -120,7 +133,7 @@ fn estimator_during_a_sweep() {
 /// 7d: no NaN or blow-up; a reset gives the initial state back exactly.
 #[test]
 fn robust_under_abuse() {
-    let (reports, reset_exact) = validation::robustness(&JointModel::project());
+    let (reports, reset_exact) = validation::robustness(fame::sim::Physics::Rapier, &JointModel::project());
     for r in &reports {
         eprintln!("{r:?}");
         assert!(r.all_finite, "{}", r.scenario);
@@ -306,7 +319,7 @@ fn randomization_draws_within_ranges_and_acts() {
     assert_eq!(fixed.command(), &command);
 }
 
-/// The experiment of `SimConfig::split_at_waist` (off by default, see docs/upstream-rapier.md):
+/// The experiment of `SimConfig::split_at_waist` (off by default, see docs/design/upstream-rapier.md):
 /// the robot as two multibodies joined at the waist by an impulse joint reads back the joint
 /// state it was given (the waist angle from the two bodies' poses), is placed with its joint
 /// closed, and a push moves both multibodies. What it does not do is hold the joint closed (it
@@ -358,7 +371,7 @@ fn split_at_the_waist_reads_and_places_the_joints_like_one_multibody() {
     assert!(a.base_pose.translation.vector.x > base.translation.vector.x + 0.01, "the push moved the robot");
     // Both multibodies move with the push (were only the pelvis pushed, the torso would lag by
     // centimetres); the impulse joint opens by about a millimetre, which is what the experiment
-    // measured (docs/upstream-rapier.md): it is soft.
+    // measured (docs/design/upstream-rapier.md): it is soft.
     assert!(pelvis_gap < 5e-3 && torso_gap < 5e-3, "the push moves both multibodies alike");
     assert!(offset < 2e-3 && turn < 1e-3, "waist joint open by {offset} m, {turn} rad");
     assert!((a.measured.q_rad[waist] - b.measured.q_rad[waist]).abs() < 1e-2);

@@ -1,19 +1,24 @@
 //! The UI end to end in a real headless Chromium (Debian's `chromium`, installed by .ci/run),
 //! driven by playwright-core (web/e2e/ui.e2e.mjs) against a live server with the trained FAME
-//! bundle (policies/fame) beside com_balance. Screenshots and results go to target/tmp/ui-e2e/.
+//! bundle (policies/fame) beside com_balance. Screenshots and results go to target/tmp/ui-e2e-<engine>/.
 
 use std::path::PathBuf;
 use std::process::Command;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
+/// The UI runs take turns: side by side on 2 cores both servers miss their real-time deadlines.
+static ONE_UI_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// The UI checks (web/e2e/ui.e2e.mjs) against a server on `physics`, in a folder of its own;
+/// returns what the script printed, having asserted that it passed.
+async fn run_ui(physics: fame::sim::Physics, engine_title: &str) -> String {
+    let _turn = ONE_UI_AT_A_TIME.lock().await;
     let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
     assert!(
         std::path::Path::new(&chromium).exists(),
         "no Chromium at {chromium}: `apt-get install chromium` (.ci/run does), or set CHROMIUM"
     );
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
-    let policies = tmp.join("ui-e2e-policies");
+    let policies = tmp.join(format!("ui-e2e-policies-{}", physics.name()));
     let _ = std::fs::remove_dir_all(&policies);
     // The trained FAME bundle: the latent panel is checked on a policy that stands.
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -25,12 +30,15 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     }
     let server = fame::serve::start(&fame::serve::ServeOptions {
         controller: Some("com_balance".into()),
-        ..fame::serve::ServeOptions::loopback(policies, tmp.join("recordings"))
+        robot: fame::backends::RobotChoice::Simulated(physics),
+        ..fame::serve::ServeOptions::loopback(policies, tmp.join(format!("recordings-{}", physics.name())))
     })
     .await
     .unwrap();
-    let artifacts = tmp.join("ui-e2e");
+    let artifacts = tmp.join(format!("ui-e2e-{}", physics.name()));
+    let shot = artifacts.join("ui.png");
     let control_url = server.control_url();
+    let engine_title = engine_title.to_string();
     let output = tokio::task::spawn_blocking(move || {
         Command::new("node")
             .arg(root.join("web/e2e/ui.e2e.mjs"))
@@ -38,6 +46,7 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
             .env("FAME_URL", &control_url)
             .env("FAME_ARTIFACTS", &artifacts)
             .env("FAME_SWITCH_TO", "fame")
+            .env("FAME_ENGINE", engine_title)
             .env("CHROMIUM", chromium)
             .output()
             .expect("run node")
@@ -47,7 +56,15 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
     assert!(output.status.success(), "UI checks failed:\n{stdout}");
+    assert!(std::fs::metadata(&shot).map(|m| m.len() > 10_000).unwrap_or(false), "no screenshot at {}", shot.display());
+    stdout.into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
+    let stdout = run_ui(fame::sim::Physics::Rapier, "rapier").await;
     for check in [
+        "engine named",
         "robot drawn",
         "drag moves the left arm",
         "estimate converges",
@@ -71,6 +88,23 @@ async fn the_ui_draws_drags_applies_forces_switches_and_resets() {
     ] {
         assert!(stdout.contains(&format!("ok   {check}")), "`{check}` did not pass:\n{stdout}");
     }
-    let shot = tmp.join("ui-e2e/ui.png");
-    assert!(std::fs::metadata(&shot).map(|m| m.len() > 10_000).unwrap_or(false), "no screenshot at {}", shot.display());
+}
+
+/// `fame serve --physics mujoco`: the same page on MuJoCo, the robot stands and a 5 kg load
+/// shows true and estimated forces (the whole script runs and passes; these are the checks the
+/// engine decides).
+#[cfg(feature = "mujoco")]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_ui_runs_on_mujoco_and_holds_a_load() {
+    let stdout = run_ui(fame::sim::Physics::Mujoco, "MuJoCo").await;
+    for check in [
+        "engine named",
+        "robot drawn",
+        "estimate converges",
+        "dynamic estimate near the truth",
+        "force_balance holds 5 kg in both hands",
+        "fame holds 5 kg 30 s at C1 and C5",
+    ] {
+        assert!(stdout.contains(&format!("ok   {check}")), "`{check}` did not pass on MuJoCo:\n{stdout}");
+    }
 }

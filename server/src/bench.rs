@@ -17,12 +17,18 @@ use crate::estimator::{BimanualEstimator, DynamicEstimator};
 use crate::ik::{self, HandTarget, IkConfig};
 use crate::model::{JointTables, urdf};
 
+/// One benchmark's timing: the median and spread of a call's time over many batches.
 #[derive(Clone, Debug, Serialize)]
 pub struct Measurement {
+    /// What was timed.
     pub name: String,
+    /// Median time of one call, ns.
     pub median_ns: f64,
+    /// 10th percentile of one call's time, ns.
     pub p10_ns: f64,
+    /// 90th percentile of one call's time, ns.
     pub p90_ns: f64,
+    /// Calls made in all, calibration excluded.
     pub iterations: u64,
 }
 
@@ -168,16 +174,24 @@ pub fn dynamics_benchmarks(budget: Duration) -> Vec<Measurement> {
 /// pose at the training gains (both feet on the ground), replayed from a snapshot.
 #[derive(Clone, Debug, Serialize)]
 pub struct SimThroughput {
+    /// Time of one physics step on one core, µs.
     pub physics_step_us: f64,
+    /// Simulated time per wall-clock time on one core (physics step over step time).
     pub real_time_factor: f64,
+    /// Median time to restore a snapshot, µs.
     pub snapshot_restore_us: f64,
+    /// Threads of the all-cores run: one simulator each, as many as the machine's cores.
     pub threads: usize,
+    /// Physics steps per second of all threads together.
     pub steps_per_s_all_cores: f64,
+    /// Simulated time per wall-clock time of all threads together.
     pub real_time_factor_all_cores: f64,
     /// The experiment of `SimConfig::split_at_waist` beside the shipped structure: its step time,
     /// and how long `com_balance` keeps each standing unloaded (10 s: it stood).
     pub split_at_waist_step_us: f64,
+    /// How long `com_balance` keeps the robot standing, shipped structure, s (at most 10).
     pub com_balance_stands_s: f64,
+    /// How long `com_balance` keeps the robot standing split at the waist, s (at most 10).
     pub com_balance_stands_split_s: f64,
 }
 
@@ -197,6 +211,8 @@ fn com_balance_standing_s(config: crate::sim::SimConfig, horizon_s: f64) -> f64 
     sim.time_s()
 }
 
+/// Measures the rapier simulator's throughput ([`SimThroughput`]), spending about `budget` on each
+/// of its step timings.
 pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
     use crate::sim::{SimConfig, Simulator};
     let replay = |sim: &mut Simulator, start: &crate::sim::Snapshot, deadline: Instant| {
@@ -253,6 +269,66 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
     }
 }
 
+/// A physics engine's step behind the seam (the project's motors, sensors and contact reading
+/// included), replaying the first second after release from a snapshot as `sim_benchmarks` does.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EngineThroughput {
+    /// The engine measured.
+    pub physics: crate::sim::Physics,
+    /// Time of one physics step on one core, µs.
+    pub step_us: f64,
+    /// Every core one instance of its own.
+    pub threads: usize,
+    /// Physics steps per second of all threads together.
+    pub steps_per_s_all_cores: f64,
+    /// All cores' throughput over one core's.
+    pub scaling: f64,
+}
+
+/// Measures `physics`'s throughput behind the engine seam ([`EngineThroughput`]), spending about
+/// `budget` on each timing; the error says why the engine did not open.
+pub fn engine_benchmarks(physics: crate::sim::Physics, budget: Duration) -> Result<EngineThroughput, String> {
+    use crate::sim::{PhysicsEngine, SimConfig};
+    let replay = |sim: &mut dyn PhysicsEngine, deadline: Instant| {
+        let start = sim.snapshot_state();
+        let mut steps = 0u64;
+        while Instant::now() < deadline {
+            sim.restore_state(&start).expect("the engine's own snapshot");
+            for _ in 0..200 {
+                sim.step();
+            }
+            steps += 200;
+        }
+        steps
+    };
+    let mut sim = physics.open(SimConfig::default()).map_err(|e| e.to_string())?;
+    let t0 = Instant::now();
+    let steps = replay(sim.as_mut(), t0 + budget);
+    let step_s = t0.elapsed().as_secs_f64() / steps as f64;
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let t0 = Instant::now();
+    let deadline = t0 + budget;
+    let total: u64 = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(move || {
+                    let mut sim = physics.open(SimConfig::default()).expect("opened once already");
+                    replay(sim.as_mut(), deadline)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("bench thread")).sum()
+    });
+    let rate = total as f64 / t0.elapsed().as_secs_f64();
+    Ok(EngineThroughput {
+        physics,
+        step_us: step_s * 1e6,
+        threads,
+        steps_per_s_all_cores: rate,
+        scaling: rate * step_s,
+    })
+}
+
 /// One control tick of a FAME bundle (estimator, observation history, encoder, actor) and its
 /// networks alone, on a fixture bundle of the paper's sizes written to `dir`.
 pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measurement> {
@@ -301,7 +377,9 @@ pub fn control_benchmarks(budget: Duration, dir: &std::path::Path) -> Vec<Measur
 /// candle's f32 matrix product at one shape, GFLOP/s.
 #[derive(Clone, Debug, Serialize)]
 pub struct GemmRate {
+    /// The product's shape, `m x k . k x n`.
     pub shape: String,
+    /// One thread's rate, GFLOP/s.
     pub one_thread_gflops: f64,
     /// Two threads each multiplying their own matrices at once (the training's way of using
     /// both cores): the sum of their rates.

@@ -15,6 +15,25 @@ use crate::robot::{Robot, RobotState};
 /// and the robot advances with the estimators sampling every sensor reading (a faster policy:
 /// that, once per share of the period). Returns the state the controller last saw and its
 /// report (with the first fallback of the period, if any).
+///
+/// One second of `com_balance` standing the simulated H12 at the nominal targets:
+///
+/// ```rust
+/// use fame::control::{ControlLoop, Targets};
+/// use fame::sim::{Physics, PhysicsEngine, SimConfig};
+///
+/// let mut sim = Physics::Rapier.open(SimConfig::default())?;
+/// let mut control = ControlLoop::with_bundles(&[])?;
+/// control.switch_to("com_balance")?;
+/// let targets = Targets::nominal(fame::model::JointTables::h12());
+/// for _ in 0..50 {
+///     let (_state, report) = fame::closed_loop::control_period(sim.as_mut(), &mut control, &targets);
+///     assert_eq!(report.controller, "com_balance");
+/// }
+/// assert!((sim.time_s() - 1.0).abs() < 1e-9);
+/// assert!(!sim.fall_status().fallen);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn control_period(robot: &mut dyn Robot, control: &mut ControlLoop, targets: &Targets) -> (RobotState, TickReport) {
     control_period_observed(robot, control, targets, &mut |_| {})
 }

@@ -10,9 +10,13 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+/// The pose curriculum's settings (`[env.curriculum]` of a training config; absent keys take the
+/// defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CurriculumConfig {
+    /// Whether the curriculum runs (the `base_curr` and `fame` variants); off, the upper body holds
+    /// its nominal pose.
     pub enabled: bool,
     /// κ of the ratio distribution [paper: 20].
     pub kappa: f64,
@@ -51,7 +55,7 @@ pub struct CurriculumConfig {
 /// [`CurriculumConfig::posed_start_shared_share`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoseDraw {
-    /// a_j ~ U(0, ρ') independently per joint [paper].
+    /// a_j ~ U(0, ρ') independently per joint (the paper).
     PerJoint,
     /// a_j = ρ' for every joint: the joints move out together.
     Shared,

@@ -10,8 +10,10 @@ use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
 use crate::dynamics::{ChainData, KinematicChain};
 
+/// Tuning of the damped-least-squares hand IK.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IkConfig {
+    /// Iterations before the solver stops at the closest pose found.
     pub max_iterations: usize,
     /// Position error at which the target counts as reached, m.
     pub position_tolerance_m: f64,
@@ -49,13 +51,17 @@ pub struct IkResult {
     pub orientation_error_rad: f64,
     /// True when both errors are within tolerance; false means the closest reachable pose.
     pub reached: bool,
+    /// Iterations the solver ran.
     pub iterations: usize,
 }
 
 /// A target for the hand frame, in the torso frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HandTarget {
+    /// Where the hand frame's origin should be, torso frame, m.
     pub position_m: Vector3<f64>,
+    /// The hand frame's orientation in the torso frame, if it matters; `None` solves for position
+    /// only.
     pub orientation: Option<Rotation3<f64>>,
 }
 

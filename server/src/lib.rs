@@ -3,6 +3,11 @@
 //!
 //! Data flows top to bottom: [`model`] (the description) → [`dynamics`] (kinematics, Jacobians,
 //! RNEA) → [`estimator`] (hand forces from joint torques) and [`ik`] (hand targets → arm angles).
+//! The simulator ([`sim`], on rapier or MuJoCo) and a real H1_2 ([`unitree`]) are both a
+//! [`robot::Robot`]; [`control`] and [`policy`] drive it, [`eval`] and [`train`] run it many
+//! times, [`serve`] puts it in a browser.
+
+#![warn(missing_docs)]
 
 pub mod backends;
 pub mod bench;

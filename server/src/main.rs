@@ -50,6 +50,9 @@ enum Command {
         /// .toml file): a stand-in for a real H1_2 whose joints are not the project's.
         #[arg(long, default_value = "project", value_parser = cli::serve::parse_joint_model)]
         joint_model: fame::model::JointModel,
+        /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
     },
     /// Print a summary of the robot model (the project's, or a URDF of the robot).
     Model {
@@ -111,6 +114,9 @@ enum Command {
         /// `random`: one drawn per episode within ±50 % of `unitree_mujoco`.
         #[arg(long)]
         joint_model: Option<String>,
+        /// Override the config's `[env] physics`: rapier, or mujoco (a build with the feature).
+        #[arg(long, value_enum)]
+        physics: Option<fame::sim::Physics>,
     },
     /// Identify each arm joint's rotor inertia, damping and friction from an excitation (the
     /// simulator in a gantry, or a real H1_2 over DDS) and write the set for `--joint-model FILE`.
@@ -134,6 +140,10 @@ enum Command {
         /// `menagerie`, `unitree_mujoco` or a .toml file).
         #[arg(long, default_value = "project", value_parser = cli::serve::parse_joint_model)]
         joint_model: fame::model::JointModel,
+        /// The physics engine checked: rapier, or mujoco (a build with the `mujoco` feature),
+        /// whose figures are then printed beside rapier's.
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
     },
     /// Time the hot paths (and their independent references, side by side).
     Bench {
@@ -153,6 +163,9 @@ enum Command {
         python: Option<String>,
         #[arg(long)]
         json: bool,
+        /// `train`: the physics engine of the environments (rapier or mujoco).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
     },
 }
 
@@ -173,23 +186,23 @@ fn main() -> Result<()> {
     }
     match command {
         Command::Serve(args) => cli::serve::run(args),
-        Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry, joint_model } => {
-            cli::virtual_h12::run(domain, iface, duration, hand_forces, seed, gantry, joint_model)
+        Command::VirtualH12 { domain, iface, duration, hand_forces, seed, gantry, joint_model, physics } => {
+            cli::virtual_h12::run(domain, iface, duration, hand_forces, seed, gantry, joint_model, physics)
         }
         Command::Model { urdf, meshes, json } => cli::model::run(urdf, meshes, json),
-        Command::SimCheck { json, mujoco, python, joint_model } => {
-            cli::sim_check::run(json, mujoco, python, joint_model)
+        Command::SimCheck { json, mujoco, python, joint_model, physics } => {
+            cli::sim_check::run(json, mujoco, python, joint_model, physics)
         }
         Command::Bundle { action } => cli::bundle::run(action),
         Command::Eval(args) => cli::eval::run(args),
         Command::Report { out, folders, no_figures } => cli::report::run(&out, &folders, no_figures),
         Command::Identify(args) => cli::identify::run(args),
         Command::Probe { probe } => cli::probe::run(probe),
-        Command::Train { variant, config, out, iterations, init_from, recipe, joint_model } => {
-            cli::train::run(variant, config, out, iterations, init_from, recipe, joint_model)
+        Command::Train { variant, config, out, iterations, init_from, recipe, joint_model, physics } => {
+            cli::train::run(variant, config, out, iterations, init_from, recipe, joint_model, physics)
         }
-        Command::Bench { which, seconds, no_reference, python, json } => {
-            cli::bench::run(&which, seconds, !no_reference, python, json)
+        Command::Bench { which, seconds, no_reference, python, json, physics } => {
+            cli::bench::run(&which, seconds, !no_reference, python, json, physics)
         }
     }
 }

@@ -75,25 +75,37 @@ pub fn open(target: &RerunTarget, recording: &str) -> anyhow::Result<RecordingSt
 /// One control tick as Rerun shows it (world frame unless said otherwise; SI units).
 #[derive(Clone, Debug, Default)]
 pub struct Sample {
+    /// Time of the state the controller saw, s.
     pub time_s: f64,
     /// The active controller and the estimator feeding it, e.g. `fame (dynamic estimator)`.
     pub controller: String,
     /// World pose of every body: translation and unit quaternion (x, y, z, w).
     pub bodies: Vec<([f32; 3], [f32; 4])>,
+    /// Joint angles, motor order, rad.
     pub q_rad: Vec<f32>,
+    /// Joint rates, motor order, rad/s.
     pub dq_radps: Vec<f32>,
+    /// Measured joint torques, motor order, N m.
     pub tau_nm: Vec<f32>,
+    /// Where the left and right hand points are, m.
     pub hand_points_m: [[f32; 3]; 2],
     /// Simulation only (a real robot has no ground truth).
     pub hand_forces_true_n: Option<[[f32; 3]; 2]>,
+    /// The estimated left and right hand forces, N.
     pub hand_forces_estimated_n: [[f32; 3]; 2],
+    /// The encoder's latent z_t (FAME; empty for other controllers).
     pub latent: Vec<f32>,
     /// Î_t: the estimated pelvis velocity (3, pelvis frame) and the HIM latent.
     pub him: Vec<f32>,
+    /// The pelvis's true linear velocity, pelvis frame, m/s (simulation only).
     pub base_velocity_true_mps: Option<[f32; 3]>,
+    /// The pelvis origin's height, m.
     pub base_height_m: f32,
+    /// The commanded base height, m.
     pub base_height_command_m: f32,
+    /// The torso's tilt from upright, degrees.
     pub torso_tilt_deg: f32,
+    /// The ground's force on the left and right foot, N (simulation only).
     pub foot_forces_n: Option<[[f32; 3]; 2]>,
 }
 
@@ -135,11 +147,32 @@ impl Sample {
 /// Something that happened, shown in the `events` log.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Event {
-    Reset { preset: Option<String> },
-    Fall { reason: String },
-    ControllerSwitch { to: String },
-    Preset { name: String },
-    ForceChange { forces_n: [[f64; 3]; 2] },
+    /// The robot was reset: standing in a preset, or (`None`) in its current pose.
+    Reset {
+        /// The preset's name, if it was one.
+        preset: Option<String>,
+    },
+    /// The robot fell.
+    Fall {
+        /// Why it counts as fallen.
+        reason: String,
+    },
+    /// Another controller took over.
+    ControllerSwitch {
+        /// The new controller's name.
+        to: String,
+    },
+    /// The upper body was sent to a preset.
+    Preset {
+        /// The preset's name.
+        name: String,
+    },
+    /// The hand forces were set.
+    ForceChange {
+        /// The new left and right hand forces, world frame, N.
+        forces_n: [[f64; 3]; 2],
+    },
+    /// Free text.
     Note(String),
 }
 
@@ -215,6 +248,8 @@ impl RerunLogger {
         }
     }
 
+    /// Queues an event at `time_s` (s) for the `events` log; dropped (and counted) when the queue
+    /// is full.
     pub fn event(&self, time_s: f64, event: Event) {
         if self.tx.try_send(Item::Event(time_s, event)).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);

@@ -23,7 +23,9 @@ use crate::model::{JointTables, ModelError, RobotModel, STANDARD_GRAVITY_MPS2};
 /// The sole outline of each foot in its ankle-roll frame (SPEC 1: x -0.08 to +0.17 m, y ±0.038 m,
 /// 0.045 m below the joint, with the outline cylinders' 5 mm radius).
 pub const SOLE_X_M: [f64; 2] = [-0.085, 0.175];
+/// Half the sole's width across the foot (y), with the outline's radius, m.
 pub const SOLE_HALF_WIDTH_M: f64 = 0.043;
+/// How far the sole lies below the ankle-roll joint, m.
 pub const SOLE_DEPTH_M: f64 = 0.045;
 
 /// What the statics is asked for.
@@ -51,6 +53,7 @@ pub struct Stance {
     pub q_rad: Vec<f64>,
     /// Pelvis position in the stance frame, m.
     pub pelvis_m: Vector3<f64>,
+    /// The centre of mass in the stance frame, m.
     pub com_m: Vector3<f64>,
     /// Where the centre of pressure lands (it misses the target when the shift was clamped), m.
     pub cop_m: Vector2<f64>,
@@ -110,6 +113,8 @@ pub struct StanceModel {
 }
 
 impl StanceModel {
+    /// The statics of `model` with the upper-body order and hand frames of `tables`; the legs' IK
+    /// starts from the default pose.
     pub fn new(model: &RobotModel, tables: &JointTables) -> Result<StanceModel, ModelError> {
         let leg = |foot: &str| -> Result<Leg, ModelError> {
             let chain = KinematicChain::new(model, &model.bodies[0].name, foot)?;
@@ -135,14 +140,17 @@ impl StanceModel {
         Ok(stance)
     }
 
+    /// The statics of the built-in H12 model and tables.
     pub fn h12() -> StanceModel {
         StanceModel::new(crate::model::urdf::h12(), JointTables::h12()).expect("the H12 model and tables agree")
     }
 
+    /// The robot model it solves on.
     pub fn model(&self) -> &RobotModel {
         &self.model
     }
 
+    /// The robot's total mass, kg.
     pub fn mass_kg(&self) -> f64 {
         self.mass_kg
     }

@@ -69,6 +69,13 @@ def setup(path):
 def release(model, data, qadr, q0):
     mujoco.mj_resetData(model, data)
     data.qpos[qadr] = q0
+    has_mesh_feet = any(
+        "ankle_roll" in model.body(model.geom_bodyid[g]).name and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        for g in range(model.ngeom))
+    if not has_mesh_feet:
+        # The project's MJCF (server/src/sim/mjcf.rs) already stands the default pose on its soles.
+        mujoco.mj_forward(model, data)
+        return
     data.qpos[2] = 1.2
     mujoco.mj_forward(model, data)
     # Lower the pelvis until the lowest foot vertex touches z = 0 (soles flat: the legs are symmetric).
@@ -141,6 +148,12 @@ def bench(path, seconds):
 def servo_model(path):
     """Unitree's MJCF with the training PD as MuJoCo position servos (ctrl = the default pose)."""
     spec = load_spec(path)
+    if not spec.actuators:
+        # The project's own MJCF (server/src/sim/mjcf.rs) has no actuators: one motor per hinge,
+        # its force range the joint's `actuatorfrcrange` (the effort limit).
+        for j in spec.joints:
+            if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+                spec.add_actuator(target=j.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
     model = spec.compile()
     for a in spec.actuators:
         joint = model.joint(a.target)

@@ -81,6 +81,9 @@ try {
   });
   await page.screenshot({ path: join(artifacts, 'ui.png') });
   check('robot drawn', drawn.lit > 0.9 * drawn.pixels && drawn.robot > 0.01 * drawn.pixels, drawn);
+  // The simulation panel names the physics engine the server runs (FAME_ENGINE: as the UI writes it).
+  const title = await page.textContent('#simulation-title');
+  check('engine named', !process.env.FAME_ENGINE || title.includes(process.env.FAME_ENGINE), { title });
 
   // 2. Drag the left hand's gizmo up and forward: the left arm's joints move in the stream.
   const before = await state();

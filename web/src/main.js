@@ -515,7 +515,8 @@ const SAFETY_WORDS = {
 function showRobotKind(s) {
   const real = s.robot !== 'simulation';
   $('safety-panel').hidden = !real;
-  $('simulation-title').textContent = real ? 'Controller' : 'Simulation';
+  const engine = { rapier: 'rapier', mujoco: 'MuJoCo' }[fame.hello?.engine];
+  $('simulation-title').textContent = real ? 'Controller' : engine ? `Simulation · ${engine}` : 'Simulation';
   for (const id of ['pause', 'step', 'speed', 'reset', 'reset-preset', 'reset-clear', 'oracle', 'push']) $(id).disabled = real || (id === 'step' && !s.paused);
   // Forces are applied by the simulator: on a real robot the whole panel is off.
   for (const el of document.querySelectorAll('#hand-forces-panel input, #hand-forces-panel button')) el.disabled = real;

@@ -11,13 +11,20 @@ use fame::model::{JointTables, urdf};
 
 use super::{print_report, run_reference_script};
 
-pub fn run(which: &str, seconds: f64, reference: bool, python: Option<String>, json: bool) -> Result<()> {
+pub fn run(
+    which: &str,
+    seconds: f64,
+    reference: bool,
+    python: Option<String>,
+    json: bool,
+    physics: fame::sim::Physics,
+) -> Result<()> {
     let budget = Duration::from_secs_f64(seconds.max(0.05));
     match which {
         "dynamics" => dynamics_bench(budget, seconds, reference, python, json),
-        "sim" => sim_bench(budget, reference, python, json),
+        "sim" => sim_bench(budget, reference, python, json, physics),
         "control" => control_bench(budget, reference, python, json),
-        "train" => train_bench(json),
+        "train" => train_bench(json, physics),
         "dds" => dds_bench(seconds, json),
         other => anyhow::bail!("unknown benchmark `{other}` (available: dynamics, sim, control, train, dds)"),
     }
@@ -57,7 +64,15 @@ fn dynamics_bench(budget: Duration, seconds: f64, reference: bool, python: Optio
     })
 }
 
-fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bool) -> Result<()> {
+/// rapier (always), and with `physics` MuJoCo, the MuJoCo engine behind the seam beside it.
+fn sim_bench(
+    budget: Duration,
+    reference: bool,
+    python: Option<String>,
+    json: bool,
+    physics: fame::sim::Physics,
+) -> Result<()> {
+    physics.require()?;
     let ours = bench::sim_benchmarks(budget);
     // MuJoCo twice: with the PD in a Python loop as the validation runs it, and natively (the PD as
     // servo actuators, stepped by `mujoco.rollout` in C on 1 and 2 threads).
@@ -75,11 +90,39 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
     };
     let mujoco = run_mujoco("bench");
     let native = run_mujoco("native");
+    // The MuJoCo engine behind the seam (a build with the `mujoco` feature), and MuJoCo's own
+    // `mujoco.rollout` on the same MJCF (the project's, with the PD as servo actuators): the
+    // seam's cost is their ratio.
+    let engines = (physics == fame::sim::Physics::Mujoco)
+        .then(|| bench::engine_benchmarks(physics, budget).map_err(|e| anyhow::anyhow!(e)));
+    let project_native = if reference && engines.is_some() {
+        let mjcf = std::env::temp_dir().join(format!("fame-bench-h12-{}.xml", std::process::id()));
+        let model = fame::model::urdf::h12();
+        std::fs::write(
+            &mjcf,
+            fame::sim::mjcf::write(
+                model,
+                &Default::default(),
+                &fame::sim::standing_base(model, &fame::model::JointTables::h12().default_pose(), 0.0),
+            ),
+        )?;
+        let out = run_reference_script(
+            python.clone(),
+            "mujoco_reference.py",
+            &[mjcf.display().to_string(), "native".into(), budget.as_secs_f64().to_string()],
+        );
+        let _ = std::fs::remove_file(&mjcf);
+        Some(out)
+    } else {
+        None
+    };
     let value = serde_json::json!({
         "fame": ours,
         "mujoco": mujoco.as_ref().ok(),
         "mujoco_native": native.as_ref().ok(),
         "mujoco_error": mujoco.as_ref().err().map(|e| e.to_string()),
+        "mujoco_engine": engines.as_ref().and_then(|e| e.as_ref().ok()),
+        "mujoco_native_project_mjcf": project_native.as_ref().and_then(|n| n.as_ref().ok()),
     });
     print_report(json, &value, |out| {
         writeln!(out, "H12, both feet on the ground, first second after release, dt 5 ms, PD every step:")?;
@@ -132,6 +175,45 @@ fn sim_bench(budget: Duration, reference: bool, python: Option<String>, json: bo
                 ours.physics_step_us / one,
                 two / ours.steps_per_s_all_cores
             )?;
+        }
+        match &engines {
+            Some(Ok(e)) => {
+                writeln!(
+                    out,
+                    "the project's H12 behind the engine seam (motors, sensors and contacts read every step):"
+                )?;
+                writeln!(out, "  rapier: {:.1} µs/step", ours.physics_step_us)?;
+                writeln!(
+                    out,
+                    "  MuJoCo {}: {:.1} µs/step ({:.1}x rapier); {} instances on {} cores: {:.0} steps/s ({:.2}x one)",
+                    fame::sim::MUJOCO_VERSION,
+                    e.step_us,
+                    ours.physics_step_us / e.step_us,
+                    e.threads,
+                    e.threads,
+                    e.steps_per_s_all_cores,
+                    e.scaling
+                )?;
+                match &project_native {
+                    Some(Ok(n)) => {
+                        let one = n["threads_1"]["us_per_step"].as_f64().unwrap_or(f64::NAN);
+                        writeln!(
+                            out,
+                            "  MuJoCo {} native on the same MJCF (PD as servo actuators, mujoco.rollout): {one:.1} µs/step; the seam at {:.2}x native",
+                            n["mujoco_version"].as_str().unwrap_or("?"),
+                            e.step_us / one
+                        )?;
+                    }
+                    Some(Err(err)) => {
+                        writeln!(out, "  (MuJoCo's native rollout on the project's MJCF not run: {err})")?
+                    }
+                    None => {}
+                }
+            }
+            Some(Err(e)) => writeln!(out, "(the MuJoCo engine did not open: {e})")?,
+            None => {
+                writeln!(out, "(the MuJoCo engine beside it: --physics mujoco, a build with the `mujoco` feature)")?
+            }
         }
         Ok(())
     })
@@ -190,9 +272,11 @@ fn control_bench(budget: Duration, reference: bool, python: Option<String>, json
 /// Three iterations of the default training configuration; prints env-steps/s and where the time
 /// goes, first with the C library's default allocation thresholds, then with training's
 /// (`train::alloc`), side by side.
-fn train_bench(json: bool) -> Result<()> {
+fn train_bench(json: bool, physics: fame::sim::Physics) -> Result<()> {
     use fame::train::run::{IterationMetrics, TrainConfig, train};
-    let config = TrainConfig { iterations: 3, checkpoint_every: 1000, ..Default::default() };
+    physics.require()?;
+    let mut config = TrainConfig { iterations: 3, checkpoint_every: 1000, ..Default::default() };
+    config.env.physics = physics;
     // env-steps/s, rollout s and update s per iteration, averaged over the iterations after the
     // first (which warms caches and allocators).
     let run = |label: &str| -> Result<(f64, f64, f64)> {
@@ -234,8 +318,10 @@ fn train_bench(json: bool) -> Result<()> {
     print_report(json, &value, |out| {
         writeln!(
             out,
-            "training, {} envs x {} steps per iteration: {steps_per_s:.0} env-steps/s (rollout {rollout:.2} s, PPO update {update:.2} s per iteration)",
-            config.num_envs, config.steps_per_env
+            "training on {}, {} envs x {} steps per iteration: {steps_per_s:.0} env-steps/s (rollout {rollout:.2} s, PPO update {update:.2} s per iteration)",
+            config.env.physics.name(),
+            config.num_envs,
+            config.steps_per_env
         )?;
         writeln!(
             out,
@@ -286,6 +372,7 @@ fn dds_bench(seconds: f64, json: bool) -> Result<()> {
         seed: 1,
         gantry: Gantry::UntilRunning,
         joint_model: fame::model::JointModel::project(),
+        physics: fame::sim::Physics::Rapier,
     };
     let virtual_robot = std::thread::spawn(move || virtual_h12::run(&options).map_err(|e| e.to_string()));
     let mut robot = fame::unitree::DdsRobot::connect(&dds)?;

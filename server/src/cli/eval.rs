@@ -72,6 +72,10 @@ pub struct EvalArgs {
     /// `paper`: every trial draws the paper's domain randomization from its seed (not the pushes).
     #[arg(long, value_parser = ["paper"])]
     randomize: Option<String>,
+    /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature). Written into
+    /// protocol.json and the report; a folder of the other engine is not resumed.
+    #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+    physics: fame::sim::Physics,
     /// Run only the K-th of N disjoint, balanced slices of the trials (0 <= K < N), e.g. one task
     /// of a Slurm job array; `fame report` merges the slices' folders.
     #[arg(long)]
@@ -101,8 +105,10 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         joint_model,
         estimator_joint_model,
         randomize,
+        physics,
         shard,
     } = args;
+    physics.require()?;
     let (Ok(force_range_n), Ok(base_height_range_m)) = (<[f64; 3]>::try_from(forces), <[f64; 2]>::try_from(heights))
     else {
         anyhow::bail!("--forces takes three half-widths (FX,FY,FZ) and --heights two bounds (LO,HI)");
@@ -138,6 +144,7 @@ pub fn run(mut args: EvalArgs) -> Result<()> {
         joint_model,
         estimator_joint_model,
         randomize,
+        physics,
     };
     protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
     let request = runner::EvalRequest {

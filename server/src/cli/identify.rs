@@ -93,7 +93,7 @@ pub fn run(args: IdentifyArgs) -> Result<()> {
                         seed: args.seed,
                         ..Default::default()
                     };
-                    fame::sim::Physics::Rapier.open(noise.apply(config))? as Box<dyn fame::robot::Robot>
+                    args.robot.physics.open(noise.apply(config))? as Box<dyn fame::robot::Robot>
                 }
             };
             eprintln!(

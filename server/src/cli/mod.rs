@@ -32,6 +32,10 @@ pub struct RobotArgs {
     /// With `--robot dds`: the DDS domain (0 on the robot, 1 for the virtual one).
     #[arg(long, default_value_t = 0)]
     domain: u16,
+    /// With `--robot sim`: the physics engine, rapier or mujoco (a build with the `mujoco`
+    /// feature; docs/guide/mujoco.md).
+    #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+    pub physics: fame::sim::Physics,
 }
 
 impl RobotArgs {

@@ -34,6 +34,9 @@ pub enum ProbeKind {
         /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
         #[arg(long, default_value = "project")]
         joint_model: String,
+        /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
@@ -69,6 +72,9 @@ pub enum ProbeKind {
         /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
         #[arg(long, default_value = "project")]
         joint_model: String,
+        /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
         /// Also write the figures as JSON here.
@@ -115,6 +121,9 @@ pub enum ProbeKind {
         /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
         #[arg(long, default_value = "project")]
         joint_model: String,
+        /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
         /// The joint model the dynamic estimator assumes (default: the robot's; for `random`,
         /// `unitree_mujoco`).
         #[arg(long)]
@@ -143,6 +152,9 @@ pub enum ProbeKind {
         /// `menagerie`, `unitree_mujoco`, a .toml file, or `random` (see `fame eval`).
         #[arg(long, default_value = "project")]
         joint_model: String,
+        /// The physics engine: rapier, or mujoco (a build with the `mujoco` feature).
+        #[arg(long, value_enum, default_value_t = fame::sim::Physics::Rapier)]
+        physics: fame::sim::Physics,
         #[arg(long, default_value = "policies")]
         policies: PathBuf,
     },
@@ -190,11 +202,13 @@ pub fn run(probe: ProbeKind) -> Result<()> {
             jobs,
             out,
             joint_model,
+            physics,
             policies,
         } => {
             let hands = parse_hands(&hands)?;
             let (controller, bundles) = bundle_dirs(&controller, &policies)?;
-            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            physics.require()?;
+            let protocol = Protocol { horizon_s: horizon, joint_model, physics, ..Default::default() };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let bar = indicatif::ProgressBar::new(directions as u64);
             let points = probes::directional_envelope(
@@ -261,9 +275,10 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 println!("wrote {}", out.join("feasibility.json").display());
             }
         }
-        ProbeKind::Stance { controllers, config, load, horizon, joint_model, policies, out } => {
+        ProbeKind::Stance { controllers, config, load, horizon, joint_model, physics, policies, out } => {
             let (controllers, bundles) = bundles_of(&controllers, &policies)?;
-            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            physics.require()?;
+            let protocol = Protocol { horizon_s: horizon, joint_model, physics, ..Default::default() };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let mut rows = Vec::new();
@@ -331,6 +346,7 @@ pub fn run(probe: ProbeKind) -> Result<()> {
             horizon,
             randomize,
             joint_model,
+            physics,
             estimator_joint_model,
             policies,
             out,
@@ -340,8 +356,14 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 "--delays takes times >= 0 s"
             );
             let (names, bundles) = bundles_of(&controllers, &policies)?;
-            let protocol =
-                Protocol { horizon_s: horizon, joint_model, estimator_joint_model, randomize, ..Default::default() };
+            let protocol = Protocol {
+                horizon_s: horizon,
+                joint_model,
+                estimator_joint_model,
+                randomize,
+                physics,
+                ..Default::default()
+            };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             println!(
@@ -382,10 +404,21 @@ pub fn run(probe: ProbeKind) -> Result<()> {
                 println!("\nwrote {}", out.join("demo.json").display());
             }
         }
-        ProbeKind::StepLoad { controller, config, hands, max_mass, tolerance, horizon, joint_model, policies } => {
+        ProbeKind::StepLoad {
+            controller,
+            config,
+            hands,
+            max_mass,
+            tolerance,
+            horizon,
+            joint_model,
+            physics,
+            policies,
+        } => {
             let hands = parse_hands(&hands)?;
             let (controller, bundles) = bundle_dirs(&controller, &policies)?;
-            let protocol = Protocol { horizon_s: horizon, joint_model, ..Default::default() };
+            physics.require()?;
+            let protocol = Protocol { horizon_s: horizon, joint_model, physics, ..Default::default() };
             protocol.check_names().map_err(|e| anyhow::anyhow!(e))?;
             let mut rig = probes::ProbeRig::new(&bundles).map_err(|e| anyhow::anyhow!(e))?;
             let kg =

@@ -70,7 +70,10 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             token: a.token,
             allowed_hosts: a.allowed_hosts,
             joint_model: a.joint_model,
-            robot: a.robot.dds().map_or(fame::backends::RobotChoice::Simulated, fame::backends::RobotChoice::Dds),
+            robot: a
+                .robot
+                .dds()
+                .map_or(fame::backends::RobotChoice::Simulated(a.robot.physics), fame::backends::RobotChoice::Dds),
         }
     }
 }

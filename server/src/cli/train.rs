@@ -19,6 +19,7 @@ pub fn one_thread_per_tensor_operation() {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     variant: String,
     config: Option<PathBuf>,
@@ -27,6 +28,7 @@ pub fn run(
     init_from: Option<PathBuf>,
     recipe: Option<String>,
     joint_model: Option<String>,
+    physics: Option<fame::sim::Physics>,
 ) -> Result<()> {
     let variant = parse_variant(&variant)?;
     anyhow::ensure!(
@@ -48,6 +50,10 @@ pub fn run(
         fame::model::JointModel::check_choice(&name).map_err(|e| anyhow::anyhow!("--joint-model: {e}"))?;
         config.env.joint_model = name;
     }
+    if let Some(physics) = physics {
+        config.env.physics = physics;
+    }
+    config.env.physics.require()?;
     let out = out.unwrap_or_else(|| fame::train::run::default_out(variant));
     fame::train::run::train(variant, &config, &out, true)
 }

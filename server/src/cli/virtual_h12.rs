@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     domain: u16,
     iface: String,
@@ -10,7 +11,9 @@ pub fn run(
     seed: u64,
     gantry: String,
     joint_model: fame::model::JointModel,
+    physics: fame::sim::Physics,
 ) -> Result<()> {
+    physics.require()?;
     let f = hand_forces.unwrap_or_else(|| vec![0.0; 6]);
     let options = fame::unitree::virtual_h12::VirtualOptions {
         dds: fame::unitree::DdsConfig { domain, interface: Some(iface.clone()) },
@@ -18,6 +21,7 @@ pub fn run(
         hand_forces_n: [[f[0], f[1], f[2]], [f[3], f[4], f[5]]],
         seed,
         joint_model,
+        physics,
         gantry: match gantry.as_str() {
             "off" => fame::unitree::virtual_h12::Gantry::Off,
             "fixed" => fame::unitree::virtual_h12::Gantry::Fixed,

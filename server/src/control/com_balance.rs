@@ -46,7 +46,9 @@ impl ComBalanceGains {
 /// y left, z up; yaw of the pelvis removed), m.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ComOffset {
+    /// Horizontal offset of the centre of mass from the soles' midpoint (x forward, y left), m.
     pub offset_m: Vector2<f64>,
+    /// Height of the centre of mass above the soles' midpoint, m.
     pub com_height_m: f64,
 }
 
@@ -61,6 +63,8 @@ pub struct ComEstimator {
 }
 
 impl ComEstimator {
+    /// An estimator for `model`: the IMU frame named in `tables`, and the centres of the ankle-roll
+    /// links' collision shapes as the soles.
     pub fn new(model: &RobotModel, tables: &JointTables) -> ComEstimator {
         let imu = model.frame(&tables.frames.imu).expect("IMU frame").clone();
         // The middle of each sole's outline, in its foot frame: the feet's collision shapes'
@@ -84,6 +88,8 @@ impl ComEstimator {
         }
     }
 
+    /// The centre of mass's offset for joint angles `q` (rad) and the torso IMU's world
+    /// orientation: kinematics with the pelvis tilted as the IMU says, heading removed.
     pub fn offset(&mut self, q: &[f64], imu_orientation: &UnitQuaternion<f64>) -> ComOffset {
         // Pelvis orientation from the IMU: run kinematics with an identity base, then rotate so
         // the IMU frame gets the measured orientation.
@@ -109,16 +115,19 @@ impl ComEstimator {
 /// The ankle strategy's state: the filtered offset velocity.
 #[derive(Clone, Debug)]
 pub struct AnkleStrategy {
+    /// The stiffness, damping and velocity filter in use.
     pub gains: ComBalanceGains,
     previous: Option<Vector2<f64>>,
     velocity: Vector2<f64>,
 }
 
 impl AnkleStrategy {
+    /// A strategy with `gains` and no velocity history.
     pub fn new(gains: ComBalanceGains) -> AnkleStrategy {
         AnkleStrategy { gains, previous: None, velocity: Vector2::zeros() }
     }
 
+    /// Forget the previous offset and the filtered velocity (after a reset or a switch).
     pub fn reset(&mut self) {
         self.previous = None;
         self.velocity = Vector2::zeros();
@@ -151,6 +160,8 @@ pub struct ComBalanceController {
 }
 
 impl ComBalanceController {
+    /// The baseline for `model`: default-pose PD, and ankle gains from the model's total mass
+    /// ([`ComBalanceGains::for_mass`]).
     pub fn new(model: &RobotModel, tables: &JointTables) -> ComBalanceController {
         let index = |n: &str| tables.index(n).expect("H12 ankle joint");
         ComBalanceController {

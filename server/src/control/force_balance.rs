@@ -46,7 +46,9 @@ pub struct ForceBalanceConfig {
     /// largest value: with an upright torso a squat to 0.7 m needs 0.86 rad of ankle flexion,
     /// next to the joint's 0.90 rad limit; leaning 0.3 rad brings it to 0.70.
     pub lean_per_m_rad: f64,
+    /// Pelvis height below which the forward lean starts, m.
     pub lean_from_height_m: f64,
+    /// Largest forward lean of the pelvis, rad.
     pub max_lean_rad: f64,
     /// How far the ankle feedback may move each foot's centre of pressure from where the statics
     /// puts it (pitch: along the sole, roll: across it), m: the sole's half-length and half-width
@@ -78,6 +80,8 @@ impl Default for ForceBalanceConfig {
     }
 }
 
+/// The force-aware baseline as a [`Controller`](super::Controller): stance statics, leg IK for the
+/// pelvis, static feed-forward torques and the ankle strategy on top (see the module docs).
 pub struct ForceBalanceController {
     config: ForceBalanceConfig,
     stance: StanceModel,
@@ -108,6 +112,8 @@ fn feet_moved(held: &[Isometry3<f64>; 2], now: &[Isometry3<f64>; 2]) -> bool {
 }
 
 impl ForceBalanceController {
+    /// The controller for `model` with `ForceBalanceConfig::default()`, training gains and the legs
+    /// seeded at the default pose.
     pub fn new(model: &RobotModel, tables: &JointTables) -> ForceBalanceController {
         let index = |n: &str| tables.index(n).expect("H12 leg joint");
         let imu = model.frame(&tables.frames.imu).expect("IMU frame").clone();
@@ -138,10 +144,12 @@ impl ForceBalanceController {
         }
     }
 
+    /// The tuning in use.
     pub fn config(&self) -> &ForceBalanceConfig {
         &self.config
     }
 
+    /// The same controller with `config` instead of its tuning.
     pub fn with_config(mut self, config: ForceBalanceConfig) -> ForceBalanceController {
         self.config = config;
         self

@@ -45,6 +45,7 @@ pub struct Targets {
 }
 
 impl Targets {
+    /// The default pose's upper body, h_cmd = 1.0 m and a zero velocity command.
     pub fn nominal(tables: &JointTables) -> Targets {
         Targets {
             upper_body_rad: tables.upper_body_of(&tables.default_pose()),
@@ -59,6 +60,8 @@ impl Targets {
 pub struct TickInput<'a> {
     /// What the robot measured.
     pub state: &'a RobotState,
+    /// The targets, already made safe (finite, within joint limits) and shaped by the loop's
+    /// [`TargetShaper`].
     pub targets: &'a Targets,
     /// The hand forces for the encoder, world frame: estimated, or true with oracle forces.
     pub hand_forces_world_n: [Vector3<f64>; 2],
@@ -67,6 +70,7 @@ pub struct TickInput<'a> {
 /// What a controller returns each tick.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TickOutput {
+    /// The joint command for the robot (targets, gains, feed-forward torques).
     pub command: JointCommand,
     /// The raw action a_t (12), for policies.
     pub action: Vec<f32>,
@@ -80,12 +84,16 @@ pub struct TickOutput {
     pub encoder_input: Vec<f32>,
 }
 
+/// Why a controller's tick failed; the loop then falls back to `com_balance`.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
+    /// The named controller produced a non-finite value.
     #[error("{0} produced a non-finite value")]
     NonFinite(String),
+    /// Running a bundle's network failed.
     #[error(transparent)]
     Inference(#[from] crate::policy::BundleError),
+    /// The named controller (first) panicked with the message (second).
     #[error("{0} panicked: {1}")]
     Panicked(String, String),
 }
@@ -99,10 +107,14 @@ pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "unknown panic".into())
 }
 
+/// A controller behind the loop: 50 Hz (or faster) from measured state and targets to a joint
+/// command.
 pub trait Controller: Send {
+    /// The controller's name, as the UI, the CLI and [`ControlLoop::switch_to`] call it.
     fn name(&self) -> &str;
     /// Forget histories (after a reset, or when the controller takes over).
     fn reset(&mut self);
+    /// One tick: the joint command (and, for policies, their internals) for `input`.
     fn tick(&mut self, input: &TickInput) -> Result<TickOutput, ControlError>;
     /// Ticks per 20 ms control period ([`CONTROL_DT_S`]): 1, or 2 and 4 for policies that run
     /// at 100 and 200 Hz (the period's physics steps split evenly between the ticks).
@@ -119,8 +131,12 @@ pub trait Controller: Send {
 /// Everything the loop did in one tick, for the UI, logs and tests.
 #[derive(Clone, Debug)]
 pub struct TickReport {
+    /// Name of the controller that was active at the end of the tick (the fallback's if it took
+    /// over).
     pub controller: String,
+    /// The command sent: clamped to the joint limits and blended during a switch.
     pub command: JointCommand,
+    /// The active controller's own output, before clamping and blending.
     pub output: TickOutput,
     /// Which estimator fed this tick.
     pub estimator: EstimatorKind,
@@ -200,10 +216,12 @@ impl ControlLoop {
         Ok(ControlLoop::new(crate::model::urdf::h12(), tables, controllers))
     }
 
+    /// Names of every controller in the loop, built-in ones first.
     pub fn controller_names(&self) -> Vec<String> {
         self.controllers.iter().map(|c| c.name().to_string()).collect()
     }
 
+    /// Name of the active controller.
     pub fn active_name(&self) -> &str {
         self.controllers[self.active].name()
     }

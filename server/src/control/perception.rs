@@ -38,7 +38,9 @@ pub struct Percept {
 /// of phantom force during the shaped C1 swing (17.0 N ungated; at 0.5, 1.5 rad/s: 13.8 N).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Confidence {
+    /// Fastest arm-joint speed at which the estimate is fully trusted, rad/s.
     pub trusted_speed_radps: f64,
+    /// Arm-joint speed from which the estimate is not trusted at all, rad/s.
     pub untrusted_speed_radps: f64,
     /// Hold the encoder's input while the estimate is not trusted: the encoder sees
     /// `c × estimate + (1 − c) × the last estimate seen while trusted`. Off by default (the
@@ -88,6 +90,8 @@ pub struct Perception {
 }
 
 impl Perception {
+    /// Perception for `model` with both estimators built from `tables` and `estimator` active;
+    /// default confidence, the estimator's own encoder low-pass.
     pub fn new(model: &RobotModel, tables: &JointTables, estimator: EstimatorKind) -> Perception {
         Perception {
             estimators: HandForceEstimators::new(model, tables).expect("model and tables agree"),
@@ -119,6 +123,7 @@ impl Perception {
         self.estimators.set_joint_model(joint_model);
     }
 
+    /// The joint model the dynamic estimator assumes.
     pub fn joint_model(&self) -> &crate::model::JointModel {
         self.estimators.joint_model()
     }

@@ -10,6 +10,8 @@ use crate::policy::observation::{ObservationBuilder, ObservationInput};
 use crate::policy::{Actor, ForceFrame, PolicyBundle};
 use crate::robot::{JointCommand, RobotState};
 
+/// A policy bundle run as a [`Controller`]: it builds the observation history, runs the encoder and
+/// actor, and turns actions into leg targets around the default pose at the bundle's gains.
 pub struct PolicyController {
     name: String,
     bundle: PolicyBundle,
@@ -54,6 +56,7 @@ impl PolicyController {
         }
     }
 
+    /// The bundle this controller runs.
     pub fn bundle(&self) -> &PolicyBundle {
         &self.bundle
     }

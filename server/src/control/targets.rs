@@ -13,7 +13,9 @@ pub const TARGET_ACCELERATION_RADPS2: f64 = 6.0;
 /// Per joint: where the shaped target is and how fast it moves.
 #[derive(Clone, Debug)]
 pub struct TargetShaper {
+    /// Joint speed bound of the shaped targets, rad/s.
     pub max_speed_radps: f64,
+    /// Joint acceleration bound of the shaped targets, rad/s^2.
     pub max_acceleration_radps2: f64,
     position_rad: Option<Vec<f64>>,
     velocity_radps: Vec<f64>,

@@ -10,11 +10,15 @@ use nalgebra::{Isometry3, Matrix3xX, Point3, UnitQuaternion, Vector3};
 
 use crate::model::{Inertia, ModelError, RobotModel};
 
+/// A serial chain of the model's bodies from a root body to a tip frame, with what its kinematics
+/// and dynamics need copied out of the model.
 #[derive(Clone, Debug)]
 pub struct KinematicChain {
     /// Model joint indices along the chain, root side first.
     pub joints: Vec<usize>,
+    /// Lower position limit of each chain joint, rad.
     pub lower_rad: Vec<f64>,
+    /// Upper position limit of each chain joint, rad.
     pub upper_rad: Vec<f64>,
     /// Joint frame of each chain body in the previous one's (the first in the root body's).
     placements: Vec<Isometry3<f64>>,
@@ -97,14 +101,17 @@ impl KinematicChain {
         })
     }
 
+    /// Number of joints in the chain.
     pub fn len(&self) -> usize {
         self.joints.len()
     }
 
+    /// True when the chain has no joints.
     pub fn is_empty(&self) -> bool {
         self.joints.is_empty()
     }
 
+    /// A zeroed workspace sized for this chain, for the computations to write into.
     pub fn data(&self) -> ChainData {
         let n = self.len();
         ChainData {

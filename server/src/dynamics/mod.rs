@@ -42,6 +42,7 @@ pub struct Data {
 }
 
 impl Data {
+    /// A workspace sized for `model`: identity poses, zero forces and mass matrix.
     pub fn new(model: &RobotModel) -> Data {
         let n = model.bodies.len();
         Data {

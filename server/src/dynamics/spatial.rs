@@ -8,18 +8,23 @@ use crate::model::Inertia;
 /// A twist or spatial acceleration: `linear` is the velocity of the frame's origin point.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Motion {
+    /// Linear part: the velocity (or acceleration) of the frame's origin, m/s (m/s^2).
     pub linear: Vector3<f64>,
+    /// Angular part: angular velocity (or acceleration), rad/s (rad/s^2).
     pub angular: Vector3<f64>,
 }
 
 /// A wrench: `angular` is the moment about the frame's origin.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Force {
+    /// Force, N.
     pub linear: Vector3<f64>,
+    /// Moment about the frame's origin, N m.
     pub angular: Vector3<f64>,
 }
 
 impl Motion {
+    /// No motion: both parts zero.
     pub const ZERO: Motion = Motion { linear: Vector3::new(0.0, 0.0, 0.0), angular: Vector3::new(0.0, 0.0, 0.0) };
 
     /// Rotation about `axis` at rate `rate` (a revolute joint's motion subspace times q̇).

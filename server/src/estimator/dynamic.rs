@@ -103,6 +103,9 @@ pub struct DynamicEstimator {
 }
 
 impl DynamicEstimator {
+    /// The estimator for both arms of `model`: chains from the torso to the hand frames named by
+    /// `tables`; fails unless the IMU frame is fixed to the torso. Assumes the project's joint
+    /// model until [`DynamicEstimator::set_joint_model`].
     pub fn new(
         model: &RobotModel,
         tables: &JointTables,
@@ -141,11 +144,13 @@ impl DynamicEstimator {
         self.joint_model = joint_model.clone();
     }
 
+    /// The estimator on the built-in H12 model and tables, default tuning.
     pub fn h12() -> DynamicEstimator {
         DynamicEstimator::new(crate::model::urdf::h12(), JointTables::h12(), DynamicConfig::default())
             .expect("the H12 model and tables agree")
     }
 
+    /// The tuning it runs with.
     pub fn config(&self) -> &DynamicConfig {
         &self.config
     }

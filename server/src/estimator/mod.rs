@@ -35,8 +35,11 @@ pub enum EstimatorKind {
 }
 
 impl EstimatorKind {
+    /// Both estimators, in the order [`HandForceEstimators::sample`] returns them.
     pub const ALL: [EstimatorKind; 2] = [EstimatorKind::QuasiStatic, EstimatorKind::Dynamic];
 
+    /// The estimator's name on the command line, in the UI and in files (`quasi_static`,
+    /// `dynamic`).
     pub fn name(self) -> &'static str {
         match self {
             EstimatorKind::QuasiStatic => "quasi_static",
@@ -44,6 +47,7 @@ impl EstimatorKind {
         }
     }
 
+    /// The estimator called `name`, or an error listing the known names.
     pub fn from_name(name: &str) -> Result<EstimatorKind, String> {
         EstimatorKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| {
             let known: Vec<_> = EstimatorKind::ALL.iter().map(|k| k.name()).collect();
@@ -77,6 +81,8 @@ pub struct HandForceEstimators {
 }
 
 impl HandForceEstimators {
+    /// Both estimators for `model`'s arms, with the chains and frames named by `tables`; the
+    /// dynamic one assumes the project's joint model.
     pub fn new(model: &RobotModel, tables: &JointTables) -> Result<HandForceEstimators, crate::model::ModelError> {
         Ok(HandForceEstimators {
             quasi_static: BimanualEstimator::new(model, tables, EstimatorConfig::default())?,
@@ -85,10 +91,12 @@ impl HandForceEstimators {
         })
     }
 
+    /// Both estimators on the built-in H12 model and tables.
     pub fn h12() -> HandForceEstimators {
         HandForceEstimators::new(crate::model::urdf::h12(), JointTables::h12()).expect("the H12 model and tables agree")
     }
 
+    /// Forgets the previous sample and the latest estimates (after a reset or a jump of the state).
     pub fn reset(&mut self) {
         self.dynamic.reset();
         self.latest = None;
@@ -99,6 +107,7 @@ impl HandForceEstimators {
         self.dynamic.set_joint_model(joint_model);
     }
 
+    /// The joint model the dynamic estimator assumes.
     pub fn joint_model(&self) -> &crate::model::JointModel {
         self.dynamic.joint_model()
     }

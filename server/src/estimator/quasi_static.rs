@@ -77,6 +77,7 @@ impl HandForceEstimator {
         Ok(HandForceEstimator { data: chain.data(), residual: vec![0.0; chain.len()], chain, config })
     }
 
+    /// The arm's chain, torso to hand point.
     pub fn chain(&self) -> &KinematicChain {
         &self.chain
     }
@@ -112,13 +113,17 @@ impl HandForceEstimator {
 /// Both hands, from full motor-order vectors.
 #[derive(Clone, Debug)]
 pub struct BimanualEstimator {
+    /// The left arm's estimator.
     pub left: HandForceEstimator,
+    /// The right arm's estimator.
     pub right: HandForceEstimator,
     q_arm: Vec<f64>,
     tau_arm: Vec<f64>,
 }
 
 impl BimanualEstimator {
+    /// Both arms' estimators, torso to the hand frames named by `tables`; fails unless each chain's
+    /// joints are the arm group `tables` lists.
     pub fn new(
         model: &RobotModel,
         tables: &JointTables,

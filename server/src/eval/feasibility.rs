@@ -28,11 +28,15 @@ use crate::statics::{Stance, StanceModel, StanceRequest};
 /// The thresholds of the check.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FeasibilityConfig {
+    /// Smallest distance of the centre of pressure inside the support polygon's edge, m.
     pub cop_margin_m: f64,
+    /// Friction coefficient the ground's reaction must stay within (default: the simulator's).
     pub friction: f64,
+    /// Largest leg-IK residual a reachable posture may have (m, plus rad weighted 0.1 m/rad).
     pub max_leg_ik_error: f64,
     /// Forward leans of the pelvis tried, rad.
     pub leans_rad: Vec<f64>,
+    /// Largest pelvis shift over the stance centre searched, m (forward, sideways).
     pub max_shift_m: Vector2<f64>,
 }
 
@@ -51,19 +55,25 @@ impl Default for FeasibilityConfig {
 /// The verdict on one trial: the best posture found and what limits it.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Verdict {
+    /// Whether the best posture breaks no constraint.
     pub feasible: bool,
     /// The first constraint the best posture breaks (none when feasible).
     pub limited_by: Option<&'static str>,
+    /// Signed distance of the centre of pressure inside the support polygon (negative: outside), m.
     pub cop_margin_m: f64,
+    /// The largest holding torque over effort limit among the joints (above 1: over the limit).
     pub worst_torque_ratio: f64,
     /// |horizontal ground force| / vertical ground force.
     pub friction_ratio: f64,
+    /// Worst leg-IK residual of the posture (m, plus rad weighted 0.1 m/rad).
     pub leg_ik_error: f64,
+    /// Forward lean of the pelvis of the posture, rad.
     pub lean_rad: f64,
 }
 
 /// The check and its workspaces.
 pub struct FeasibilityCheck {
+    /// The thresholds and the search ranges.
     pub config: FeasibilityConfig,
     stance: StanceModel,
     feet: [Isometry3<f64>; 2],
@@ -71,6 +81,7 @@ pub struct FeasibilityCheck {
 }
 
 impl FeasibilityCheck {
+    /// The check on the H12, feet where the default pose puts them.
     pub fn h12(config: FeasibilityConfig) -> FeasibilityCheck {
         let tables = JointTables::h12();
         let mut stance = StanceModel::h12();
@@ -154,8 +165,11 @@ impl FeasibilityCheck {
 /// The feasible fraction per configuration (and over all of them, key `mean`).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Ceiling {
+    /// Trials checked.
     pub trials: usize,
+    /// Trials found statically feasible.
     pub feasible: usize,
+    /// `feasible` over `trials`, %.
     pub feasible_pct: f64,
     /// How many infeasible trials each constraint limits.
     pub limited_by: BTreeMap<String, usize>,

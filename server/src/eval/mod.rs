@@ -31,11 +31,15 @@ use crate::sim::{PhysicsEngine, Randomization};
 /// The protocol's parameters (the paper's by default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Protocol {
+    /// Seed of the trial draws (each trial's from it, the configuration and the index).
     pub seed: u64,
+    /// How long a trial must stand to succeed, s.
     pub horizon_s: f64,
     /// Half-widths of the uniform hand-force distributions per axis, N.
     pub force_range_n: [f64; 3],
+    /// Range of the uniform h_cmd draw, m (low, high).
     pub base_height_range_m: [f64; 2],
+    /// Feed the encoder the simulator's true hand forces instead of the estimate.
     pub oracle_forces: bool,
     /// The hand-force estimator that feeds the controllers (results written before it existed
     /// used the quasi-static one).
@@ -65,6 +69,13 @@ pub struct Protocol {
     /// offsets, control delay; not the pushes) from its own seed; `None`: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub randomize: Option<String>,
+    /// The physics engine the trials run on; results written before MuJoCo joined ran on rapier.
+    #[serde(default, skip_serializing_if = "is_rapier")]
+    pub physics: crate::sim::Physics,
+}
+
+fn is_rapier(physics: &crate::sim::Physics) -> bool {
+    *physics == crate::sim::Physics::Rapier
 }
 
 /// The salt of the per-trial randomization stream beside the protocol's own draw (so that adding
@@ -106,6 +117,7 @@ impl Default for Protocol {
             joint_model: project_joints(),
             estimator_joint_model: None,
             randomize: None,
+            physics: crate::sim::Physics::Rapier,
         }
     }
 }
@@ -113,10 +125,13 @@ impl Default for Protocol {
 /// What one trial meets.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrialSpec {
+    /// The configuration: a preset (`nominal`, C1-C5, H1-H3) or [`CURRICULUM_POSES`].
     pub config: String,
+    /// The trial's index within its configuration.
     pub trial: usize,
     /// World-frame force on the left and right hand points, N.
     pub forces_n: [[f64; 3]; 2],
+    /// Commanded base height h_cmd, m.
     pub base_height_m: f64,
     /// When the forces start, s (0 in the paper's protocol; the step-load probe starts later).
     #[serde(default)]
@@ -235,7 +250,9 @@ fn curriculum_pose(rng: &mut impl Rng) -> Vec<f64> {
 /// One trial's outcome (a line of `trials.jsonl`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrialResult {
+    /// Name of the controller under test.
     pub controller: String,
+    /// The trial it met.
     #[serde(flatten)]
     pub spec: TrialSpec,
     /// Stood the horizon under the controller under test: a trial in which it failed and
@@ -243,6 +260,7 @@ pub struct TrialResult {
     pub success: bool,
     /// When the robot fell, s (none if it stood).
     pub time_of_fall_s: Option<f64>,
+    /// Why the fall was declared (the simulator's fall reason, debug-printed); none if it stood.
     pub fall_reason: Option<String>,
     /// Simulated time, s.
     pub sim_time_s: f64,
@@ -269,9 +287,13 @@ pub fn run_trial(
 /// the targets, and the simulator after the step. (For a 100 or 200 Hz policy, one per 20 ms
 /// period: the state at the period's start, the report of its last tick.)
 pub struct TickView<'a> {
+    /// The simulator after the period's steps.
     pub sim: &'a dyn PhysicsEngine,
+    /// The simulator's state at the period's start, as the controller saw it.
     pub state: &'a crate::sim::SimState,
+    /// The control loop's report of the period's last tick.
     pub report: &'a crate::control::TickReport,
+    /// The targets the controller was given.
     pub targets: &'a Targets,
 }
 

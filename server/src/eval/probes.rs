@@ -11,11 +11,15 @@ use crate::control::ControlLoop;
 use crate::model::{JointTables, urdf};
 use crate::sim::{Physics, PhysicsEngine, SimConfig};
 
+/// Which hands a probe's force acts on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Hands {
+    /// The left hand only.
     Left,
+    /// The right hand only.
     Right,
+    /// The same force on both hands.
     Both,
 }
 
@@ -60,6 +64,14 @@ impl ProbeRig {
         })
     }
 
+    /// The rig's engine is the protocol's (opened anew when a protocol names another engine).
+    fn engine_for(&mut self, protocol: &Protocol) -> Result<(), String> {
+        if self.sim.physics() != protocol.physics {
+            self.sim = protocol.physics.open(SimConfig::default()).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+
     /// Probe this upper-body pose q_ub (15, rad) instead of the configurations' presets.
     pub fn set_pose(&mut self, upper_body_rad: Option<Vec<f64>>) {
         self.pose_override = upper_body_rad;
@@ -83,6 +95,7 @@ impl ProbeRig {
             upper_body_rad: self.pose_override.clone(),
             pose_chosen_at_s: None,
         };
+        self.engine_for(protocol)?;
         Ok(run_trial(self.sim.as_mut(), &mut self.control, controller, &spec, protocol)?.success)
     }
 }
@@ -125,15 +138,19 @@ impl ProbeRig {
             upper_body_rad: self.pose_override.clone(),
             pose_chosen_at_s: Some(DEMO_POSE_CHOSEN_AT_S),
         };
+        self.engine_for(protocol)?;
         run_trial(self.sim.as_mut(), &mut self.control, controller, &spec, protocol)
     }
 }
 
+/// The envelope in one direction: the smallest force along it that topples the robot.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct EnvelopePoint {
+    /// Unit direction of the force, world frame (x, y, z).
     pub direction: [f64; 3],
     /// The smallest magnitude found to topple the robot, N (or the probe's maximum if none did).
     pub critical_n: f64,
+    /// Whether some magnitude up to the probe's maximum toppled the robot.
     pub toppled: bool,
 }
 
@@ -143,8 +160,10 @@ pub enum EnvelopeError {
     /// The pose does not stand even without a load: there is no envelope to find.
     #[error("the robot falls in this pose with no load at all: there is no envelope to find")]
     FallsUnloaded,
+    /// The probe was cancelled before it finished.
     #[error("the probe was cancelled")]
     Cancelled,
+    /// A trial could not run (the message says why).
     #[error("{0}")]
     Failed(String),
 }
@@ -279,10 +298,13 @@ pub fn largest_step_load(
 /// default pose's placement, how still the pelvis is, whether the feet shuffle.
 #[derive(Clone, Debug, Serialize)]
 pub struct StanceQuality {
+    /// Name of the controller measured.
     pub controller: String,
+    /// The configuration (upper-body preset) stood in.
     pub config: String,
     /// World-frame force on each hand, N.
     pub forces_n: [[f64; 3]; 2],
+    /// Whether the robot stood the whole horizon.
     pub stood: bool,
     /// Each foot's (left, right) horizontal offset at the horizon from where the default pose
     /// puts it, both relative to the pelvis (in the pelvis's heading frame), m.
@@ -307,8 +329,7 @@ pub fn stance_quality(
     use nalgebra::{Isometry3, UnitQuaternion, Vector3};
     let model = urdf::h12();
     let tables = JointTables::h12();
-    let feet = ["left_ankle_roll_link", "right_ankle_roll_link"]
-        .map(|n| model.body_index(n).ok_or_else(|| format!("the model has no {n}")));
+    let feet = crate::sim::FOOT_BODIES.map(|n| model.body_index(n).ok_or_else(|| format!("the model has no {n}")));
     let feet = [feet[0].clone()?, feet[1].clone()?];
     // The default pose's feet relative to the pelvis (level, so the heading frame is the pelvis's).
     let mut data = crate::dynamics::Data::new(model);
@@ -328,6 +349,7 @@ pub fn stance_quality(
         upper_body_rad: rig.pose_override.clone(),
         pose_chosen_at_s: None,
     };
+    rig.engine_for(protocol)?;
     let result =
         super::run_trial_observed(rig.sim.as_mut(), &mut rig.control, controller, &spec, protocol, &mut |view| {
             let t = view.sim.time_s();

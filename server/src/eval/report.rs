@@ -37,11 +37,16 @@ pub fn wilson_95(successes: usize, n: usize) -> (f64, f64) {
     (100.0 * (centre - half).max(0.0), 100.0 * (centre + half).min(1.0))
 }
 
+/// One controller's results on one configuration (or the mean over them).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Cell {
+    /// Trials run.
     pub trials: usize,
+    /// Trials stood without a fallback.
     pub successes: usize,
+    /// Success rate, % (NaN with no trials; for `mean`, the mean of the per-configuration rates).
     pub success_pct: f64,
+    /// Wilson 95 % interval of the success rate (low, high), %.
     pub ci_pct: (f64, f64),
 }
 
@@ -244,6 +249,8 @@ fn with_paper_figures(controllers: &[(String, Option<Variant>)]) -> Vec<(String,
     controllers.iter().map(|(name, v)| (name.clone(), v.filter(|v| *v != Variant::Custom))).collect()
 }
 
+/// CSV: a row per configuration (and `mean`) and controller with trials, successes, the rate and
+/// its 95 % interval, the paper's rate where it has one, and the fallbacks.
 pub fn csv(results: &[TrialResult], controllers: &[(String, Option<Variant>)], configs: &[String]) -> String {
     let controllers = &with_paper_figures(controllers);
     let names: Vec<String> = controllers.iter().map(|c| c.0.clone()).collect();
@@ -287,6 +294,9 @@ pub fn write_run_reports(
     };
     if let Some(randomize) = &protocol.randomize {
         joints.push_str(&format!(", {randomize}'s domain randomization"));
+    }
+    if protocol.physics != crate::sim::Physics::Rapier {
+        joints.push_str(&format!(", on {}", protocol.physics.name()));
     }
     let title = format!(
         "Standing success under the paper's protocol ({} trials per cell, seed {}{}{joints})",

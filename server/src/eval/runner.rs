@@ -16,16 +16,26 @@ use crate::control::ControlLoop;
 use crate::policy::PolicyBundle;
 use crate::sim::SimConfig;
 
+/// What `fame eval` asks [`run`] for: the grid, where its bundles are, the protocol and the output
+/// folder.
 #[derive(Clone, Debug)]
 pub struct EvalRequest {
+    /// Controllers to evaluate, by name (built-in or bundle).
     pub controllers: Vec<String>,
+    /// Configurations to run (presets, or [`CURRICULUM_POSES`](super::CURRICULUM_POSES)).
     pub configs: Vec<String>,
+    /// Trials per configuration and controller.
     pub trials: usize,
+    /// Worker threads (at least 1, at most one per remaining trial).
     pub jobs: usize,
+    /// Run folder: `protocol.json`, `grid.json` and `trials.jsonl` go here, and a run there
+    /// resumes.
     pub out: PathBuf,
     /// Where bundles are looked up by controller name (`policies/`, and bundles named by path).
     pub policies: PolicySource,
+    /// The protocol the trials are drawn and run under (a resumed folder must hold the same).
     pub protocol: Protocol,
+    /// Show a progress bar with the ETA.
     pub progress: bool,
     /// Run only this slice of the grid: (K, N), the K-th of N (0-based).
     pub shard: Option<Shard>,
@@ -36,7 +46,9 @@ pub struct EvalRequest {
 /// so slices differ by one trial at most and mix configurations and controllers alike.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
+    /// This slice's index K, 0-based.
     pub index: usize,
+    /// Number of slices N.
     pub count: usize,
 }
 
@@ -56,13 +68,17 @@ impl std::str::FromStr for Shard {
 /// without the bundles.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Grid {
+    /// Controller names with their bundle's variant (none for a built-in one), in grid order.
     pub controllers: Vec<(String, Option<crate::policy::Variant>)>,
     /// Per controller, a CRC-32 of its bundle's files (none for a built-in one): shards that
     /// ran other weights under the same name do not merge.
     #[serde(default)]
     pub bundle_crc32: Vec<Option<u32>>,
+    /// Configurations of the grid, in order.
     pub configs: Vec<String>,
+    /// Trials per configuration and controller.
     pub trials: usize,
+    /// The slice of the grid this folder ran (0/1: all of it).
     pub shard: Shard,
 }
 
@@ -85,17 +101,21 @@ impl Grid {
     }
 }
 
+/// What a run ([`run`]) did.
 #[derive(Clone, Debug)]
 pub struct EvalSummary {
     /// Every trial of the requested grid, resumed ones included.
     pub results: Vec<TrialResult>,
+    /// Trials run now (not resumed from `trials.jsonl`).
     pub new_trials: usize,
+    /// Wall-clock time of this run, s.
     pub wall_s: f64,
     /// Simulated seconds of the trials run now.
     pub sim_s: f64,
 }
 
 impl EvalSummary {
+    /// Simulated seconds per wall-clock second of this run (0 when no time passed).
     pub fn sim_seconds_per_wall_second(&self) -> f64 {
         if self.wall_s > 0.0 { self.sim_s / self.wall_s } else { 0.0 }
     }
@@ -120,12 +140,14 @@ pub fn available_controllers(policies_dir: &Path) -> Vec<String> {
 /// the controller's), and bundles named on the command line by their own path.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PolicySource {
+    /// Folder of bundle folders, each named as its controller.
     pub folder: PathBuf,
     /// (controller name, bundle folder) for bundles outside `folder`.
     pub named: Vec<(String, PathBuf)>,
 }
 
 impl PolicySource {
+    /// Bundles from `folder` only, none named by path.
     pub fn folder(folder: impl Into<PathBuf>) -> PolicySource {
         PolicySource { folder: folder.into(), named: Vec::new() }
     }

@@ -39,17 +39,23 @@ fn default_horizon() -> f64 {
     10.0
 }
 
+/// A sweep file: the probe settings shared by every probe, and the probes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Sweep {
+    /// Force directions per probe, spread over the sphere (default 26).
     #[serde(default = "default_directions")]
     pub directions: usize,
+    /// Largest force magnitude tried, N (default 120).
     #[serde(default = "default_max_force")]
     pub max_force_n: f64,
+    /// Bisection stops when the toppling magnitude is known this closely, N (default 2).
     #[serde(default = "default_tolerance")]
     pub tolerance_n: f64,
+    /// How long each trial runs, s (default 10, at most 600).
     #[serde(default = "default_horizon")]
     pub horizon_s: f64,
+    /// The probes, `[[probe]]` tables in the file.
     #[serde(rename = "probe")]
     pub probes: Vec<ProbeEntry>,
 }
@@ -58,8 +64,11 @@ pub struct Sweep {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProbeEntry {
+    /// Name of the controller probed.
     pub controller: String,
+    /// The configuration: a preset, or the name of the pose in `upper_body_rad`.
     pub config: String,
+    /// Which hands the force acts on.
     pub hands: Hands,
     /// A pose of its own (15 upper-body angles, rad) instead of the preset `config` names.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -71,10 +80,12 @@ pub struct ProbeEntry {
 pub struct ProbeResult {
     /// The probe's place in the sweep file.
     pub index: usize,
+    /// The probe as the sweep file gives it.
     pub entry: ProbeEntry,
     /// The pose does not stand even unloaded (then no points).
     #[serde(default)]
     pub falls_unloaded: bool,
+    /// The envelope, one point per direction (none if it falls unloaded).
     pub points: Vec<EnvelopePoint>,
 }
 
@@ -86,6 +97,8 @@ impl ProbeResult {
 }
 
 impl Sweep {
+    /// Reads and checks a sweep file (TOML): at least one probe and one direction, positive finite
+    /// force, tolerance and horizon.
     pub fn read(path: &Path) -> anyhow::Result<Sweep> {
         let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
         let sweep: Sweep = toml::from_str(&text).with_context(|| format!("sweep file {}", path.display()))?;
@@ -110,7 +123,9 @@ impl Sweep {
 /// What a sweep folder holds beside `probes.jsonl`: the sweep and the slice (`sweep.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepRun {
+    /// The sweep this folder runs.
     pub sweep: Sweep,
+    /// The slice of the sweep's probes this folder runs.
     pub shard: Shard,
 }
 

@@ -47,8 +47,11 @@ impl Default for ExcitationConfig {
 /// One sine of a joint's excitation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Sine {
+    /// Amplitude, rad.
     pub amplitude_rad: f64,
+    /// Frequency, Hz.
     pub frequency_hz: f64,
+    /// Phase at the start, rad.
     pub phase_rad: f64,
 }
 
@@ -61,7 +64,9 @@ pub struct Excitation {
     pub center_rad: Vec<f64>,
     /// Each moving joint's sines.
     pub sines: Vec<Vec<Sine>>,
+    /// Length of the trajectory, fades included, s.
     pub duration_s: f64,
+    /// Length of the amplitude's fade in at the start and out at the end, s.
     pub fade_s: f64,
 }
 

@@ -49,22 +49,30 @@ impl Default for FitConfig {
 /// One joint's identified figures.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct JointFit {
+    /// Motor index of the joint.
     pub motor: usize,
+    /// The joint's name.
     pub name: String,
+    /// The rotor's reflected inertia, kg m^2.
     pub armature_kgm2: f64,
+    /// Viscous damping, N m s/rad.
     pub damping_nms: f64,
+    /// Coulomb friction, N m.
     pub friction_nm: f64,
     /// Standard errors of the three (samples taken as independent, so a lower bound), same units.
     pub standard_error: [f64; 3],
     /// RMS of `tau - ID` before the fit (what a lossless, rotorless model leaves) and of what the
     /// fitted losses leave, N m.
     pub rms_before_nm: f64,
+    /// RMS of what the fitted losses leave of `tau - ID`, N m.
     pub rms_after_nm: f64,
     /// Parameters the fit would have made negative, held at zero (named).
     pub held_at_zero: Vec<&'static str>,
 }
 
 impl JointFit {
+    /// The fit as a joint model entry (armature at least 1e-4 kg m^2, which the simulator's
+    /// explicit PD needs).
     pub fn dynamics(&self) -> JointDynamics {
         JointDynamics {
             // The simulator's explicit PD needs some rotor inertia.
@@ -80,9 +88,11 @@ impl JointFit {
 pub struct Identification {
     /// Samples the torque lags the motion by.
     pub lag_samples: usize,
+    /// The recording's sample interval (the median), s.
     pub sample_interval_s: f64,
     /// Samples that entered each joint's fit.
     pub samples: usize,
+    /// Each arm joint's fit: the left arm, then the right, each from the shoulder out.
     pub joints: Vec<JointFit>,
 }
 
@@ -97,16 +107,23 @@ impl Identification {
     }
 }
 
+/// Why a recording could not be fitted.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum FitError {
+    /// The recording leaves too few usable samples to fit; the number of samples.
     #[error("the recording leaves {0} usable samples: too short to fit (the excitation is 40 s)")]
     TooShort(usize),
+    /// The low-pass cut-off (Hz, first) is not between 0 and 0.9 of the Nyquist frequency (Hz,
+    /// second).
     #[error("the filter's cut-off {0} Hz is not between 0 and 0.9 of the sampling's Nyquist frequency ({1:.0} Hz)")]
     BadCutoff(f64, f64),
+    /// The median sample interval (s) is not positive, finite and under 0.1 s.
     #[error("the recording's sample interval is not usable ({0} s)")]
     BadInterval(f64),
+    /// Index of a sample with a NaN or infinite value.
     #[error("sample {0} holds a value that is not finite")]
     NotFinite(usize),
+    /// The named joint moved too little for its three parameters to be told apart.
     #[error("joint `{0}` did not move enough to tell its parameters apart")]
     NotExcited(String),
 }

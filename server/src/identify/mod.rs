@@ -41,6 +41,9 @@ pub struct RecordOptions {
 }
 
 impl RecordOptions {
+    /// Options tracking with `gains` and stopping above `max_speed_radps` (rad/s): a 3 s approach,
+    /// 1 s settle, a stop at 80 % of any effort limit, no real-time pacing, a 60 s wait for a
+    /// supervisor.
     pub fn new(gains: Vec<Gains>, max_speed_radps: f64) -> RecordOptions {
         RecordOptions {
             approach_s: 3.0,

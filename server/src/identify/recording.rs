@@ -23,6 +23,7 @@ struct Line {
     imu_accelerometer_mps2: [f64; 3],
 }
 
+/// Writes `samples` to `path` as JSON lines, one sample a line (the file is created or replaced).
 pub fn save(path: &Path, samples: &[RobotState]) -> Result<()> {
     let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
     let mut out = std::io::BufWriter::new(file);

@@ -55,6 +55,7 @@ impl JointDynamics {
 pub struct JointModel {
     /// The set's name (`project`, `menagerie`, `unitree_mujoco`, or a file's path).
     pub name: String,
+    /// Each joint's armature, damping and friction, in motor order.
     pub joints: Vec<JointDynamics>,
 }
 

@@ -24,6 +24,7 @@ pub const STANDARD_GRAVITY_MPS2: f64 = 9.81;
 /// A rigid body's mass properties, expressed in the body frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Inertia {
+    /// Mass, kg.
     pub mass_kg: f64,
     /// Centre of mass in the body frame, m.
     pub com_m: Vector3<f64>,
@@ -32,6 +33,7 @@ pub struct Inertia {
 }
 
 impl Inertia {
+    /// A massless body: zero mass, centre of mass at the origin, zero rotational inertia.
     pub fn zero() -> Self {
         Self { mass_kg: 0.0, com_m: Vector3::zeros(), rotational_kgm2: Matrix3::zeros() }
     }
@@ -62,32 +64,44 @@ impl Inertia {
 pub struct Shape {
     /// Pose of the shape in the body frame (the body frame is the joint frame of the URDF link).
     pub origin: Isometry3<f64>,
+    /// The shape itself, in its own frame.
     pub geometry: Geometry,
     /// RGBA in 0..1, from the URDF material where it has one.
     pub rgba: Option<[f64; 4]>,
 }
 
+/// A shape's geometry in its local frame, as URDF describes it; lengths in m.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Geometry {
+    /// A box centred on its frame's origin.
     Box {
+        /// Full side lengths along the local x, y and z axes, m.
         size_m: Vector3<f64>,
     },
     /// A cylinder along its local z axis, as URDF defines it.
     Cylinder {
+        /// Radius, m.
         radius_m: f64,
+        /// Length along the local z axis, m.
         length_m: f64,
     },
     /// A capsule along its local z axis; `length_m` is between the two sphere centres.
     Capsule {
+        /// Radius of the two hemispheres and the cylinder between them, m.
         radius_m: f64,
+        /// Distance between the two sphere centres, m.
         length_m: f64,
     },
+    /// A sphere centred on its frame's origin.
     Sphere {
+        /// Radius, m.
         radius_m: f64,
     },
     /// A mesh file (path as resolved by the loader) with a per-axis scale.
     Mesh {
+        /// The mesh file's path (relative URDF names resolved against the URDF's folder).
         path: String,
+        /// Scale factors along the mesh's x, y and z axes (1 where the URDF gives none).
         scale: Vector3<f64>,
     },
 }
@@ -95,13 +109,18 @@ pub enum Geometry {
 /// Range and actuator limits of a revolute joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointLimits {
+    /// Lower position limit, rad (-inf for a continuous joint).
     pub lower_rad: f64,
+    /// Upper position limit, rad (+inf for a continuous joint).
     pub upper_rad: f64,
+    /// Largest torque the actuator gives, N m.
     pub effort_nm: f64,
+    /// Largest joint speed, rad/s.
     pub velocity_radps: f64,
 }
 
 impl JointLimits {
+    /// `q_rad` clamped into `[lower_rad, upper_rad]`.
     pub fn clamp(&self, q_rad: f64) -> f64 {
         q_rad.clamp(self.lower_rad, self.upper_rad)
     }
@@ -110,12 +129,16 @@ impl JointLimits {
 /// A revolute joint; it moves body `index + 1`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Joint {
+    /// The URDF joint name (the paper's aliases mapped onto Unitree's names).
     pub name: String,
     /// Unit rotation axis in the child body's frame (which is also the joint frame).
     pub axis: Unit<Vector3<f64>>,
+    /// Position, torque and speed limits from the URDF.
     pub limits: JointLimits,
 }
 
+/// A rigid body of the tree: one URDF link that a revolute joint (or the floating base) moves, with
+/// the fixed links below it lumped in.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Body {
     /// The URDF link name.
@@ -126,14 +149,18 @@ pub struct Body {
     pub placement_in_parent: Isometry3<f64>,
     /// Including every fixed link lumped into this body.
     pub inertia: Inertia,
+    /// Shapes drawn for this body (URDF `<visual>`), in the body frame.
     pub visuals: Vec<Shape>,
+    /// Contact shapes (URDF `<collision>`), in the body frame.
     pub collisions: Vec<Shape>,
 }
 
 /// A named frame fixed to a body: every URDF link is one (bodies at identity placement).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
+    /// The URDF link name.
     pub name: String,
+    /// Index of the body the frame is fixed to.
     pub body: usize,
     /// Pose of the frame in its body's frame.
     pub placement: Isometry3<f64>,
@@ -142,9 +169,13 @@ pub struct Frame {
 /// The immutable robot description.
 #[derive(Clone, Debug)]
 pub struct RobotModel {
+    /// The URDF robot name.
     pub name: String,
+    /// The rigid bodies, parents first; body 0 is the floating base.
     pub bodies: Vec<Body>,
+    /// The revolute joints in motor order; joint `i` moves body `i + 1`.
     pub joints: Vec<Joint>,
+    /// Every named frame: one per URDF link, plus those completed from the project's model.
     pub frames: Vec<Frame>,
     /// For each body, the indices of its child bodies.
     pub children: Vec<Vec<usize>>,
@@ -167,11 +198,13 @@ impl RobotModel {
         self.joints.iter().position(|j| j.name == name)
     }
 
+    /// Index of the body (URDF link) named `name`, accepting the paper's aliases.
     pub fn body_index(&self, name: &str) -> Option<usize> {
         let name = urdf::canonical_name(name);
         self.bodies.iter().position(|b| b.name == name)
     }
 
+    /// Index of the frame named `name`, accepting the paper's aliases.
     pub fn frame_index(&self, name: &str) -> Option<usize> {
         let name = urdf::canonical_name(name);
         self.frames.iter().position(|f| f.name == name)
@@ -192,6 +225,7 @@ impl RobotModel {
         body.checked_sub(1)
     }
 
+    /// Mass of the whole robot, kg.
     pub fn total_mass_kg(&self) -> f64 {
         self.bodies.iter().map(|b| b.inertia.mass_kg).sum()
     }
@@ -220,35 +254,57 @@ impl RobotModel {
         false
     }
 
+    /// Each joint's lower position limit, rad, in joint order.
     pub fn lower_limits(&self) -> Vec<f64> {
         self.joints.iter().map(|j| j.limits.lower_rad).collect()
     }
 
+    /// Each joint's upper position limit, rad, in joint order.
     pub fn upper_limits(&self) -> Vec<f64> {
         self.joints.iter().map(|j| j.limits.upper_rad).collect()
     }
 }
 
+/// Why a robot model or its joint tables could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
+    /// The URDF is not valid XML or not valid URDF; the parser's message.
     #[error("URDF could not be parsed: {0}")]
     Parse(String),
+    /// No link is free of a parent joint, so there is no floating base.
     #[error("URDF has no root link (every link is some joint's child)")]
     NoRoot,
+    /// More than one link has no parent joint; their names.
     #[error("URDF has several root links: {0:?}")]
     SeveralRoots(Vec<String>),
+    /// A joint of a type other than revolute, continuous or fixed.
     #[error(
         "joint `{joint}` has type `{kind}`, which the model does not support (revolute, continuous and fixed only)"
     )]
-    UnsupportedJoint { joint: String, kind: String },
+    UnsupportedJoint {
+        /// The joint's name.
+        joint: String,
+        /// Its URDF type (`prismatic`, `floating`, ...).
+        kind: String,
+    },
+    /// A joint whose parent or child link does not exist; the joint's name.
     #[error("joint `{0}` names a link that does not exist")]
     DanglingJoint(String),
+    /// No frame of that name in the model.
     #[error("the model has no frame `{0}`")]
     MissingFrame(String),
+    /// No joint of that name in the model.
     #[error("the model has no joint `{0}`")]
     MissingJoint(String),
+    /// The joint tables do not parse or do not match the model; what is wrong.
     #[error("joint tables: {0}")]
     Tables(String),
+    /// A file could not be read.
     #[error("reading `{path}`: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file's path.
+        path: String,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
 }

@@ -8,13 +8,16 @@ use serde::Deserialize;
 
 use super::{ModelError, RobotModel, urdf::canonical_name};
 
+/// The built-in H12 joint tables (`assets/h12.toml`), embedded as TOML text.
 pub const H12_TABLES: &str = include_str!("../../../assets/h12.toml");
 
 /// PD gains of one joint: kp in N m/rad, kd in N m s/rad.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(from = "[f64; 2]")]
 pub struct Gains {
+    /// Proportional (stiffness) gain, N m/rad.
     pub kp: f64,
+    /// Derivative (damping) gain, N m s/rad.
     pub kd: f64,
 }
 
@@ -24,8 +27,10 @@ impl From<[f64; 2]> for Gains {
     }
 }
 
+/// One actuated joint's row of the tables, in motor order.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct JointEntry {
+    /// Unitree's joint name (as in the URDF).
     pub name: String,
     /// The paper's name for the joint, where it differs.
     #[serde(default)]
@@ -41,17 +46,26 @@ pub struct JointEntry {
 /// Index lists into the motor order.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct Groups {
+    /// The joints the policy's actions drive (the 12 leg joints).
     pub action: Vec<usize>,
+    /// The paper's upper-body vector q_ub: torso and both arms (motors 12 to 26).
     pub upper_body: Vec<usize>,
+    /// The left arm's 7 joints, shoulder to wrist.
     pub left_arm: Vec<usize>,
+    /// The right arm's 7 joints, shoulder to wrist.
     pub right_arm: Vec<usize>,
 }
 
+/// The names of the model frames the project works with.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct FrameNames {
+    /// The IMU's frame (`imu_link`).
     pub imu: String,
+    /// The torso's frame, root of both arm chains (`torso_link`).
     pub torso: String,
+    /// The left hand point, where the left hand force acts (`left_hand_point`).
     pub left_hand: String,
+    /// The right hand point, where the right hand force acts (`right_hand_point`).
     pub right_hand: String,
 }
 
@@ -62,15 +76,22 @@ pub struct Preset {
     pub id: String,
     /// The paper's name (`forward_extended`, ...).
     pub name: String,
+    /// The upper-body angles, rad, in the order of `groups.upper_body`.
     pub q_ub: Vec<f64>,
 }
 
+/// The H12's joint tables: per joint defaults and gains, index groups, frame names and upper-body
+/// presets.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct JointTables {
+    /// Every actuated joint, in motor order (`[[joint]]` in the TOML).
     #[serde(rename = "joint")]
     pub joints: Vec<JointEntry>,
+    /// Index lists into the motor order.
     pub groups: Groups,
+    /// Names of the frames the project uses.
     pub frames: FrameNames,
+    /// The upper-body presets (`[[preset]]` in the TOML).
     #[serde(rename = "preset")]
     pub presets: Vec<Preset>,
 }
@@ -78,7 +99,9 @@ pub struct JointTables {
 /// Which set of gains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GainSet {
+    /// The paper's training gains ([`JointEntry::train`]).
     Training,
+    /// The gains Unitree's deployment example sends to the real robot ([`JointEntry::real`]).
     RealRobot,
 }
 
@@ -153,10 +176,12 @@ impl JointTables {
         Ok(())
     }
 
+    /// Number of joints (27 for the H12).
     pub fn len(&self) -> usize {
         self.joints.len()
     }
 
+    /// True when the tables list no joints.
     pub fn is_empty(&self) -> bool {
         self.joints.is_empty()
     }
@@ -167,10 +192,12 @@ impl JointTables {
         self.joints.iter().position(|j| canonical_name(&j.name) == name)
     }
 
+    /// The default pose q0 in motor order, rad.
     pub fn default_pose(&self) -> Vec<f64> {
         self.joints.iter().map(|j| j.default).collect()
     }
 
+    /// Each joint's gains of the chosen set, in motor order.
     pub fn gains(&self, set: GainSet) -> Vec<Gains> {
         self.joints
             .iter()

@@ -59,6 +59,8 @@ pub fn from_urdf_str(xml: &str, options: &LoadOptions) -> Result<RobotModel, Mod
     Ok(model)
 }
 
+/// Reads a URDF file and loads it as [`from_urdf_str`] does; relative mesh names resolve against
+/// the file's folder unless `options.base_dir` says otherwise.
 pub fn from_urdf_file(path: &Path, options: &LoadOptions) -> Result<RobotModel, ModelError> {
     let xml =
         std::fs::read_to_string(path).map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;

@@ -9,6 +9,7 @@ pub use super::onnx_writer::HistoryOrder;
 /// The bundle format this runtime reads.
 pub const FORMAT: &str = "fame-policy-bundle/1";
 
+/// Which of the paper's recipes trained the policy (SPEC 2), or none of them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
@@ -24,6 +25,7 @@ pub enum Variant {
 }
 
 impl Variant {
+    /// The variant's name in the manifest and reports (`base`, `base_curr`, `fame`, `custom`).
     pub fn label(&self) -> &'static str {
         match self {
             Variant::Base => "base",
@@ -60,6 +62,7 @@ impl Term {
         serde_json::to_value(self).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
     }
 
+    /// Numbers the term adds to o_t, given the robot's `joints` and the policy's `actions`.
     pub fn size(&self, joints: usize, actions: usize) -> usize {
         match self {
             Term::Command | Term::AngularVelocity | Term::ProjectedGravity => 3,
@@ -75,7 +78,9 @@ impl Term {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Scale {
+    /// The same factor for every entry.
     Uniform(f64),
+    /// One factor per entry, in the term's (or the action's) order.
     PerEntry(Vec<f64>),
 }
 
@@ -118,8 +123,10 @@ impl Scale {
     }
 }
 
+/// One entry of the observation's term list: the term and its scale.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TermSpec {
+    /// Which quantity.
     pub term: Term,
     /// Multiplies the term (the paper: angular velocity 0.5, joint velocity 0.05, others 1); a
     /// list scales entry by entry.
@@ -157,11 +164,14 @@ pub enum ImuSource {
 /// How the joints are driven while the policy runs.
 pub const JOINT_DRIVES: [&str; 1] = ["explicit_pd"];
 
+/// How the actor's observation is laid out: the terms of o_t, the history and its order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ObservationSpec {
+    /// The terms of o_t, in the order they are concatenated.
     pub terms: Vec<TermSpec>,
     /// Steps of history the actor sees (H_a).
     pub history_length: usize,
+    /// Whether the newest step comes first or last in the flattened history.
     pub history_order: HistoryOrder,
     /// Whether each history step carries the latent z after o_t ([o_t, z_t], FAME).
     #[serde(default)]
@@ -177,6 +187,7 @@ pub struct ObservationSpec {
     pub clip: Option<f64>,
 }
 
+/// What the actor's output means: the joints it drives, its scale and clipping.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ActionSpec {
     /// The joints the action drives, by name, in the action's order.
@@ -206,15 +217,21 @@ pub enum ForceFrame {
     Torso,
 }
 
+/// The upper-body context encoder (FAME): its graph, its input and output names and how its forces
+/// are given.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EncoderSpec {
+    /// ONNX file name, relative to the bundle's folder.
     pub file: String,
     /// Input name; the input is [q_ub (15, torso then left then right arm), F_L (3), F_R (3)].
     pub input: String,
+    /// Output name: the latent z.
     pub output: String,
+    /// Numbers in the latent z (8 in the paper).
     pub latent_size: usize,
     /// How many latents the actor sees (H_z); with `latent_in_step` this equals the history length.
     pub latent_history: usize,
+    /// The frame the hand forces are expressed in before the encoder.
     pub force_frame: ForceFrame,
     /// Multiplies the forces (N) before the encoder.
     #[serde(default = "one")]
@@ -231,41 +248,69 @@ pub struct EncoderSpec {
 #[serde(untagged)]
 pub enum ActorSpec {
     /// `input` is the flattened history; outputs the actions and Î (estimated velocity + latent).
-    OneGraph { graph: String, input: String, actions_output: String, him_output: Option<String> },
+    OneGraph {
+        /// ONNX file name, relative to the bundle's folder.
+        graph: String,
+        /// Input name.
+        input: String,
+        /// Name of the actions output.
+        actions_output: String,
+        /// Name of the Î output, if the graph exposes it.
+        him_output: Option<String>,
+    },
     /// The estimator maps the history to Î; the policy maps [newest step, Î] to the actions.
     TwoGraphs {
+        /// The HIM estimator's ONNX file name, relative to the bundle's folder.
         estimator: String,
+        /// The estimator's input name (the flattened history).
         estimator_input: String,
+        /// The estimator's output name (Î).
         estimator_output: String,
+        /// The policy's ONNX file name, relative to the bundle's folder.
         policy: String,
+        /// The policy's input name ([newest step, Î]).
         policy_input: String,
+        /// The policy's output name (the actions).
         policy_output: String,
     },
 }
 
+/// A policy bundle's manifest (`manifest.json`): the robot it was trained for, how its observation
+/// and actions are laid out, and its graphs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
+    /// The bundle format, [`FORMAT`] for this runtime.
     pub format: String,
+    /// The policy's name.
     pub name: String,
+    /// The recipe that trained it.
     pub variant: Variant,
+    /// The rate the policy runs at, Hz: one of [`CONTROL_RATES_HZ`] (50 when absent).
     #[serde(default = "fifty")]
     pub control_rate_hz: f64,
     /// All joints, motor order: the order of `default_pose_rad`, `kp`, `kd`, and of the
     /// joint-position and joint-velocity terms.
     pub joints: Vec<String>,
+    /// The default pose q0 per joint, rad: the action's and the joint-position term's origin.
     pub default_pose_rad: Vec<f64>,
     /// Gains of every joint, those the policy does not drive included: sent with every command.
     pub kp: Vec<f64>,
+    /// Derivative (damping) gain of every joint, N m s/rad (`kp` is in N m/rad); sent with every
+    /// command, as `kp` is.
     pub kd: Vec<f64>,
     /// How the gains act: `explicit_pd` (the motor's PD on the measured state, as the H1_2's
     /// motor drivers and this simulator do). Stiff implicit position drives (Isaac Gym's DOF
     /// drives) are refused with what to do instead.
     #[serde(default = "explicit_pd")]
     pub joint_drive: String,
+    /// What the actor's output drives.
     pub action: ActionSpec,
+    /// The actor's observation.
     pub observation: ObservationSpec,
+    /// The upper-body context encoder, if the policy has one (FAME does).
     #[serde(default)]
     pub encoder: Option<EncoderSpec>,
+    /// The actor's graph or graphs.
     pub actor: ActorSpec,
     /// Free-form: where it was trained, env-steps, wall time, ...
     #[serde(default)]

@@ -16,18 +16,40 @@ pub use runtime::OnnxNet;
 
 use crate::model::{JointTables, urdf::canonical_name};
 
+/// Why a policy bundle could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum BundleError {
+    /// A file the bundle needs is not there; its path.
     #[error("policy bundle: `{0}` is missing")]
     MissingFile(String),
+    /// A file exists but could not be read.
     #[error("policy bundle: cannot read `{path}`: {what}")]
-    Read { path: String, what: String },
+    Read {
+        /// The file's path.
+        path: String,
+        /// The operating system's error.
+        what: String,
+    },
+    /// `manifest.json` does not parse or is inconsistent.
     #[error("policy bundle manifest `{path}`: {what}")]
-    Manifest { path: String, what: String },
+    Manifest {
+        /// The manifest's path.
+        path: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// An ONNX graph does not load or does not match the manifest.
     #[error("policy bundle graph `{path}` {what}")]
-    Graph { path: String, what: String },
+    Graph {
+        /// The graph's path.
+        path: String,
+        /// What is wrong with it.
+        what: String,
+    },
+    /// The manifest's joints are not the H12's, in motor order; what differs.
     #[error("policy bundle does not fit the robot: {0}")]
     Robot(String),
+    /// Inference failed while the policy ran (a wrong input size, or tract's error).
     #[error("policy inference failed: {0}")]
     Runtime(String),
 }
@@ -37,11 +59,16 @@ pub enum BundleError {
 pub enum Actor {
     /// outputs: actions, and Î when the graph has it.
     OneGraph {
+        /// The network: history in, actions (and Î) out.
         net: Box<OnnxNet>,
+        /// Whether the graph outputs Î besides the actions.
         has_him: bool,
     },
+    /// The HIM estimator and the policy as two graphs.
     TwoGraphs {
+        /// The HIM estimator: history in, Î out.
         estimator: Box<OnnxNet>,
+        /// The policy: [newest step, Î] in, actions out.
         policy: Box<OnnxNet>,
     },
 }
@@ -49,9 +76,13 @@ pub enum Actor {
 /// A loaded bundle, ready to run.
 #[derive(Clone, Debug)]
 pub struct PolicyBundle {
+    /// The bundle's folder.
     pub dir: PathBuf,
+    /// The validated manifest.
     pub manifest: Manifest,
+    /// The upper-body context encoder, where the manifest has one.
     pub encoder: Option<OnnxNet>,
+    /// The actor's network or networks.
     pub actor: Actor,
     /// Motor index of each action entry.
     pub action_motors: Vec<usize>,
@@ -63,6 +94,19 @@ pub const HIM_SIZE: usize = 35;
 impl PolicyBundle {
     /// Loads `dir/manifest.json` and its graphs; checks them against each other and against the
     /// H12's joint tables. Every failure is a [`BundleError`] that says what is wrong.
+    ///
+    /// ```rust
+    /// use std::path::Path;
+    ///
+    /// use fame::policy::{PolicyBundle, Variant};
+    ///
+    /// let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/policies/fame"));
+    /// let bundle = PolicyBundle::load(dir)?;
+    /// assert_eq!(bundle.manifest.variant, Variant::Fame);
+    /// // FAME's actor sees the upper-body context through its encoder.
+    /// assert!(bundle.encoder.is_some());
+    /// # Ok::<(), fame::policy::BundleError>(())
+    /// ```
     pub fn load(dir: &Path) -> Result<PolicyBundle, BundleError> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path).map_err(|e| {
@@ -165,8 +209,11 @@ pub fn write_bundle(dir: &Path, manifest: &Manifest, graphs: &[(&str, Vec<u8>)])
 
 /// The paper's networks with random weights (fixtures, and the initial state of training).
 pub struct PaperNetworks {
+    /// The upper-body context encoder (FAME only).
     pub encoder: Option<onnx_writer::Mlp>,
+    /// The HIM estimator: history to Î.
     pub estimator: onnx_writer::Mlp,
+    /// The policy head: [newest step, Î] to the actions.
     pub head: onnx_writer::Mlp,
 }
 

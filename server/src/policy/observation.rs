@@ -12,16 +12,22 @@ use super::manifest::{HistoryOrder, HistoryStart, Manifest, Term};
 pub struct ObservationInput<'a> {
     /// Velocity command (vx, vy, yaw rate); zero for standing.
     pub command: [f64; 3],
+    /// Commanded base height h_cmd, m.
     pub base_height_command_m: f64,
     /// Torso IMU angular velocity, IMU frame, rad/s.
     pub gyroscope_radps: Vector3<f64>,
     /// Unit gravity direction in the IMU frame.
     pub projected_gravity: Vector3<f64>,
+    /// Joint angles, motor order, rad.
     pub q_rad: &'a [f64],
+    /// Joint rates, motor order, rad/s.
     pub dq_radps: &'a [f64],
+    /// The policy's previous action (raw, as the actor output it).
     pub last_action: &'a [f32],
 }
 
+/// Builds the actor's input from the sensors as a manifest lays it out: o_t's terms scaled and
+/// clipped, the history of steps, and the latents (FAME).
 #[derive(Clone, Debug)]
 pub struct ObservationBuilder {
     /// Each term with its factor per entry.
@@ -48,18 +54,23 @@ pub struct History {
 }
 
 impl History {
+    /// An empty history of `length` steps in `order`; the first push fills every slot with that
+    /// step.
     pub fn new(length: usize, order: HistoryOrder) -> History {
         History::starting(length, order, HistoryStart::FirstStep)
     }
 
+    /// An empty history of `length` steps in `order`, started as `start` says on the first push.
     pub fn starting(length: usize, order: HistoryOrder, start: HistoryStart) -> History {
         History { length, order, start, steps: VecDeque::with_capacity(length + 1) }
     }
 
+    /// Forgets every step: the next push starts the history anew.
     pub fn clear(&mut self) {
         self.steps.clear();
     }
 
+    /// Adds `step` as the newest, dropping the oldest beyond `length`.
     pub fn push(&mut self, step: Vec<f32>) {
         if self.steps.is_empty() {
             let fill = match self.start {
@@ -87,6 +98,7 @@ impl History {
 }
 
 impl ObservationBuilder {
+    /// The builder for `manifest`'s observation, with empty histories.
     pub fn new(manifest: &Manifest) -> ObservationBuilder {
         let separate_latents = match (&manifest.encoder, manifest.observation.latent_in_step) {
             (Some(e), false) => e.latent_history,
@@ -151,7 +163,7 @@ impl ObservationBuilder {
         &self.flat
     }
 
-    /// The newest step as pushed ([o_t] or [o_t, z_t]).
+    /// The newest step as pushed (`[o_t]` or `[o_t, z_t]`).
     pub fn newest(&self) -> &[f32] {
         self.history.newest()
     }

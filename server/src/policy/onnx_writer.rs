@@ -15,16 +15,20 @@ pub const OPSET: i64 = 13;
 /// One `nn.Linear`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dense {
+    /// Input width.
     pub inputs: usize,
+    /// Output width.
     pub outputs: usize,
     /// Row-major `[outputs, inputs]`.
     pub weight: Vec<f32>,
+    /// Bias, `[outputs]`.
     pub bias: Vec<f32>,
 }
 
 /// A multilayer perceptron with ELU (alpha 1) after every layer but the last.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
+    /// The layers, input first.
     pub layers: Vec<Dense>,
 }
 
@@ -46,10 +50,12 @@ impl Mlp {
         Mlp { layers }
     }
 
+    /// Width of the first layer's input (0 without layers).
     pub fn input_size(&self) -> usize {
         self.layers.first().map_or(0, |l| l.inputs)
     }
 
+    /// Width of the last layer's output (0 without layers).
     pub fn output_size(&self) -> usize {
         self.layers.last().map_or(0, |l| l.outputs)
     }
@@ -74,6 +80,7 @@ impl Mlp {
     }
 }
 
+/// The ELU activation with alpha 1: `x` for positive `x`, `exp(x) - 1` otherwise.
 pub fn elu(x: f32) -> f32 {
     if x > 0.0 { x } else { x.exp_m1() }
 }
@@ -119,6 +126,7 @@ pub struct GraphBuilder {
 }
 
 impl GraphBuilder {
+    /// An empty graph.
     pub fn new() -> GraphBuilder {
         GraphBuilder::default()
     }
@@ -191,6 +199,8 @@ impl GraphBuilder {
         });
     }
 
+    /// Appends `mlp` as `Gemm` nodes (with `Elu` between layers) on the value `input`; returns the
+    /// output value's name.
     pub fn mlp(&mut self, input: &str, mlp: &Mlp) -> String {
         let mut h = input.to_string();
         for (k, layer) in mlp.layers.iter().enumerate() {
@@ -213,6 +223,7 @@ impl GraphBuilder {
         self.node("Slice", &[input, &starts, &ends, &axes], vec![])
     }
 
+    /// Concatenates `[1, n]` values along the columns; returns the result's name.
     pub fn concat(&mut self, inputs: &[&str]) -> String {
         self.node("Concat", inputs, vec![attribute_int("axis", 1)])
     }
@@ -269,7 +280,9 @@ pub fn mlp_graph(mlp: &Mlp, input_name: &str, output_name: &str, doc: &str) -> V
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum HistoryOrder {
+    /// The newest step first, the oldest last.
     NewestFirst,
+    /// The oldest step first, the newest last (legged_gym's order).
     NewestLast,
 }
 

@@ -12,7 +12,9 @@ pub struct OnnxNet {
     path: PathBuf,
     plan: Arc<TypedRunnableModel>,
     state: TypedSimpleState,
+    /// Numbers in the `[1, n]` input.
     pub input_size: usize,
+    /// Numbers in each `[1, m]` output, in the order asked for at load time.
     pub output_sizes: Vec<usize>,
 }
 

@@ -28,6 +28,8 @@ pub struct ImuReading {
 }
 
 impl ImuReading {
+    /// What the IMU of a robot at rest and level reads: identity orientation, no rotation, and
+    /// +9.81 m/s^2 up on the accelerometer.
     pub fn level() -> ImuReading {
         ImuReading {
             orientation: UnitQuaternion::identity(),
@@ -42,10 +44,15 @@ impl ImuReading {
 /// `tau = kp (q* - q) + kd (dq* - dq) + tau_ff`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct JointCommand {
+    /// Position targets q*, rad.
     pub q_target_rad: Vec<f64>,
+    /// Velocity targets q̇*, rad/s.
     pub dq_target_radps: Vec<f64>,
+    /// Stiffness gains, N m/rad.
     pub kp: Vec<f64>,
+    /// Damping gains, N m s/rad.
     pub kd: Vec<f64>,
+    /// Feed-forward torques, N m.
     pub tau_ff_nm: Vec<f64>,
 }
 
@@ -84,6 +91,7 @@ impl JointCommand {
         JointCommand { kd: vec![kd; q.len()], ..JointCommand::zero_torque(q) }
     }
 
+    /// True when every target, gain and torque is finite (no NaN or infinity reaches the motors).
     pub fn is_finite(&self) -> bool {
         self.q_target_rad
             .iter()
@@ -103,10 +111,13 @@ impl JointCommand {
 pub struct RobotState {
     /// The backend's clock: simulated time, or the robot's tick (ms) since it started, s.
     pub time_s: f64,
+    /// Joint angles q, rad.
     pub q_rad: Vec<f64>,
+    /// Joint rates q̇, rad/s.
     pub dq_radps: Vec<f64>,
     /// The measured joint torques (on a real H1_2 the motors' `tau_est`), N m.
     pub tau_measured_nm: Vec<f64>,
+    /// The torso IMU.
     pub imu: ImuReading,
 }
 
@@ -129,9 +140,13 @@ impl RobotState {
 pub struct GroundTruth {
     /// World pose of every model body, model order.
     pub body_poses: Vec<Isometry3<f64>>,
+    /// The pelvis origin's linear velocity, world frame, m/s.
     pub base_linvel_world_mps: Vector3<f64>,
+    /// The forces acting at the left and right hand points, world frame, N.
     pub hand_forces_world_n: [Vector3<f64>; 2],
+    /// Where the left and right hand points are, world frame, m.
     pub hand_points_world_m: [Vector3<f64>; 2],
+    /// The ground's total contact force on the left and right foot, world frame, N.
     pub foot_forces_world_n: [Vector3<f64>; 2],
     /// Each foot's centre of pressure, where it touches the ground, world frame, m.
     pub foot_cops_world_m: [Option<Vector3<f64>>; 2],
@@ -145,7 +160,9 @@ pub struct GroundTruth {
 pub struct RobotView {
     /// World pose of every model body, model order.
     pub bodies: Vec<Isometry3<f64>>,
+    /// Where the left and right hand points are, world frame, m.
     pub hand_points_world_m: [Vector3<f64>; 2],
+    /// The simulator's ground truth; `None` on a real robot.
     pub truth: Option<GroundTruth>,
 }
 
@@ -162,6 +179,30 @@ impl RobotView {
 
 /// A robot the control loop drives: a control period is `state` → the controller → `command` →
 /// `advance` (see [`crate::closed_loop::control_period`]).
+///
+/// One period on the simulator through this trait alone (a real robot's
+/// [`crate::unitree::DdsRobot`] is driven the same way):
+///
+/// ```rust
+/// use fame::robot::{JointCommand, Robot};
+///
+/// // Any backend: read the state, command the motors, move one control period on.
+/// fn one_period(robot: &mut dyn Robot, command: &JointCommand) -> (f64, usize) {
+///     let before = robot.state();
+///     robot.command(command);
+///     let mut samples = 0;
+///     robot.advance(&mut |_sample, _dt_s| samples += 1);
+///     (robot.state().time_s - before.time_s, samples)
+/// }
+///
+/// let mut sim = fame::sim::Physics::Rapier.open(fame::sim::SimConfig::default())?;
+/// let command = JointCommand::default_pose(fame::model::JointTables::h12());
+/// let (elapsed_s, samples) = one_period(sim.as_mut(), &command);
+/// // 50 Hz control: 0.02 s, one sensor sample per 5 ms physics step.
+/// assert!((elapsed_s - 0.02).abs() < 1e-9);
+/// assert_eq!(samples, fame::sim::DECIMATION);
+/// # Ok::<(), fame::sim::EngineError>(())
+/// ```
 pub trait Robot: Send {
     /// `"simulation"` or the real robot's interface, for the UI.
     fn kind(&self) -> &'static str;
@@ -213,6 +254,7 @@ pub struct SafetyStatus {
     pub detail: String,
     /// Valid states received, and those dropped for a bad CRC.
     pub states: u64,
+    /// State messages dropped for a bad CRC.
     pub crc_errors: u64,
     /// Time since the last valid state, ms (none before the first).
     pub state_age_ms: Option<f64>,
@@ -220,7 +262,9 @@ pub struct SafetyStatus {
 
 /// A robot whose motors a safety supervisor guards.
 pub trait Supervised {
+    /// Asks the supervisor for `request`; the error says why it was refused.
     fn request(&mut self, request: OperatorRequest) -> Result<(), String>;
+    /// The supervisor's state now.
     fn status(&self) -> SafetyStatus;
 }
 
@@ -236,6 +280,8 @@ pub trait SimulatedRobot {
     fn push(&mut self, delta_mps: Vector3<f64>);
     /// Stands the robot at rest with joint angles `q`, soles on the ground.
     fn reset_standing(&mut self, q: &[f64]);
+    /// The ground truth now ([`GroundTruth`]): body poses, base velocity, hand and foot forces,
+    /// and why the robot has fallen if it has.
     fn truth(&mut self) -> GroundTruth;
 }
 

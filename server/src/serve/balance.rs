@@ -9,6 +9,8 @@ use serde::Serialize;
 use crate::model::{RobotModel, STANDARD_GRAVITY_MPS2};
 use crate::robot::RobotView;
 
+/// The balance quantities of one state frame, on the ground plane unless said otherwise (world
+/// frame, m).
 #[derive(Clone, Debug, Serialize)]
 pub struct BalanceFrame {
     /// The whole-body centre of mass, world frame, m.

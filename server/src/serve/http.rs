@@ -17,13 +17,18 @@ use super::protocol::{self, MAX_CLIENT_MESSAGE_BYTES};
 use super::robot_thread::{Claim, Envelope, RobotHandle};
 use super::session::limits;
 
+/// What every HTTP handler and WebSocket connection shares.
 #[derive(Clone)]
 pub struct AppState {
+    /// The robot thread's handle: commands in, frames and events out.
     pub robot: RobotHandle,
     /// The `hello` message: model, joints, presets, controllers, limits.
     pub hello: Arc<str>,
+    /// Unitree's mesh folder served under `/meshes/` (none: `--meshes` not given).
     pub mesh_dir: Option<PathBuf>,
+    /// Folder of the record button's `.rrd` files, served under `/recordings/`.
     pub recordings_dir: PathBuf,
+    /// The control token and the host names requests may use.
     pub access: Arc<Access>,
     /// Viewers connected now.
     pub viewers: Arc<std::sync::atomic::AtomicUsize>,
@@ -125,6 +130,8 @@ async fn check_host(
     next.run(request).await
 }
 
+/// The server's routes (`/ws`, `/api/hello`, `/api/stats`, `/meshes/`, `/recordings/`, the embedded
+/// UI), behind the `Host` check.
 pub fn router(state: AppState) -> Router {
     Router::new()
         .route("/ws", get(websocket))

@@ -30,11 +30,14 @@ use serde_json::json;
 use crate::model::{Geometry, JointTables, RobotModel, urdf};
 use session::{Session, SessionOptions, limits};
 
+/// How `fame serve` was asked to run.
 #[derive(Clone, Debug)]
 pub struct ServeOptions {
+    /// Address to bind (port 0: any free port).
     pub addr: SocketAddr,
     /// Unitree's STL folder: the browser draws the links with those meshes.
     pub meshes: Option<PathBuf>,
+    /// Folder of policy bundles offered as controllers.
     pub policies: PathBuf,
     /// The simulated robot, or a real one over DDS.
     pub robot: crate::backends::RobotChoice,
@@ -42,6 +45,7 @@ pub struct ServeOptions {
     pub bundles: Vec<String>,
     /// The controller at start; default: [`default_controller`].
     pub controller: Option<String>,
+    /// Seed of the simulator's own draws (sensor noise, joint injection).
     pub seed: u64,
     /// Live Rerun logging (off when none).
     pub rerun: Option<crate::rerun_log::RerunTarget>,
@@ -67,7 +71,7 @@ impl ServeOptions {
             meshes: None,
             policies,
             bundles: Vec::new(),
-            robot: crate::backends::RobotChoice::Simulated,
+            robot: crate::backends::RobotChoice::Simulated(crate::sim::Physics::Rapier),
             recording_cap: (session::limits::RECORDING_S, session::limits::RECORDING_BYTES),
             controller: None,
             seed: 1,
@@ -95,11 +99,15 @@ pub const LOOPBACK_TOKEN: &str = "loopback-test-token";
 
 /// A running server (for tests and benchmarks; `fame serve` waits on it forever).
 pub struct Server {
+    /// The address bound.
     pub addr: SocketAddr,
     /// The control token: `?token=` on the page and WebSocket URLs gives control.
     pub token: String,
+    /// The controller active at start.
     pub controller: String,
+    /// Every controller the session offers.
     pub controllers: Vec<String>,
+    /// Handle to the robot thread.
     pub robot: robot_thread::RobotHandle,
     /// Viewers connected now.
     pub viewers: std::sync::Arc<std::sync::atomic::AtomicUsize>,
@@ -199,7 +207,11 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         None => None,
     };
     session.set_logger(crate::rerun_log::RerunLogger::start(&model, live));
-    let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped);
+    let engine = match &options.robot {
+        crate::backends::RobotChoice::Simulated(physics) => physics.name(),
+        crate::backends::RobotChoice::Dds(_) => "dds",
+    };
+    let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped, engine);
     let (robot, _thread) = robot_thread::spawn(session);
     let state = http::AppState {
         robot: robot.clone(),
@@ -240,6 +252,7 @@ pub fn hello(
     controllers: &[String],
     active: &str,
     skipped_bundles: &[String],
+    engine: &str,
 ) -> String {
     let pose = |p: &nalgebra::Isometry3<f64>| {
         let (t, r) = (p.translation.vector, p.rotation);
@@ -288,6 +301,8 @@ pub fn hello(
     json!({
         "type": "hello",
         "robot": model.name,
+        // What moves the robot: the physics engine (`rapier`, `mujoco`) or `dds` (a real H1_2).
+        "engine": engine,
         "bodies": bodies,
         "joints": model.joints.iter().map(|j| &j.name).collect::<Vec<_>>(),
         "upper_body": upper_body,

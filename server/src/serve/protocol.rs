@@ -11,14 +11,18 @@ use serde::{Deserialize, Serialize};
 /// Largest client message accepted, bytes (the largest legitimate one, a 15-joint pose, is < 1 kB).
 pub const MAX_CLIENT_MESSAGE_BYTES: usize = 16 * 1024;
 
+/// One hand (`left` or `right` on the wire).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Hand {
+    /// The left hand.
     Left,
+    /// The right hand.
     Right,
 }
 
 impl Hand {
+    /// The hand's index in per-hand arrays: 0 for the left, 1 for the right.
     pub fn index(self) -> usize {
         match self {
             Hand::Left => 0,
@@ -27,11 +31,15 @@ impl Hand {
     }
 }
 
+/// Which hands a load or a probe acts on (`left`, `right` or `both` on the wire).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Hands {
+    /// The left hand only.
     Left,
+    /// The right hand only.
     Right,
+    /// Both hands.
     Both,
 }
 
@@ -42,83 +50,111 @@ pub enum Hands {
 pub enum ClientMessage {
     /// Move a hand point to a world position (server-side IK on that arm).
     HandTarget {
+        /// Which hand.
         hand: Hand,
+        /// Target position of the hand point, world frame, m.
         position: [f64; 3],
     },
     /// Set one upper-body joint's target by name.
     Joint {
+        /// Name of the upper-body joint (as in the URDF).
         name: String,
+        /// Joint target, rad (clamped to the joint's limits).
         value: f64,
     },
     /// Set all 15 upper-body targets (torso, left arm, right arm).
     UpperBody {
+        /// The 15 upper-body targets, rad.
         q: Vec<f64>,
     },
     /// Upper-body targets from a preset: `nominal`, `C1`..`C5`.
     Preset {
+        /// The preset's name.
         name: String,
     },
     /// A constant world-frame force on one hand point.
     Force {
+        /// Which hand.
         hand: Hand,
+        /// The force, world frame, N (clamped in magnitude).
         force: [f64; 3],
     },
     /// "Hold m kg": a downward force m g on one or both hands (the paper's RE1/RE2).
     Load {
+        /// Which hands hold the mass.
         hands: Hands,
+        /// The mass, kg (clamped to 0 and the session's limit).
         mass_kg: f64,
     },
     /// Forces drawn as the paper's evaluation draws them (uniform per axis, both hands).
     RandomForces {},
+    /// Remove both hands' forces.
     ClearForces {},
     /// A shove: an instantaneous change of the pelvis velocity, m/s.
     Push {
+        /// Change of the pelvis's linear velocity, world frame, m/s (clamped in magnitude).
         velocity: [f64; 3],
     },
+    /// Make the named controller the active one (blended switch).
     Controller {
+        /// The controller's name (built-in or bundle).
         name: String,
     },
     /// h_cmd, m.
     BaseHeight {
+        /// Commanded base height h_cmd, m (clamped to the session's range).
         value: f64,
     },
+    /// Stop the simulated time (simulation only).
     Pause {},
+    /// Run on after a pause; pending steps are dropped.
     Resume {},
     /// Advance this many control ticks (20 ms each) while paused; default 1.
     Step {
+        /// Ticks to advance (default 1, clamped to the session's limit).
         ticks: Option<u32>,
     },
     /// Simulated time per wall time, 0.25-4.
     Speed {
+        /// Simulated seconds per wall second (clamped to 0.25-4).
         value: f64,
     },
     /// Restart from a standing pose (a preset, default the current targets' preset or nominal).
     /// Hand forces stay unless `clear_forces`.
     Reset {
+        /// Preset to stand up in (default: the current upper-body targets).
         preset: Option<String>,
+        /// Also remove both hands' forces (default: false).
         clear_forces: Option<bool>,
     },
     /// Feed the encoder the true hand forces instead of the estimate.
     OracleForces {
+        /// Whether the encoder gets the true forces (enabling: simulation only).
         enabled: bool,
     },
     /// Which hand-force estimator feeds the controllers (`quasi_static`, `dynamic`).
     Estimator {
+        /// The estimator's name.
         name: String,
     },
     /// Start (true) or stop (false) writing this session to a Rerun `.rrd` file.
     Record {
+        /// Start (true) or stop (false) recording.
         enabled: bool,
     },
     /// The directional envelope of the current pose and controller, in the background.
     Probe {
+        /// Which hands the probe's force acts on (default: left).
         hands: Option<Hands>,
+        /// Force directions over the sphere (default 26).
         directions: Option<usize>,
+        /// Largest force magnitude tried, N (default 120, clamped to 5 and the session's limit).
         max_force: Option<f64>,
     },
     /// A real robot's safety supervisor: `start` hands the motors to the controller (from
     /// `hold`), `damp` is the e-stop (latched), `rearm` goes from damping to the soft move.
     Safety {
+        /// What to ask the supervisor for.
         action: SafetyAction,
     },
     /// Take the controlling seat from the viewer that holds it (handled by the connection, not
@@ -129,22 +165,29 @@ pub enum ClientMessage {
     /// After a fall, restart standing by itself 2 s later (simulation), the pose targets and
     /// hand forces kept.
     AutoReset {
+        /// Whether a fall is followed by an automatic reset (enabling: simulation only).
         enabled: bool,
     },
 }
 
+/// What the operator asks a real robot's safety supervisor for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SafetyAction {
+    /// Hand the motors from the hold to the controller.
     Start,
+    /// The e-stop: damp every motor (latched).
     Damp,
+    /// From damping, start the soft move back to the hold.
     Rearm,
 }
 
 /// A client message with the client's optional correlation id.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Request {
+    /// The client's correlation id, echoed in the reply (any JSON value).
     pub id: Option<serde_json::Value>,
+    /// The message itself.
     pub message: ClientMessage,
 }
 
@@ -247,6 +290,7 @@ pub fn ack_message(id: &Option<serde_json::Value>, ack: &Ack) -> String {
     serde_json::json!({ "type": "ack", "id": id, "seq": ack.seq, "warnings": ack.warnings }).to_string()
 }
 
+/// Serialises an `error` reply to `id` with `message`.
 pub fn error_message(id: &Option<serde_json::Value>, message: &str) -> String {
     serde_json::json!({ "type": "error", "id": id, "message": message }).to_string()
 }

@@ -19,7 +19,9 @@ pub const PERIOD: Duration = Duration::from_millis(20);
 
 /// A command with the channel its reply goes back on.
 pub struct Envelope {
+    /// The parsed client message.
     pub message: ClientMessage,
+    /// Where the [`Ack`] (or the error the client is told) goes.
     pub reply: oneshot::Sender<Result<Ack, String>>,
     /// The viewer that sent it: it must still hold the controlling seat when the command is
     /// applied (a take-over may have come in between).
@@ -29,13 +31,20 @@ pub struct Envelope {
 /// Loop timing kept for `/api/stats` and the load benchmark.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct TimingStats {
+    /// Loop periods run so far.
     pub periods: u64,
     /// Periods that started more than 5 ms late.
     pub late_periods: u64,
+    /// Median wall time between period starts, over the last 3000 periods, µs.
     pub period_p50_us: f64,
+    /// 99th percentile of the wall time between period starts (last 3000), µs.
     pub period_p99_us: f64,
+    /// Longest wall time between period starts (last 3000), µs.
     pub period_max_us: f64,
+    /// Median compute time of a period (advancing the session, building and serialising the frame),
+    /// over the last 3000, µs.
     pub compute_p50_us: f64,
+    /// 99th percentile of a period's compute time (last 3000), µs.
     pub compute_p99_us: f64,
 }
 
@@ -100,7 +109,10 @@ pub struct ControlSeat {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Claim {
     /// The viewer holds the seat (already, or took it free now: `taken_now`).
-    Holds { taken_now: bool },
+    Holds {
+        /// Whether this claim took the free seat (false: the viewer held it already).
+        taken_now: bool,
+    },
     /// Another viewer holds it.
     Other(u64),
 }
@@ -144,6 +156,7 @@ impl ControlSeat {
         held
     }
 
+    /// The viewer that holds the seat now, if any.
     pub fn holder(&self) -> Option<u64> {
         self.state.lock().expect("seat lock").0
     }
@@ -156,8 +169,11 @@ impl ControlSeat {
 /// What the network side holds to talk to the robot thread.
 #[derive(Clone)]
 pub struct RobotHandle {
+    /// Sends commands to the robot thread.
     pub commands: mpsc::Sender<Envelope>,
+    /// The latest serialised state frame (JSON).
     pub frames: watch::Receiver<Arc<str>>,
+    /// Serialised `event` messages for every viewer (probes, recordings, notices, seat changes).
     pub events: broadcast::Sender<Arc<str>>,
     stats: Arc<Mutex<Recent>>,
     /// The one controlling seat: which token-holding viewer drives now.
@@ -167,6 +183,7 @@ pub struct RobotHandle {
 }
 
 impl RobotHandle {
+    /// Percentiles of the loop's recent periods and compute times.
     pub fn timing(&self) -> TimingStats {
         // Copy under the lock (a few µs), sort outside it: the 50 Hz loop takes the same lock to
         // record every period and must not wait for the percentiles.

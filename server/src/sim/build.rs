@@ -158,7 +158,7 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
     let mut bodies = Vec::new();
     let mut foot_colliders = [Vec::new(), Vec::new()];
     let mut other_colliders = Vec::new();
-    let torso_body = model.body_index("torso_link").unwrap_or(0);
+    let torso_body = model.body_index(super::TORSO_BODY).unwrap_or(0);
     for (index, body) in model.bodies.iter().enumerate() {
         let builder =
             if index == 0 && config.fixed_base { RigidBodyBuilder::fixed() } else { RigidBodyBuilder::dynamic() };
@@ -193,10 +193,9 @@ pub fn build_world(model: &RobotModel, config: &SimConfig) -> (World, Links) {
                 handle,
                 &mut world.bodies,
             );
-            match body.name.as_str() {
-                "left_ankle_roll_link" => foot_colliders[0].push(c),
-                "right_ankle_roll_link" => foot_colliders[1].push(c),
-                _ => other_colliders.push(c),
+            match super::FOOT_BODIES.iter().position(|f| *f == body.name) {
+                Some(foot) => foot_colliders[foot].push(c),
+                None => other_colliders.push(c),
             }
         }
         bodies.push(handle);

@@ -1,8 +1,8 @@
 //! The seam between the simulated H12 and the physics engine behind it. Everything that runs
 //! the robot in simulation (the simulator robot of `serve`, the training environment, the
 //! evaluation and the probes) reaches the engine through [`PhysicsEngine`]: step, state, hand
-//! forces, pushes, snapshot/restore and randomization. rapier ([`super::Simulator`]) is the one
-//! engine today; a second one (MuJoCo) implements the same trait and is picked by [`Physics`].
+//! forces, pushes, snapshot/restore and randomization. rapier ([`crate::sim::Simulator`]) is the
+//! default; MuJoCo (cargo feature `mujoco`) implements the same trait; [`Physics`] picks one.
 
 use std::any::Any;
 use std::sync::Arc;
@@ -20,29 +20,72 @@ pub enum Physics {
     /// rapier3d (f64), embedded: the robot as one reduced-coordinate multibody.
     #[default]
     Rapier,
+    /// MuJoCo 3.17 (the C library, behind the cargo feature `mujoco`), on an MJCF the project
+    /// writes from its own model ([`super::mjcf`]).
+    Mujoco,
+}
+
+/// The MuJoCo release the `mujoco` feature is built for (mujoco-rs 7.0.0+mj-3.17.0).
+pub const MUJOCO_VERSION: &str = "3.17.0";
+
+/// Why an engine could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The robot model or its tables are inconsistent.
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
+    #[error(
+        "this fame was built without MuJoCo: build it with `export MUJOCO_DYNAMIC_LINK_DIR=$(bash tools/mujoco-lib.sh)` \
+         and `cargo build --release --features mujoco` (docs/guide/mujoco.md)"
+    )]
+    /// `--physics mujoco` in a build without the `mujoco` feature.
+    NotBuilt,
+    /// MuJoCo refused the model, or the library is not the release the bindings were made for.
+    #[error("MuJoCo: {0}")]
+    Mujoco(String),
 }
 
 impl Physics {
+    /// The engine's name as the command line and the reports write it.
     pub fn name(self) -> &'static str {
         match self {
             Physics::Rapier => "rapier",
+            Physics::Mujoco => "mujoco",
         }
     }
 
+    /// Whether this build can open the engine (MuJoCo needs the `mujoco` feature).
+    pub fn available(self) -> bool {
+        match self {
+            Physics::Rapier => true,
+            Physics::Mujoco => cfg!(feature = "mujoco"),
+        }
+    }
+
+    /// `Ok` where this build can open the engine, else the error that says how to get it.
+    pub fn require(self) -> Result<(), EngineError> {
+        if self.available() { Ok(()) } else { Err(EngineError::NotBuilt) }
+    }
+
     /// The project's H12 on this engine with `config`, in the default pose.
-    pub fn open(self, config: SimConfig) -> Result<Box<dyn PhysicsEngine>, crate::model::ModelError> {
+    pub fn open(self, config: SimConfig) -> Result<Box<dyn PhysicsEngine>, EngineError> {
         match self {
             Physics::Rapier => Ok(Box::new(Simulator::h12(config)?)),
+            #[cfg(feature = "mujoco")]
+            Physics::Mujoco => Ok(Box::new(super::mujoco::MujocoSim::h12(config)?)),
+            #[cfg(not(feature = "mujoco"))]
+            Physics::Mujoco => Err(EngineError::NotBuilt),
         }
     }
 }
 
-/// A full copy of an engine's dynamic state, to go back to ([`PhysicsEngine::restore`]); only
+/// A full copy of an engine's dynamic state, to go back to ([`PhysicsEngine::restore_state`]); only
 /// the engine that took it can read it.
 #[derive(Clone)]
 pub struct EngineSnapshot(Arc<dyn Any + Send + Sync>);
 
 impl EngineSnapshot {
+    /// Wraps an engine's own snapshot type.
     pub fn new<T: Any + Send + Sync>(state: T) -> EngineSnapshot {
         EngineSnapshot(Arc::new(state))
     }
@@ -59,7 +102,9 @@ impl EngineSnapshot {
 pub trait PhysicsEngine: Robot + SimulatedRobot + Send {
     /// The engine's name as the command line writes it.
     fn physics(&self) -> Physics;
+    /// The robot model simulated.
     fn model(&self) -> &RobotModel;
+    /// The configuration it was built with (the joint model as last set).
     fn config(&self) -> &SimConfig;
     /// Simulated time since the last reset, s.
     fn time_s(&self) -> f64;
@@ -86,6 +131,7 @@ pub trait PhysicsEngine: Robot + SimulatedRobot + Send {
     fn body_velocity(&self, body: usize, point_in_body: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>);
     /// The torso's world orientation (noiseless).
     fn torso_orientation(&self) -> UnitQuaternion<f64>;
+    /// The domain randomization in force.
     fn randomization(&self) -> &Randomization;
     /// Installs domain randomization; physical properties take effect now.
     fn set_randomization(&mut self, randomization: Randomization);
@@ -95,11 +141,17 @@ pub trait PhysicsEngine: Robot + SimulatedRobot + Send {
     fn set_configuration(&mut self, world_from_base: &Isometry3<f64>, q: &[f64]);
     /// Back to the state right after construction, or to a given configuration after that.
     fn reset(&mut self, configuration: Option<(&Isometry3<f64>, &[f64])>);
+    /// A full copy of the dynamic state, for [`PhysicsEngine::restore_state`].
     fn snapshot_state(&self) -> EngineSnapshot;
     /// Back to `snapshot`; one taken by another engine is refused.
     fn restore_state(&mut self, snapshot: &EngineSnapshot) -> Result<(), String>;
     /// The ground truth of state `s` (taken of this engine now), as the UI and Rerun show it.
     fn truth_of(&self, s: &SimState) -> GroundTruth;
+    /// How far joints held by constraints are from perfect revolute joints (m between their
+    /// frames, rad off their axes); zero where every joint is exact by construction.
+    fn joint_constraint_error(&self) -> (f64, f64) {
+        (0.0, 0.0)
+    }
     /// What the UI and Rerun draw: the bodies now, with the truth of `s`.
     fn view_of(&self, s: &SimState) -> RobotView {
         let truth = self.truth_of(s);
@@ -177,6 +229,9 @@ impl PhysicsEngine for Simulator {
     }
     fn truth_of(&self, s: &SimState) -> GroundTruth {
         Simulator::truth_of(self, s)
+    }
+    fn joint_constraint_error(&self) -> (f64, f64) {
+        self.waist_joint_error()
     }
 }
 

@@ -15,10 +15,20 @@
 //! Each [`Simulator`] owns its whole world: many run side by side in one process (evaluation,
 //! training) without shared state, and a [`Snapshot`] restores one in microseconds.
 
+/// The motors' law, shared by every engine.
+pub mod actuation;
 mod build;
+/// The seam between the simulated robot and its physics engine.
 pub mod engine;
+/// The robot model written as MuJoCo's MJCF.
+pub mod mjcf;
+/// The H1_2 on MuJoCo (feature `mujoco`).
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
+/// Domain randomization: the ranges, a draw and how it acts.
 pub mod randomization;
 mod sensors;
+/// The simulator's validation scenarios (`fame sim-check`, the tests).
 pub mod validation;
 
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
@@ -33,9 +43,9 @@ pub(crate) use rapier3d_f64 as rapier;
 use crate::model::{JointTables, ModelError, RobotModel};
 pub use crate::robot::kinematics::standing_base;
 pub use crate::robot::{ImuReading, JointCommand};
-pub use engine::{EngineSnapshot, Physics, PhysicsEngine};
+pub use engine::{EngineError, EngineSnapshot, MUJOCO_VERSION, Physics, PhysicsEngine};
 pub use randomization::Randomization;
-pub use sensors::{FallReason, FallStatus, SimState};
+pub use sensors::{FALL_PELVIS_HEIGHT_M, FALL_TILT_RAD, FallReason, FallStatus, SimState};
 
 /// The pelvis pose of a robot hanging in a gantry (`SimConfig::fixed_base`): upright, 0.3 m
 /// above where it would stand with joint angles `q`, its feet swinging free.
@@ -45,6 +55,11 @@ pub fn hanging_base(model: &RobotModel, q: &[f64]) -> Isometry3<f64> {
     base
 }
 
+/// The feet's bodies (left, right), whose ground contacts are the robot's support.
+pub const FOOT_BODIES: [&str; 2] = ["left_ankle_roll_link", "right_ankle_roll_link"];
+/// The body that carries the IMU and the torso payload of domain randomization.
+pub const TORSO_BODY: &str = "torso_link";
+
 /// Physics time step of the paper, s.
 pub const PHYSICS_DT_S: f64 = 0.005;
 /// A joint's hard stop is handed to the solver once the joint is this close to it (rad), plus
@@ -53,8 +68,10 @@ const LIMIT_MARGIN_RAD: f64 = 0.05;
 /// Physics steps per control step (50 Hz control).
 pub const DECIMATION: usize = 4;
 
+/// How a simulator is built and what its sensors add (any engine).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimConfig {
+    /// Physics time step, s (the paper's 5 ms by default).
     pub physics_dt_s: f64,
     /// Each joint's rotor inertia, damping and friction (`assets/joint_models.toml`; the
     /// project's set by default: armature 0.01 kg m^2, no damping, no friction).
@@ -65,13 +82,17 @@ pub struct SimConfig {
     pub initial_base: Option<Isometry3<f64>>,
     /// Ground friction coefficient and restitution.
     pub friction: f64,
+    /// Ground restitution (0: none; rapier only, MuJoCo's contacts have none).
     pub restitution: f64,
     /// Standard deviations of the Gaussian noise on what the sensors report (ground truth stays
     /// exact): joint torques (N m), joint rates (rad/s), the IMU's gyroscope (rad/s) and
     /// accelerometer (m/s^2). [`SensorNoise::h12`] has figures for a real H1_2.
     pub torque_noise_nm: f64,
+    /// Joint-rate noise, rad/s.
     pub velocity_noise_radps: f64,
+    /// Gyroscope noise, rad/s.
     pub gyroscope_noise_radps: f64,
+    /// Accelerometer noise, m/s^2.
     pub accelerometer_noise_mps2: f64,
     /// Derate the motors' torque with speed up to the URDF's velocity limit (see `step`).
     pub torque_speed_limit: bool,
@@ -82,9 +103,10 @@ pub struct SimConfig {
     pub constraint_passes: usize,
     /// Experimental, off: the robot as two multibodies, the pelvis with the legs and the torso
     /// with the waist and the arms, joined at the waist yaw by an impulse joint (see `build`).
-    /// It halves the step's cost, but `com_balance` falls with it (see docs/upstream-rapier.md
+    /// It halves the step's cost, but `com_balance` falls with it (see docs/design/upstream-rapier.md
     /// and `fame bench sim`), so it fails the validation and stays off.
     pub split_at_waist: bool,
+    /// Seed of the simulator's own draws (sensor noise, joint injection).
     pub seed: u64,
 }
 
@@ -115,9 +137,13 @@ impl Default for SimConfig {
 /// Sensor noise levels (standard deviations) for [`SimConfig`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SensorNoise {
+    /// Joint torque noise, N m.
     pub torque_nm: f64,
+    /// Joint-rate noise, rad/s.
     pub velocity_radps: f64,
+    /// Gyroscope noise, rad/s.
     pub gyroscope_radps: f64,
+    /// Accelerometer noise, m/s^2.
     pub accelerometer_mps2: f64,
 }
 
@@ -154,13 +180,12 @@ pub struct Snapshot {
     sensors: sensors::SensorMemory,
     time_s: f64,
     steps: u64,
-    command: JointCommand,
-    pending: std::collections::VecDeque<(u64, JointCommand)>,
+    motors: actuation::Motors,
     hand_forces_world_n: [Vector3<f64>; 2],
-    tau_nm: Vec<f64>,
     rng: SmallRng,
 }
 
+/// The simulated H12 on rapier: one multibody on a flat ground (see the module's notes).
 pub struct Simulator {
     model: RobotModel,
     config: SimConfig,
@@ -170,15 +195,10 @@ pub struct Simulator {
     ccd: CCDSolver,
     params: IntegrationParameters,
     randomization: Randomization,
-    command: JointCommand,
-    /// Commands waiting out the control delay, with the step they take effect at.
-    pending: std::collections::VecDeque<(u64, JointCommand)>,
+    /// The command, the torques the motors produce and what reaches the links.
+    motors: actuation::Motors,
     /// World-frame forces at the hand points (left, right), N; ground truth for the estimator.
     hand_forces_world_n: [Vector3<f64>; 2],
-    /// Torques applied at the last step, motor order, N m.
-    tau_nm: Vec<f64>,
-    /// What reaches the links of that torque after the joints' damping and friction, N m.
-    tau_link_nm: Vec<f64>,
     sensors: sensors::SensorMemory,
     time_s: f64,
     steps: u64,
@@ -196,6 +216,7 @@ impl Simulator {
         Simulator::new(crate::model::urdf::h12().clone(), JointTables::h12(), config)
     }
 
+    /// `model` with its joint tables under `config`, in the default pose.
     pub fn new(model: RobotModel, tables: &JointTables, config: SimConfig) -> Result<Simulator, ModelError> {
         tables.check_against(&model)?;
         assert_eq!(
@@ -228,11 +249,8 @@ impl Simulator {
             ccd: CCDSolver::new(),
             params,
             randomization: Randomization::none(nq),
-            command: JointCommand::default_pose(tables),
-            pending: Default::default(),
+            motors: actuation::Motors::new(JointCommand::default_pose(tables)),
             hand_forces_world_n: [Vector3::zeros(); 2],
-            tau_nm: vec![0.0; nq],
-            tau_link_nm: vec![0.0; nq],
             time_s: 0.0,
             steps: 0,
             rng: SmallRng::seed_from_u64(config.seed),
@@ -251,41 +269,39 @@ impl Simulator {
         Ok(sim)
     }
 
+    /// The robot model simulated.
     pub fn model(&self) -> &RobotModel {
         &self.model
     }
 
+    /// The configuration it was built with (the joint model as last set).
     pub fn config(&self) -> &SimConfig {
         &self.config
     }
 
+    /// Simulated time since the last reset, s.
     pub fn time_s(&self) -> f64 {
         self.time_s
     }
 
+    /// Gravity, world frame, m/s^2.
     pub fn gravity(&self) -> Vector3<f64> {
         self.gravity
     }
 
+    /// The command the motors follow now.
     pub fn command(&self) -> &JointCommand {
-        &self.command
+        self.motors.command()
     }
 
     /// The command the motors follow from now on, or after the randomized control delay.
     pub fn set_command(&mut self, command: JointCommand) {
-        assert_eq!(command.q_target_rad.len(), self.model.nq(), "command has the wrong length");
-        let delay = self.randomization.control_delay_steps as u64;
-        if delay == 0 {
-            self.pending.clear();
-            self.command = command;
-        } else {
-            self.pending.push_back((self.steps + delay, command));
-        }
+        self.motors.set_command(command, self.randomization.control_delay_steps, self.steps);
     }
 
     /// The command being followed, to edit a few joints in place (bypasses the control delay).
     pub fn command_mut(&mut self) -> &mut JointCommand {
-        &mut self.command
+        self.motors.command_mut()
     }
 
     /// World-frame forces at the left and right hand points, N (held until changed).
@@ -293,6 +309,7 @@ impl Simulator {
         self.hand_forces_world_n = [left_n, right_n];
     }
 
+    /// The forces at the left and right hand points, world frame, N.
     pub fn hand_forces(&self) -> [Vector3<f64>; 2] {
         self.hand_forces_world_n
     }
@@ -302,6 +319,7 @@ impl Simulator {
         self.links.add_linear_velocity(&mut self.world, &delta_mps);
     }
 
+    /// The domain randomization in force.
     pub fn randomization(&self) -> &Randomization {
         &self.randomization
     }
@@ -344,20 +362,20 @@ impl Simulator {
         }
     }
 
+    /// A full copy of the dynamic state, to [`Simulator::restore`].
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             world: self.world.clone(),
             sensors: self.sensors.clone(),
             time_s: self.time_s,
             steps: self.steps,
-            command: self.command.clone(),
-            pending: self.pending.clone(),
+            motors: self.motors.clone(),
             hand_forces_world_n: self.hand_forces_world_n,
-            tau_nm: self.tau_nm.clone(),
             rng: self.rng.clone(),
         }
     }
 
+    /// Back to `snapshot` (the joint model's armature stays the current one).
     pub fn restore(&mut self, snapshot: &Snapshot) {
         self.world.clone_from(&snapshot.world);
         // A snapshot taken under another joint model keeps this one's rotor inertia.
@@ -365,50 +383,24 @@ impl Simulator {
         self.sensors.clone_from(&snapshot.sensors);
         self.time_s = snapshot.time_s;
         self.steps = snapshot.steps;
-        self.command.clone_from(&snapshot.command);
-        self.pending.clone_from(&snapshot.pending);
+        self.motors.clone_from(&snapshot.motors);
         self.hand_forces_world_n = snapshot.hand_forces_world_n;
-        self.tau_nm.clone_from(&snapshot.tau_nm);
         self.rng = snapshot.rng.clone();
     }
 
     /// One physics step: PD torques from the command, hand forces, integrate, sensors.
     pub fn step(&mut self) {
-        while self.pending.front().is_some_and(|(due, _)| *due <= self.steps) {
-            self.command = self.pending.pop_front().expect("front exists").1;
-        }
         let (q, dq) = self.links.joint_state(&self.world, &self.model);
-        let r = &self.randomization;
-        for j in 0..self.model.nq() {
-            let c = &self.command;
-            // Randomized motors: gains scaled, an offset on the actuated position.
-            let kp = c.kp[j] * r.kp_scale[j];
-            let kd = c.kd[j] * r.kd_scale[j];
-            // Joint injection noise (the paper's q <- q + eps): the PD sees a perturbed angle.
-            let injected = if r.joint_injection_rad > 0.0 {
-                self.rng.random_range(-r.joint_injection_rad..r.joint_injection_rad)
-            } else {
-                0.0
-            };
-            let error = c.q_target_rad[j] + r.actuation_offset_rad[j] - (q[j] + injected);
-            let tau = kp * error + kd * (c.dq_target_radps[j] - dq[j]) + c.tau_ff_nm[j];
-            let limits = &self.model.joints[j].limits;
-            let mut limit = limits.effort_nm;
-            // A motor's torque-speed line: driving along its motion, the torque available falls
-            // to zero at the rated speed (braking, against the motion, keeps the full torque).
-            if self.config.torque_speed_limit && tau * dq[j] > 0.0 && limits.velocity_radps > 0.0 {
-                limit *= (1.0 - dq[j].abs() / limits.velocity_radps).max(0.0);
-            }
-            self.tau_nm[j] = tau.clamp(-limit, limit);
-            // The joint's losses (damping, friction) act between the motor and the link: the motor's
-            // torque is what it reports, the link gets the rest.
-            let losses = &self.config.joint_model.joints[j];
-            self.tau_link_nm[j] = if losses.damping_nms == 0.0 && losses.friction_nm == 0.0 {
-                self.tau_nm[j]
-            } else {
-                self.tau_nm[j] - losses.loss_torque_nm(dq[j])
-            };
-        }
+        self.motors.torques(
+            &self.model,
+            &self.config.joint_model,
+            &self.randomization,
+            self.config.torque_speed_limit,
+            q,
+            dq,
+            self.steps,
+            &mut self.rng,
+        );
         self.links.arm_limits_near(
             &mut self.world,
             LIMIT_MARGIN_RAD,
@@ -416,7 +408,7 @@ impl Simulator {
             (&self.lower_rad, &self.upper_rad),
         );
         self.links.clear_forces(&mut self.world);
-        self.links.apply_joint_torques(&mut self.world, &self.model, &self.tau_link_nm);
+        self.links.apply_joint_torques(&mut self.world, &self.model, self.motors.tau_link_nm());
         for (hand, force) in self.hand_frames.iter().zip(self.hand_forces_world_n) {
             if force != Vector3::zeros() {
                 let frame = &self.model.frames[*hand];
@@ -462,7 +454,7 @@ impl Simulator {
             let (q, dq) = self.links.joint_state(&self.world, &self.model);
             (q.to_vec(), dq.to_vec())
         };
-        let mut tau_measured = self.tau_nm.clone();
+        let mut tau_measured = self.motors.tau_nm().to_vec();
         let mut dq_measured = dq.clone();
         let mut imu = self.sensors.imu;
         let c = &self.config;
@@ -486,7 +478,7 @@ impl Simulator {
                 imu,
             },
             dq_true_radps: dq,
-            tau_applied_nm: self.tau_nm.clone(),
+            tau_applied_nm: self.motors.tau_nm().to_vec(),
             base_pose: base,
             base_linvel_world_mps: base_linvel,
             base_angvel_world_radps: base_angvel,
@@ -522,6 +514,7 @@ impl Simulator {
         self.links.body_velocity(&self.world, body, point_in_body)
     }
 
+    /// Physics steps since the last reset.
     pub fn steps(&self) -> u64 {
         self.steps
     }

@@ -14,14 +14,19 @@ use crate::model::RobotModel;
 /// The ranges to draw from (the paper's values by default).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RandomizationRanges {
+    /// Ground and robot friction coefficient.
     pub friction: [f64; 2],
+    /// Restitution (rapier only).
     pub restitution: [f64; 2],
+    /// Scale of each link's mass and inertia.
     pub link_mass_scale: [f64; 2],
     /// Extra mass on the torso, kg.
     pub payload_kg: [f64; 2],
     /// Shift of the torso's centre of mass per axis, m.
     pub body_displacement_m: [f64; 2],
+    /// Scale of each joint's PD stiffness.
     pub kp_scale: [f64; 2],
+    /// Scale of each joint's PD damping.
     pub kd_scale: [f64; 2],
     /// Joint injection noise (the paper's q <- q + eps), rad, drawn uniformly per joint every
     /// physics step and seen by the PD.
@@ -29,15 +34,19 @@ pub struct RandomizationRanges {
     /// Actuation offset on the policy's actions (the paper's a <- a + delta), drawn per joint per
     /// episode; it acts as a target offset of `action_scale * delta` on the action joints.
     pub actuation_offset: [f64; 2],
+    /// The policies' action scale, rad per unit action (for the actuation offset).
     pub action_scale: f64,
+    /// The joints the policies act on (motor order).
     pub action_joints: Vec<usize>,
     /// Control delay, physics steps (0 = none); "control delay on" in the paper: 0-1 control ticks.
     pub control_delay_steps: [usize; 2],
     /// Push every `push_interval_s` with a horizontal velocity change up to this, m/s.
     pub push_velocity_mps: [f64; 2],
+    /// Time between pushes, s.
     pub push_interval_s: f64,
     /// Initial joint positions: q0 * U(scale) + U(offset).
     pub initial_pose_scale: [f64; 2],
+    /// Offset added to each initial joint angle, rad.
     pub initial_pose_offset_rad: [f64; 2],
 }
 
@@ -67,19 +76,25 @@ impl Default for RandomizationRanges {
 /// One draw.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Randomization {
+    /// Ground and robot friction (`None`: the configuration's).
     pub friction: Option<f64>,
+    /// Restitution (`None`: the configuration's; rapier only).
     pub restitution: Option<f64>,
     /// Per model body.
     pub link_mass_scale: Vec<f64>,
+    /// Mass added to the torso, kg (negative removes, at most half of it).
     pub payload_kg: f64,
+    /// Shift of the torso's centre of mass, torso frame, m.
     pub body_displacement_m: Vector3<f64>,
     /// Per joint.
     pub kp_scale: Vec<f64>,
+    /// Per joint.
     pub kd_scale: Vec<f64>,
     /// Target offset per joint, rad.
     pub actuation_offset_rad: Vec<f64>,
     /// Half-width of the uniform noise on the PD's joint angles, rad.
     pub joint_injection_rad: f64,
+    /// Physics steps between a command and the motors following it.
     pub control_delay_steps: usize,
 }
 
@@ -104,6 +119,7 @@ impl Randomization {
         }
     }
 
+    /// One draw from `ranges` for `model`.
     pub fn sample(ranges: &RandomizationRanges, model: &RobotModel, rng: &mut impl Rng) -> Randomization {
         let nq = model.nq();
         let mut actuation_offset_rad = vec![0.0; nq];

@@ -5,6 +5,7 @@
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 
+/// The optimizer: per variable, the first and second moment estimates, f32.
 pub struct Adam {
     vars: Vec<Moments>,
     step: i32,
@@ -35,6 +36,7 @@ impl Adam {
         Adam { vars, step: 0, learning_rate, beta1: 0.9, beta2: 0.999, epsilon: 1e-8 }
     }
 
+    /// Sets the learning rate of the next steps (the schedules change it per iteration).
     pub fn set_learning_rate(&mut self, learning_rate: f64) {
         self.learning_rate = learning_rate;
     }

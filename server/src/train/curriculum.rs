@@ -20,13 +20,18 @@ pub fn next_ratio(ratio: f64, mean_height_reward: f64, config: &CurriculumConfig
 /// (cosine) profile, so the arms start and arrive at rest.
 #[derive(Clone, Debug, PartialEq)]
 pub struct UpperBodyMotion {
+    /// The targets the motion starts from, rad.
     pub from: Vec<f64>,
+    /// The targets it arrives at, rad.
     pub to: Vec<f64>,
+    /// When the motion starts, s (episode time).
     pub start_s: f64,
+    /// How long the motion takes, s.
     pub period_s: f64,
 }
 
 impl UpperBodyMotion {
+    /// Holds `q` (already arrived), with `period_s` for the next motion.
     pub fn hold(q: Vec<f64>, period_s: f64) -> UpperBodyMotion {
         UpperBodyMotion { from: q.clone(), to: q, start_s: 0.0, period_s }
     }
@@ -50,6 +55,7 @@ impl UpperBodyMotion {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct HandForceConfig {
+    /// Whether the hands get random forces at all.
     pub enabled: bool,
     /// Magnitude range per hand, N. Not given: 0 to 45 N, which covers the evaluation's largest
     /// force (|(20, 20, 30)| = 41 N).

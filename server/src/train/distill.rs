@@ -231,6 +231,7 @@ impl FallReplay {
 
 /// The distillation's learner: the optimiser and the mirrors for the symmetric samples.
 pub struct Distiller {
+    /// The distillation settings.
     pub config: DistillConfig,
     optimizer: Adam,
     obs_mirror: VectorMirror,
@@ -239,6 +240,8 @@ pub struct Distiller {
 }
 
 impl Distiller {
+    /// A learner of `nets`' actor (the critic and the action noise are left out), with the mirrors
+    /// of the observation history and (FAME) of the encoder's input history.
     pub fn new(
         config: DistillConfig,
         nets: &ActorCritic,

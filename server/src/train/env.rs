@@ -18,6 +18,8 @@ use crate::policy::Manifest;
 use crate::sim::randomization::{Randomization, RandomizationRanges};
 use crate::sim::{JointCommand, Physics, PhysicsEngine, SimConfig, standing_base};
 
+/// The training environment's settings (`[env]`): episodes, randomization, curriculum, hand forces,
+/// noise and reward.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct EnvConfig {
@@ -27,7 +29,9 @@ pub struct EnvConfig {
     pub base_height_range_m: [f64; 2],
     /// Scale of the base linear velocity in the critic's observation (SPEC 3: 2.0).
     pub critic_linvel_scale: f64,
+    /// Observation noise on the actor's input.
     pub noise: NoiseConfig,
+    /// The reward's weights and shape parameters.
     pub rewards: RewardConfig,
     /// Domain randomization on (the paper's ranges, `sim::randomization`).
     pub randomize: bool,
@@ -52,6 +56,10 @@ pub struct EnvConfig {
     /// bundle records it and the deployed loop gates the same way. Off unless told.
     #[serde(default)]
     pub confidence_gate: bool,
+    /// The physics engine the episodes run on: `rapier` (default) or `mujoco` (a build with the
+    /// `mujoco` feature). The run's bundle records it in its manifest's notes.
+    #[serde(default)]
+    pub physics: Physics,
 }
 
 fn project_joints() -> String {
@@ -74,6 +82,7 @@ impl Default for EnvConfig {
             encoder_forces: EncoderForces::Truth,
             joint_model: project_joints(),
             confidence_gate: false,
+            physics: Physics::Rapier,
         }
     }
 }
@@ -81,6 +90,8 @@ impl Default for EnvConfig {
 /// One transition's outcome.
 #[derive(Clone, Debug)]
 pub struct Step {
+    /// The step's reward: the weighted terms times the control period, plus the termination penalty
+    /// on a fall.
     pub reward: f64,
     /// Unweighted reward terms (for the metrics log).
     pub terms: Vec<(&'static str, f64)>,
@@ -88,9 +99,12 @@ pub struct Step {
     pub done: bool,
     /// It ended by time-out (bootstrap the value instead of zero).
     pub timeout: bool,
+    /// Control steps of the episode so far (at `done`, of the episode that ended).
     pub episode_length: usize,
 }
 
+/// One standing environment: the simulated H12 with the upper-body curriculum, random hand forces,
+/// pushes and randomization, observed as the policy would be.
 pub struct StandEnv {
     /// The physics engine the episodes run on (rapier unless told otherwise).
     sim: Box<dyn PhysicsEngine>,
@@ -112,7 +126,10 @@ pub struct StandEnv {
     dq_previous: Vec<f64>,
     steps: usize,
     next_push_s: f64,
+    /// The actor's input now: the proprioceptive observation history, with noise.
     pub actor_obs: Vec<f32>,
+    /// The critic's input now: the noise-free one-step observation and the scaled pelvis-frame base
+    /// velocity.
     pub critic_obs: Vec<f32>,
     /// The base linear velocity in the pelvis frame (the HIM estimator's target), m/s.
     pub base_linvel: [f32; 3],
@@ -135,6 +152,7 @@ pub struct StandEnv {
     /// Non-finite values met since the environment was made: actions replaced by zero, and
     /// simulator states that ended an episode.
     pub nonfinite_actions: usize,
+    /// Non-finite simulator states that ended an episode.
     pub nonfinite_states: usize,
 }
 
@@ -155,7 +173,7 @@ impl StandEnv {
     /// For FAME the environment builds the proprioceptive part of the actor's input (o_t
     /// history) and the encoder's input history; the trainer joins them with z.
     pub fn new(manifest: &Manifest, config: EnvConfig, seed: u64) -> StandEnv {
-        StandEnv::on(Physics::Rapier, manifest, config, seed)
+        StandEnv::on(config.physics, manifest, config, seed)
     }
 
     /// [`StandEnv::new`] on the physics engine `physics`.
@@ -230,6 +248,7 @@ impl StandEnv {
         inputs
     }
 
+    /// Length of the actor's proprioceptive input ([`StandEnv::actor_obs`]).
     pub fn actor_size(&self) -> usize {
         self.manifest.actor_input_size()
     }
@@ -572,11 +591,14 @@ impl StandEnv {
 
 /// Many environments stepped on all cores.
 pub struct VecEnv {
+    /// The environments, in order.
     pub envs: Vec<StandEnv>,
     threads: usize,
 }
 
 impl VecEnv {
+    /// `count` environments for `manifest`, seeded `seed × 1000 + i`, stepped on `threads` threads
+    /// (at least 1).
     pub fn new(manifest: &Manifest, config: &EnvConfig, count: usize, seed: u64, threads: usize) -> VecEnv {
         let envs = (0..count)
             .map(|i| StandEnv::new(manifest, config.clone(), seed.wrapping_mul(1000).wrapping_add(i as u64)))
@@ -584,10 +606,12 @@ impl VecEnv {
         VecEnv { envs, threads: threads.max(1) }
     }
 
+    /// Number of environments.
     pub fn len(&self) -> usize {
         self.envs.len()
     }
 
+    /// Whether there are no environments.
     pub fn is_empty(&self) -> bool {
         self.envs.is_empty()
     }

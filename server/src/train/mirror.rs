@@ -2,10 +2,12 @@
 //! vectors swap left and right with the signs of roll and yaw joints flipped; vectors flip y;
 //! angular velocities flip x and z.
 
-/// Motor-order permutation and signs: mirrored[i] = sign[i] * v[source[i]].
+/// Motor-order permutation and signs: `mirrored[i] = sign[i] * v[source[i]]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct JointMirror {
+    /// Per output index, the index it is taken from.
     pub source: Vec<usize>,
+    /// Per output index, the sign applied (±1).
     pub sign: Vec<f64>,
 }
 
@@ -44,6 +46,7 @@ impl JointMirror {
         }
     }
 
+    /// Writes the mirror of `v` into `out` (both of the mirror's length).
     pub fn apply(&self, v: &[f32], out: &mut [f32]) {
         for (i, o) in out.iter_mut().enumerate() {
             *o = self.sign[i] as f32 * v[self.source[i]];
@@ -69,6 +72,7 @@ pub enum Block {
 }
 
 impl Block {
+    /// Length of the block in the flat vector.
     pub fn size(&self) -> usize {
         match self {
             Block::Same(n) => *n,
@@ -93,10 +97,12 @@ impl Block {
 /// A flat vector's layout as blocks, mirrored block by block.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VectorMirror {
+    /// The blocks in order, back to back.
     pub blocks: Vec<Block>,
 }
 
 impl VectorMirror {
+    /// Length of the flat vector: the blocks' sizes summed.
     pub fn size(&self) -> usize {
         self.blocks.iter().map(Block::size).sum()
     }
@@ -106,11 +112,13 @@ impl VectorMirror {
         VectorMirror { blocks: (0..repeat).flat_map(|_| self.blocks.clone()).collect() }
     }
 
+    /// This layout followed by `other`'s.
     pub fn then(mut self, other: &VectorMirror) -> VectorMirror {
         self.blocks.extend(other.blocks.iter().cloned());
         self
     }
 
+    /// The mirror of `v` (whose length must be [`VectorMirror::size`]).
     pub fn apply(&self, v: &[f32]) -> Vec<f32> {
         assert_eq!(v.len(), self.size(), "mirror: the vector does not have the layout's size");
         let mut out = vec![0.0; v.len()];
@@ -148,6 +156,7 @@ impl VectorMirror {
         VectorMirror { blocks: vec![Block::Joints(JointMirror::h12().restricted(upper_body)), Block::HandPair] }
     }
 
+    /// The 12 leg actions (motor order), mirrored as joints.
     pub fn actions() -> VectorMirror {
         VectorMirror { blocks: vec![Block::Joints(JointMirror::h12().restricted(&(0..12).collect::<Vec<_>>()))] }
     }

@@ -21,7 +21,7 @@ pub struct MlpModule {
 }
 
 impl MlpModule {
-    /// Layers registered in `vb`'s map, their values drawn afterwards by [`initialise`] (from the
+    /// Layers registered in `vb`'s map, their values drawn afterwards by `initialise` (from the
     /// run's seed: candle's CPU generator cannot be seeded).
     pub fn new(vb: VarBuilder, sizes: &[usize]) -> Result<MlpModule> {
         let layers = sizes
@@ -48,6 +48,7 @@ impl MlpModule {
         Ok(h)
     }
 
+    /// Number of linear layers.
     pub fn layer_count(&self) -> usize {
         self.layers.len()
     }
@@ -79,24 +80,33 @@ impl MlpModule {
 
 /// Actor (FAME's context encoder, HIM estimator + head) and critic, with their variables in one map.
 pub struct ActorCritic {
+    /// Every trained variable, by name (what Adam steps and the checkpoint saves).
     pub vars: VarMap,
     /// FAME's upper-body context encoder mu (21 -> 256 -> 128 -> 8); none for Base and Base+Curr.
     pub encoder: Option<MlpModule>,
     /// H_z and the size of z (FAME).
     pub latent_history: usize,
+    /// Size of z (FAME; 0 without an encoder).
     pub latent_size: usize,
+    /// HIM's estimator E: the flattened history to Î (base velocity and latent).
     pub estimator: MlpModule,
     /// HIM's target encoder of the next one-step observation (training only).
     pub target: MlpModule,
     /// HIM's prototypes (SwAV), one per row (training only).
     pub prototypes: Var,
+    /// The policy head N: the newest one-step observation and Î to the actions' means.
     pub head: MlpModule,
+    /// The critic C: the critic's observation (and z for FAME) to the value.
     pub critic: MlpModule,
     /// log of the action noise's standard deviation, per action.
     pub log_std: Var,
+    /// Size of one step of the actor's observation history (z included for FAME).
     pub step_size: usize,
+    /// Steps in the actor's observation history.
     pub history: usize,
+    /// Where the newest step sits in the flattened history.
     pub order: HistoryOrder,
+    /// Where the tensors live (the CPU).
     pub device: Device,
 }
 
@@ -366,6 +376,7 @@ impl ActorCritic {
         self.critic.forward(&input)?.squeeze(D::Minus1)
     }
 
+    /// The action noise's standard deviation, per action.
     pub fn std(&self) -> Result<Tensor> {
         self.log_std.as_tensor().exp()
     }
@@ -385,6 +396,7 @@ impl ActorCritic {
         self.log_std.as_tensor().sum_all()? + 0.5 * k * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln()
     }
 
+    /// A `rows × columns` f32 tensor on the networks' device from equal-length rows.
     pub fn tensor(&self, rows: &[Vec<f32>]) -> Result<Tensor> {
         let n = rows.len();
         let d = rows.first().map_or(0, |r| r.len());
@@ -420,6 +432,7 @@ pub struct WeightAverage {
 }
 
 impl WeightAverage {
+    /// An average of `vars` starting at their current values; `decay` is clamped to [0, 0.999999].
     pub fn new(vars: &VarMap, decay: f64) -> Result<WeightAverage> {
         let data = vars.data().lock().expect("var map");
         let mut entries: Vec<(String, Var, Tensor)> = data

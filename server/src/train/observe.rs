@@ -23,10 +23,15 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct NoiseConfig {
+    /// Scale of every half-width below (0: no noise).
     pub level: f64,
+    /// Half-width on each joint angle, rad.
     pub joint_position_rad: f64,
+    /// Half-width on each joint velocity, rad/s.
     pub joint_velocity_radps: f64,
+    /// Half-width on each gyroscope axis, rad/s.
     pub angular_velocity_radps: f64,
+    /// Half-width on each component of the projected gravity (unit vector).
     pub gravity: f64,
     /// On each hand force the context encoder sees, N (not in the paper: at deployment the
     /// encoder sees the torque-based estimate, never the exact force).
@@ -55,10 +60,12 @@ pub enum EncoderForces {
     Truth,
     /// An estimator run on the simulated sensors at the physics rate, as at deployment.
     QuasiStatic,
+    /// The dynamic estimator (with the joints' rotor inertia, damping and friction), likewise.
     Dynamic,
 }
 
 impl EncoderForces {
+    /// The estimator behind these forces (none for the truth).
     pub fn estimator(self) -> Option<crate::estimator::EstimatorKind> {
         match self {
             EncoderForces::Truth => None,

@@ -10,25 +10,39 @@ use super::adam::Adam;
 use super::mirror::VectorMirror;
 use super::nets::ActorCritic;
 
+/// PPO's settings (`[ppo]`), RSL-RL's names and defaults.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PpoConfig {
+    /// Initial learning rate (the adaptive schedule moves it within 1e-5 to 1e-2).
     pub learning_rate: f64,
     /// RSL-RL's "adaptive" schedule: keep the KL near `desired_kl`.
     pub adaptive_lr: bool,
+    /// The KL divergence per update the adaptive schedule aims at.
     pub desired_kl: f64,
+    /// Discount factor γ per control step.
     pub gamma: f64,
+    /// GAE's λ.
     pub lambda: f64,
+    /// The surrogate's clip range ε (the probability ratio within 1 ± ε).
     pub clip: f64,
+    /// Weight of the value loss.
     pub value_loss_coef: f64,
+    /// Clip the value's change per update to ± `clip`, as RSL-RL does.
     pub clipped_value_loss: bool,
+    /// Weight of the entropy bonus.
     pub entropy_coef: f64,
+    /// Gradients are scaled down to this global L2 norm.
     pub max_grad_norm: f64,
+    /// Passes over the rollout per update.
     pub epochs: usize,
+    /// Minibatches per pass.
     pub minibatches: usize,
+    /// Initial standard deviation of the action noise (raw action units).
     pub init_noise_std: f64,
     /// Scale of the action layer's initial weights (1 = PyTorch's default init).
     pub action_init_scale: f64,
+    /// Weight of the symmetry (mirror) loss on the action means.
     pub symmetry_coef: f64,
     /// Not in the paper: the weight of the estimator's velocity regression.
     pub estimator_coef: f64,
@@ -47,6 +61,8 @@ pub struct PpoConfig {
     /// label of each state (kickstarting), falling linearly to 0 over `expert_decay_iterations`
     /// after the warm-up. 0: no expert (the paper's recipe).
     pub expert_coef: f64,
+    /// Iterations over which the expert term's weight falls from `expert_coef` to 0 (0: no expert
+    /// term).
     pub expert_decay_iterations: usize,
 }
 
@@ -107,14 +123,23 @@ impl PpoConfig {
 /// One rollout, flattened as step-major (t * envs + e).
 #[derive(Default)]
 pub struct Rollout {
+    /// Each sample's actor input (the flattened observation history).
     pub actor_obs: Vec<Vec<f32>>,
+    /// Each sample's critic observation.
     pub critic_obs: Vec<Vec<f32>>,
+    /// The actions taken (drawn from the policy's Gaussian).
     pub actions: Vec<Vec<f32>>,
+    /// Log-density of each action under the policy that drew it.
     pub log_probs: Vec<f32>,
+    /// The critic's value of each sample.
     pub values: Vec<f32>,
+    /// The policy's action mean at each sample.
     pub means: Vec<Vec<f32>>,
+    /// The reward of each step.
     pub rewards: Vec<f32>,
+    /// Whether the episode ended at the step.
     pub dones: Vec<bool>,
+    /// The pelvis-frame base velocity of each sample (HIM's regression target), m/s.
     pub velocity_targets: Vec<[f32; 3]>,
     /// The one-step observation that followed each sample (HIM's target), as the actor sees it
     /// (scaled, with its input noise).
@@ -122,20 +147,24 @@ pub struct Rollout {
     /// FAME: the encoder's input history of each sample, and the encoder input that followed
     /// (empty otherwise). z is recomputed from these in every update, so the encoder trains.
     pub encoder_obs: Vec<Vec<f32>>,
+    /// The encoder input that followed each sample.
     pub next_step_encoder: Vec<Vec<f32>>,
     /// The action noise's std while the rollout was collected.
     pub noise_std: Vec<f32>,
     /// The force-aware expert's action for each sample (fine-tuning with an expert term; else
     /// empty).
     pub expert_labels: Vec<Vec<f32>>,
+    /// Environments in the rollout (the stride between steps).
     pub envs: usize,
 }
 
 impl Rollout {
+    /// Samples in the rollout (steps × environments).
     pub fn len(&self) -> usize {
         self.rewards.len()
     }
 
+    /// Whether the rollout holds no sample.
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
     }
@@ -166,20 +195,30 @@ impl Rollout {
 /// What an update did (for the metrics log).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct UpdateStats {
+    /// The clipped surrogate loss, mean over the minibatch steps.
     pub surrogate_loss: f64,
+    /// The value loss, mean over the minibatch steps.
     pub value_loss: f64,
+    /// The action distribution's entropy, mean over the minibatch steps.
     pub entropy: f64,
+    /// The symmetry (mirror) loss, mean over the minibatch steps.
     pub symmetry_loss: f64,
+    /// HIM's velocity regression loss, mean over the minibatch steps.
     pub estimator_loss: f64,
     /// HIM's swap loss (absent from logs written before it existed).
     #[serde(default)]
     pub swap_loss: f64,
+    /// KL divergence between the rollout's policy and the updated one, mean over the minibatch
+    /// steps.
     pub kl: f64,
+    /// The learning rate at the end of the update.
     pub learning_rate: f64,
+    /// The action noise's standard deviation after the update, mean over actions.
     pub noise_std: f64,
     /// Fine-tuning: the regression onto the expert's labels, and its weight.
     #[serde(default)]
     pub expert_loss: f64,
+    /// The expert term's weight in this update.
     #[serde(default)]
     pub expert_weight: f64,
     /// This update trained the critic alone (then the actor's losses are not computed and read 0:
@@ -191,9 +230,14 @@ pub struct UpdateStats {
     pub dropped_steps: usize,
 }
 
+/// The PPO learner: its settings, the optimiser, the adaptive learning rate and the mirrors of the
+/// symmetry loss.
 pub struct Ppo {
+    /// The settings it was made with.
     pub config: PpoConfig,
+    /// Adam over every variable of the actor-critic.
     pub optimizer: Adam,
+    /// The current learning rate (moved by the adaptive schedule).
     pub learning_rate: f64,
     actor_mirror: VectorMirror,
     /// Whether the last update trained the critic alone (the optimiser starts afresh after it).

@@ -11,42 +11,64 @@ use serde::{Deserialize, Serialize};
 /// Everything the terms read, for one control step (SI units, motor order for joints).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RewardState {
+    /// Pelvis height above the ground, m.
     pub base_height_m: f64,
+    /// Commanded base height h_cmd, m.
     pub base_height_command_m: f64,
     /// Pelvis linear and angular velocity in the pelvis frame.
     pub base_linvel_mps: Vector3<f64>,
+    /// Pelvis angular velocity, pelvis frame, rad/s.
     pub base_angvel_radps: Vector3<f64>,
     /// Unit gravity direction in the pelvis frame.
     pub projected_gravity: Vector3<f64>,
     /// The velocity command (zero for standing).
     pub command: [f64; 3],
+    /// Joint angles as measured, rad.
     pub q_rad: Vec<f64>,
+    /// The default pose, rad.
     pub q_default_rad: Vec<f64>,
+    /// The joint targets sent this step, rad.
     pub q_target_rad: Vec<f64>,
+    /// Joint velocities, rad/s.
     pub dq_radps: Vec<f64>,
+    /// Joint velocities of the previous step, rad/s.
     pub dq_previous_radps: Vec<f64>,
+    /// Joint torques applied, N m.
     pub tau_nm: Vec<f64>,
+    /// Control period, s.
     pub dt_s: f64,
     /// Actions a_t, a_{t-1}, a_{t-2}.
     pub action: Vec<f64>,
+    /// a_{t-1}.
     pub action_previous: Vec<f64>,
+    /// a_{t-2}.
     pub action_previous2: Vec<f64>,
     /// Leg targets before clamping to the joint limits, and after (for "action vanish").
     pub leg_target_unclamped_rad: Vec<f64>,
+    /// Leg targets clamped to the joint limits, rad.
     pub leg_target_clamped_rad: Vec<f64>,
+    /// Lower joint limits, rad.
     pub lower_rad: Vec<f64>,
+    /// Upper joint limits, rad.
     pub upper_rad: Vec<f64>,
+    /// Rated joint speeds, rad/s.
     pub velocity_limit_radps: Vec<f64>,
+    /// Joint effort limits, N m.
     pub torque_limit_nm: Vec<f64>,
     /// Motor indices of hip yaw and roll, ankle roll, knees (both legs).
     pub hip_joints: Vec<usize>,
+    /// Motor indices of the ankle roll joints.
     pub ankle_joints: Vec<usize>,
+    /// Motor indices of the knees.
     pub knee_joints: Vec<usize>,
     /// Left and right foot: toe and heel points in the heading frame (x forward, y left, z up,
     /// origin under the pelvis), their world velocities, and the ground reaction force.
     pub foot_toe_m: [Vector3<f64>; 2],
+    /// Heel points, heading frame, m.
     pub foot_heel_m: [Vector3<f64>; 2],
+    /// Foot velocities, world frame, m/s.
     pub foot_velocity_mps: [Vector3<f64>; 2],
+    /// Ground reaction force on each foot, world frame, N.
     pub foot_force_n: [Vector3<f64>; 2],
     /// Left and right knee positions in the heading frame.
     pub knee_m: [Vector3<f64>; 2],
@@ -59,7 +81,9 @@ pub const CONTACT_FORCE_N: f64 = 1.0;
 /// its feet 0.4 m apart (hip roll joints 0.326 m apart plus the default pose).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LateralBand {
+    /// Smallest distance without penalty, m.
     pub min_m: f64,
+    /// Largest distance without penalty, m.
     pub max_m: f64,
 }
 
@@ -99,15 +123,19 @@ impl RewardState {
 pub mod terms {
     use super::*;
 
+    /// exp(-4 |h - h_cmd|): 1 at the commanded height.
     pub fn base_height(s: &RewardState) -> f64 {
         (-4.0 * (s.base_height_m - s.base_height_command_m).abs()).exp()
     }
+    /// v_z^2 of the pelvis.
     pub fn vertical_velocity(s: &RewardState) -> f64 {
         sq(s.base_linvel_mps.z)
     }
+    /// ω_x^2 + ω_y^2 of the pelvis (roll and pitch rates).
     pub fn angular_velocity_xy(s: &RewardState) -> f64 {
         sq(s.base_angvel_radps.x) + sq(s.base_angvel_radps.y)
     }
+    /// g_x^2 + g_y^2 of the projected gravity: zero when the pelvis is upright.
     pub fn orientation(s: &RewardState) -> f64 {
         sq(s.projected_gravity.x) + sq(s.projected_gravity.y)
     }
@@ -135,16 +163,22 @@ pub mod terms {
         let knee = s.knee_joints.iter().map(|&j| s.q_rad[j]).sum::<f64>() / s.knee_joints.len().max(1) as f64;
         ((knee - 0.5) * (s.base_height_m - s.base_height_command_m)).abs()
     }
+    /// Σ (q_target - q)^2 over the joints.
     pub fn joint_tracking(s: &RewardState) -> f64 {
         s.q_target_rad.iter().zip(&s.q_rad).map(|(t, q)| sq(t - q)).sum()
     }
+    /// Σ ((dq - dq_previous) / dt)^2 over the joints.
     pub fn dof_acceleration(s: &RewardState) -> f64 {
         s.dq_radps.iter().zip(&s.dq_previous_radps).map(|(a, b)| sq((a - b) / s.dt_s)).sum()
     }
+    /// The feet's lateral distance against the band `b`: 0 inside, negative outside (by up to 0.5 m
+    /// each side).
     pub fn feet_lateral_distance(s: &RewardState, b: LateralBand) -> f64 {
         let d = ((s.foot_toe_m[0].y + s.foot_heel_m[0].y) - (s.foot_toe_m[1].y + s.foot_heel_m[1].y)) / 2.0;
         band(d, b)
     }
+    /// The knees' lateral distance against the band `b`: 0 inside, negative outside (by up to 0.5 m
+    /// each side).
     pub fn knee_lateral_distance(s: &RewardState, b: LateralBand) -> f64 {
         band(s.knee_m[0].y - s.knee_m[1].y, b)
     }
@@ -156,16 +190,19 @@ pub mod terms {
     pub fn feet_ground_parallel(s: &RewardState) -> f64 {
         (0..2).map(|f| variance(&[s.foot_toe_m[f].z, s.foot_heel_m[f].z])).sum()
     }
+    /// Horizontal speed of the feet in contact, summed, m/s.
     pub fn feet_slip(s: &RewardState) -> f64 {
         (0..2)
             .filter(|&f| s.in_contact(f))
             .map(|f| Vector2::new(s.foot_velocity_mps[f].x, s.foot_velocity_mps[f].y).norm())
             .sum()
     }
+    /// 1 when a foot's horizontal ground force exceeds 3 times its vertical one.
     pub fn feet_stumble(s: &RewardState) -> f64 {
         let stumble = s.foot_force_n.iter().any(|f| Vector2::new(f.x, f.y).norm() > 3.0 * f.z.abs());
         if stumble { 1.0 } else { 0.0 }
     }
+    /// Contact force beyond 900 N per foot, summed, N.
     pub fn feet_contact_forces(s: &RewardState) -> f64 {
         s.foot_force_n.iter().map(|f| (f.norm() - 900.0).max(0.0)).sum()
     }
@@ -179,15 +216,19 @@ pub mod terms {
     pub fn no_fly(s: &RewardState) -> f64 {
         if s.in_contact(0) || s.in_contact(1) { 1.0 } else { 0.0 }
     }
+    /// Σ (a_t - a_{t-1})^2.
     pub fn action_rate(s: &RewardState) -> f64 {
         s.action.iter().zip(&s.action_previous).map(|(a, b)| sq(a - b)).sum()
     }
+    /// Σ (a_t - 2 a_{t-1} + a_{t-2})^2.
     pub fn action_smoothness(s: &RewardState) -> f64 {
         s.action.iter().zip(&s.action_previous).zip(&s.action_previous2).map(|((a, b), c)| sq(a - 2.0 * b + c)).sum()
     }
+    /// Σ |dq τ| over the joints, W.
     pub fn joint_power(s: &RewardState) -> f64 {
         s.dq_radps.iter().zip(&s.tau_nm).map(|(v, t)| (v * t).abs()).sum()
     }
+    /// Σ τ^2 over the joints, N^2 m^2.
     pub fn torque(s: &RewardState) -> f64 {
         s.tau_nm.iter().map(|t| sq(*t)).sum()
     }
@@ -208,6 +249,7 @@ pub mod terms {
             })
             .sum()
     }
+    /// Σ dq^2 over the joints.
     pub fn dof_velocity(s: &RewardState) -> f64 {
         s.dq_radps.iter().map(|v| sq(*v)).sum()
     }
@@ -225,41 +267,72 @@ pub mod terms {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct RewardConfig {
+    /// Weight of [`terms::base_height`].
     pub base_height: f64,
+    /// Weight of [`terms::vertical_velocity`].
     pub vertical_velocity: f64,
+    /// Weight of [`terms::angular_velocity_xy`].
     pub angular_velocity_xy: f64,
+    /// Weight of [`terms::orientation`].
     pub orientation: f64,
+    /// Weight of [`terms::stand_still`].
     pub stand_still: f64,
+    /// Weight of [`terms::hip_deviation`].
     pub hip_deviation: f64,
+    /// Weight of [`terms::ankle_deviation`].
     pub ankle_deviation: f64,
+    /// Weight of [`terms::knee_deviation`].
     pub knee_deviation: f64,
+    /// Weight of [`terms::joint_tracking`].
     pub joint_tracking: f64,
+    /// Weight of [`terms::dof_acceleration`].
     pub dof_acceleration: f64,
+    /// Weight of [`terms::feet_lateral_distance`].
     pub feet_lateral_distance: f64,
+    /// Weight of [`terms::knee_lateral_distance`].
     pub knee_lateral_distance: f64,
+    /// Weight of [`terms::feet_parallel`].
     pub feet_parallel: f64,
+    /// Weight of [`terms::feet_ground_parallel`].
     pub feet_ground_parallel: f64,
+    /// Weight of [`terms::feet_slip`].
     pub feet_slip: f64,
+    /// Weight of [`terms::feet_stumble`].
     pub feet_stumble: f64,
+    /// Weight of [`terms::feet_contact_forces`].
     pub feet_contact_forces: f64,
+    /// Weight of [`terms::contact_momentum`].
     pub contact_momentum: f64,
+    /// Weight of [`terms::no_fly`].
     pub no_fly: f64,
+    /// Weight of [`terms::action_rate`].
     pub action_rate: f64,
+    /// Weight of [`terms::action_smoothness`].
     pub action_smoothness: f64,
+    /// Weight of [`terms::joint_power`].
     pub joint_power: f64,
+    /// Weight of [`terms::torque`].
     pub torque: f64,
+    /// Weight of [`terms::action_vanish`].
     pub action_vanish: f64,
+    /// Weight of [`terms::dof_position_limits`].
     pub dof_position_limits: f64,
+    /// Weight of [`terms::dof_velocity`].
     pub dof_velocity: f64,
+    /// Weight of [`terms::dof_velocity_limits`].
     pub dof_velocity_limits: f64,
+    /// Weight of [`terms::torque_limits`].
     pub torque_limits: f64,
     /// Not in the paper: the feet and knee lateral bands (the H12 stands with its feet ~0.4 m apart).
     pub feet_band: LateralBand,
+    /// The knees' lateral band.
     pub knee_band: LateralBand,
     /// The paper's soft limits: 0.975 of the position range, 0.95 of the torque limit; the
     /// velocity one is not given (legged_gym's default of 1.0 is kept).
     pub soft_position_limit: f64,
+    /// Share of the rated speed beyond which [`terms::dof_velocity_limits`] counts.
     pub soft_velocity_limit: f64,
+    /// Share of the effort limit beyond which [`terms::torque_limits`] counts.
     pub soft_torque_limit: f64,
 }
 
@@ -306,7 +379,9 @@ impl Default for RewardConfig {
 /// Each term's unweighted value and the weighted total.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RewardBreakdown {
+    /// Each term's name and unweighted value.
     pub terms: Vec<(&'static str, f64)>,
+    /// The weighted sum, the step's reward.
     pub total: f64,
 }
 

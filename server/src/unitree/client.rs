@@ -98,6 +98,8 @@ struct Shared {
     samples: VecDeque<(RobotState, f64)>,
 }
 
+/// A real (or virtual) H1_2 over DDS as a [`Robot`]: a 500 Hz DDS thread runs
+/// the safety [`Supervisor`] between the control loop's commands and the motors.
 pub struct DdsRobot {
     shared: Arc<Mutex<Shared>>,
     latest: RobotState,

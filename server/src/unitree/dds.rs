@@ -19,7 +19,9 @@ use super::messages::{LOW_CMD_TOPIC, LOW_CMD_TYPE, LOW_STATE_TOPIC, LOW_STATE_TY
 /// Where to talk: the DDS domain and the network interface (by name, e.g. `eth0`, `lo`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct DdsConfig {
+    /// DDS domain id (0: the robot, 1: Unitree's simulators and `fame virtual-h12`).
     pub domain: u16,
+    /// Network interface to use, by name (none: every interface).
     pub interface: Option<String>,
 }
 
@@ -30,10 +32,13 @@ impl DdsConfig {
     }
 }
 
+/// Why the DDS link could not be opened or written.
 #[derive(Debug, thiserror::Error)]
 pub enum DdsError {
+    /// No interface of that name (first) has an IPv4 address; the second lists those that do.
     #[error("no network interface `{0}` with an IPv4 address (have: {1})")]
     NoInterface(String, String),
+    /// rustdds failed (its error, in words).
     #[error("DDS: {0}")]
     Dds(String),
 }
@@ -99,6 +104,7 @@ impl<W: Serialize + 'static, R: DeserializeOwned + 'static> Link<W, R> {
         Ok(Link { writer, reader, _participant: participant })
     }
 
+    /// Publishes `message` on the link's outgoing topic.
     pub fn write(&self, message: W) -> Result<(), DdsError> {
         self.writer.write(message, None).map_err(|e| DdsError::Dds(format!("write: {}", e)))
     }

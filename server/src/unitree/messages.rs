@@ -14,72 +14,118 @@ use serde_big_array::BigArray;
 pub const MOTOR_SLOTS: usize = 35;
 /// Bytes of the C images the CRC covers.
 pub const LOW_CMD_C_BYTES: usize = 1004;
+/// Bytes of the LowState C image the CRC covers.
 pub const LOW_STATE_C_BYTES: usize = 2092;
 /// DDS type names, exactly as Unitree's SDKs register them.
 pub const LOW_CMD_TYPE: &str = "unitree_hg::msg::dds_::LowCmd_";
+/// DDS type name of [`LowState`].
 pub const LOW_STATE_TYPE: &str = "unitree_hg::msg::dds_::LowState_";
+/// Topic of the commands to the robot.
 pub const LOW_CMD_TOPIC: &str = "rt/lowcmd";
+/// Topic of the robot's state.
 pub const LOW_STATE_TOPIC: &str = "rt/lowstate";
 /// `MotorCmd_::mode` of an enabled motor (0: off, no torque).
 pub const MOTOR_ENABLED: u8 = 1;
 
+/// One motor's command (`MotorCmd_`): the motor applies
+/// `tau + kp (q - q_measured) + kd (dq - dq_measured)`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MotorCmd {
+    /// 0: off (no torque), [`MOTOR_ENABLED`]: on.
     pub mode: u8,
+    /// Position target, rad.
     pub q: f32,
+    /// Velocity target, rad/s.
     pub dq: f32,
+    /// Feed-forward torque, N m.
     pub tau: f32,
+    /// Position gain, N m/rad.
     pub kp: f32,
+    /// Velocity gain, N m s/rad.
     pub kd: f32,
+    /// Reserved (zero).
     pub reserve: u32,
 }
 
+/// The low-level command (`LowCmd_`, topic `rt/lowcmd`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LowCmd {
+    /// Ankle (parallel mechanism) control mode: 0 pitch/roll, 1 the A/B motors; 0 here.
     pub mode_pr: u8,
+    /// The robot's machine type, echoed from its LowState (the firmware ignores another).
     pub mode_machine: u8,
+    /// Per motor slot, the project's motor order first.
     #[serde(with = "BigArray")]
     pub motor_cmd: [MotorCmd; MOTOR_SLOTS],
+    /// Reserved words, ignored by the firmware (this project: the answered tick, the supervisor
+    /// phase).
     pub reserve: [u32; 4],
+    /// CRC-32 of the C image ([`LowCmd::compute_crc`]).
     pub crc: u32,
 }
 
+/// The torso IMU's reading (`IMUState_`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ImuState {
     /// w, x, y, z.
     pub quaternion: [f32; 4],
+    /// Angular velocity, IMU frame, rad/s.
     pub gyroscope: [f32; 3],
+    /// Specific force (about +9.8 up at rest), IMU frame, m/s^2.
     pub accelerometer: [f32; 3],
+    /// Orientation as roll, pitch, yaw, rad.
     pub rpy: [f32; 3],
+    /// IMU temperature, °C.
     pub temperature: i16,
 }
 
+/// One motor's state (`MotorState_`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MotorState {
+    /// The motor's mode (0: off, 1: on).
     pub mode: u8,
+    /// Joint position, rad.
     pub q: f32,
+    /// Joint velocity, rad/s.
     pub dq: f32,
+    /// Joint acceleration, rad/s^2.
     pub ddq: f32,
+    /// Estimated joint torque, N m.
     pub tau_est: f32,
+    /// Motor temperatures (two sensors), °C.
     pub temperature: [i16; 2],
+    /// Motor supply voltage, V.
     pub vol: f32,
+    /// Raw sensor words.
     pub sensor: [u32; 2],
+    /// Motor status and error flags.
     pub motorstate: u32,
+    /// Reserved.
     pub reserve: [u32; 4],
 }
 
+/// The robot's low-level state (`LowState_`, topic `rt/lowstate`), about 500 Hz.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LowState {
+    /// Firmware version words.
     pub version: [u32; 2],
+    /// Ankle (parallel mechanism) control mode: 0 pitch/roll, 1 the A/B motors.
     pub mode_pr: u8,
+    /// The robot's machine type (a command must echo it).
     pub mode_machine: u8,
+    /// The robot's clock, ms.
     pub tick: u32,
+    /// The torso IMU.
     pub imu_state: ImuState,
+    /// Per motor slot, the project's motor order first.
     #[serde(with = "BigArray")]
     pub motor_state: [MotorState; MOTOR_SLOTS],
+    /// The wireless remote's raw bytes.
     #[serde(with = "BigArray")]
     pub wireless_remote: [u8; 40],
+    /// Reserved.
     pub reserve: [u32; 4],
+    /// CRC-32 of the C image ([`LowState::compute_crc`]).
     pub crc: u32,
 }
 
@@ -195,10 +241,12 @@ impl LowState {
         b.0
     }
 
+    /// The CRC this message should carry.
     pub fn compute_crc(&self) -> u32 {
         crc32_words(&self.c_layout())
     }
 
+    /// Sets `crc` to the computed value.
     pub fn seal(&mut self) {
         self.crc = self.compute_crc();
     }

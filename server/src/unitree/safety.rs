@@ -36,27 +36,41 @@ pub const START_BLEND_S: f64 = 0.5;
 /// mechanical ones; a controller's targets are clamped inside them).
 pub const JOINT_LIMIT_MARGIN_RAD: f64 = 0.1;
 
+/// Where the supervisor is (see the module's diagram).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Phase {
+    /// No valid state yet: nothing is sent.
     WaitingForState,
+    /// Limp motors (zero torque) for [`ZERO_TORQUE_S`] after the first valid state.
     ZeroTorque {
+        /// When the phase began, s.
         since_s: f64,
     },
+    /// Moving from where the joints were to the default pose over [`SOFT_MOVE_S`], at the training
+    /// gains.
     SoftMove {
+        /// When the phase began, s.
         since_s: f64,
+        /// The joint angles the move starts from, rad.
         from_rad: Vec<f64>,
     },
+    /// Holding the default pose at the training gains until the operator's `start`.
     Hold,
     /// The controller's commands, blended in from the hold command over [`START_BLEND_S`].
     Running {
+        /// When the phase began, s.
         since_s: f64,
     },
+    /// Damping every motor (`kp = 0`, `kd = DAMPING_KD`), latched until `rearm`.
     Damping {
+        /// Why the supervisor went to damping (the first reason).
         reason: String,
     },
 }
 
 impl Phase {
+    /// The phase's name as the UI and the logs show it (`waiting_for_state`, `zero_torque`,
+    /// `soft_move`, `hold`, `running`, `damping`).
     pub fn name(&self) -> &'static str {
         match self {
             Phase::WaitingForState => "waiting_for_state",
@@ -71,6 +85,7 @@ impl Phase {
 
 /// The supervisor. Times are the caller's clock (s, monotonic).
 pub struct Supervisor {
+    /// The current phase.
     pub phase: Phase,
     default_rad: Vec<f64>,
     hold_gains: JointCommand,
@@ -79,13 +94,17 @@ pub struct Supervisor {
     last_valid_s: Option<f64>,
     last_q_rad: Vec<f64>,
     crc_errors_in_a_row: u32,
+    /// Valid state messages received.
     pub states: u64,
+    /// State messages refused (a bad CRC, or a non-finite value).
     pub crc_errors: u64,
     /// Phase changes, oldest first (for the log and the tests).
     pub transitions: Vec<(f64, &'static str, String)>,
 }
 
 impl Supervisor {
+    /// A supervisor waiting for the first state, holding `tables`' default pose at the training
+    /// gains, with `model`'s joint limits.
     pub fn new(model: &crate::model::RobotModel, tables: &JointTables) -> Supervisor {
         let default_rad = tables.default_pose();
         Supervisor {
@@ -166,6 +185,8 @@ impl Supervisor {
         true
     }
 
+    /// Applies an operator's request (`damp` anywhere; `start` from `hold`; `rearm` from `damping`
+    /// with a fresh state); the error says why it does not apply now.
     pub fn request(&mut self, now_s: f64, request: OperatorRequest) -> Result<(), String> {
         match request {
             OperatorRequest::Damp(reason) => {
@@ -262,10 +283,13 @@ impl Supervisor {
         }
     }
 
+    /// Whether the controller's commands go to the motors.
     pub fn is_running(&self) -> bool {
         matches!(self.phase, Phase::Running { .. })
     }
 
+    /// The supervisor's state for the UI at `now_s`: the phase, its detail, the message counts and
+    /// the age of the last valid state.
     pub fn status(&self, now_s: f64) -> SafetyStatus {
         let detail = match &self.phase {
             Phase::Damping { reason } => reason.clone(),

@@ -18,24 +18,30 @@ use super::client::H12_MOTORS;
 use super::dds::{DdsConfig, RobotLink};
 use super::messages::{ImuState, LowCmd, LowState, MOTOR_ENABLED, MotorState};
 use crate::robot::JointCommand;
-use crate::sim::{SensorNoise, SimConfig, SimState, Simulator};
+use crate::sim::{PhysicsEngine, SensorNoise, SimConfig, SimState};
 
 /// Physics and state rate of the virtual robot (500 Hz, as the real one publishes).
 pub const STATE_DT_S: f64 = 0.002;
 /// The H1_2's `mode_machine` (its firmware's machine type), echoed by clients.
 pub const H12_MODE_MACHINE: u8 = 6;
 
+/// How `fame virtual-h12` runs the virtual robot.
 #[derive(Clone, Debug)]
 pub struct VirtualOptions {
+    /// DDS domain and interface to publish on (`DdsConfig::loopback` for a local client).
     pub dds: DdsConfig,
     /// Stop after this long (benchmarks, tests); none: until killed.
     pub duration_s: Option<f64>,
     /// Hand forces, world frame, N (left, right), from the start of the physics.
     pub hand_forces_n: [[f64; 3]; 2],
+    /// Seed of the simulator's own draws (sensor noise, joint injection).
     pub seed: u64,
+    /// How the robot hangs before (and while) it runs.
     pub gantry: Gantry,
     /// The joints' armature, damping and friction (`assets/joint_models.toml`).
     pub joint_model: crate::model::JointModel,
+    /// The physics engine behind the DDS interface.
+    pub physics: crate::sim::Physics,
 }
 
 /// How the virtual robot hangs (see the module's doc).
@@ -52,15 +58,21 @@ pub enum Gantry {
 /// What a run measured.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct VirtualReport {
+    /// `rt/lowstate` messages published.
     pub states_published: u64,
+    /// Commands with a good CRC and finite values, applied to the simulator.
     pub commands_applied: u64,
+    /// Commands refused: a bad CRC or a non-finite value.
     pub commands_bad_crc: u64,
     /// Wall time from publishing a state to receiving the command that answers it, ms.
     pub latency_p50_ms: f64,
+    /// 99th percentile of that latency, ms.
     pub latency_p99_ms: f64,
+    /// Commands whose answered tick was found, for the latency.
     pub latency_samples: usize,
     /// Where the pelvis ended, m, and whether the robot was standing.
     pub final_pelvis_height_m: f64,
+    /// Whether the robot had fallen at the end (never with a fixed pelvis).
     pub fallen: bool,
     /// The physics ran (a command came).
     pub started: bool,
@@ -133,9 +145,9 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
         joint_model: options.joint_model.clone(),
         ..SimConfig::default()
     });
-    let mut sim = Simulator::h12(config)?;
+    let mut sim: Box<dyn PhysicsEngine> = options.physics.open(config)?;
     let [l, r] = options.hand_forces_n;
-    sim.set_hand_forces(l.into(), r.into());
+    sim.set_hand_forces([l.into(), r.into()]);
     let mut link = RobotLink::robot(&options.dds)?;
     let mut report = VirtualReport::default();
     let mut enabled = vec![false; H12_MOTORS];
@@ -174,7 +186,7 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
             sim.step();
         }
         tick = tick.wrapping_add((STATE_DT_S * 1e3) as u32).max(1);
-        let state = sim.state();
+        let state = sim.sim_state();
         link.write(state_message(&state, tick, &enabled))?;
         report.states_published += 1;
         if report.states_published % 500 == 0 {
@@ -211,7 +223,7 @@ pub fn run(options: &VirtualOptions) -> anyhow::Result<VirtualReport> {
     report.latency_p50_ms = percentile(&latencies_ms, 0.5);
     report.latency_p99_ms = percentile(&latencies_ms, 0.99);
     report.latency_samples = latencies_ms.len();
-    let end = sim.state();
+    let end = sim.sim_state();
     report.final_pelvis_height_m = end.base_pose.translation.z;
     report.fallen = end.fall.fallen && !fixed_base;
     Ok(report)

@@ -309,8 +309,12 @@ mod tests {
             recording_cap: (limits::RECORDING_S, limits::RECORDING_BYTES),
             joint_model: crate::model::JointModel::project(),
         };
-        let robot = crate::backends::open(&crate::backends::RobotChoice::Simulated, options.seed, &options.joint_model)
-            .expect("the simulator builds");
+        let robot = crate::backends::open(
+            &crate::backends::RobotChoice::Simulated(crate::sim::Physics::Rapier),
+            options.seed,
+            &options.joint_model,
+        )
+        .expect("the simulator builds");
         Session::new(&options, robot).expect("a session over the simulator")
     }
 

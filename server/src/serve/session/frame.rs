@@ -99,28 +99,38 @@ pub struct LoopStats {
     pub last_period_us: f32,
 }
 
+/// One hand in a state frame (world frame).
 #[derive(Clone, Debug, Serialize)]
 pub struct HandFrame {
+    /// The hand point, m.
     pub point_m: [f32; 3],
     /// Simulation only.
     pub force_true_n: Option<[f32; 3]>,
+    /// The active estimator's force on the hand, N.
     pub force_estimated_n: [f32; 3],
     /// What FAME's encoder is given: the low-passed estimate (or the truth with oracle forces).
     pub force_encoder_n: [f32; 3],
+    /// Magnitude of the estimate's error against the true force, N (simulation only).
     pub error_n: Option<f32>,
+    /// Smallest singular value of the hand point's Jacobian, m/rad (small near a singular pose).
     pub sigma_min_m: f32,
+    /// Whether the pose is near singular and the estimate damped.
     pub near_singular: bool,
 }
 
+/// One foot's ground reaction in a state frame (simulation only).
 #[derive(Clone, Debug, Serialize)]
 pub struct FootFrame {
+    /// Ground reaction force on the foot, world frame, N.
     pub force_n: [f32; 3],
+    /// Whether the foot bears more than 5 N vertically.
     pub contact: bool,
 }
 
 /// One `state` message.
 #[derive(Clone, Debug, Serialize)]
 pub struct StateFrame {
+    /// The message type, always `state`.
     #[serde(rename = "type")]
     pub kind: &'static str,
     /// `simulation` or `unitree-dds`.
@@ -129,15 +139,23 @@ pub struct StateFrame {
     pub ground_truth: bool,
     /// A real robot's safety supervisor.
     pub safety: Option<SafetyStatus>,
+    /// The robot's clock, s.
     pub time_s: f32,
+    /// Sequence number of the last command applied (see `Ack::seq`).
     pub command_seq: u64,
+    /// Whether simulated time is stopped.
     pub paused: bool,
+    /// Simulated seconds per wall second.
     pub speed: f32,
+    /// Name of the active controller.
     pub controller: String,
+    /// Whether the encoder gets the true hand forces instead of the estimate.
     pub oracle_forces: bool,
     /// The hand-force estimator feeding the controllers, and the low-pass the encoder adds, s.
     pub estimator: &'static str,
+    /// Time constant of that low-pass, s.
     pub encoder_force_filter_s: f32,
+    /// Whether the robot counts as fallen.
     pub fallen: bool,
     /// Why the robot counts as fallen, in words.
     pub fall_reason: Option<String>,
@@ -147,15 +165,21 @@ pub struct StateFrame {
     pub bodies: Vec<[f32; 7]>,
     /// Joint angles, motor order.
     pub q_rad: Vec<f32>,
+    /// The operator's upper-body targets q_ub (15), rad.
     pub upper_body_target_rad: Vec<f32>,
+    /// Left and right hand.
     pub hands: [HandFrame; 2],
     /// z_t (8) for FAME controllers.
     pub latent: Option<Vec<f32>>,
     /// The HIM estimate of the pelvis velocity, pelvis frame (policies with an estimator).
     pub base_velocity_estimated_mps: Option<[f32; 3]>,
+    /// The true pelvis velocity, pelvis frame, m/s (simulation only).
     pub base_velocity_true_mps: Option<[f32; 3]>,
+    /// Pelvis height above the ground (world z), m.
     pub base_height_m: f32,
+    /// Commanded base height h_cmd, m.
     pub base_height_command_m: f32,
+    /// The torso's tilt from upright, degrees.
     pub torso_tilt_deg: f32,
     /// Ground reaction forces (simulation only).
     pub feet: Option<[FootFrame; 2]>,
@@ -163,9 +187,13 @@ pub struct StateFrame {
     pub balance: BalanceFrame,
     /// Whether the robot restarts standing by itself after a fall.
     pub auto_reset: bool,
+    /// Time left in a blend between controllers, s.
     pub blend_remaining_s: f32,
+    /// Compute time of the last control tick (control and physics), µs.
     pub tick_compute_us: f32,
+    /// Wall time between the server loop's last two wake-ups, µs.
     pub loop_period_us: f32,
+    /// Whether an envelope probe runs in the background.
     pub probe_running: bool,
     /// The `.rrd` file the record button is writing, if any.
     pub recording: Option<String>,

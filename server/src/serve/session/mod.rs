@@ -49,15 +49,18 @@ pub mod limits {
     /// Messages per second one connection may send, sustained, and in a burst: a drag sends
     /// about 60/s; a flood beyond gets errors and never reaches the robot's loop.
     pub const MESSAGES_PER_S: f64 = 200.0;
+    /// Messages one connection may send in a burst (the token bucket's size).
     pub const MESSAGE_BURST: f64 = 200.0;
     /// Most control ticks of one `step`.
     pub const STEP_TICKS: u32 = 500;
     /// A recording stops by itself after this long, s, or once its file is this large, bytes
     /// (the logger writes about 0.75 MB/s: 10 min is about 450 MB).
     pub const RECORDING_S: f64 = 600.0;
+    /// A recording stops by itself once its file is this large, bytes.
     pub const RECORDING_BYTES: u64 = 500_000_000;
     /// Envelope probe: most directions, largest probe force, N.
     pub const PROBE_DIRECTIONS: usize = 64;
+    /// Largest envelope probe force, N.
     pub const PROBE_FORCE_N: f64 = 200.0;
 }
 
@@ -68,6 +71,8 @@ pub struct SessionOptions {
     pub bundles: Vec<(String, std::path::PathBuf)>,
     /// The controller active at start (`com_balance` or a bundle's name).
     pub controller: String,
+    /// The run's seed (the same seed opens the simulated robot; the session itself draws nothing
+    /// from it).
     pub seed: u64,
     /// Where the record button writes its `.rrd` files.
     pub recordings: std::path::PathBuf,
@@ -88,11 +93,17 @@ struct Arm {
 
 /// A background envelope probe's shared flag and what the session needs to start one.
 pub struct ProbeRequest {
+    /// Bundles the probe's rig loads: (name, folder).
     pub bundles: Vec<(String, std::path::PathBuf)>,
+    /// The controller probed (the active one).
     pub controller: String,
+    /// The upper-body pose probed, q_ub (15), rad.
     pub upper_body_rad: Vec<f64>,
+    /// Which hands the probe's force acts on.
     pub hands: Hands,
+    /// Force directions over the sphere.
     pub directions: usize,
+    /// Largest force magnitude tried, N.
     pub max_force_n: f64,
     /// The hand point(s) where the result is drawn, world frame, m.
     pub hand_points_m: [[f64; 3]; 2],
@@ -104,6 +115,8 @@ pub struct ProbeRequest {
 /// fall.
 pub const AUTO_RESET_AFTER_S: f64 = 2.0;
 
+/// One robot under the control loop with the operator's targets, hand forces, pause and recording:
+/// what the robot thread owns.
 pub struct Session {
     tables: &'static JointTables,
     robot: Box<dyn Robot>,
@@ -119,7 +132,9 @@ pub struct Session {
     upper_body_names: Vec<String>,
     lower_rad: Vec<f64>,
     upper_rad: Vec<f64>,
+    /// Whether simulated time is stopped (`pause`).
     pub paused: bool,
+    /// Simulated seconds per wall second.
     pub speed: f64,
     /// Ticks still to run while paused (from `step`).
     pending_steps: u32,
@@ -137,6 +152,7 @@ pub struct Session {
     time_s: f64,
     /// Compute time of the last control tick (control + physics), s.
     pub last_tick_compute_s: f64,
+    /// Set while a background envelope probe runs.
     pub probe_running: Arc<AtomicBool>,
     probe_cancel: Arc<AtomicBool>,
     /// Restart standing [`AUTO_RESET_AFTER_S`] after a fall (simulation).
@@ -159,7 +175,9 @@ pub struct Session {
 
 /// What a command asks beyond the session's state change.
 pub enum Effect {
+    /// Nothing beyond the state change.
     None,
+    /// Start this envelope probe in the background.
     StartProbe(ProbeRequest),
     /// A recording was stopped: the logger flushes it and reports on this channel.
     RecordingStopping(std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>),
@@ -179,7 +197,7 @@ fn rate_fits(control: &ControlLoop, robot: &dyn Robot, name: &str) -> Result<(),
 }
 
 impl Session {
-    /// A session driving `robot` (see [`crate::robot::open`]).
+    /// A session driving `robot` (see [`crate::backends::open`]).
     pub fn new(options: &SessionOptions, robot: Box<dyn Robot>) -> anyhow::Result<Session> {
         let model = urdf::h12();
         let tables = JointTables::h12();
@@ -287,18 +305,22 @@ impl Session {
         }
     }
 
+    /// Names of every controller the loop offers.
     pub fn controller_names(&self) -> Vec<String> {
         self.control.controller_names()
     }
 
+    /// Name of the active controller.
     pub fn active_controller(&self) -> &str {
         self.control.active_name()
     }
 
+    /// The operator's targets now (before the loop's shaping).
     pub fn targets(&self) -> &Targets {
         &self.targets
     }
 
+    /// The robot's clock at the last tick, s.
     pub fn time_s(&self) -> f64 {
         self.time_s
     }

@@ -16,17 +16,23 @@ use crate::train::ppo::PpoConfig;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct TrainConfig {
+    /// Environments run in parallel.
     pub num_envs: usize,
+    /// Control steps each environment runs per iteration (the rollout's length).
     pub steps_per_env: usize,
+    /// Iterations of the whole run (a resumed run counts on from its checkpoint).
     pub iterations: usize,
+    /// Seed of the environments and the networks' initialisation.
     pub seed: u64,
     /// Environment threads; 0 = all cores.
     pub threads: usize,
+    /// Iterations between checkpoints (the last iteration always writes one).
     pub checkpoint_every: usize,
     /// Also keep every checkpoint's bundle, in `bundles/iteration-NNNNN/`, for choosing among
     /// them on a validation set afterwards (a distilled student's closed-loop level moves from
     /// one checkpoint to the next far more than its loss says).
     pub keep_bundles: bool,
+    /// Where the newest step sits in the flattened observation history (written to the manifest).
     pub history_order: HistoryOrder,
     /// FAME: the scale of the hand forces in the encoder's input (written to the manifest).
     /// Not in the paper: 0.05 per N brings the evaluation's forces (up to 41 N) to the joint
@@ -41,16 +47,22 @@ pub struct TrainConfig {
     /// How the policy learns: PPO from the paper's reward (the paper's recipe), or distillation
     /// from the force-aware expert (DAgger, `train::distill`).
     pub recipe: Recipe,
+    /// The environment: episodes, randomization, curriculum, noise and reward.
     pub env: EnvConfig,
+    /// The PPO recipe's settings (`[ppo]`).
     pub ppo: PpoConfig,
+    /// The distillation recipe's settings (`[distill]`).
     pub distill: DistillConfig,
 }
 
+/// How a run trains the policy.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Recipe {
+    /// PPO from the paper's reward (the paper's recipe).
     #[default]
     Ppo,
+    /// Distillation from the force-aware model-based expert (DAgger).
     Distill,
 }
 
@@ -85,12 +97,15 @@ pub struct DistillConfig {
     pub dataset_samples: usize,
     /// Gradient steps per iteration, and the minibatch of each (drawn from the whole dataset).
     pub updates_per_iteration: usize,
+    /// Samples per minibatch.
     pub minibatch: usize,
     /// The learning rate falls linearly from `learning_rate` at the run's first iteration to
     /// `learning_rate * final_learning_rate_ratio` at its last (a run extended with a larger
     /// iteration count follows the new count: its rate steps back up).
     pub learning_rate: f64,
+    /// The last iteration's learning rate over `learning_rate`.
     pub final_learning_rate_ratio: f64,
+    /// Gradients are scaled down to this global L2 norm.
     pub max_grad_norm: f64,
     /// Gaussian noise on the student's executed action (raw action units): a little, so that
     /// the dataset also holds states just beside the student's path.
@@ -103,6 +118,7 @@ pub struct DistillConfig {
     pub expert_memoryless: bool,
     /// HIM's velocity regression and swapped-prediction losses, as in PPO.
     pub estimator_coef: f64,
+    /// Weight of HIM's swapped-prediction loss.
     pub swap_coef: f64,
     /// Bundles export an exponential moving average of the student's weights, updated after
     /// each iteration's gradient steps with this decay (0: off, the last weights; 0.96: about
@@ -121,6 +137,7 @@ pub struct DistillConfig {
     /// where the student goes wrong are a small share of what it visits, and the uniform draw of
     /// the minibatches weighs them by that share.
     pub fall_replay_steps: usize,
+    /// Extra copies of each of those rows.
     pub fall_replay_copies: usize,
     /// Onsets weigh more: a row whose state is within `onset_replay_s` of its episode's latest
     /// onset (the episode's start, where every evaluation trial meets its loads and pose; with
@@ -129,7 +146,9 @@ pub struct DistillConfig {
     /// 20 s, but the students' end sooner (3.1 s on average under the randomization), so most rows
     /// already lie near a start (measured 78 %: results/experiments-2026-12-22c/README.md).
     pub onset_replay_s: f64,
+    /// Extra copies of each row near an onset.
     pub onset_replay_copies: usize,
+    /// Also count each hand's force redraw as an onset.
     pub onset_replay_force_steps: bool,
 }
 

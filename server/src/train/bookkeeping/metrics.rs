@@ -17,20 +17,29 @@ use super::state::RunState;
 /// One line of `metrics.jsonl`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct IterationMetrics {
+    /// The iteration this line closes (1-based, counted over the whole run).
     pub iteration: usize,
+    /// Environment steps so far, over all environments.
     pub env_steps: u64,
+    /// Wall time of the run so far, s.
     pub wall_s: f64,
+    /// Environment steps per wall second in this iteration.
     pub env_steps_per_s: f64,
     /// Time spent collecting the rollout and in the PPO update, s.
     #[serde(default)]
     pub rollout_s: f64,
+    /// Time spent in the update (the rest of the iteration), s.
     #[serde(default)]
     pub update_s: f64,
+    /// Mean weighted reward per step in this iteration (PPO: with the time-outs' bootstrap).
     pub mean_reward: f64,
     /// Over the episodes that ended in this iteration (none may have).
     pub mean_episode_length: Option<f64>,
+    /// Mean return of those episodes.
     pub mean_episode_return: Option<f64>,
+    /// Episodes that ended in this iteration.
     pub episodes: usize,
+    /// Each reward term's unweighted value, mean per step in this iteration.
     pub reward_terms: Vec<(String, f64)>,
     /// Losses, KL, learning rate and noise of the PPO update (flattened into the same line).
     #[serde(flatten)]
@@ -46,6 +55,7 @@ pub struct IterationMetrics {
 /// What a distillation iteration did (in `metrics.jsonl`, beside the shared fields).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct DistillStats {
+    /// β: the probability that the expert's action is the one executed.
     pub beta: f64,
     /// Share of the executed actions that were the expert's.
     pub expert_share: f64,
@@ -54,11 +64,13 @@ pub struct DistillStats {
     pub student_gap: f64,
     /// The regression loss of the update (mean over its minibatches).
     pub imitation_loss: f64,
+    /// Samples in the aggregated dataset after this iteration.
     pub dataset_samples: usize,
     /// Rollout rows left out of the dataset for a non-finite value, and gradient steps dropped
     /// for a non-finite gradient (this iteration).
     #[serde(default)]
     pub dropped_rows: usize,
+    /// Gradient steps dropped for a non-finite gradient.
     #[serde(default)]
     pub dropped_steps: usize,
     /// Rollout rows of falls in progress, left out of the dataset.
@@ -68,6 +80,7 @@ pub struct DistillStats {
     /// states that ended an episode.
     #[serde(default)]
     pub nonfinite_actions: usize,
+    /// Non-finite simulator states that ended an episode.
     #[serde(default)]
     pub nonfinite_states: usize,
     /// Rows pushed again because their episode fell (`fall_replay_steps`), this iteration.

@@ -183,6 +183,8 @@ pub(in crate::train) fn checkpoint_if_due(
     let notes = serde_json::json!({
         "trained_by": "fame train",
         "recipe": config.recipe,
+        "physics": config.env.physics.name(),
+        "joint_model": config.env.joint_model,
         "iterations": state.iteration,
         "env_steps": state.env_steps,
         "wall_s": state.wall_s,

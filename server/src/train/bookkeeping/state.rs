@@ -5,9 +5,13 @@ use serde::{Deserialize, Serialize};
 /// A run's progress (`state.json`, beside the checkpoint).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct RunState {
+    /// Iterations done.
     pub iteration: usize,
+    /// Environment steps done, over all environments.
     pub env_steps: u64,
+    /// Wall time trained, s (over every resume).
     pub wall_s: f64,
+    /// The learning rate of the last iteration.
     pub learning_rate: f64,
     /// The pose curriculum's ρ_a.
     #[serde(default)]
