@@ -318,3 +318,33 @@ fn an_evaluation_records_its_engine_and_refuses_the_other() {
     let refused = run(&request(Physics::Rapier)).unwrap_err().to_string();
     assert!(refused.contains("another protocol"), "{refused}");
 }
+
+/// `fame train --physics mujoco`: PPO runs, checkpoints and resumes on MuJoCo, its bundle loads and
+/// its manifest's notes name the engine; a run is fixed by its seed on MuJoCo too.
+#[test]
+fn training_runs_on_mujoco_checkpoints_resumes_and_records_the_engine() {
+    use fame::policy::{PolicyBundle, Variant};
+    use fame::train::run::{TrainConfig, train};
+    let out = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("mujoco-train");
+    let _ = std::fs::remove_dir_all(&out);
+    let mut config =
+        TrainConfig { num_envs: 4, steps_per_env: 6, iterations: 2, checkpoint_every: 1, ..Default::default() };
+    config.env.physics = Physics::Mujoco;
+    train(Variant::Base, &config, &out, false).unwrap();
+    let metrics = |dir: &std::path::Path| std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics(&out).lines().count(), 2);
+    train(Variant::Base, &TrainConfig { iterations: 3, ..config.clone() }, &out, false).unwrap();
+    assert_eq!(metrics(&out).lines().count(), 3, "the run resumed from its checkpoint");
+    let bundle = PolicyBundle::load(&out.join("bundle")).unwrap();
+    assert_eq!(bundle.manifest.notes["physics"], "mujoco", "{:?}", bundle.manifest.notes);
+    // The same seed and the same runs again (2 iterations, then resumed to 3): the same rewards,
+    // iteration by iteration.
+    let again = out.with_file_name("mujoco-train-again");
+    let _ = std::fs::remove_dir_all(&again);
+    train(Variant::Base, &config, &again, false).unwrap();
+    train(Variant::Base, &TrainConfig { iterations: 3, ..config }, &again, false).unwrap();
+    let rewards = |text: String| -> Vec<serde_json::Value> {
+        text.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["mean_reward"].clone()).collect()
+    };
+    assert_eq!(rewards(metrics(&out)), rewards(metrics(&again)));
+}
