@@ -56,6 +56,7 @@ def main():
     ap.add_argument("--left", required=True)
     ap.add_argument("--right", required=True)
     ap.add_argument("--controllers", default="force_balance,fame,base_curr,base,com_balance")
+    ap.add_argument("--configs", default=",".join(CONFIGS), help="the configurations compared (and averaged in `all`)")
     ap.add_argument("--title", default="")
     ap.add_argument("--alias", default="", help="OLD=NEW,... controller names as a run wrote them (e.g. fame_nodr=fame)")
     args = ap.parse_args()
@@ -69,9 +70,10 @@ def main():
           f"both stood | only {lname} | only {rname} | both fell |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for controller in args.controllers.split(","):
-        rows = CONFIGS + ["all"]
-        for config in rows:
-            keys = [k for k in left if k[0] == controller and (config == "all" or k[1] == config) and k in right]
+        configs = args.configs.split(",")
+        for config in configs + ["all"]:
+            keys = [k for k in left
+                    if k[0] == controller and (k[1] == config or config == "all" and k[1] in configs) and k in right]
             if not keys:
                 continue
             n = len(keys)
