@@ -226,29 +226,12 @@ pub fn sim_benchmarks(budget: Duration) -> SimThroughput {
         }
         steps
     };
+    // The step and the all-cores throughput as every engine's are measured (through the seam).
+    let engine = engine_benchmarks(crate::sim::Physics::Rapier, budget).expect("rapier opens");
     let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
     let start = sim.snapshot();
-    let t0 = Instant::now();
-    let steps = replay(&mut sim, &start, t0 + budget);
-    let step_s = t0.elapsed().as_secs_f64() / steps as f64;
     let restore = measure("snapshot restore", budget.min(Duration::from_millis(300)), || sim.restore(&start));
-
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let t0 = Instant::now();
-    let deadline = t0 + budget;
-    let total: u64 = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|_| {
-                s.spawn(move || {
-                    let mut sim = Simulator::h12(SimConfig::default()).expect("H12 simulator");
-                    let start = sim.snapshot();
-                    replay(&mut sim, &start, deadline)
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().expect("bench thread")).sum()
-    });
-    let rate = total as f64 / t0.elapsed().as_secs_f64();
+    let (step_s, threads, rate) = (engine.step_us * 1e-6, engine.threads, engine.steps_per_s_all_cores);
     let dt = crate::sim::PHYSICS_DT_S;
     let split = SimConfig { split_at_waist: true, constraint_passes: 4, ..SimConfig::default() };
     let mut split_sim = Simulator::h12(split.clone()).expect("H12 simulator");

@@ -454,15 +454,8 @@ impl Simulator {
             let (q, dq) = self.links.joint_state(&self.world, &self.model);
             (q.to_vec(), dq.to_vec())
         };
-        let mut tau_measured = self.motors.tau_nm().to_vec();
-        let mut dq_measured = dq.clone();
-        let mut imu = self.sensors.imu;
-        let c = &self.config;
-        let rng = &mut self.rng;
-        add_noise(rng, c.torque_noise_nm, tau_measured.iter_mut());
-        add_noise(rng, c.velocity_noise_radps, dq_measured.iter_mut());
-        add_noise(rng, c.gyroscope_noise_radps, imu.gyroscope_radps.iter_mut());
-        add_noise(rng, c.accelerometer_noise_mps2, imu.accelerometer_mps2.iter_mut());
+        let (tau_measured, dq_measured, imu) =
+            measured_with_noise(&self.config, &mut self.rng, self.motors.tau_nm(), &dq, self.sensors.imu);
         let base = self.links.base_pose(&self.world);
         let (base_linvel, base_angvel) = self.links.base_velocity(&self.world);
         let hand_points = self.hand_frames.map(|f| {
@@ -523,6 +516,24 @@ impl Simulator {
     pub fn torso_orientation(&self) -> UnitQuaternion<f64> {
         self.links.body_pose(&self.world, self.links.torso_body).rotation
     }
+}
+
+/// What the sensors report of the motors' torques, the joint rates and the IMU: the truth with
+/// the configuration's noise, drawn in one order on every engine (torques, rates, gyroscope,
+/// accelerometer).
+fn measured_with_noise(
+    config: &SimConfig,
+    rng: &mut SmallRng,
+    tau_nm: &[f64],
+    dq_radps: &[f64],
+    mut imu: ImuReading,
+) -> (Vec<f64>, Vec<f64>, ImuReading) {
+    let (mut tau, mut dq) = (tau_nm.to_vec(), dq_radps.to_vec());
+    add_noise(rng, config.torque_noise_nm, tau.iter_mut());
+    add_noise(rng, config.velocity_noise_radps, dq.iter_mut());
+    add_noise(rng, config.gyroscope_noise_radps, imu.gyroscope_radps.iter_mut());
+    add_noise(rng, config.accelerometer_noise_mps2, imu.accelerometer_mps2.iter_mut());
+    (tau, dq, imu)
 }
 
 /// Adds zero-mean Gaussian noise of standard deviation `sigma` to each value (none at 0).

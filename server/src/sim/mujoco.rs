@@ -26,7 +26,7 @@ use rand::rngs::SmallRng;
 use super::actuation::Motors;
 use super::engine::{EngineError, EngineSnapshot, MUJOCO_VERSION, Physics, PhysicsEngine};
 use super::sensors::{self, FallReason, FallStatus, SensorMemory, SimState};
-use super::{JointCommand, Randomization, SimConfig, add_noise, standing_base};
+use super::{JointCommand, Randomization, SimConfig, measured_with_noise, standing_base};
 use crate::model::{JointModel, JointTables, ModelError, RobotModel};
 use crate::robot::{GroundTruth, Robot, RobotState, SimulatedRobot};
 
@@ -487,15 +487,8 @@ impl MujocoSim {
     /// The sensors (their noise drawn anew each call) and the ground truth after the last step.
     pub fn state(&mut self) -> SimState {
         let (q, dq) = self.joint_state();
-        let mut tau_measured = self.motors.tau_nm().to_vec();
-        let mut dq_measured = dq.clone();
-        let mut imu = self.sensors.imu;
-        let c = &self.config;
-        let rng = &mut self.rng;
-        add_noise(rng, c.torque_noise_nm, tau_measured.iter_mut());
-        add_noise(rng, c.velocity_noise_radps, dq_measured.iter_mut());
-        add_noise(rng, c.gyroscope_noise_radps, imu.gyroscope_radps.iter_mut());
-        add_noise(rng, c.accelerometer_noise_mps2, imu.accelerometer_mps2.iter_mut());
+        let (tau_measured, dq_measured, imu) =
+            measured_with_noise(&self.config, &mut self.rng, self.motors.tau_nm(), &dq, self.sensors.imu);
         let (base_linvel, base_angvel) = self.body_velocity(0, &Vector3::zeros());
         let hand_points = self.hand_frames.map(|f| {
             let frame = &self.model.frames[f];
