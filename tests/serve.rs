@@ -412,9 +412,10 @@ async fn floods_are_rate_limited_and_viewers_capped() {
     assert!(frames >= 40, "the watcher got {frames} frames in a second");
     assert!(worst_period_us < 60_000.0, "a loop period of {worst_period_us} µs");
 
-    // The viewer cap: the watcher and the flooder hold two seats.
+    // The tokenless viewers' cap (the other seats are kept for token holders: see
+    // tests/serve_lab_network.rs): the watcher holds one of them.
     let mut held = Vec::new();
-    for _ in 2..limits::VIEWERS {
+    for _ in 1..limits::TOKENLESS_VIEWERS {
         held.push(Client::connect_read_only(&srv).await);
     }
     let url = format!("ws://{}/ws", srv.addr);

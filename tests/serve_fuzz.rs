@@ -215,3 +215,144 @@ async fn ten_thousand_hostile_messages_each_get_a_reply_and_nothing_breaks() {
     let frame = driver.frame_after(Duration::from_millis(300)).await;
     assert!(frame["upper_body_target_rad"].as_array().unwrap().iter().all(|v| v.as_f64().is_some_and(f64::is_finite)));
 }
+
+fn resident_mb() -> f64 {
+    let statm = std::fs::read_to_string("/proc/self/statm").expect("Linux /proc");
+    statm.split_whitespace().nth(1).unwrap().parse::<f64>().unwrap() * 4096.0 / 1e6
+}
+
+/// A TCP connection from the loopback address 127.0.0.`k` (each attacker its own address).
+async fn tcp_from(k: u8, addr: std::net::SocketAddr) -> tokio::net::TcpStream {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(([127, 0, 0, k], 0).into()).unwrap();
+    socket.connect(addr).await.unwrap()
+}
+
+/// The network attacks of issue 44 at once, for 12 s, against one server with a watching viewer
+/// and a driver: 60 idle sockets and 20 slowloris clients (one header byte a second) from two
+/// addresses, 24 tokenless viewers that never read, a stream of wrong-token handshakes, and
+/// connections declaring 16 MiB frames. The watcher keeps its frames, the loop its period, the
+/// driver's commands are answered, resident memory stays bounded and, once the attackers are
+/// gone, every seat and connection is given back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_network_attacks_at_once_leave_the_loop_and_a_viewer_alone() {
+    use tokio::io::AsyncWriteExt;
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let srv = start(&ServeOptions::loopback(tmp.join("no-policies"), tmp.join("recordings-attacks"))).await.unwrap();
+    let addr = srv.addr;
+    let mut watcher = ws::Client::connect_read_only(&srv).await;
+    let mut driver = ws::Client::connect(&srv).await;
+    let warm_mb = resident_mb();
+    let seconds = 12.0;
+    let mut attackers = Vec::new();
+    // Idle sockets, past the per-address cap from 127.0.0.2 (the rest closed at once).
+    attackers.push(tokio::spawn(async move {
+        let mut held = Vec::new();
+        for _ in 0..60 {
+            held.push(tcp_from(2, addr).await);
+        }
+        tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
+        held.len()
+    }));
+    // Slowloris from 127.0.0.3.
+    for _ in 0..20 {
+        attackers.push(tokio::spawn(async move {
+            let mut s = tcp_from(3, addr).await;
+            let _ = s.write_all(b"GET / HTTP/1.1\r\n").await;
+            let t0 = Instant::now();
+            while t0.elapsed().as_secs_f64() < seconds && s.write_all(b"X").await.is_ok() {
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+            0
+        }));
+    }
+    // Tokenless viewers that never read, from 127.0.0.4 (the watcher holds one tokenless seat).
+    attackers.push(tokio::spawn(async move {
+        let mut held = Vec::new();
+        for _ in 0..fame::serve::session::limits::TOKENLESS_VIEWERS {
+            let tcp = tcp_from(4, addr).await;
+            if let Ok((ws, _)) = tokio_tungstenite::client_async(format!("ws://{addr}/ws"), tcp).await {
+                held.push(ws);
+            }
+        }
+        tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
+        held.len()
+    }));
+    // Wrong tokens, as fast as they are answered, from 127.0.0.5 (throttled after five).
+    attackers.push(tokio::spawn(async move {
+        let t0 = Instant::now();
+        let mut refused = 0;
+        while t0.elapsed().as_secs_f64() < seconds {
+            let tcp = tcp_from(5, addr).await;
+            let url = format!("ws://{addr}/ws?token=guess{refused:06}");
+            if let Err(tokio_tungstenite::tungstenite::Error::Http(r)) = tokio_tungstenite::client_async(url, tcp).await
+            {
+                assert_eq!(r.status(), 429);
+                refused += 1;
+            }
+        }
+        refused
+    }));
+    // 16 MiB frame headers, one connection after another, from 127.0.0.6.
+    attackers.push(tokio::spawn(async move {
+        let t0 = Instant::now();
+        let mut sent = 0;
+        while t0.elapsed().as_secs_f64() < seconds {
+            let tcp = tcp_from(6, addr).await;
+            let Ok((ws, _)) = tokio_tungstenite::client_async(format!("ws://{addr}/ws"), tcp).await else {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            };
+            let mut tcp = ws.into_inner();
+            let mut header = vec![0x81u8, 0x80 | 127];
+            header.extend_from_slice(&(16u64 << 20).to_be_bytes());
+            header.extend_from_slice(&[0; 4]);
+            let _ = tcp.write_all(&header).await;
+            let _ = tcp.write_all(&vec![b' '; 256 * 1024]).await;
+            sent += 1;
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        sent
+    }));
+    let start_time = Instant::now();
+    let (mut frames, mut acks, mut peak_mb) = (0usize, 0usize, warm_mb);
+    let mut next_command = Instant::now();
+    while start_time.elapsed().as_secs_f64() < seconds {
+        if Instant::now() >= next_command {
+            let height = if acks % 2 == 0 { 0.9 } else { 1.0 };
+            driver.ok(json!({"type": "base_height", "value": height})).await;
+            acks += 1;
+            next_command += Duration::from_millis(200);
+            peak_mb = peak_mb.max(resident_mb());
+        }
+        let m = watcher.next_message().await;
+        frames += usize::from(m["type"] == "state");
+    }
+    let elapsed = start_time.elapsed().as_secs_f64();
+    let mut outcomes = Vec::new();
+    for a in attackers {
+        outcomes.push(a.await.unwrap());
+    }
+    let timing = srv.robot.timing();
+    eprintln!(
+        "attacks for {elapsed:.1} s: watcher {:.1} frames/s, {acks} driver commands answered, loop p99 {:.1} ms, resident {warm_mb:.1} -> peak {peak_mb:.1} MB; idle sockets held {}, tokenless viewers seated {}, wrong tokens refused {}, 16 MiB headers sent {}",
+        frames as f64 / elapsed,
+        timing.period_p99_us / 1e3,
+        outcomes[0],
+        outcomes[21],
+        outcomes[22],
+        outcomes[23]
+    );
+    assert!(frames as f64 / elapsed >= 45.0, "the watcher got {frames} frames in {elapsed:.1} s");
+    assert!(acks as f64 >= seconds * 5.0 - 2.0, "{acks} driver commands answered");
+    assert!(timing.period_p99_us < 25_000.0, "loop period p99 {} µs", timing.period_p99_us);
+    assert!(peak_mb - warm_mb < 40.0, "resident memory grew {:.1} MB", peak_mb - warm_mb);
+    assert_eq!(outcomes[21], fame::serve::session::limits::TOKENLESS_VIEWERS - 1, "the watcher's seat counted");
+    assert!(outcomes[22] > 5, "wrong tokens throttled: {}", outcomes[22]);
+    // Every seat given back once the attackers are gone: the watcher and the driver remain.
+    let t0 = Instant::now();
+    while srv.viewers.total() > 2 {
+        assert!(t0.elapsed() < Duration::from_secs(15), "{} viewers still seated", srv.viewers.total());
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}

@@ -1,6 +1,6 @@
 //! `fame serve` against a client that breaks the WebSocket rules, spoken byte by byte over a raw
 //! loopback TCP socket (a well-behaved library would refuse to send these): invalid UTF-8, an
-//! oversized message and a frame header claiming 2^62 bytes each get a close frame with the RFC
+//! oversized message and a frame header claiming 2^62 (or 16 Mi) bytes each get a close frame with the RFC
 //! 6455 code and a reason; a client that sends without ever reading its replies is stopped being
 //! read (TCP pushes back on it) instead of growing the server's memory.
 
@@ -59,7 +59,14 @@ fn frame(opcode: u8, payload: &[u8], claimed_len: Option<u64>) -> Vec<u8> {
 
 /// Reads server frames until a close frame; its code and reason.
 fn read_close(socket: &mut TcpStream) -> (u16, String) {
+    read_close_within(socket, Duration::from_secs(30))
+}
+
+/// Reads server frames (state frames among them) until a close frame, for at most `limit`.
+fn read_close_within(socket: &mut TcpStream, limit: Duration) -> (u16, String) {
+    let start = Instant::now();
     loop {
+        assert!(start.elapsed() < limit, "no close frame within {limit:?}");
         let mut head = [0u8; 2];
         socket.read_exact(&mut head).expect("a close frame before the connection ends");
         let len = match head[1] & 0x7f {
@@ -175,21 +182,63 @@ async fn a_client_that_never_reads_is_pushed_back() {
 /// (TCP's user timeout; a send waiting 10 s is the second net): then the server drops it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_viewer_is_let_go() {
-    use std::sync::atomic::Ordering;
     let srv = server().await;
     let addr = srv.addr;
     let viewers = srv.viewers.clone();
     let start = Instant::now();
     let socket = tokio::task::spawn_blocking(move || connect(addr)).await.unwrap();
-    while viewers.load(Ordering::SeqCst) == 0 {
+    while viewers.total() == 0 {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     // Never read; wait for the server to give up (the buffers take some seconds of frames).
-    while viewers.load(Ordering::SeqCst) != 0 {
+    while viewers.total() != 0 {
         assert!(start.elapsed() < Duration::from_secs(90), "the stalled viewer still holds its seat");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     eprintln!("stalled viewer dropped after {:.1} s", start.elapsed().as_secs_f64());
     assert!(start.elapsed() >= Duration::from_secs(3), "dropped before it stalled");
     drop(socket);
+}
+
+fn resident_mb() -> f64 {
+    let statm = std::fs::read_to_string("/proc/self/statm").expect("Linux /proc");
+    statm.split_whitespace().nth(1).unwrap().parse::<f64>().unwrap() * 4096.0 / 1e6
+}
+
+/// A frame header declaring 16 MiB (within tungstenite's default frame limit, past the server's
+/// 64 KiB) is refused at the header: 1009 comes back before any of its payload is sent, so eight
+/// such connections sending 4 MiB each cost the server nothing (while the limit was checked only
+/// after a whole frame had been read, eight held 47 → 171 MB of resident memory, issue 44; with
+/// the header check removed this test fails: no close frame comes).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_past_the_limit_is_refused_at_its_header() {
+    let srv = server().await;
+    let addr = srv.addr;
+    let before_mb = resident_mb();
+    let grew_mb = tokio::task::spawn_blocking(move || {
+        let mut sockets: Vec<TcpStream> = (0..8).map(|_| connect(addr)).collect();
+        for s in &mut sockets {
+            s.write_all(&frame(0x1, &[], Some(16 << 20))).unwrap();
+            let (code, reason) = read_close_within(s, Duration::from_secs(3));
+            assert_eq!(code, 1009, "{reason}");
+        }
+        // Whatever of the payload still goes in is not kept.
+        let chunk = vec![b' '; 64 * 1024];
+        for s in &mut sockets {
+            s.set_write_timeout(Some(Duration::from_millis(200))).unwrap();
+            for _ in 0..64 {
+                if s.write_all(&chunk).is_err() {
+                    break;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        let grew = resident_mb() - before_mb;
+        drop(sockets);
+        grew
+    })
+    .await
+    .unwrap();
+    eprintln!("resident memory grew {grew_mb:.1} MB with 8 connections declaring 16 MiB frames");
+    assert!(grew_mb < 16.0, "resident memory grew {grew_mb:.1} MB");
 }

@@ -44,9 +44,22 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 500.0)]
     recording_max_mb: f64,
     /// The control token (default: a random one, printed in the control URL; required to bind an
-    /// address other than loopback). Viewers without it only watch.
-    #[arg(long, env = "FAME_TOKEN", hide_env_values = true)]
+    /// address other than loopback). Viewers without it only watch. On the command line it is
+    /// visible to every user of the machine (`ps`): prefer --token-file or FAME_TOKEN.
+    #[arg(long, env = "FAME_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// A file holding the control token (its first line; e.g. made with `openssl rand -hex 16`).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Serve HTTPS and WSS with this certificate chain (PEM) ...
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// ... and this private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// The security log on stderr: `text` (a line per event) or `json` (an object per line).
+    #[arg(long, default_value = "text")]
+    log_format: fame::serve::audit::LogFormat,
     /// Host names besides the bound address and localhost under which browsers reach the server
     /// (e.g. the machine's name on a lab network).
     #[arg(long = "allow-host", value_delimiter = ',')]
@@ -70,6 +83,7 @@ impl From<ServeArgs> for fame::serve::ServeOptions {
             token: a.token,
             allowed_hosts: a.allowed_hosts,
             joint_model: a.joint_model,
+            tls: a.tls_cert.zip(a.tls_key),
             robot: a
                 .robot
                 .dds()
@@ -83,7 +97,29 @@ pub fn run(mut args: ServeArgs) -> Result<()> {
         anyhow::ensure!(dir.is_dir(), "--meshes {}: no such folder", dir.display());
     }
     args.policies = super::find_policies(args.policies);
+    fame::serve::audit::init(args.log_format);
+    if let Some(file) = &args.token_file {
+        args.token = Some(read_token_file(file)?);
+    } else if args.token.is_some() && std::env::var("FAME_TOKEN").ok() != args.token {
+        eprintln!(
+            "fame serve: warning: a token given with --token is visible to every user of this machine (ps); \
+             pass it with --token-file FILE or FAME_TOKEN instead"
+        );
+    }
     fame::serve::run(args.into())
+}
+
+/// The token from `--token-file`: the first line, trimmed; a file others may read is used but
+/// warned about.
+fn read_token_file(file: &std::path::Path) -> Result<String> {
+    let text = std::fs::read_to_string(file).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", file.display()))?;
+    let token = text.lines().next().unwrap_or("").trim().to_string();
+    anyhow::ensure!(!token.is_empty(), "--token-file {}: the file is empty", file.display());
+    use std::os::unix::fs::PermissionsExt;
+    if std::fs::metadata(file).is_ok_and(|m| m.permissions().mode() & 0o077 != 0) {
+        eprintln!("fame serve: warning: {} may be read by other users (chmod 600 it)", file.display());
+    }
+    Ok(token)
 }
 
 /// `--joint-model`: a named set or a file, read now so that a wrong name stops the command.

@@ -13,9 +13,13 @@ use axum::routing::get;
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::{mpsc, oneshot};
 
+use super::access::Access;
+use super::listener::Connection;
 use super::protocol::{self, MAX_CLIENT_MESSAGE_BYTES};
 use super::robot_thread::{Claim, Envelope, RobotHandle};
 use super::session::limits;
+use super::viewers::{Refusal, Viewers};
+use crate::security_event;
 
 /// What every HTTP handler and WebSocket connection shares.
 #[derive(Clone)]
@@ -30,29 +34,8 @@ pub struct AppState {
     pub recordings_dir: PathBuf,
     /// The control token and the host names requests may use.
     pub access: Arc<Access>,
-    /// Viewers connected now.
-    pub viewers: Arc<std::sync::atomic::AtomicUsize>,
-}
-
-/// Holds one of the [`limits::VIEWERS`] seats while a viewer is connected.
-struct ViewerSeat(Arc<std::sync::atomic::AtomicUsize>);
-
-impl ViewerSeat {
-    fn take(count: &Arc<std::sync::atomic::AtomicUsize>) -> Option<ViewerSeat> {
-        use std::sync::atomic::Ordering;
-        let previous = count.fetch_add(1, Ordering::SeqCst);
-        if previous >= limits::VIEWERS {
-            count.fetch_sub(1, Ordering::SeqCst);
-            return None;
-        }
-        Some(ViewerSeat(count.clone()))
-    }
-}
-
-impl Drop for ViewerSeat {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
-    }
+    /// The viewer seats.
+    pub viewers: Arc<Viewers>,
 }
 
 /// A token bucket: `MESSAGES_PER_S` sustained, `MESSAGE_BURST` at once.
@@ -80,36 +63,15 @@ impl RateLimit {
     }
 }
 
-/// Who may reach the server and who may control the robot.
-#[derive(Debug)]
-pub struct Access {
-    /// `?token=` with this value gives control.
-    pub token: String,
-    /// `host:port` values the `Host` header (and a browser's `Origin`) may name.
-    pub hosts: Vec<String>,
+/// The peer's address, as the accept loop recorded it (none: a router served without it, in a
+/// unit test).
+fn peer_of(request_extensions: &axum::http::Extensions) -> Option<std::net::SocketAddr> {
+    request_extensions.get::<axum::extract::ConnectInfo<std::net::SocketAddr>>().map(|c| c.0)
 }
 
-impl Access {
-    fn host_allowed(&self, host: &str) -> bool {
-        self.hosts.iter().any(|h| h.eq_ignore_ascii_case(host))
-    }
-
-    /// A browser's `Origin` (scheme://host:port) is the server's own.
-    fn origin_allowed(&self, origin: &str) -> bool {
-        let host = origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://"));
-        host.is_some_and(|h| self.host_allowed(h))
-    }
-
-    /// Constant-time comparison with the token: the time taken does not tell how much matched.
-    fn grants_control(&self, offered: Option<&str>) -> bool {
-        let Some(offered) = offered else { return false };
-        let (a, b) = (offered.as_bytes(), self.token.as_bytes());
-        let mut diff = u8::from(a.len() != b.len());
-        for (i, &x) in b.iter().enumerate() {
-            diff |= x ^ a.get(i).copied().unwrap_or(0);
-        }
-        diff == 0 && !b.is_empty()
-    }
+/// The peer's IP address for the log ("?" when unknown).
+fn ip_text(peer: Option<std::net::SocketAddr>) -> String {
+    peer.map_or_else(|| "?".to_string(), |p| p.ip().to_string())
 }
 
 /// Refuses every request whose `Host` is not the server's (a DNS-rebinding page would name its
@@ -121,9 +83,12 @@ async fn check_host(
 ) -> Response {
     let host = request.headers().get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or("");
     if !s.access.host_allowed(host) {
+        let peer = ip_text(peer_of(request.extensions()));
+        let shown: String = host.chars().take(80).collect();
+        security_event!(WARN, "host_refused", peer, host = shown.as_str(), "a request for another host name refused");
         return (
             StatusCode::FORBIDDEN,
-            format!("host `{host}` is not this server's: add it with `fame serve --allow-host NAME`"),
+            format!("host `{shown}` is not this server's: add it with `fame serve --allow-host NAME`"),
         )
             .into_response();
     }
@@ -224,7 +189,13 @@ fn plain_name(file: &str) -> bool {
 }
 
 /// A recording made with the record button, as a download.
+/// Only the files this server wrote and announced (`recording_saved`), by name from its own
+/// list: anything else in the folder (notes, other runs, a home folder given as `--recordings`)
+/// is not served.
 async fn recording(State(s): State<AppState>, Path(file): Path<String>) -> Response {
+    if !s.robot.saved_recordings().contains(&file) {
+        return (StatusCode::NOT_FOUND, format!("no recording {file} of this server")).into_response();
+    }
     send_file(&s.recordings_dir, &file, "application/octet-stream").await
 }
 
@@ -246,40 +217,113 @@ struct WebSocketQuery {
 
 /// The WebSocket: a browser from another origin is refused (cross-site WebSocket hijacking: any
 /// page the user visits could otherwise open it); with the token the viewer controls, without it
-/// the viewer only watches.
+/// the viewer only watches. A peer that offered too many wrong tokens is refused for a while
+/// (before its token is compared); a full server keeps seats for token holders
+/// ([`Viewers`]).
 async fn websocket(
     State(s): State<AppState>,
     headers: axum::http::HeaderMap,
     axum::extract::Query(query): axum::extract::Query<WebSocketQuery>,
+    connection: Option<axum::Extension<Connection>>,
     upgrade: WebSocketUpgrade,
 ) -> Response {
+    let peer = connection.as_ref().map(|c| c.peer);
+    let ip = ip_text(peer);
     if let Some(origin) = headers.get(header::ORIGIN) {
         let origin = origin.to_str().unwrap_or("");
         if !s.access.origin_allowed(origin) {
-            return (StatusCode::FORBIDDEN, format!("cross-origin WebSocket from `{origin}` refused")).into_response();
+            let shown: String = origin.chars().take(80).collect();
+            security_event!(
+                WARN,
+                "origin_refused",
+                peer = ip.as_str(),
+                origin = shown.as_str(),
+                "cross-origin WebSocket refused"
+            );
+            return (StatusCode::FORBIDDEN, format!("cross-origin WebSocket from `{shown}` refused")).into_response();
         }
     }
-    let control = s.access.grants_control(query.token.as_deref());
-    let Some(seat) = ViewerSeat::take(&s.viewers) else {
+    let now = std::time::Instant::now();
+    let throttled = match (query.token.is_some(), peer) {
+        (true, Some(peer)) => s.access.guesses.check(peer.ip(), now).err(),
+        _ => None,
+    };
+    if let Some(wait) = throttled {
+        let retry = format!("{}", wait.as_secs_f64().ceil() as u64);
+        security_event!(
+            WARN,
+            "token_throttled",
+            peer = ip.as_str(),
+            retry_after_s = retry.as_str(),
+            "wrong tokens from this address: refused for a while"
+        );
         return (
-            StatusCode::SERVICE_UNAVAILABLE,
-            format!("{} viewers are connected, the most this server takes", limits::VIEWERS),
+            StatusCode::TOO_MANY_REQUESTS,
+            [(header::RETRY_AFTER, retry.clone())],
+            format!("too many wrong tokens from this address: try again in {retry} s"),
         )
             .into_response();
+    }
+    let control = s.access.grants_control(query.token.as_deref());
+    if query.token.is_some() && !control {
+        if let Some(peer) = peer {
+            s.access.guesses.failed(peer.ip(), now);
+        }
+        security_event!(WARN, "token_refused", peer = ip.as_str(), "a wrong control token: seated read-only");
+    }
+    let seat = match s.viewers.take(control) {
+        Ok(seat) => seat,
+        Err(refusal) => {
+            let why = match refusal {
+                Refusal::TokenlessFull => format!(
+                    "{} viewers without the control token are connected, the most this server takes (the other seats are kept for drivers)",
+                    limits::TOKENLESS_VIEWERS
+                ),
+                Refusal::Full => format!("{} viewers are connected, the most this server takes", limits::VIEWERS),
+            };
+            security_event!(
+                WARN,
+                "viewer_cap",
+                peer = ip.as_str(),
+                control,
+                why = why.as_str(),
+                "a viewer refused: the server is full"
+            );
+            return (StatusCode::SERVICE_UNAVAILABLE, why).into_response();
+        }
     };
-    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(move |socket| async move {
-        // A token viewer holds the controlling seat if it is free; the seat is let go however the
-        // connection ends (a panic included).
-        let id = s.robot.seat.new_viewer();
-        let _holding = control.then(|| {
-            if s.robot.seat.claim(id) == (Claim::Holds { taken_now: true }) {
-                let _ = s.robot.events.send(seat_event(Some(id), None));
-            }
-            HeldSeat { seat: s.robot.seat.clone(), viewer: id, events: s.robot.events.clone() }
-        });
-        viewer(socket, s, control, id).await;
-        drop(seat);
-    })
+    if seat.took_from_tokenless {
+        security_event!(WARN, "viewer_evicted", peer = ip.as_str(), "a tokenless viewer closed to seat a token holder");
+    }
+    let (token_viewers, tokenless_viewers) = s.viewers.count();
+    security_event!(
+        INFO,
+        "viewer_joined",
+        peer = ip.as_str(),
+        control,
+        token_viewers,
+        tokenless_viewers,
+        "a viewer connected"
+    );
+    upgrade.max_frame_size(MAX_CLIENT_MESSAGE_BYTES * 4).max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(
+        move |socket| async move {
+            // The connection stays counted by the accept loop while the WebSocket lives.
+            let _connection = connection;
+            // A token viewer holds the controlling seat if it is free; the seat is let go however
+            // the connection ends (a panic included).
+            let id = s.robot.seat.new_viewer();
+            let _holding = control.then(|| {
+                if s.robot.seat.claim(id) == (Claim::Holds { taken_now: true }) {
+                    seat_taken(&s.robot.events, Some(id), None, &ip);
+                }
+                HeldSeat { seat: s.robot.seat.clone(), viewer: id, events: s.robot.events.clone(), peer: ip.clone() }
+            });
+            let mut seat = seat;
+            let why = viewer(socket, s, control, id, seat.eviction(), ip.clone()).await;
+            security_event!(INFO, "viewer_left", peer = ip.as_str(), viewer = id, why, "a viewer disconnected");
+            drop(seat);
+        },
+    )
 }
 
 /// A token viewer's claim on the controlling seat, let go when its connection ends.
@@ -287,14 +331,26 @@ struct HeldSeat {
     seat: Arc<super::robot_thread::ControlSeat>,
     viewer: u64,
     events: tokio::sync::broadcast::Sender<Arc<str>>,
+    peer: String,
 }
 
 impl Drop for HeldSeat {
     fn drop(&mut self) {
         if self.seat.release(self.viewer) {
-            let _ = self.events.send(seat_event(None, Some(self.viewer)));
+            seat_taken(&self.events, None, Some(self.viewer), &self.peer);
         }
     }
+}
+
+/// Tells every viewer, and the log, that the controlling seat changed hands.
+fn seat_taken(
+    events: &tokio::sync::broadcast::Sender<Arc<str>>,
+    holder: Option<u64>,
+    previous: Option<u64>,
+    peer: &str,
+) {
+    let _ = events.send(seat_event(holder, previous));
+    security_event!(INFO, "seat_changed", peer, holder, previous, "the controlling seat changed hands");
 }
 
 /// The `control` event every viewer gets when the seat changes hands.
@@ -317,6 +373,8 @@ const READ_ONLY: &str = "this viewer is read-only: open the control URL that `fa
 enum Outgoing {
     Text(String),
     Close(u16, String),
+    /// Answer the client's own close frame.
+    CloseEcho,
 }
 
 /// How long one frame may wait to be taken by a viewer before the viewer is dropped.
@@ -344,7 +402,16 @@ fn close_for(error: &axum::Error) -> (u16, String) {
 /// One browser: a writer that forwards frames, events and replies, and a reader that turns
 /// messages into commands. When the reader ends, the writer sends what was queued (a close frame
 /// with its reason among it) and ends; when the writer ends, so does the reader.
-async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
+///
+/// Returns why the connection ended, for the log.
+async fn viewer(
+    socket: WebSocket,
+    state: AppState,
+    control: bool,
+    id: u64,
+    mut evicted: oneshot::Receiver<()>,
+    peer: String,
+) -> &'static str {
     let (mut sink, mut stream) = socket.split();
     let (reply_tx, mut reply_rx) = mpsc::channel::<Outgoing>(REPLY_QUEUE);
     let mut frames = state.robot.frames.clone();
@@ -353,7 +420,7 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
     let seat_holder = state.robot.seat.holder();
     let writer = async move {
         if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
-            return;
+            return "the connection failed";
         }
         let access = serde_json::json!({
             "type": "access",
@@ -363,7 +430,7 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
             "why": if control { "this viewer may control the robot (one at a time)" } else { READ_ONLY },
         });
         if sink.send(Message::Text(access.to_string().into())).await.is_err() {
-            return;
+            return "the connection failed";
         }
         loop {
             let text: String = tokio::select! {
@@ -373,27 +440,42 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
                     Some(Outgoing::Text(text)) => text,
                     Some(Outgoing::Close(code, reason)) => {
                         let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
-                        let _ = sink.send(Message::Close(Some(frame))).await;
-                        return;
+                        let _ = tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Close(Some(frame)))).await;
+                        return "closed by the server (a broken message)";
                     }
-                    None => return,
+                    // The client sent a close frame: the WebSocket layer has queued the echo of
+                    // its code (RFC 6455, 5.5.1); flushing the sink sends it.
+                    Some(Outgoing::CloseEcho) => {
+                        let _ = tokio::time::timeout(STALLED_VIEWER, sink.close()).await;
+                        return "closed by the viewer";
+                    }
+                    None => return "closed by the viewer",
                 },
+                Ok(()) = &mut evicted => {
+                    let frame = axum::extract::ws::CloseFrame {
+                        code: axum::extract::ws::close_code::AGAIN,
+                        reason: "the server is full and a viewer with the control token needed this seat".into(),
+                    };
+                    let _ = tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Close(Some(frame)))).await;
+                    return "its seat was given to a token holder";
+                }
                 changed = frames.changed() => {
-                    if changed.is_err() { return; }
+                    if changed.is_err() { return "the server is stopping"; }
                     frames.borrow_and_update().to_string()
                 }
                 event = events.recv() => match event {
                     Ok(text) => text.to_string(),
                     // A viewer too slow for the event stream misses events, not the connection.
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
-                    Err(_) => return,
+                    Err(_) => return "the server is stopping",
                 },
             };
             // A viewer that has taken nothing for STALLED_VIEWER (it stopped reading, or its
             // network died without a FIN) is let go: it would hold a seat and a task for good.
             match tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Text(text.into()))).await {
                 Ok(Ok(())) => {}
-                _ => return,
+                Ok(Err(_)) => return "the connection failed",
+                Err(_) => return "stalled: it took no frame for 10 s",
             }
         }
     };
@@ -410,7 +492,10 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
                     }
                     continue;
                 }
-                Ok(Message::Close(_)) => break,
+                Ok(Message::Close(_)) => {
+                    let _ = reply_tx.send(Outgoing::CloseEcho).await;
+                    break;
+                }
                 Ok(_) => continue,
                 // Invalid UTF-8, a message over the size limit, a broken frame: say why, then close.
                 Err(e) => {
@@ -434,7 +519,7 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
                 Ok(request) if request.message == protocol::ClientMessage::TakeOver {} => {
                     let previous = seat.take_over(id);
                     if previous != Some(id) {
-                        let _ = state.robot.events.send(seat_event(Some(id), previous));
+                        seat_taken(&state.robot.events, Some(id), previous, &peer);
                     }
                     protocol::ack_message(&request.id, &protocol::Ack { warnings: Vec::new(), seq: 0 })
                 }
@@ -448,9 +533,7 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
                             continue;
                         }
                         // Every viewer learns that the free seat was taken.
-                        Claim::Holds { taken_now: true } => {
-                            let _ = state.robot.events.send(seat_event(Some(id), None));
-                        }
+                        Claim::Holds { taken_now: true } => seat_taken(&state.robot.events, Some(id), None, &peer),
                         Claim::Holds { taken_now: false } => {}
                     }
                     let (tx, rx) = oneshot::channel();
@@ -474,10 +557,15 @@ async fn viewer(socket: WebSocket, state: AppState, control: bool, id: u64) {
         _ = reader => {
             // The reader dropped its sender: the writer drains the queue and ends (bounded, in
             // case the client has stopped reading).
-            if tokio::time::timeout(std::time::Duration::from_secs(2), &mut writer).await.is_err() {
-                writer.abort();
+            match tokio::time::timeout(std::time::Duration::from_secs(2), &mut writer).await {
+                Ok(Ok(why)) => why,
+                Ok(Err(_)) => "the connection's writer failed",
+                Err(_) => {
+                    writer.abort();
+                    "closed by the viewer (its last replies not taken)"
+                }
             }
         }
-        _ = &mut writer => {}
+        why = &mut writer => why.unwrap_or("the connection's writer failed"),
     }
 }

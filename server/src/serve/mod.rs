@@ -15,12 +15,16 @@
 //! viewer sees the result in the next frame. On a real robot, the seat passing or emptying while
 //! the controller runs means damping.
 
+pub mod access;
 pub mod assets;
+pub mod audit;
 pub mod balance;
 pub mod http;
+pub mod listener;
 pub mod protocol;
 pub mod robot_thread;
 pub mod session;
+pub mod viewers;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -61,6 +65,8 @@ pub struct ServeOptions {
     /// The joint model: the simulator applies it and the estimator assumes it; on a real robot
     /// only the estimator (`--joint-model`, e.g. an identified set).
     pub joint_model: crate::model::JointModel,
+    /// HTTPS and WSS with this certificate chain and private key (PEM files); none: plain HTTP.
+    pub tls: Option<(PathBuf, PathBuf)>,
 }
 
 impl ServeOptions {
@@ -80,6 +86,7 @@ impl ServeOptions {
             token: Some(LOOPBACK_TOKEN.to_string()),
             allowed_hosts: Vec::new(),
             joint_model: crate::model::JointModel::project(),
+            tls: None,
         }
     }
 }
@@ -109,15 +116,17 @@ pub struct Server {
     pub controllers: Vec<String>,
     /// Handle to the robot thread.
     pub robot: robot_thread::RobotHandle,
-    /// Viewers connected now.
-    pub viewers: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    /// The viewer seats.
+    pub viewers: std::sync::Arc<viewers::Viewers>,
+    /// `http` or, with TLS, `https`.
+    pub scheme: &'static str,
     task: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
 impl Server {
     /// The page URL that gives control.
     pub fn control_url(&self) -> String {
-        format!("http://{}/?token={}", self.addr, self.token)
+        format!("{}://{}/?token={}", self.scheme, self.addr, self.token)
     }
 
     /// Serves until the process ends (or the server task fails).
@@ -218,8 +227,13 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         hello: hello.into(),
         mesh_dir: options.meshes.clone(),
         recordings_dir: options.recordings.clone(),
-        access: std::sync::Arc::new(http::Access { token: String::new(), hosts: Vec::new() }),
+        access: std::sync::Arc::new(access::Access::new(String::new(), Vec::new())),
         viewers: Default::default(),
+    };
+    // Read before binding: a wrong file stops the start with its name.
+    let tls = match &options.tls {
+        Some((cert, key)) => Some(listener::tls_acceptor(cert, key)?),
+        None => None,
     };
     let viewers = state.viewers.clone();
     let listener = tokio::net::TcpListener::bind(options.addr).await?;
@@ -228,21 +242,11 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
     let mut hosts =
         vec![addr.to_string(), format!("localhost:{port}"), format!("127.0.0.1:{port}"), format!("[::1]:{port}")];
     hosts.extend(options.allowed_hosts.iter().map(|h| if h.contains(':') { h.clone() } else { format!("{h}:{port}") }));
-    let state = http::AppState { access: std::sync::Arc::new(http::Access { token: token.clone(), hosts }), ..state };
+    let state = http::AppState { access: std::sync::Arc::new(access::Access::new(token.clone(), hosts)), ..state };
     let app = http::router(state);
-    // Frames are small and sent at once: Nagle's algorithm would hold them back (measured: +40 ms
-    // from command to reflecting frame) waiting for the viewer's delayed ACKs.
-    use axum::serve::ListenerExt;
-    let listener = listener.tap_io(|tcp| {
-        let _ = tcp.set_nodelay(true);
-        // A peer that stopped acknowledging (its network died without a FIN), or that stopped
-        // reading (a zero window), is cut after 3 s, not after the send buffer fills and a send
-        // has waited 10 s (tens of seconds): a controlling viewer gone that way frees the seat,
-        // and a running real robot is damped.
-        let _ = socket2::SockRef::from(&*tcp).set_tcp_user_timeout(Some(std::time::Duration::from_secs(3)));
-    });
-    let task = tokio::spawn(async move { axum::serve(listener, app).await });
-    Ok(Server { addr, token, controller, controllers, robot, viewers, task })
+    let scheme = if tls.is_some() { "https" } else { "http" };
+    let task = tokio::spawn(listener::serve(listener, app, tls));
+    Ok(Server { addr, token, controller, controllers, robot, viewers, scheme, task })
 }
 
 /// The description a browser needs to draw and drive the robot.
@@ -342,8 +346,9 @@ pub fn run(options: ServeOptions) -> anyhow::Result<()> {
     runtime.block_on(async move {
         let server = start(&options).await?;
         println!(
-            "fame serve: open {} to control the robot (http://{} without the token: view only) — controller {} (available: {})",
+            "fame serve: open {} to control the robot ({}://{} without the token: view only) — controller {} (available: {})",
             server.control_url(),
+            server.scheme,
             server.addr,
             server.controller,
             server.controllers.join(", ")

@@ -180,6 +180,9 @@ pub struct RobotHandle {
     pub seat: Arc<ControlSeat>,
     /// Set when the server stops (Ctrl-C): a real robot goes to damping at the next period.
     pub stopping: Arc<std::sync::atomic::AtomicBool>,
+    /// The file names of the recordings this server wrote, oldest first: `/recordings/` serves
+    /// these and nothing else.
+    recordings: Arc<Mutex<Vec<String>>>,
 }
 
 impl RobotHandle {
@@ -189,6 +192,11 @@ impl RobotHandle {
         // record every period and must not wait for the percentiles.
         let recent = self.stats.lock().expect("stats lock").clone();
         recent.stats()
+    }
+
+    /// The file names of the recordings this server wrote and announced, oldest first.
+    pub fn saved_recordings(&self) -> Vec<String> {
+        self.recordings.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 }
 
@@ -201,7 +209,9 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
     let stats = Arc::new(Mutex::new(Recent::default()));
     let seat = Arc::new(ControlSeat::default());
     let stopping = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let recordings = Arc::new(Mutex::new(Vec::new()));
     let handle = RobotHandle {
+        recordings: recordings.clone(),
         commands: command_tx,
         frames: frame_rx,
         events: event_tx.clone(),
@@ -250,7 +260,9 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                                     Effect::StartProbe(request) => {
                                         start_probe(request, session.probe_running.clone(), event_tx.clone())
                                     }
-                                    Effect::RecordingStopping(done) => announce_recording(done, event_tx.clone()),
+                                    Effect::RecordingStopping(done) => {
+                                        announce_recording(done, event_tx.clone(), recordings.clone())
+                                    }
                                     Effect::None => {}
                                 }
                                 ack
@@ -269,7 +281,7 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                 }
                 // After the notice that says why it stopped.
                 if let Some(done) = session.capped_recording.take() {
-                    announce_recording(done, event_tx.clone());
+                    announce_recording(done, event_tx.clone(), recordings.clone());
                 }
                 let frame = session.frame(LoopStats { last_period_us: period_us as f32 });
                 let text = serde_json::to_string(&frame).expect("frames serialise");
@@ -395,18 +407,23 @@ fn background_job(
 fn announce_recording(
     done: std::sync::mpsc::Receiver<Result<(std::path::PathBuf, u64), String>>,
     events: broadcast::Sender<Arc<str>>,
+    saved: Arc<Mutex<Vec<String>>>,
 ) {
     let _ = std::thread::Builder::new().name("fame-recording".into()).spawn(move || {
         let message = match done.recv() {
             Ok(Ok((path, bytes))) => {
                 // The file's name only: where the server keeps it on its disk is not the viewers'.
                 let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+                saved.lock().unwrap_or_else(|e| e.into_inner()).push(file.clone());
+                crate::security_event!(INFO, "recording_saved", file = file.as_str(), bytes, "a recording was saved");
                 event(
                     "recording_saved",
                     serde_json::json!({ "file": file, "bytes": bytes, "url": format!("/recordings/{file}") }),
                 )
             }
-            Ok(Err(e)) => event("recording_failed", serde_json::json!({ "message": e })),
+            Ok(Err(e)) => {
+                event("recording_failed", serde_json::json!({ "message": super::session::without_paths(&e) }))
+            }
             Err(_) => event("recording_failed", serde_json::json!({ "message": "the Rerun thread is gone" })),
         };
         let _ = events.send(message);

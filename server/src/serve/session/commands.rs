@@ -262,7 +262,7 @@ fn hand_mask(hands: Hands) -> [bool; 2] {
 fn clamp(value: f64, lo: f64, hi: f64, what: &str, warnings: &mut Vec<String>) -> f64 {
     let c = value.clamp(lo, hi);
     if c != value {
-        warnings.push(format!("{what} {value} clamped to {c} (range {lo}..{hi})"));
+        warnings.push(format!("{what} {} clamped to {c} (range {lo}..{hi})", readable(value)));
     }
     c
 }
@@ -285,8 +285,15 @@ fn clamp_norm(v: Vector3<f64>, limit: f64, what: &str, unit: &str, warnings: &mu
     if n <= limit {
         return v;
     }
-    warnings.push(format!("{what} of {n:.1} {unit} clamped to {limit} {unit}"));
+    let n = if n.abs() < 1e6 { format!("{n:.1}") } else { readable(n) };
+    warnings.push(format!("{what} of {n} {unit} clamped to {limit} {unit}"));
     direction * (limit / scaled_norm)
+}
+
+/// A number as a person reads it: as typed while it is of everyday size, in scientific notation
+/// with four significant digits beyond (1e308 in Rust's plain notation has 309 digits).
+fn readable(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e6).contains(&x.abs()) { format!("{x}") } else { format!("{x:.3e}") }
 }
 
 #[cfg(test)]
@@ -364,7 +371,7 @@ mod tests {
         // |(1e200, -1e200, 0)| overflows as a plain norm: the clamp keeps the direction.
         let ack = applied(&mut s, ClientMessage::Force { hand: Hand::Right, force: [1e200, -1e200, 0.0] });
         assert_eq!(ack.warnings.len(), 1, "{:?}", ack.warnings);
-        assert!(ack.warnings[0].ends_with("N clamped to 150 N"), "{:?}", ack.warnings);
+        assert_eq!(ack.warnings, ["force of 1.414e200 N clamped to 150 N"]);
         let [left, right] = true_forces(&mut s);
         assert_eq!(left, Vector3::zeros());
         let side = limits::FORCE_N / 2f64.sqrt();
@@ -377,6 +384,10 @@ mod tests {
         let mut s = session();
         let ack = applied(&mut s, ClientMessage::Load { hands: Hands::Both, mass_kg: 20.0 });
         assert_eq!(ack.warnings, ["mass (kg) 20 clamped to 15 (range 0..15)"]);
+        let ack = applied(&mut s, ClientMessage::Load { hands: Hands::Both, mass_kg: 1e308 });
+        assert_eq!(ack.warnings, ["mass (kg) 1.000e308 clamped to 15 (range 0..15)"]);
+        let ack = applied(&mut s, ClientMessage::Load { hands: Hands::Both, mass_kg: 20.0 });
+        assert_eq!(ack.warnings.len(), 1);
         let down = Vector3::new(0.0, 0.0, -limits::MASS_KG * STANDARD_GRAVITY_MPS2);
         assert_eq!(true_forces(&mut s), [down, down]);
         // One hand only: the other keeps its load.

@@ -46,6 +46,10 @@ pub mod limits {
     pub const HAND_TARGET_M: f64 = 2.0;
     /// Most viewers connected at once (each costs 50 frames/s of bandwidth and a task).
     pub const VIEWERS: usize = 32;
+    /// Most viewers without the control token among them: the other seats are kept for token
+    /// holders, and a token holder who finds the server full takes the seat of the tokenless
+    /// viewer that joined last.
+    pub const TOKENLESS_VIEWERS: usize = 24;
     /// Messages per second one connection may send, sustained, and in a burst: a drag sends
     /// about 60/s; a flood beyond gets errors and never reaches the robot's loop.
     pub const MESSAGES_PER_S: f64 = 200.0;
@@ -114,6 +118,27 @@ pub struct ProbeRequest {
 /// After a fall, the automatic reset waits this long (simulated time), s: long enough to see the
 /// fall.
 pub const AUTO_RESET_AFTER_S: f64 = 2.0;
+
+/// `text` with every absolute path cut to its last component: where the server keeps its files
+/// is not the viewers' to know (a notice or an error from a library may name the full path).
+pub fn without_paths(text: &str) -> String {
+    text.split(' ')
+        .map(|word| {
+            let start = word.find(['/', '~']).filter(|&i| word[..i].chars().all(|c| "\"'`(".contains(c)));
+            match start {
+                Some(i) if word[i..].contains('/') => {
+                    let (head, path) = word.split_at(i);
+                    let end = path.find(['"', '\'', '`', ')', ':', ',']).unwrap_or(path.len());
+                    let (path, tail) = path.split_at(end);
+                    let last = path.trim_end_matches('/').rsplit('/').next().unwrap_or("");
+                    format!("{head}{last}{tail}")
+                }
+                _ => word.to_string(),
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
 
 /// One robot under the control loop with the operator's targets, hand forces, pause and recording:
 /// what the robot thread owns.
@@ -347,5 +372,20 @@ impl Session {
         if let Some(supervisor) = self.robot.supervisor() {
             let _ = supervisor.request(OperatorRequest::Damp(why.to_string()));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// Absolute paths are cut to their file names, the rest of the message kept.
+    #[test]
+    fn messages_lose_their_paths() {
+        assert_eq!(
+            super::without_paths("cannot open /home/lab/recordings/session-1.rrd: Permission denied (os error 13)"),
+            "cannot open session-1.rrd: Permission denied (os error 13)"
+        );
+        assert_eq!(super::without_paths("file \"/tmp/x/a.rrd\" failed"), "file \"a.rrd\" failed");
+        assert_eq!(super::without_paths("at ~/r/, 3 N/m"), "at r, 3 N/m");
+        assert_eq!(super::without_paths("no path here"), "no path here");
     }
 }

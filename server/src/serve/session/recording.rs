@@ -11,10 +11,15 @@ impl Session {
             let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
             return Err(format!("already recording to {file}"));
         }
-        std::fs::create_dir_all(&self.recordings)
-            .map_err(|e| format!("cannot create {}: {e}", self.recordings.display()))?;
+        // The folder and the file are made here, before the reply: a recording that cannot
+        // start is an error to the click, not an ack followed by a notice. The reply names the
+        // file only, never where the server keeps it.
+        std::fs::create_dir_all(&self.recordings).map_err(|e| format!("cannot create the recordings folder: {e}"))?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
-        let path = self.recordings.join(format!("session-{stamp}.rrd"));
+        let name = format!("session-{stamp}.rrd");
+        let path = self.recordings.join(&name);
+        std::fs::File::create(&path).map_err(|e| format!("cannot write {name} in the recordings folder: {e}"))?;
+        crate::security_event!(INFO, "recording_started", file = name.as_str(), "a recording started");
         self.recording_starting = Some(logger.start_file(path.clone()));
         self.log_forces();
         self.recording = Some(path);
@@ -47,7 +52,7 @@ impl Session {
         if let Some(why) = failed {
             self.recording = None;
             self.recording_since = None;
-            self.notices.push(format!("the recording could not start: {why}"));
+            self.notices.push(format!("the recording could not start: {}", super::without_paths(&why)));
         }
     }
 
