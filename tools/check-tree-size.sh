@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 max_file_bytes=$((2 * 1000 * 1000))
-results_budget_bytes=$((200 * 1000 * 1000))
+results_budget_bytes=$((90 * 1000 * 1000))
 status=0
 while IFS= read -r -d '' path; do
   [ -f "$path" ] || continue
