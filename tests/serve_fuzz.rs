@@ -230,7 +230,7 @@ async fn tcp_from(k: u8, addr: std::net::SocketAddr) -> tokio::net::TcpStream {
 
 /// The network attacks of issue 44 at once, for 12 s, against one server with a watching viewer
 /// and a driver: 60 idle sockets and 20 slowloris clients (one header byte a second) from two
-/// addresses, 24 tokenless viewers that never read, a stream of wrong-token handshakes, and
+/// addresses, 22 tokenless viewers that never read, a stream of wrong-token handshakes, and
 /// connections declaring 16 MiB frames. The watcher keeps its frames, the loop its period, the
 /// driver's commands are answered, resident memory stays bounded and, once the attackers are
 /// gone, every seat and connection is given back.
@@ -266,10 +266,11 @@ async fn the_network_attacks_at_once_leave_the_loop_and_a_viewer_alone() {
             0
         }));
     }
-    // Tokenless viewers that never read, from 127.0.0.4 (the watcher holds one tokenless seat).
+    // Tokenless viewers that never read, from 127.0.0.4, in every tokenless seat but the watcher's
+    // and one left for the 16 MiB attacker.
     attackers.push(tokio::spawn(async move {
         let mut held = Vec::new();
-        for _ in 0..fame::serve::session::limits::TOKENLESS_VIEWERS {
+        for _ in 0..fame::serve::session::limits::TOKENLESS_VIEWERS - 2 {
             let tcp = tcp_from(4, addr).await;
             if let Ok((ws, _)) = tokio_tungstenite::client_async(format!("ws://{addr}/ws"), tcp).await {
                 held.push(ws);
@@ -287,8 +288,9 @@ async fn the_network_attacks_at_once_leave_the_loop_and_a_viewer_alone() {
             let url = format!("ws://{addr}/ws?token=guess{refused:06}");
             if let Err(tokio_tungstenite::tungstenite::Error::Http(r)) = tokio_tungstenite::client_async(url, tcp).await
             {
-                assert_eq!(r.status(), 429);
-                refused += 1;
+                // Throttled (429), or the tokenless seats are full (503) for the five it may try.
+                assert!([429, 503].contains(&r.status().as_u16()), "{}", r.status());
+                refused += usize::from(r.status() == 429);
             }
         }
         refused
@@ -347,8 +349,9 @@ async fn the_network_attacks_at_once_leave_the_loop_and_a_viewer_alone() {
     assert!(acks as f64 >= seconds * 5.0 - 2.0, "{acks} driver commands answered");
     assert!(timing.period_p99_us < 25_000.0, "loop period p99 {} µs", timing.period_p99_us);
     assert!(peak_mb - warm_mb < 40.0, "resident memory grew {:.1} MB", peak_mb - warm_mb);
-    assert_eq!(outcomes[21], fame::serve::session::limits::TOKENLESS_VIEWERS - 1, "the watcher's seat counted");
+    assert_eq!(outcomes[21], fame::serve::session::limits::TOKENLESS_VIEWERS - 2, "every seat they asked for");
     assert!(outcomes[22] > 5, "wrong tokens throttled: {}", outcomes[22]);
+    assert!(outcomes[23] >= 20, "16 MiB headers sent: {}", outcomes[23]);
     // Every seat given back once the attackers are gone: the watcher and the driver remain.
     let t0 = Instant::now();
     while srv.viewers.total() > 2 {

@@ -178,8 +178,9 @@ async fn a_client_that_never_reads_is_pushed_back() {
 }
 
 /// A viewer that connects and then never reads anything holds its seat only until the frames it
-/// does not take have filled the socket buffers and the connection has made no progress for 3 s
-/// (TCP's user timeout; a send waiting 10 s is the second net): then the server drops it.
+/// does not take have filled the socket buffers and the connection has made no progress for its
+/// dead-connection limit (30 s for a watching viewer: TCP's user timeout and the send's own
+/// timeout; a real robot's driver gets 3 s): then the server drops it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_viewer_is_let_go() {
     let srv = server().await;
@@ -196,7 +197,7 @@ async fn a_stalled_viewer_is_let_go() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     eprintln!("stalled viewer dropped after {:.1} s", start.elapsed().as_secs_f64());
-    assert!(start.elapsed() >= Duration::from_secs(3), "dropped before it stalled");
+    assert!(start.elapsed() >= fame::serve::http::VIEWER_DEAD_AFTER, "dropped before its limit");
     drop(socket);
 }
 

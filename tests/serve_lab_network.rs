@@ -470,11 +470,100 @@ async fn https_and_wss_with_a_self_signed_certificate() {
             types.push(serde_json::from_str::<Value>(&t).unwrap()["type"].as_str().unwrap().to_string());
         }
     }
-    assert_eq!(types, ["hello", "access", "state"]);
+    assert_eq!(types, ["hello", "access", "history"]);
     // Plain HTTP to the TLS port: no page comes back.
     let mut plain = TcpStream::connect(srv.addr).await.unwrap();
     plain.write_all(format!("GET / HTTP/1.1\r\nHost: localhost:{port}\r\n\r\n").as_bytes()).await.unwrap();
     let mut out = Vec::new();
     let _ = tokio::time::timeout(Duration::from_secs(5), plain.read_to_end(&mut out)).await;
     assert!(!String::from_utf8_lossy(&out).contains("<html"), "a page over plain HTTP");
+}
+
+/// The text messages of `ws` for `limit`, parsed.
+async fn messages_for(ws: &mut Ws, limit: Duration) -> Vec<Value> {
+    let mut out = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        match tokio::time::timeout(limit.saturating_sub(t0.elapsed()), ws.next()).await {
+            Ok(Some(Ok(Message::Text(t)))) => out.push(serde_json::from_str(&t).unwrap()),
+            Ok(Some(Ok(_))) => {}
+            _ => break,
+        }
+    }
+    out
+}
+
+/// A viewer that joins 12 s into a session gets those 12 s at once, right after `hello` and
+/// `access`: one `history` message of every fifth frame, in order; twenty viewers joining one
+/// after another leave the 50 Hz loop's period as it was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_viewer_gets_what_happened_before_at_once() {
+    let srv = server("history").await;
+    tokio::time::sleep(Duration::from_secs(12)).await;
+    let t0 = Instant::now();
+    let mut ws = ws_from(loopback(1), srv.addr, "").await.unwrap();
+    let mut first = Vec::new();
+    while first.len() < 3 {
+        if let Some(Ok(Message::Text(t))) = ws.next().await {
+            first.push((t.len(), serde_json::from_str::<Value>(&t).unwrap()));
+        }
+    }
+    let took = t0.elapsed();
+    let types: Vec<&str> = first.iter().map(|(_, m)| m["type"].as_str().unwrap()).collect();
+    assert_eq!(types, ["hello", "access", "history"]);
+    let (bytes, history) = &first[2];
+    let frames = history["frames"].as_array().unwrap();
+    let times: Vec<f64> = frames.iter().map(|f| f["time_s"].as_f64().unwrap()).collect();
+    let span = times.last().unwrap() - times[0];
+    eprintln!(
+        "backlog: {} frames spanning {span:.1} s, {:.0} kB, received {:.0} ms after connecting",
+        frames.len(),
+        *bytes as f64 / 1e3,
+        took.as_secs_f64() * 1e3
+    );
+    assert!(span >= 11.0, "the backlog spans {span} s");
+    assert!((110..=125).contains(&frames.len()), "{} frames for 12 s at 10 Hz", frames.len());
+    assert!(times.windows(2).all(|w| (w[1] - w[0] - 0.1).abs() < 0.03), "every fifth frame, in order");
+    assert!(frames.iter().all(|f| f["type"] == "state"));
+    let live = messages_for(&mut ws, Duration::from_millis(300)).await;
+    let newest =
+        live.iter().filter(|m| m["type"] == "state").map(|m| m["time_s"].as_f64().unwrap()).fold(0.0, f64::max);
+    assert!(newest >= *times.last().unwrap(), "the live stream goes on from the backlog");
+    let before = srv.robot.timing();
+    for _ in 0..20 {
+        let mut v = ws_from(loopback(2), srv.addr, "").await.unwrap();
+        let _ = messages_for(&mut v, Duration::from_millis(150)).await;
+    }
+    let after = srv.robot.timing();
+    eprintln!(
+        "loop period p99 {:.1} ms before, {:.1} ms after 20 late viewers",
+        before.period_p99_us / 1e3,
+        after.period_p99_us / 1e3
+    );
+    assert!(after.period_p99_us < 25_000.0, "loop period p99 {} µs", after.period_p99_us);
+}
+
+/// A viewer that stops reading for 6 s (a background tab) is kept — frames skipped meanwhile,
+/// one held for it — and when it reads again it is sent the history it missed; a watching viewer
+/// gets 30 s before it is dropped as dead.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_viewer_that_pauses_is_kept_and_sent_what_it_missed() {
+    let srv = server("pause").await;
+    // A small receive buffer, so that the pause shows as a closed window within a second (on
+    // loopback the kernel would otherwise buffer megabytes of frames for the viewer).
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.set_recv_buffer_size(4096).unwrap();
+    let tcp = socket.connect(srv.addr).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::client_async(format!("ws://{}/ws", srv.addr), tcp).await.unwrap();
+    let _ = messages_for(&mut ws, Duration::from_millis(500)).await;
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    assert_eq!(srv.viewers.total(), 1, "the pausing viewer keeps its seat");
+    let after = messages_for(&mut ws, Duration::from_secs(3)).await;
+    let history = after.iter().find(|m| m["type"] == "history").expect("the history it missed");
+    let frames = history["frames"].as_array().unwrap();
+    let span = frames.last().unwrap()["time_s"].as_f64().unwrap() - frames[0]["time_s"].as_f64().unwrap();
+    eprintln!("after a 6 s pause: {} messages, a backlog of {} frames spanning {span:.1} s", after.len(), frames.len());
+    assert!(span >= 5.0, "the backlog spans {span} s");
+    assert_eq!(fame::serve::http::VIEWER_DEAD_AFTER, Duration::from_secs(30));
+    assert_eq!(fame::serve::http::viewer_dead_after(true, true), Duration::from_secs(3), "a real robot's driver");
 }

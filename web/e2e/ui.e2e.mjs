@@ -416,6 +416,13 @@ try {
     await push('left');
     await push('right');
     const fell = await waitState(() => window.fame.state.fallen, null, 15000);
+    await page.waitForTimeout(300);
+    // After a fall the estimates mean nothing: no estimate arrows in the 3D view, grey latent bars.
+    const downView = await page.evaluate(() => ({
+      arrows: window.fame.view.hands.filter((h) => h.estimate.visible).length,
+      latent: window.fame.latent.latest,
+    }));
+    check('after a fall no estimate arrows or latent', fell && downView.arrows === 0 && downView.latent === null, downView);
     const badge = await page.textContent('#status-badge');
     const marked = await page.evaluate(() => document.body.classList.contains('fallen')
       && getComputedStyle(document.querySelector('section.estimates .stale-note')).display !== 'none');
@@ -430,6 +437,36 @@ try {
     await page.selectOption('#reset-preset', 'nominal');
     await page.click('#reset');
     await waitState(() => !window.fame.state.fallen && window.fame.state.time_s < 1.0);
+  }
+
+  // 6i. A page that joins late has full plots within a second of connecting (the server's 30 s
+  // backlog), and a page frozen for 10 s (a background tab) resumes on the same connection with no
+  // gap in its plots.
+  {
+    await waitState(() => window.fame.state.time_s > 11 && !window.fame.state.fallen, null, 20000);
+    const late = await browser.newPage({ viewport: { width: 1000, height: 700 } });
+    late.on('pageerror', (e) => consoleErrors.push(`late page: ${e}`));
+    const t0 = Date.now();
+    await late.goto(url.split('?')[0]);
+    await late.waitForFunction(() => window.fame?.plotSpanS && window.fame.histories > 0, null, { timeout: 10000, polling: 20 });
+    const joined = await late.evaluate(() => ({
+      ms_after_connecting: window.fame.historyAtMs - window.fame.openedAtMs, span_s: window.fame.plotSpanS(),
+    }));
+    joined.ms_after_load_started = Date.now() - t0;
+    check('a late page starts with full plots', joined.ms_after_connecting < 1000 && joined.span_s >= 9, joined);
+    const cdp = await late.context().newCDPSession(late);
+    const before = await late.evaluate(() => ({ connections: window.fame.connections, time_s: window.fame.state.time_s }));
+    await cdp.send('Page.setWebLifecycleState', { state: 'frozen' });
+    await new Promise((resolve) => setTimeout(resolve, 10000));
+    await cdp.send('Page.setWebLifecycleState', { state: 'active' });
+    await late.waitForTimeout(2000);
+    const after = await late.evaluate(() => ({
+      connections: window.fame.connections, connected: window.fame.connected, histories: window.fame.histories,
+      time_s: window.fame.state.time_s, gap_s: window.fame.plotGapS(), span_s: window.fame.plotSpanS(),
+    }));
+    check('a page frozen 10 s resumes without a gap', after.connections === before.connections && after.connected
+      && after.time_s - before.time_s > 10 && after.gap_s < 0.5 && after.span_s >= 9, { before, after });
+    await late.close();
   }
 
   // 7. Record a second of the session to a Rerun file and get the download link.

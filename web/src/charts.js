@@ -100,10 +100,10 @@ export class ForcePlot {
   }
 
   columns([truth, est, enc]) {
-    const norm = (v) => (v ? Math.hypot(...v) : null);
+    const norm = (v) => (v && v.every((x) => x != null) ? Math.hypot(...v) : null);
     if (this.mode === 'norm') return [norm(truth), norm(est), norm(enc)];
     if (this.mode === 'error') {
-      if (!truth) return [null, null, null, null];
+      if (!truth || est.some((e) => e == null)) return [null, null, null, null];
       const d = est.map((e, i) => e - truth[i]);
       return [norm(d), ...d];
     }
@@ -115,6 +115,11 @@ export class ForcePlot {
     this.history.push([t, [truth, est, enc]]);
     while (this.history.length && this.history[0][0] < t - WINDOW_S) this.history.shift();
     this.plot.push(t, this.columns([truth, est, enc]));
+  }
+
+  clear() {
+    this.history.length = 0;
+    this.plot.clear();
   }
 
   draw() {
@@ -132,16 +137,23 @@ export class LatentView {
     this.latest = null;
   }
 
-  push(latent) {
+  /** The newest latent (null: none, or the robot is down: grey), `columns` wide in the heat map
+   * (a decimated backlog frame stands for several live ones). */
+  push(latent, columns = 1) {
     this.latest = latent;
     const ctx = this.heat;
     const { width, height } = this.heatCanvas;
-    ctx.drawImage(this.heatCanvas, -1, 0); // scroll one column left
+    ctx.drawImage(this.heatCanvas, -columns, 0); // scroll left
     const rows = latent ? latent.length : 8;
     for (let i = 0; i < rows; i++) {
       ctx.fillStyle = latent ? diverging(latent[i]) : '#e5e7eb';
-      ctx.fillRect(width - 1, (i * height) / rows, 1, height / rows + 1);
+      ctx.fillRect(width - columns, (i * height) / rows, columns, height / rows + 1);
     }
+  }
+
+  clear() {
+    this.latest = null;
+    this.heat.clearRect(0, 0, this.heatCanvas.width, this.heatCanvas.height);
   }
 
   draw() {

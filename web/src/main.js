@@ -8,7 +8,11 @@ import { TimePlot, ForcePlot, LatentView } from './charts.js';
 const $ = (id) => document.getElementById(id);
 
 /** What tests and the console can look at: `window.fame`. */
-const fame = { hello: null, state: null, connected: false, control: false, frames: 0, replies: [], events: [], view: null };
+const fame = {
+  hello: null, state: null, connected: false, control: false, frames: 0, replies: [], events: [], view: null,
+  // Connections opened (1 + reconnects) and backlogs taken (`history` messages).
+  connections: 0, histories: 0,
+};
 window.fame = fame;
 
 let socket = null;
@@ -22,7 +26,11 @@ function connect() {
   const query = token ? `?token=${encodeURIComponent(token)}` : '';
   const url = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws${query}`;
   socket = new WebSocket(url);
-  socket.onopen = () => setConnected(true);
+  socket.onopen = () => {
+    fame.connections += 1;
+    fame.openedAtMs = performance.now();
+    setConnected(true);
+  };
   socket.onclose = () => {
     setConnected(false);
     setTimeout(connect, 1000); // the server restarted or the network blinked: try again
@@ -30,6 +38,7 @@ function connect() {
   socket.onmessage = (m) => {
     const msg = JSON.parse(m.data);
     if (msg.type === 'state') onState(msg);
+    else if (msg.type === 'history') onHistory(msg);
     else if (msg.type === 'hello') onHello(msg);
     else if (msg.type === 'ack' || msg.type === 'error') onReply(msg);
     else if (msg.type === 'event') onEvent(msg);
@@ -129,6 +138,19 @@ function onHello(hello) {
     ], 'm'),
   };
   latent = new LatentView($('latent-bars'), $('latent-heat'));
+  fame.latent = latent;
+  // Seconds of robot time the plots span now (tests: a late page's plots are full at once).
+  fame.plotSpanS = () => {
+    const t = plots.height.data[0];
+    return t.length ? t[t.length - 1] - t[0] : 0;
+  };
+  // The largest step of robot time between two points of the plots (a gap after a pause).
+  fame.plotGapS = () => {
+    const t = plots.height.data[0];
+    let gap = 0;
+    for (let k = 1; k < t.length; k++) gap = Math.max(gap, t[k] - t[k - 1]);
+    return gap;
+  };
   $('force-mode').onchange = (e) => ['left', 'right'].forEach((h) => plots[h].setMode(e.target.value));
   buildViewerHabits();
   requestAnimationFrame(drawPanels);
@@ -157,7 +179,7 @@ function scrubTo(back) {
     $('timeline-value').textContent = 'live';
     $('timeline-live').disabled = true;
     $('timeline-bar').classList.remove('replaying');
-    if (fame.state) view.update(fame.state, $('show-estimate').checked);
+    if (fame.state) view.update(fame.state, showEstimate(fame.state));
     return;
   }
   const t = newest.time_s + back;
@@ -168,7 +190,7 @@ function scrubTo(back) {
   $('timeline-value').textContent = `t = ${frame.time_s.toFixed(2)} s (${(frame.time_s - newest.time_s).toFixed(1)} s)`;
   $('timeline-live').disabled = false;
   $('timeline-bar').classList.add('replaying');
-  view.update(frame, $('show-estimate').checked);
+  view.update(frame, showEstimate(frame));
 }
 
 function buildViewerHabits() {
@@ -178,7 +200,7 @@ function buildViewerHabits() {
   for (const key of ['com', 'support', 'cop', 'capture']) {
     $(`show-${key}`).onchange = (e) => {
       view.show[key] = e.target.checked;
-      if (fame.state) view.update(replay ?? fame.state, $('show-estimate').checked);
+      if (fame.state) view.update(replay ?? fame.state, showEstimate(replay ?? fame.state));
     };
   }
   const canvas = $('scene');
@@ -436,14 +458,43 @@ function onState(s) {
   fame.state = s;
   fame.frames += 1;
   if (!view) return;
+  ingest(s);
+  if (!replay) view.update(s, showEstimate(s));
+}
+
+/** Estimates are drawn while the robot stands: after a fall they mean nothing. */
+function showEstimate(s) {
+  return $('show-estimate').checked && !s.fallen;
+}
+
+/** One frame into the history slider, the plots and the latent panel. After a fall the estimates
+ * and the latent context stop (gaps in their lines, grey bars) until the robot stands again. */
+function ingest(s, columns = 1) {
   keepFrame(s);
-  if (!replay) view.update(s, $('show-estimate').checked);
   const t = s.time_s;
   const none = [null, null, null];
-  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(t, h.force_true_n, h.force_estimated_n, h.force_encoder_n));
-  plots.velocity.push(t, [...(s.base_velocity_true_mps ?? none), ...(s.base_velocity_estimated_mps ?? none)]);
+  const standing = !s.fallen;
+  s.hands.forEach((h, i) => plots[i ? 'right' : 'left'].push(
+    t, h.force_true_n, standing ? h.force_estimated_n : none, standing ? h.force_encoder_n : none,
+  ));
+  plots.velocity.push(t, [...(s.base_velocity_true_mps ?? none), ...((standing && s.base_velocity_estimated_mps) || none)]);
   plots.height.push(t, [s.base_height_m, s.base_height_command_m]);
-  latent.push(s.latent);
+  latent.push(standing ? s.latent : null, columns);
+}
+
+/** The server's backlog (the last 30 s, decimated), sent when this page connects and after it
+ * stopped reading for a while: the plots, the heat map and the history slider start full. */
+function onHistory(msg) {
+  fame.histories += 1;
+  fame.historyAtMs = performance.now();
+  if (!view || !msg.frames.length) return;
+  history.length = 0;
+  for (const p of Object.values(plots)) p.clear();
+  latent.clear();
+  const live = fame.state;
+  for (const f of msg.frames) ingest(f, msg.every);
+  // A live frame newer than the backlog's last goes back on top.
+  if (live && live.time_s > msg.frames[msg.frames.length - 1].time_s) ingest(live);
 }
 
 function drawPanels() {

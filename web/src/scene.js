@@ -211,7 +211,8 @@ export class RobotView {
       const i = hands[0].object.userData.hand;
       const h = this.lastFrame.hands[i];
       const fmt = (v) => (v ? `[${v.map((x) => x.toFixed(1)).join(', ')}] N` : 'no ground truth');
-      return `${i ? 'right' : 'left'} hand\ntrue force ${fmt(h.force_true_n)}\nestimated ${fmt(h.force_estimated_n)}`;
+      const estimated = this.lastFrame.fallen ? 'none while the robot is down' : fmt(h.force_estimated_n);
+      return `${i ? 'right' : 'left'} hand\ntrue force ${fmt(h.force_true_n)}\nestimated ${estimated}`;
     }
     const bodies = this.raycaster.intersectObjects(this.bodies, true);
     if (bodies.length) {

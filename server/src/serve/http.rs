@@ -36,6 +36,8 @@ pub struct AppState {
     pub access: Arc<Access>,
     /// The viewer seats.
     pub viewers: Arc<Viewers>,
+    /// Whether the robot is a real one (its drivers get the short dead-connection limit).
+    pub real_robot: bool,
 }
 
 /// A token bucket: `MESSAGES_PER_S` sustained, `MESSAGE_BURST` at once.
@@ -308,6 +310,11 @@ async fn websocket(
     upgrade.max_frame_size(MAX_CLIENT_MESSAGE_BYTES * 4).max_message_size(MAX_CLIENT_MESSAGE_BYTES * 4).on_upgrade(
         move |socket| async move {
             // The connection stays counted by the accept loop while the WebSocket lives.
+            let dead_after = viewer_dead_after(control, s.real_robot);
+            if let Some(c) = &connection {
+                c.set_dead_after(dead_after);
+                c.set_send_buffer(VIEWER_SEND_BUFFER_BYTES);
+            }
             let _connection = connection;
             // A token viewer holds the controlling seat if it is free; the seat is let go however
             // the connection ends (a panic included).
@@ -319,7 +326,7 @@ async fn websocket(
                 HeldSeat { seat: s.robot.seat.clone(), viewer: id, events: s.robot.events.clone(), peer: ip.clone() }
             });
             let mut seat = seat;
-            let why = viewer(socket, s, control, id, seat.eviction(), ip.clone()).await;
+            let why = viewer(socket, s, control, id, seat.eviction(), ip.clone(), dead_after).await;
             security_event!(INFO, "viewer_left", peer = ip.as_str(), viewer = id, why, "a viewer disconnected");
             drop(seat);
         },
@@ -377,8 +384,33 @@ enum Outgoing {
     CloseEcho,
 }
 
-/// How long one frame may wait to be taken by a viewer before the viewer is dropped.
-const STALLED_VIEWER: std::time::Duration = std::time::Duration::from_secs(10);
+/// How long a viewer may take no data before it is dropped as dead: a page in a background tab, a
+/// busy laptop or a frozen tab (measured in Chromium: a page frozen for 10 s resumes on the same
+/// connection, tests/ui_e2e.rs) skips frames meanwhile and is sent the history it missed when it
+/// reads again.
+pub const VIEWER_DEAD_AFTER: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// The kernel's send buffer for a viewer: about half a second of frames (a frame is ~4.4 kB, 50
+/// a second; Linux keeps twice this). A page that cannot keep up sees the newest frames a little
+/// late instead of ever older ones many seconds late.
+const VIEWER_SEND_BUFFER_BYTES: usize = 64 * 1024;
+
+/// A viewer's dead-connection limit: a driver of a real robot must be seen gone within 3 s (its
+/// seat empties and the robot is damped); everyone else is kept through a background tab's pause.
+pub fn viewer_dead_after(control: bool, real_robot: bool) -> std::time::Duration {
+    if control && real_robot { super::listener::DEAD_AFTER_DRIVING } else { VIEWER_DEAD_AFTER }
+}
+
+/// The longest a frame may wait to be taken by a driver of a real robot before it is dropped
+/// (the TCP limit of 3 s is the first net; this the second).
+const STALLED_DRIVER: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// A send that waited this long means the viewer stopped reading for a while: it is sent the
+/// history it missed next ...
+const RESUMED_AFTER: std::time::Duration = std::time::Duration::from_secs(1);
+/// ... but not more often than this: a viewer that is merely slow would otherwise be sent the
+/// whole backlog again and again.
+const HISTORY_RESENT_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Replies a connection may have queued: a client that sends without reading its replies stops
 /// being read once they are full (TCP pushes back on it) instead of growing the server's memory.
@@ -411,12 +443,15 @@ async fn viewer(
     id: u64,
     mut evicted: oneshot::Receiver<()>,
     peer: String,
+    dead_after: std::time::Duration,
 ) -> &'static str {
+    let stall_limit = dead_after.max(STALLED_DRIVER);
     let (mut sink, mut stream) = socket.split();
     let (reply_tx, mut reply_rx) = mpsc::channel::<Outgoing>(REPLY_QUEUE);
     let mut frames = state.robot.frames.clone();
     let mut events = state.robot.events.subscribe();
     let hello = state.hello.clone();
+    let history = state.robot.history.clone();
     let seat_holder = state.robot.seat.holder();
     let writer = async move {
         if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
@@ -432,7 +467,23 @@ async fn viewer(
         if sink.send(Message::Text(access.to_string().into())).await.is_err() {
             return "the connection failed";
         }
+        // What happened before this viewer looked: the last 30 s, decimated, in one message.
+        let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+        if sink.send(Message::Text(backlog.into())).await.is_err() {
+            return "the connection failed";
+        }
+        let mut resend_history = false;
+        let mut history_sent = std::time::Instant::now();
         loop {
+            if std::mem::take(&mut resend_history) && history_sent.elapsed() >= HISTORY_RESENT_EVERY {
+                history_sent = std::time::Instant::now();
+                let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+                match tokio::time::timeout(stall_limit, sink.send(Message::Text(backlog.into()))).await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(_)) => return "the connection failed",
+                    Err(_) => return "stalled: it took no data for its dead-connection limit",
+                }
+            }
             let text: String = tokio::select! {
                 // Replies first: a reader that ended leaves its last replies and the close here.
                 biased;
@@ -440,13 +491,13 @@ async fn viewer(
                     Some(Outgoing::Text(text)) => text,
                     Some(Outgoing::Close(code, reason)) => {
                         let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
-                        let _ = tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Close(Some(frame)))).await;
+                        let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
                         return "closed by the server (a broken message)";
                     }
                     // The client sent a close frame: the WebSocket layer has queued the echo of
                     // its code (RFC 6455, 5.5.1); flushing the sink sends it.
                     Some(Outgoing::CloseEcho) => {
-                        let _ = tokio::time::timeout(STALLED_VIEWER, sink.close()).await;
+                        let _ = tokio::time::timeout(stall_limit, sink.close()).await;
                         return "closed by the viewer";
                     }
                     None => return "closed by the viewer",
@@ -456,7 +507,7 @@ async fn viewer(
                         code: axum::extract::ws::close_code::AGAIN,
                         reason: "the server is full and a viewer with the control token needed this seat".into(),
                     };
-                    let _ = tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Close(Some(frame)))).await;
+                    let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
                     return "its seat was given to a token holder";
                 }
                 changed = frames.changed() => {
@@ -470,12 +521,14 @@ async fn viewer(
                     Err(_) => return "the server is stopping",
                 },
             };
-            // A viewer that has taken nothing for STALLED_VIEWER (it stopped reading, or its
-            // network died without a FIN) is let go: it would hold a seat and a task for good.
-            match tokio::time::timeout(STALLED_VIEWER, sink.send(Message::Text(text.into()))).await {
-                Ok(Ok(())) => {}
+            // A viewer that has taken nothing for its limit (it stopped reading, or its network
+            // died without a FIN) is let go: it would hold a seat and a task for good. Meanwhile
+            // it holds one frame here (the watch channel skips the rest): memory stays bounded.
+            let sent_at = std::time::Instant::now();
+            match tokio::time::timeout(stall_limit, sink.send(Message::Text(text.into()))).await {
+                Ok(Ok(())) => resend_history = sent_at.elapsed() >= RESUMED_AFTER,
                 Ok(Err(_)) => return "the connection failed",
-                Err(_) => return "stalled: it took no frame for 10 s",
+                Err(_) => return "stalled: it took no data for its dead-connection limit",
             }
         }
     };

@@ -48,8 +48,37 @@ struct Table {
 pub struct Connection {
     /// The peer's address.
     pub peer: SocketAddr,
+    /// The TCP socket's descriptor, open while this connection is (every clone of this value
+    /// lives inside the connection's own task): for per-viewer socket options.
+    fd: std::os::fd::RawFd,
     _slot: Arc<Slot>,
 }
+
+impl Connection {
+    /// Sets how long sent data may stay unacknowledged, or the peer's receive window closed,
+    /// before the kernel drops the connection (TCP_USER_TIMEOUT).
+    pub fn set_dead_after(&self, limit: Duration) {
+        // The descriptor is open: this value lives only as long as the connection's task.
+        let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
+        let _ = socket2::SockRef::from(&fd).set_tcp_user_timeout(Some(limit));
+    }
+}
+
+impl Connection {
+    /// Caps the kernel's send buffer (SO_SNDBUF; Linux keeps twice this for its bookkeeping): a
+    /// viewer that reads slowly then holds about a second of frames in flight and skips the rest,
+    /// instead of the kernel's autotuned megabytes of ever older frames.
+    pub fn set_send_buffer(&self, bytes: usize) {
+        // The descriptor is open: this value lives only as long as the connection's task.
+        let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
+        let _ = socket2::SockRef::from(&fd).set_send_buffer_size(bytes);
+    }
+}
+
+/// A connection whose peer neither acknowledges nor reads for this long is dropped, unless its
+/// viewer sets its own limit: the 3 s a driver of a real robot needs (its seat empties and the
+/// robot is damped), where a watching page may sit in a background tab for much longer.
+pub const DEAD_AFTER_DRIVING: Duration = Duration::from_secs(3);
 
 struct Slot {
     table: Arc<Mutex<Table>>,
@@ -70,7 +99,7 @@ impl Drop for Slot {
 }
 
 /// Why a connection was closed at once.
-fn admit(table: &Arc<Mutex<Table>>, peer: SocketAddr) -> Result<Connection, &'static str> {
+fn admit(table: &Arc<Mutex<Table>>, peer: SocketAddr, fd: std::os::fd::RawFd) -> Result<Connection, &'static str> {
     let mut t = table.lock().unwrap_or_else(|e| e.into_inner());
     if t.total >= CONNECTIONS {
         return Err("the server's connection cap is reached");
@@ -81,7 +110,7 @@ fn admit(table: &Arc<Mutex<Table>>, peer: SocketAddr) -> Result<Connection, &'st
     }
     *from_peer += 1;
     t.total += 1;
-    Ok(Connection { peer, _slot: Arc::new(Slot { table: table.clone(), ip: peer.ip() }) })
+    Ok(Connection { peer, fd, _slot: Arc::new(Slot { table: table.clone(), ip: peer.ip() }) })
 }
 
 /// The TLS side of `--tls-cert FILE --tls-key FILE` (PEM: the certificate chain, the private key).
@@ -117,7 +146,7 @@ pub async fn serve(listener: TcpListener, app: Router, tls: Option<tokio_rustls:
                 continue;
             }
         };
-        let connection = match admit(&table, peer) {
+        let connection = match admit(&table, peer, std::os::fd::AsRawFd::as_raw_fd(&tcp)) {
             Ok(connection) => connection,
             Err(why) => {
                 security_event!(WARN, "connection_refused", peer = %peer.ip(), why, "connection closed at once");
@@ -129,10 +158,9 @@ pub async fn serve(listener: TcpListener, app: Router, tls: Option<tokio_rustls:
         // +40 ms from command to reflecting frame) waiting for the viewer's delayed ACKs.
         let _ = tcp.set_nodelay(true);
         // A peer that stopped acknowledging (its network died without a FIN), or that stopped
-        // reading (a zero window), is cut after 3 s, not after the send buffer fills and a send
-        // has waited 10 s (tens of seconds): a controlling viewer gone that way frees the seat,
-        // and a running real robot is damped.
-        let _ = socket2::SockRef::from(&tcp).set_tcp_user_timeout(Some(Duration::from_secs(3)));
+        // reading (a zero window), is cut after 3 s until its request says who it is (a viewer
+        // that only watches then gets longer: `http::viewer_dead_after`).
+        let _ = socket2::SockRef::from(&tcp).set_tcp_user_timeout(Some(DEAD_AFTER_DRIVING));
         let app = app.clone();
         let tls = tls.clone();
         tokio::spawn(async move {

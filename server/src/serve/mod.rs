@@ -229,6 +229,7 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         recordings_dir: options.recordings.clone(),
         access: std::sync::Arc::new(access::Access::new(String::new(), Vec::new())),
         viewers: Default::default(),
+        real_robot: matches!(options.robot, crate::backends::RobotChoice::Dds(_)),
     };
     // Read before binding: a wrong file stops the start with its name.
     let tls = match &options.tls {

@@ -166,6 +166,59 @@ impl ControlSeat {
     }
 }
 
+/// Seconds of the robot's clock kept for a viewer that connects late or reconnects: the history
+/// slider's 30 s.
+pub const HISTORY_S: f64 = 30.0;
+/// One frame of every this many is kept in the history (10 Hz of the 50 Hz stream): 300 frames
+/// for 30 s, which the page's plots and slider draw as they draw the live stream.
+pub const HISTORY_EVERY: u64 = 5;
+
+/// The recent frames, decimated, oldest first (the JSON text of each, as sent).
+#[derive(Default)]
+pub struct FrameHistory {
+    frames: std::collections::VecDeque<(f32, Arc<str>)>,
+}
+
+impl FrameHistory {
+    /// Keeps `frame` at `time_s`; a clock that went back (a reset) starts the history afresh, as
+    /// the page's own does.
+    fn push(&mut self, time_s: f32, frame: Arc<str>) {
+        if self.frames.back().is_some_and(|(t, _)| time_s < *t) {
+            self.frames.clear();
+        }
+        self.frames.push_back((time_s, frame));
+        while self.frames.front().is_some_and(|(t, _)| f64::from(time_s - *t) > HISTORY_S) {
+            self.frames.pop_front();
+        }
+    }
+
+    /// The `history` message: `{"type":"history","every":5,"frames":[frame, ...]}`, the frames
+    /// spliced in as they were serialised (no second serialisation).
+    pub fn message(&self) -> String {
+        let bytes: usize = self.frames.iter().map(|(_, f)| f.len() + 1).sum();
+        let mut out = String::with_capacity(bytes + 64);
+        out.push_str(&format!("{{\"type\":\"history\",\"every\":{HISTORY_EVERY},\"frames\":["));
+        for (k, (_, frame)) in self.frames.iter().enumerate() {
+            if k > 0 {
+                out.push(',');
+            }
+            out.push_str(frame);
+        }
+        out.push_str("]}");
+        out
+    }
+
+    /// Frames kept now.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether none is kept.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
 /// What the network side holds to talk to the robot thread.
 #[derive(Clone)]
 pub struct RobotHandle {
@@ -183,6 +236,8 @@ pub struct RobotHandle {
     /// The file names of the recordings this server wrote, oldest first: `/recordings/` serves
     /// these and nothing else.
     recordings: Arc<Mutex<Vec<String>>>,
+    /// The last [`HISTORY_S`] of frames, decimated, for viewers that join late or come back.
+    pub history: Arc<Mutex<FrameHistory>>,
 }
 
 impl RobotHandle {
@@ -210,8 +265,10 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
     let seat = Arc::new(ControlSeat::default());
     let stopping = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let recordings = Arc::new(Mutex::new(Vec::new()));
+    let history = Arc::new(Mutex::new(FrameHistory::default()));
     let handle = RobotHandle {
         recordings: recordings.clone(),
+        history: history.clone(),
         commands: command_tx,
         frames: frame_rx,
         events: event_tx.clone(),
@@ -225,6 +282,7 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
             let mut next = Instant::now();
             let mut last_wake = Instant::now();
             let mut seen_handovers = 0u64;
+            let mut published = 0u64;
             loop {
                 // A real robot runs its controller only while someone can stop it from a browser:
                 // checked every period, not only on the last disconnect (a viewer that starts
@@ -284,8 +342,12 @@ pub fn spawn(mut session: Session) -> (RobotHandle, std::thread::JoinHandle<()>)
                     announce_recording(done, event_tx.clone(), recordings.clone());
                 }
                 let frame = session.frame(LoopStats { last_period_us: period_us as f32 });
-                let text = serde_json::to_string(&frame).expect("frames serialise");
-                frame_tx.send_replace(text.into());
+                let text: Arc<str> = serde_json::to_string(&frame).expect("frames serialise").into();
+                if published.is_multiple_of(HISTORY_EVERY) {
+                    history.lock().unwrap_or_else(|e| e.into_inner()).push(frame.time_s, text.clone());
+                }
+                published += 1;
+                frame_tx.send_replace(text);
                 stats.lock().expect("stats lock").push(period_us, compute.elapsed().as_secs_f64() * 1e6);
                 next += PERIOD;
                 let now = Instant::now();
@@ -446,6 +508,25 @@ mod tests {
             }
         };
         (running.load(Ordering::SeqCst), message.to_string())
+    }
+
+    /// The history keeps 30 s of the clock, starts afresh when the clock goes back, and its
+    /// message is valid JSON with the frames in order.
+    #[test]
+    fn the_history_keeps_thirty_seconds_and_restarts_on_a_reset() {
+        let mut h = FrameHistory::default();
+        for k in 0..400 {
+            let t = k as f32 * 0.1;
+            h.push(t, format!("{{\"time_s\":{t}}}").into());
+        }
+        assert_eq!(h.len(), 301, "30 s at 10 Hz, both ends");
+        let message: serde_json::Value = serde_json::from_str(&h.message()).unwrap();
+        let frames = message["frames"].as_array().unwrap();
+        assert!((frames[0]["time_s"].as_f64().unwrap() - 9.9).abs() < 1e-3, "{}", frames[0]);
+        assert!(frames.windows(2).all(|w| w[0]["time_s"].as_f64() < w[1]["time_s"].as_f64()));
+        h.push(0.02, "{\"time_s\":0.02}".into());
+        assert_eq!(h.len(), 1, "a reset starts afresh");
+        assert_eq!(FrameHistory::default().message(), r#"{"type":"history","every":5,"frames":[]}"#);
     }
 
     /// A job that panics frees its slot and is reported as failed, with the panic's message.
