@@ -241,7 +241,10 @@ async fn controllers_switch_and_the_probe_reports() {
     let srv = server(policies_with_fixture("serve-policies"), Some("com_balance")).await;
     let mut c = Client::connect(&srv).await;
     assert_eq!(c.hello["controllers"], json!(["com_balance", "force_balance", "fame_fixture"]));
-    assert!(c.hello["skipped_bundles"][0].as_str().unwrap().starts_with("broken"));
+    let skipped = c.hello["skipped_bundles"][0].as_str().unwrap();
+    assert!(skipped.starts_with("broken"), "{skipped}");
+    // Where the bundle lies on the server's disk is not the viewers' (issue 44).
+    assert!(!skipped.contains(env!("CARGO_TARGET_TMPDIR")), "{skipped}");
     c.ok(json!({"type": "controller", "name": "fame_fixture"})).await;
     let s = c.frame_where(Duration::from_secs(1), |s| s["controller"] == "fame_fixture").await;
     assert!(f(&s["blend_remaining_s"]) > 0.0, "the switch blends");

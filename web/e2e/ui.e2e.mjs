@@ -112,6 +112,38 @@ try {
   check('estimate converges to the set force', converged, { truth: h.force_true_n, estimate: h.force_estimated_n, error_n: h.error_n });
   await page.screenshot({ path: join(artifacts, 'ui-force.png') });
 
+  // 3a. The estimator debugger: per arm joint the measured and model torques, the residual and
+  // its share of the estimate; the shares sum to the estimate; the window saves as CSV.
+  {
+    const debug = await page.evaluate(() => {
+      const s = window.fame.state;
+      const x = s.hands[0].explain;
+      const sum = [0, 1, 2].map((a) => x.contribution_n.reduce((acc, c) => acc + c[a], 0));
+      return {
+        rows: document.querySelectorAll('#debug-table tbody tr').length,
+        joints: x.joints.length,
+        sum_gap_n: Math.hypot(...sum.map((v, a) => v - s.hands[0].force_estimated_n[a])),
+        residual_gap_nm: Math.max(...x.residual_nm.map((r, k) => Math.abs(x.tau_model_nm[k] - x.tau_measured_nm[k] - r))),
+        shown_sum: document.getElementById('debug-sum').textContent,
+        trust: document.getElementById('debug-trust').textContent,
+        error: document.getElementById('debug-error').textContent,
+      };
+    });
+    const [download] = await Promise.all([page.waitForEvent('download'), page.click('#debug-csv')]);
+    const { readFileSync } = await import('node:fs');
+    const file = join(artifacts, 'estimator.csv');
+    await download.saveAs(file);
+    const lines = readFileSync(file, 'utf8').trim().split('\n');
+    debug.csv_rows = lines.length - 1;
+    debug.csv_columns = lines[0].split(',').length;
+    debug.csv_consistent = lines.every((l) => l.split(',').length === debug.csv_columns);
+    await page.screenshot({ path: join(artifacts, 'ui-debugger.png') });
+    // The residual is low-passed (0.01 s): standing still it stays within the sensor noise of the model less the measurement.
+    check('estimator debugger explains the estimate', debug.rows === 7 && debug.joints === 7 && debug.sum_gap_n < 0.01
+      && debug.residual_gap_nm < 1.0 && /confidence/.test(debug.trust) && /RMS/.test(debug.error)
+      && debug.csv_rows > 100 && debug.csv_columns === 2 + 2 * (9 + 2 + 7 * 6) && debug.csv_consistent, debug);
+  }
+
   // 3b. Pull a force out of the left hand ("Drag: force"): a force appears on that hand.
   await page.click('#clear-forces');
   await page.selectOption('#drag-mode', 'force');
@@ -486,15 +518,18 @@ try {
   await viewer.goto(plain.toString());
   const watching = await viewer.waitForFunction(() => window.fame.state && window.fame.hello && !window.fame.control, null, { timeout: 20000 })
     .then(() => true, () => false);
-  const refused = await viewer.evaluate(async () => {
-    const before = window.fame.replies.length;
-    document.getElementById('clear-forces').click();
-    for (let k = 0; k < 200 && window.fame.replies.length === before; k++) await new Promise((r) => setTimeout(r, 50));
-    const r = window.fame.replies[window.fame.replies.length - 1];
-    return r && r.type === 'error' && r.message.includes('read-only');
+  await viewer.waitForTimeout(300);
+  // Its controls are off, the view's own are not; a command sent anyway is refused with the reason.
+  const controls = await viewer.evaluate(() => ({
+    off: ['clear-forces', 'pause', 'reset', 'controller', 'probe', 'height'].filter((id) => document.getElementById(id).disabled),
+    on: ['timeline', 'show-estimate', 'force-mode', 'debug-csv'].filter((id) => !document.getElementById(id).disabled),
+  }));
+  const refused = controls.off.length === 6 && controls.on.length === 4 && await viewer.evaluate(async () => {
+    const r = await window.fame.send({ type: 'clear_forces' });
+    return r.type === 'error' && r.message.includes('read-only');
   });
   check('control needs the token', (await page.textContent('#access')) === 'control' && watching && refused
-    && (await viewer.textContent('#access')) === 'view only', { watching, refused });
+    && (await viewer.textContent('#access')) === 'view only', { watching, refused, controls });
   await viewer.close();
 
   check('no page errors', consoleErrors.length === 0, consoleErrors);

@@ -6,10 +6,21 @@ import 'uplot/dist/uPlot.min.css';
 /** Seconds of history the time plots keep. */
 const WINDOW_S = 10;
 
+/** The smallest y span a plot shows, per unit: 2 N, 0.2 m/s, 0.05 m. */
+const MIN_SPAN = { N: 2, 'm/s': 0.2, m: 0.05 };
+
+/** [lo, hi] covering [min, max], at least `span` wide, centred on the data when it is narrower. */
+function spanAtLeast(min, max, span) {
+  if (min == null || max == null || !Number.isFinite(min) || !Number.isFinite(max)) return [-span / 2, span / 2];
+  if (max - min >= span) return [min, max];
+  const mid = (min + max) / 2;
+  return [mid - span / 2, mid + span / 2];
+}
+
 /** A scrolling plot of several series against simulated time, as wide as its panel, with a
  * legend that reads every series' value under the cursor (the latest values otherwise). */
 export class TimePlot {
-  constructor(el, title, series, unit) {
+  constructor(el, title, series, unit, minSpan = MIN_SPAN[unit] ?? 1) {
     this.el = el;
     this.data = [[], ...series.map(() => [])];
     const width = () => Math.max(240, el.clientWidth || 360);
@@ -20,7 +31,9 @@ export class TimePlot {
         height: 150,
         legend: { show: true, live: true },
         cursor: { show: true, drag: { x: false, y: false }, points: { size: 5 } },
-        scales: { x: { time: false } },
+        // A flat series (no force applied) would autoscale to ±1e-3 and label its axis "0 / −0": the
+        // y axis spans at least `minSpan` units about the data.
+        scales: { x: { time: false }, y: { range: (u, min, max) => spanAtLeast(min, max, minSpan) } },
         axes: [{ size: 28, label: 't (s)', labelSize: 12 }, { size: 52, label: unit, labelSize: 14 }],
         series: [
           { label: 't (s)', value: (u, v) => (v == null ? '–' : v.toFixed(2)) },

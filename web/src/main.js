@@ -110,15 +110,28 @@ let plots = null;
 let latent = null;
 let built = false;
 
-function onHello(hello) {
-  fame.hello = hello;
-  if (built) return refreshControllers(hello); // a reconnect: keep the page, refresh the lists
-  built = true;
+/** How long the 3D view waits for the server's backlog before it is built anyway, ms. */
+const VIEW_WAITS_FOR_HISTORY_MS = 500;
+let viewPending = null;
+
+function buildView(hello) {
+  if (view) return;
+  clearTimeout(viewPending);
   view = new RobotView($('scene'), hello, {
     handTarget: (hand, position) => send({ type: 'hand_target', hand: handName(hand), position }),
     force: (hand, force) => send({ type: 'force', hand: handName(hand), force }),
   });
   fame.view = view;
+  if (fame.state) view.update(fame.state, showEstimate(fame.state));
+}
+
+function onHello(hello) {
+  fame.hello = hello;
+  if (built) return refreshControllers(hello); // a reconnect: keep the page, refresh the lists
+  built = true;
+  // The 3D view takes seconds to build on a slow machine (WebGL on a software renderer): the
+  // panels come first, the server's backlog goes into them, then the view is built.
+  viewPending = setTimeout(() => buildView(hello), VIEW_WAITS_FOR_HISTORY_MS);
   refreshControllers(hello);
   buildSimulationControls(hello);
   buildPoseControls(hello);
@@ -179,7 +192,7 @@ function scrubTo(back) {
     $('timeline-value').textContent = 'live';
     $('timeline-live').disabled = true;
     $('timeline-bar').classList.remove('replaying');
-    if (fame.state) view.update(fame.state, showEstimate(fame.state));
+    if (fame.state) view?.update(fame.state, showEstimate(fame.state));
     return;
   }
   const t = newest.time_s + back;
@@ -190,15 +203,16 @@ function scrubTo(back) {
   $('timeline-value').textContent = `t = ${frame.time_s.toFixed(2)} s (${(frame.time_s - newest.time_s).toFixed(1)} s)`;
   $('timeline-live').disabled = false;
   $('timeline-bar').classList.add('replaying');
-  view.update(frame, showEstimate(frame));
+  view?.update(frame, showEstimate(frame));
 }
 
 function buildViewerHabits() {
   $('timeline').oninput = (e) => scrubTo(Number(e.target.value));
   $('timeline-live').onclick = () => scrubTo(0);
-  for (const b of document.querySelectorAll('[data-camera]')) b.onclick = () => view.cameraPreset(b.dataset.camera);
+  for (const b of document.querySelectorAll('[data-camera]')) b.onclick = () => view?.cameraPreset(b.dataset.camera);
   for (const key of ['com', 'support', 'cop', 'capture']) {
     $(`show-${key}`).onchange = (e) => {
+      if (!view) return;
       view.show[key] = e.target.checked;
       if (fame.state) view.update(replay ?? fame.state, showEstimate(replay ?? fame.state));
     };
@@ -212,7 +226,7 @@ function buildViewerHabits() {
     lastHover = performance.now();
     pending = null;
     const tip = $('tooltip');
-    const info = e.buttons ? null : view.hoverInfo(e);
+    const info = e.buttons || !view ? null : view.hoverInfo(e);
     tip.hidden = !info;
     if (info) {
       tip.textContent = info;
@@ -248,10 +262,10 @@ function onKey(e) {
     ArrowRight: () => simulation && fame.state?.paused && send({ type: 'step', ticks: 1 }),
     ArrowLeft: () => scrubTo(Math.max(-HISTORY_S, Number($('timeline').value) - 1)),
     Backspace: () => simulation && send({ type: 'reset', preset: null, clear_forces: false }),
-    1: () => view.cameraPreset('front'),
-    2: () => view.cameraPreset('side'),
-    3: () => view.cameraPreset('top'),
-    r: () => view.cameraPreset('reset'),
+    1: () => view?.cameraPreset('front'),
+    2: () => view?.cameraPreset('side'),
+    3: () => view?.cameraPreset('top'),
+    r: () => view?.cameraPreset('reset'),
     f: () => toggle('follow'),
     e: () => toggle('show-estimate'),
     l: () => scrubTo(0),
@@ -306,9 +320,22 @@ function buildSimulationControls(hello) {
   estimatorSelect.onchange = (e) => send({ type: 'estimator', name: e.target.value });
   $('push').onclick = () => send({ type: 'push', velocity: [0.5, 0, 0] });
   $('record').onclick = () => send({ type: 'record', enabled: !fame.state?.recording });
-  $('drag-mode').onchange = (e) => (view.dragMode = e.target.value);
-  $('follow').onchange = (e) => (view.follow = e.target.checked);
-  $('show-envelope').onchange = (e) => (view.envelope.visible = e.target.checked);
+  $('drag-mode').onchange = (e) => view && (view.dragMode = e.target.value);
+  $('debug-csv').onclick = () => {
+    const csv = debuggerCsv();
+    if (!csv) return toast('no frames with an explained estimate yet', 'warning');
+    const link = Object.assign(document.createElement('a'), {
+      href: URL.createObjectURL(new Blob([csv], { type: 'text/csv' })),
+      download: `fame-estimator-${new Date().toISOString().replace(/[:.]/g, '-')}.csv`,
+    });
+    link.click();
+    setTimeout(() => URL.revokeObjectURL(link.href), 10000);
+  };
+  fame.debuggerCsv = debuggerCsv;
+  // Commands from the console (and tests): `await fame.send({type: 'pause'})` resolves with the reply.
+  fame.send = send;
+  $('follow').onchange = (e) => view && (view.follow = e.target.checked);
+  $('show-envelope').onchange = (e) => view && (view.envelope.visible = e.target.checked);
 }
 
 const jointSliders = [];
@@ -412,11 +439,11 @@ function onEvent(msg) {
     $('probe-progress').value = 0;
     fame.probe = msg;
     if (msg.falls_unloaded) {
-      view.showEnvelope({ ...msg, points: [] }, false);
+      view?.showEnvelope({ ...msg, points: [] }, false);
       $('probe-note').textContent = `${msg.controller}: this pose falls with no load at all, so it has no envelope to find.`;
       $('legend-envelope').hidden = true;
     } else {
-      view.showEnvelope(msg, $('show-envelope').checked);
+      view?.showEnvelope(msg, $('show-envelope').checked);
       const toppled = msg.points.filter((p) => p.toppled).map((p) => p.critical_n);
       const weakest = toppled.length ? `${Math.min(...toppled).toFixed(0)} N` : `none up to ${msg.max_force_n} N`;
       $('probe-note').textContent = `${msg.controller}, ${handsWords(msg.hands)}: smallest toppling force ${weakest}; `
@@ -457,9 +484,9 @@ function median(v) {
 function onState(s) {
   fame.state = s;
   fame.frames += 1;
-  if (!view) return;
+  if (!plots) return;
   ingest(s);
-  if (!replay) view.update(s, showEstimate(s));
+  if (!replay) view?.update(s, showEstimate(s));
 }
 
 /** Estimates are drawn while the robot stands: after a fall they mean nothing. */
@@ -487,7 +514,8 @@ function ingest(s, columns = 1) {
 function onHistory(msg) {
   fame.histories += 1;
   fame.historyAtMs = performance.now();
-  if (!view || !msg.frames.length) return;
+  if (!plots) return;
+  if (!msg.frames.length) return buildView(fame.hello);
   history.length = 0;
   for (const p of Object.values(plots)) p.clear();
   latent.clear();
@@ -495,6 +523,8 @@ function onHistory(msg) {
   for (const f of msg.frames) ingest(f, msg.every);
   // A live frame newer than the backlog's last goes back on top.
   if (live && live.time_s > msg.frames[msg.frames.length - 1].time_s) ingest(live);
+  // The panels are full: now the 3D view (after this task, so that the plots draw first).
+  if (!view) setTimeout(() => buildView(fame.hello), 0);
 }
 
 function drawPanels() {
@@ -544,11 +574,96 @@ function drawPanels() {
     s.hands.forEach((h, i) => forceFields[i].forEach((f, a) => {
       if (h.force_true_n && !f.dataset.dirty && document.activeElement !== f) f.value = Math.round(h.force_true_n[a] * 10) / 10;
     }));
+    showDebugger(s);
     $('probe').disabled = s.probe_running;
     $('probe-cancel').disabled = !s.probe_running;
+    // A view-only page cannot drive: its controls are off (the title says how to get control).
+    if (!fame.control) {
+      for (const el of document.querySelectorAll('.drives input, .drives select, .drives button')) {
+        el.disabled = true;
+        el.title = 'view only: open the control URL that fame serve printed to drive';
+      }
+    }
     for (const p of Object.values(plots)) p.draw();
     latent.draw();
   }
+}
+
+// ---------------------------------------------------------------- estimator debugger
+
+/** Per arm joint, why the chosen hand's estimate is what it is (the frame's `explain`). */
+function showDebugger(s) {
+  const hand = Number($('debug-hand').value);
+  const x = s.hands[hand]?.explain;
+  const body = $('debug-table').tBodies[0];
+  if (!x) {
+    body.innerHTML = '';
+    $('debug-sum').textContent = '–';
+    $('debug-trust').textContent = 'no explanation in this frame';
+    return;
+  }
+  const f = (v, d = 2) => (v == null ? '–' : v.toFixed(d));
+  const vec = (v) => v.map((c) => f(c, 1)).join(', ');
+  while (body.rows.length > x.joints.length) body.deleteRow(-1);
+  while (body.rows.length < x.joints.length) {
+    const row = body.insertRow();
+    for (let k = 0; k < 5; k++) row.insertCell();
+  }
+  const sizes = x.contribution_n.map((c) => Math.hypot(...c));
+  const largest = sizes.indexOf(Math.max(...sizes));
+  x.joints.forEach((name, k) => {
+    const cells = body.rows[k].cells;
+    cells[0].textContent = name.replace(/^(left|right)_/, '');
+    cells[1].textContent = f(x.tau_measured_nm[k]);
+    cells[2].textContent = f(x.tau_model_nm[k]);
+    cells[3].textContent = f(x.residual_nm[k]);
+    cells[4].textContent = vec(x.contribution_n[k]);
+    body.rows[k].className = k === largest ? 'largest' : '';
+  });
+  const sum = [0, 1, 2].map((a) => x.contribution_n.reduce((acc, c) => acc + c[a], 0));
+  $('debug-sum').textContent = vec(sum);
+  $('debug-trust').textContent = `confidence ${f(x.confidence)} · arm speed ${f(x.arm_speed_radps)} rad/s`;
+  $('debug-error').textContent = errorOverWindow(hand, 5);
+}
+
+/** RMS of the estimate's error per axis over the frames of the last `seconds` (simulation). */
+function errorOverWindow(hand, seconds) {
+  const newest = history[history.length - 1];
+  if (!newest) return '';
+  const frames = history.filter((h) => h.time_s >= newest.time_s - seconds && !h.fallen && h.hands[hand].force_true_n);
+  if (!frames.length) return 'error: no ground truth in the last 5 s';
+  const rms = [0, 1, 2].map((a) => Math.sqrt(frames.reduce((acc, h) => {
+    const e = h.hands[hand].force_estimated_n[a] - h.hands[hand].force_true_n[a];
+    return acc + e * e;
+  }, 0) / frames.length));
+  return `error over the last ${seconds} s (RMS, ${frames.length} frames): x ${rms[0].toFixed(2)} · y ${rms[1].toFixed(2)} · z ${rms[2].toFixed(2)} N`;
+}
+
+/** The frames kept (up to 30 s) as CSV: per hand the forces and, per arm joint, the debugger's figures. */
+function debuggerCsv() {
+  const first = history.find((h) => h.hands[0].explain);
+  if (!first) return null;
+  const cols = ['time_s', 'fallen'];
+  ['left', 'right'].forEach((side, i) => {
+    for (const kind of ['true', 'estimated', 'encoder']) for (const a of 'xyz') cols.push(`${side}_force_${kind}_${a}_n`);
+    cols.push(`${side}_confidence`, `${side}_arm_speed_radps`);
+    for (const j of first.hands[i].explain.joints) {
+      cols.push(`${j}_tau_measured_nm`, `${j}_tau_model_nm`, `${j}_residual_nm`, ...[...'xyz'].map((a) => `${j}_share_${a}_n`));
+    }
+  });
+  const rows = [cols.join(',')];
+  for (const h of history) {
+    if (!h.hands.every((hand) => hand.explain)) continue;
+    const row = [h.time_s, h.fallen ? 1 : 0];
+    h.hands.forEach((hand) => {
+      row.push(...(hand.force_true_n ?? ['', '', '']), ...hand.force_estimated_n, ...hand.force_encoder_n);
+      row.push(hand.explain.confidence, hand.explain.arm_speed_radps);
+      hand.explain.joints.forEach((_, k) => row.push(hand.explain.tau_measured_nm[k], hand.explain.tau_model_nm[k],
+        hand.explain.residual_nm[k], ...hand.explain.contribution_n[k]));
+    });
+    rows.push(row.join(','));
+  }
+  return rows.join('\n');
 }
 
 /** The safety supervisor's states in words. */

@@ -87,6 +87,10 @@ pub struct Perception {
     /// The encoder's input last seen with full confidence (world frame, N).
     trusted_world_n: Option<[Vector3<f64>; 2]>,
     arms: [Vec<usize>; 2],
+    /// Whether each tick also explains its estimate (the UI's estimator debugger; off in
+    /// training and evaluation, which never read it).
+    pub explain: bool,
+    explanation: Option<[crate::estimator::ArmExplanation; 2]>,
 }
 
 impl Perception {
@@ -102,6 +106,8 @@ impl Perception {
             confidence: Confidence::default(),
             trusted_world_n: None,
             arms: [tables.groups.left_arm.clone(), tables.groups.right_arm.clone()],
+            explain: false,
+            explanation: None,
         }
     }
 
@@ -116,6 +122,7 @@ impl Perception {
         self.samples_since_tick = 0;
         self.filtered_world_n = None;
         self.trusted_world_n = None;
+        self.explanation = None;
     }
 
     /// The joint model the dynamic estimator assumes (armature, damping, friction per joint).
@@ -168,7 +175,25 @@ impl Perception {
                 }
             }
         }
+        self.explanation = if self.explain {
+            self.estimators.explain(self.estimator, &state.tau_measured_nm).map(|arms| {
+                arms.map(|mut arm| {
+                    for c in &mut arm.contribution_n {
+                        *c = torso * *c;
+                    }
+                    arm
+                })
+            })
+        } else {
+            None
+        };
         Percept { estimates, estimated_world_n, encoder_world_n, confidence }
+    }
+
+    /// The last tick's estimate explained ([left, right], the shares in the world frame like the
+    /// tick's `estimated_world_n`), when [`explain`](Self::explain) is on.
+    pub fn explanation(&self) -> Option<&[crate::estimator::ArmExplanation; 2]> {
+        self.explanation.as_ref()
     }
 
     /// The low-passed estimate; a non-finite estimate is skipped so that it cannot poison the

@@ -224,6 +224,38 @@ impl DynamicEstimator {
     }
 }
 
+impl DynamicEstimator {
+    /// Why the last [`sample`](Self::sample)'s estimates are what they are, [left, right]: per
+    /// joint the measured torque, the model's (inverse dynamics on the torso's motion plus the
+    /// joint's losses), the low-passed residual the force is solved from and each joint's share of
+    /// the force (torso frame; the shares sum to the estimate).
+    pub fn explain(&self) -> [super::ArmExplanation; 2] {
+        let config = self.config;
+        self.arms.each_ref().map(|arm| {
+            let tau_model_nm = arm
+                .data
+                .inverse_dynamics_torques
+                .iter()
+                .zip(&arm.dq)
+                .enumerate()
+                .map(|(k, (id, dq))| id + arm.losses.get(k).map_or(0.0, |l| l.loss_torque_nm(*dq)))
+                .collect();
+            let residual = arm.filtered.as_deref().unwrap_or(&arm.residual).to_vec();
+            super::ArmExplanation {
+                joints: arm.chain.joints.clone(),
+                tau_measured_nm: arm.tau.clone(),
+                tau_model_nm,
+                contribution_n: super::quasi_static::force_contributions(
+                    &arm.data.linear_jacobian,
+                    &residual,
+                    &config.pseudo_inverse,
+                ),
+                residual_nm: residual,
+            }
+        })
+    }
+}
+
 /// The torso's motion in torso axes from an IMU fixed to it (`torso_from_imu`): its angular
 /// velocity and acceleration (the gyroscope turned into torso axes, and its difference) and the
 /// accelerometer in the IMU's axes, as the arm chain's inverse dynamics takes it.

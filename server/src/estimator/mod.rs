@@ -72,6 +72,22 @@ impl std::fmt::Display for EstimatorKind {
     }
 }
 
+/// Why one arm's estimate is what it is (the estimator debugger): per arm joint, in chain order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArmExplanation {
+    /// The joints, motor indices, torso to hand.
+    pub joints: Vec<usize>,
+    /// The motors' measured torques, N m.
+    pub tau_measured_nm: Vec<f64>,
+    /// The torques the model expects with no hand force, N m.
+    pub tau_model_nm: Vec<f64>,
+    /// What the force is solved from (`J^T F`), N m: the model's torque less the measured one
+    /// (the dynamic estimator's low-passed).
+    pub residual_nm: Vec<f64>,
+    /// Each joint's share of the estimated force, torso frame, N: they sum to the estimate.
+    pub contribution_n: Vec<Vector3<f64>>,
+}
+
 /// Both estimators over both hands, sampled together.
 #[derive(Clone, Debug)]
 pub struct HandForceEstimators {
@@ -122,8 +138,62 @@ impl HandForceEstimators {
         both
     }
 
+    /// Why the last sample's estimates of `kind` are what they are ([left, right]); `tau` the
+    /// last sample's measured torques (motor order; the quasi-static estimator keeps none).
+    pub fn explain(&self, kind: EstimatorKind, tau: &[f64]) -> Option<[ArmExplanation; 2]> {
+        self.latest?;
+        Some(match kind {
+            EstimatorKind::QuasiStatic => self.quasi_static.explain(tau),
+            EstimatorKind::Dynamic => self.dynamic.explain(),
+        })
+    }
+
     /// The last sample's estimates of `kind` ([left, right], torso frame), if any.
     pub fn latest(&self, kind: EstimatorKind) -> Option<[ForceEstimate; 2]> {
         self.latest.map(|both| both[kind as usize])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{ImuReading, RobotState};
+
+    /// For both estimators the joints' shares sum to the estimate, and the residual is the
+    /// model's torque less the measured one, on a posed arm under a load.
+    #[test]
+    fn the_joints_shares_sum_to_the_estimate() {
+        let model = crate::model::urdf::h12();
+        let tables = JointTables::h12();
+        let mut estimators = HandForceEstimators::h12();
+        let mut q = vec![0.0; model.joints.len()];
+        for (k, &j) in tables.groups.left_arm.iter().enumerate() {
+            q[j] = 0.3 - 0.1 * k as f64;
+        }
+        for (k, &j) in tables.groups.right_arm.iter().enumerate() {
+            q[j] = -0.2 + 0.15 * k as f64;
+        }
+        let tau: Vec<f64> = (0..model.joints.len()).map(|j| 0.7 * (j as f64).sin()).collect();
+        let state = RobotState {
+            time_s: 0.0,
+            q_rad: q.clone(),
+            dq_radps: vec![0.0; q.len()],
+            tau_measured_nm: tau.clone(),
+            imu: ImuReading::level(),
+        };
+        let both = estimators.sample(&state, 0.005);
+        for kind in EstimatorKind::ALL {
+            let explained = estimators.explain(kind, &tau).expect("sampled");
+            for (arm, estimate) in explained.iter().zip(both[kind as usize]) {
+                let sum: Vector3<f64> = arm.contribution_n.iter().sum();
+                assert!((sum - estimate.force_n).norm() < 1e-9, "{kind}: {sum:?} vs {:?}", estimate.force_n);
+                assert!(estimate.force_n.norm() > 1.0, "{kind}: a load to explain");
+                for k in 0..arm.joints.len() {
+                    assert_eq!(arm.tau_measured_nm[k], tau[arm.joints[k]]);
+                    let r = arm.tau_model_nm[k] - arm.tau_measured_nm[k];
+                    assert!((r - arm.residual_nm[k]).abs() < 1e-9, "{kind}: joint {k}");
+                }
+            }
+        }
     }
 }

@@ -95,6 +95,18 @@ impl HandForceEstimator {
         force_from_joint_residual(&self.data.linear_jacobian, &self.residual, &self.config)
     }
 
+    /// Why the last [`estimate`](Self::estimate) is what it is: per joint the measured torque,
+    /// the model's (gravity alone) and each joint's share of the force (torso frame).
+    pub fn explain(&self, tau_arm: &[f64]) -> super::ArmExplanation {
+        super::ArmExplanation {
+            joints: self.chain.joints.clone(),
+            tau_measured_nm: tau_arm.to_vec(),
+            tau_model_nm: self.data.gravity_torques.clone(),
+            residual_nm: self.residual.clone(),
+            contribution_n: force_contributions(&self.data.linear_jacobian, &self.residual, &self.config),
+        }
+    }
+
     /// The torques the arm's motors measure at rest under a hand force `force_in_torso`:
     /// `tau_g - J^T F` (the forward model the estimator inverts; used by tests and tools).
     pub fn static_torques(
@@ -152,6 +164,16 @@ impl BimanualEstimator {
             .expect("the H12 model and tables agree")
     }
 
+    /// Why the last [`estimate`](Self::estimate) (with the same `tau`, motor order) is what it is,
+    /// [left, right].
+    pub fn explain(&self, tau: &[f64]) -> [super::ArmExplanation; 2] {
+        [&self.left, &self.right].map(|hand| {
+            let tau_arm: Vec<f64> =
+                hand.chain.joints.iter().map(|&j| tau.get(j).copied().unwrap_or(f64::NAN)).collect();
+            hand.explain(&tau_arm)
+        })
+    }
+
     /// [left, right] estimates from joint angles `q` and measured torques `tau` (motor order).
     pub fn estimate(&mut self, q: &[f64], tau: &[f64], gravity_in_torso: &Vector3<f64>) -> [ForceEstimate; 2] {
         let mut out = [None, None];
@@ -170,6 +192,34 @@ pub fn gravity_in_frame(
     gravity_world: &Vector3<f64>,
 ) -> Vector3<f64> {
     world_from_frame.inverse() * gravity_world
+}
+
+/// Each joint's share of [`force_from_joint_residual`]'s force: the estimate is linear in the
+/// residual, `F = W J r` with `W = (J J^T + lambda^2 I)^-1`, so joint k contributes `W J_k r_k`
+/// and the shares sum to the estimate (the estimator debugger shows which joint carries an error).
+pub fn force_contributions(jac: &Matrix3xX<f64>, residual: &[f64], config: &EstimatorConfig) -> Vec<Vector3<f64>> {
+    let mut jjt = Matrix3::zeros();
+    for k in 0..residual.len() {
+        let column = jac.fixed_view::<3, 1>(0, k);
+        jjt += column * column.transpose();
+    }
+    let eigen = SymmetricEigen::new(jjt);
+    let sigma_min_m = eigen.eigenvalues.min().max(0.0).sqrt();
+    let threshold = config.singular_threshold_m;
+    let damping_m2 = if sigma_min_m < threshold {
+        (1.0 - (sigma_min_m / threshold).powi(2)) * config.max_damping_m.powi(2)
+    } else {
+        0.0
+    };
+    let mut w = Matrix3::zeros();
+    for i in 0..3 {
+        let u = eigen.eigenvectors.column(i);
+        let denominator = eigen.eigenvalues[i].max(0.0) + damping_m2;
+        if denominator > 0.0 {
+            w += u * u.transpose() / denominator;
+        }
+    }
+    residual.iter().enumerate().map(|(k, r)| w * jac.fixed_view::<3, 1>(0, k) * *r).collect()
 }
 
 /// The hand force F whose joint torques `J^T F` are `residual` (chain order, N m), through the

@@ -558,6 +558,13 @@ async fn viewer(
                 }
             };
             if !rate.allow() {
+                security_event!(
+                    WARN,
+                    "message_rate_limited",
+                    peer = peer.as_str(),
+                    viewer = id,
+                    "a connection sends over its message rate"
+                );
                 let why =
                     format!("over {} messages/s from this connection: this one was dropped", limits::MESSAGES_PER_S);
                 if reply_tx.send(Outgoing::Text(protocol::error_message(&None, &why))).await.is_err() {

@@ -220,7 +220,9 @@ pub async fn start(options: &ServeOptions) -> anyhow::Result<Server> {
         crate::backends::RobotChoice::Simulated(physics) => physics.name(),
         crate::backends::RobotChoice::Dds(_) => "dds",
     };
-    let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped, engine);
+    // The reasons keep the bundle's name; where it lies on the server's disk is not the viewers'.
+    let skipped_shown: Vec<String> = skipped.iter().map(|s| session::without_paths(s)).collect();
+    let hello = hello(&model, JointTables::h12(), &controllers, &controller, &skipped_shown, engine);
     let (robot, _thread) = robot_thread::spawn(session);
     let state = http::AppState {
         robot: robot.clone(),

@@ -25,10 +25,31 @@ impl Session {
                 [t.x, t.y, t.z, r.i, r.j, r.k, r.w].map(|v| v as f32)
             })
             .collect();
+        let explanation = self.control.perception.explanation();
+        let model = crate::model::urdf::h12();
         let hands = [0, 1].map(|i| {
             let est = report.estimated_forces_world_n[i];
             let truth = truth.map(|t| t.hand_forces_world_n[i]);
+            let explain = explanation.map(|arms| {
+                let arm = &arms[i];
+                let speed =
+                    arm.joints.iter().map(|&j| state.dq_radps.get(j).map_or(0.0, |v| v.abs())).fold(0.0, f64::max);
+                HandExplanation {
+                    joints: arm
+                        .joints
+                        .iter()
+                        .map(|&j| model.joints[j].name.trim_end_matches("_joint").to_string())
+                        .collect(),
+                    tau_measured_nm: arm.tau_measured_nm.iter().map(|&v| v as f32).collect(),
+                    tau_model_nm: arm.tau_model_nm.iter().map(|&v| v as f32).collect(),
+                    residual_nm: arm.residual_nm.iter().map(|&v| v as f32).collect(),
+                    contribution_n: arm.contribution_n.iter().map(v3).collect(),
+                    arm_speed_radps: speed as f32,
+                    confidence: report.confidence[i] as f32,
+                }
+            });
             HandFrame {
+                explain,
                 point_m: v3(&view.hand_points_world_m[i]),
                 force_true_n: truth.map(|t| v3(&t)),
                 force_estimated_n: v3(&est),
@@ -46,7 +67,6 @@ impl Session {
             })
         });
         let fallen = self.fallen_at_s.is_some();
-        let model = crate::model::urdf::h12();
         let (balance, com) = balance_of(model, self.feet_bodies, view, state.time_s, self.last_com);
         self.last_com = Some((state.time_s, com));
         StateFrame {
@@ -116,6 +136,28 @@ pub struct HandFrame {
     pub sigma_min_m: f32,
     /// Whether the pose is near singular and the estimate damped.
     pub near_singular: bool,
+    /// Why the estimate is what it is (the estimator debugger).
+    pub explain: Option<HandExplanation>,
+}
+
+/// One hand's estimate explained, per arm joint (torso to hand).
+#[derive(Clone, Debug, Serialize)]
+pub struct HandExplanation {
+    /// The arm's joints (their names without `_joint`).
+    pub joints: Vec<String>,
+    /// The motors' measured torques, N m.
+    pub tau_measured_nm: Vec<f32>,
+    /// The torques the estimator's model expects with no hand force, N m.
+    pub tau_model_nm: Vec<f32>,
+    /// What the force is solved from, N m (the dynamic estimator's low-passed).
+    pub residual_nm: Vec<f32>,
+    /// Each joint's share of `force_estimated_n`, world frame, N: they sum to it.
+    pub contribution_n: Vec<[f32; 3]>,
+    /// The arm's fastest joint, rad/s.
+    pub arm_speed_radps: f32,
+    /// How far the estimate is trusted now, in [0, 1] (1 below 0.2 rad/s, 0 from 0.6 rad/s or
+    /// near a singular pose).
+    pub confidence: f32,
 }
 
 /// One foot's ground reaction in a state frame (simulation only).

@@ -228,6 +228,8 @@ impl Session {
         let tables = JointTables::h12();
         let mut control = ControlLoop::with_bundles(&options.bundles).map_err(|e| anyhow::anyhow!(e))?;
         control.perception.set_joint_model(&options.joint_model);
+        // The UI's estimator debugger reads every tick's estimate explained.
+        control.perception.explain = true;
         // A policy faster than the robot's loop (100 Hz on the real robot) does not start: the
         // session starts on com_balance and says why.
         let mut start_notice = None;
