@@ -108,3 +108,38 @@ async fn the_ui_runs_on_mujoco_and_holds_a_load() {
         assert!(stdout.contains(&format!("ok   {check}")), "`{check}` did not pass on MuJoCo:\n{stdout}");
     }
 }
+
+/// Unitree's meshes (`--meshes ../shared/h1_2/meshes`) with one download reset every time
+/// (web/e2e/meshes.e2e.mjs): retried three times, then an orange stand-in and a note naming the
+/// link; every other mesh drawn.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mesh_that_will_not_load_is_retried_then_stood_in_for() {
+    let _turn = ONE_UI_AT_A_TIME.lock().await;
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let meshes = root.join("../shared/h1_2/meshes");
+    assert!(meshes.is_dir(), "tests need ../shared beside the checkout (looked in {})", meshes.display());
+    let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let server = fame::serve::start(&fame::serve::ServeOptions {
+        meshes: Some(meshes),
+        controller: Some("com_balance".into()),
+        ..fame::serve::ServeOptions::loopback(tmp.join("no-policies"), tmp.join("recordings-meshes"))
+    })
+    .await
+    .unwrap();
+    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    let url = server.control_url();
+    let output = tokio::task::spawn_blocking(move || {
+        Command::new("node")
+            .arg(root.join("web/e2e/meshes.e2e.mjs"))
+            .current_dir(root.join("web"))
+            .env("FAME_URL", &url)
+            .env("CHROMIUM", chromium)
+            .output()
+            .expect("run node")
+    })
+    .await
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(output.status.success(), "mesh checks failed:\n{stdout}");
+}

@@ -495,9 +495,13 @@ try {
     const after = await late.evaluate(() => ({
       connections: window.fame.connections, connected: window.fame.connected, histories: window.fame.histories,
       time_s: window.fame.state.time_s, gap_s: window.fame.plotGapS(), span_s: window.fame.plotSpanS(),
+      max_lag_ms: window.fame.maxLagMs, lag_ms: window.fame.lagMs, badge: document.getElementById('conn').textContent,
     }));
     check('a page frozen 10 s resumes without a gap', after.connections === before.connections && after.connected
       && after.time_s - before.time_s > 10 && after.gap_s < 0.5 && after.span_s >= 9, { before, after });
+    // The badge is honest: the frames waiting when the page woke were seconds old, and it caught up.
+    check('the live badge says how far behind', after.max_lag_ms > 1000 && after.lag_ms < 500 && after.badge === 'live',
+      { max_lag_ms: after.max_lag_ms, lag_ms: after.lag_ms, badge: after.badge });
     await late.close();
   }
 

@@ -28,6 +28,7 @@ function connect() {
   socket = new WebSocket(url);
   socket.onopen = () => {
     fame.connections += 1;
+    leastAgeMs = Infinity;
     fame.openedAtMs = performance.now();
     setConnected(true);
   };
@@ -67,8 +68,33 @@ function showSeat(holder) {
 
 function setConnected(on) {
   fame.connected = on;
-  $('conn').textContent = on ? 'live' : 'offline';
-  $('conn').className = on ? 'conn live' : 'conn';
+  showLag();
+}
+
+/** A page this far behind the server (ms) says so, in amber. */
+const LAG_SHOWN_MS = 500;
+/** The smallest age a frame had on arrival: the two clocks' offset plus the network's least
+ * delay. A frame's age beyond it is how far behind this page shows the robot. */
+let leastAgeMs = Infinity;
+
+function measureLag(s) {
+  if (s.wall_time_ms == null) return;
+  const age = Date.now() - s.wall_time_ms;
+  leastAgeMs = Math.min(leastAgeMs, age);
+  fame.lagMs = age - leastAgeMs;
+  fame.maxLagMs = Math.max(fame.maxLagMs ?? 0, fame.lagMs);
+}
+
+/** The connection badge: offline, live, or live but behind by the measured lag (amber). */
+function showLag() {
+  const badge = $('conn');
+  const lag = fame.lagMs ?? 0;
+  const behind = fame.connected && lag >= LAG_SHOWN_MS;
+  badge.textContent = !fame.connected ? 'offline' : behind ? `live · ${(lag / 1000).toFixed(1)} s behind` : 'live';
+  badge.className = `conn${fame.connected ? ' live' : ''}${behind ? ' lagging' : ''}`;
+  badge.title = fame.connected
+    ? `the newest frame shown is ${(lag / 1000).toFixed(2)} s older than the freshest this page has had`
+    : 'not connected: retrying every second';
 }
 
 /** Sends a command; resolves with the server's reply (ack or error). */
@@ -120,6 +146,7 @@ function buildView(hello) {
   view = new RobotView($('scene'), hello, {
     handTarget: (hand, position) => send({ type: 'hand_target', hand: handName(hand), position }),
     force: (hand, force) => send({ type: 'force', hand: handName(hand), force }),
+    meshMissing: (link) => toast(`the mesh of ${link} could not be loaded (3 retries): an orange box stands in for it`, 'warning'),
   });
   fame.view = view;
   if (fame.state) view.update(fame.state, showEstimate(fame.state));
@@ -484,6 +511,7 @@ function median(v) {
 function onState(s) {
   fame.state = s;
   fame.frames += 1;
+  measureLag(s);
   if (!plots) return;
   ingest(s);
   if (!replay) view?.update(s, showEstimate(s));
@@ -531,6 +559,7 @@ function drawPanels() {
   // The next frame is asked for first: one bad field must not freeze every panel for good.
   requestAnimationFrame(drawPanels);
   const s = fame.state;
+  showLag();
   if (s) {
     const badge = $('status-badge');
     const fell = s.fallen ? `fell at ${s.standing_s.toFixed(1)} s: ${s.fall_reason ?? 'fallen'}` : null;

@@ -31,6 +31,10 @@ export class RobotView {
     this.controls.target.set(0, 0, 0.9);
     this.controls.enableDamping = true;
     this.addEnvironment();
+    // Meshes drawn, and the links whose mesh could not be loaded (drawn as stand-ins).
+    this.meshesLoaded = 0;
+    this.meshFailures = [];
+    this.onMeshMissing = callbacks.meshMissing;
     this.bodies = hello.bodies.map((b) => this.addBody(b));
     this.addHands();
     this.addBalance();
@@ -69,6 +73,32 @@ export class RobotView {
     this.scene.add(grid);
   }
 
+  /** A mesh, retried after 0.5, 1 and 2 s when its download fails (a reset connection, a busy
+   * server); then a translucent box stands in for it and `onMeshMissing` says so. */
+  loadMesh(bodyName, v, holder, material, attempt) {
+    new STLLoader().load(v.url, (geometry) => {
+      geometry.computeVertexNormals();
+      const mesh = new THREE.Mesh(geometry, material);
+      mesh.scale.set(...v.scale);
+      mesh.castShadow = true;
+      holder.add(mesh);
+      this.meshesLoaded += 1;
+    }, undefined, () => {
+      if (attempt < MESH_RETRIES) {
+        setTimeout(() => this.loadMesh(bodyName, v, holder, material, attempt + 1), 500 * 2 ** attempt);
+        return;
+      }
+      const standIn = new THREE.Mesh(
+        new THREE.BoxGeometry(0.06, 0.06, 0.06),
+        new THREE.MeshStandardMaterial({ color: 0xf97316, transparent: true, opacity: 0.6 }),
+      );
+      standIn.name = `${bodyName} (stand-in)`;
+      holder.add(standIn);
+      this.meshFailures.push(bodyName);
+      this.onMeshMissing?.(bodyName, v.url);
+    });
+  }
+
   addBody(body) {
     const group = new THREE.Group();
     group.name = body.name;
@@ -96,13 +126,7 @@ export class RobotView {
         case 'capsule': put(new THREE.CapsuleGeometry(v.radius, v.length, 6, 16), true); break;
         case 'sphere': put(new THREE.SphereGeometry(v.radius, 24, 16), false); break;
         case 'mesh':
-          new STLLoader().load(v.url, (geometry) => {
-            geometry.computeVertexNormals();
-            const mesh = new THREE.Mesh(geometry, material);
-            mesh.scale.set(...v.scale);
-            mesh.castShadow = true;
-            holder.add(mesh);
-          });
+          this.loadMesh(body.name, v, holder, material, 0);
           break;
         default: break;
       }
@@ -368,7 +392,10 @@ export class RobotView {
 }
 
 /** The scene's colours, one meaning each (the legend lists them). */
-export const COLORS = {
+export /** Downloads of a mesh tried again before a stand-in is drawn. */
+const MESH_RETRIES = 3;
+
+const COLORS = {
   truth: 0xf59e0b, estimate: 0x06b6d4, pull: 0xa855f7,
   com: 0x111827, support: 0x16a34a, cop: 0xdc2626, capture: 0xd946ef,
 };

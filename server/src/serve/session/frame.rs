@@ -75,6 +75,9 @@ impl Session {
             ground_truth: truth.is_some(),
             safety,
             time_s: state.time_s as f32,
+            wall_time_ms: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64() * 1e3),
             command_seq: self.command_seq,
             paused: self.paused,
             speed: self.speed as f32,
@@ -183,6 +186,9 @@ pub struct StateFrame {
     pub safety: Option<SafetyStatus>,
     /// The robot's clock, s.
     pub time_s: f32,
+    /// When the server built this frame, its wall clock, ms since 1970: a page tells from it how
+    /// far behind it shows the robot (the badge).
+    pub wall_time_ms: f64,
     /// Sequence number of the last command applied (see `Ack::seq`).
     pub command_seq: u64,
     /// Whether simulated time is stopped.
