@@ -454,83 +454,90 @@ async fn viewer(
     let history = state.robot.history.clone();
     let seat_holder = state.robot.seat.holder();
     let writer = async move {
-        if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
-            return "the connection failed";
-        }
-        let access = serde_json::json!({
-            "type": "access",
-            "control": control,
-            "viewer": id,
-            "holder": seat_holder,
-            "why": if control { "this viewer may control the robot (one at a time)" } else { READ_ONLY },
-        });
-        if sink.send(Message::Text(access.to_string().into())).await.is_err() {
-            return "the connection failed";
-        }
-        // What happened before this viewer looked: the last 30 s, decimated, in one message.
-        let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
-        if sink.send(Message::Text(backlog.into())).await.is_err() {
-            return "the connection failed";
-        }
-        let mut resend_history = false;
-        let mut history_sent = std::time::Instant::now();
-        loop {
-            if std::mem::take(&mut resend_history) && history_sent.elapsed() >= HISTORY_RESENT_EVERY {
-                history_sent = std::time::Instant::now();
-                let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
-                match tokio::time::timeout(stall_limit, sink.send(Message::Text(backlog.into()))).await {
-                    Ok(Ok(())) => {}
+        let why = async {
+            if sink.send(Message::Text(hello.to_string().into())).await.is_err() {
+                return "the connection failed";
+            }
+            let access = serde_json::json!({
+                "type": "access",
+                "control": control,
+                "viewer": id,
+                "holder": seat_holder,
+                "why": if control { "this viewer may control the robot (one at a time)" } else { READ_ONLY },
+            });
+            if sink.send(Message::Text(access.to_string().into())).await.is_err() {
+                return "the connection failed";
+            }
+            // What happened before this viewer looked: the last 30 s, decimated, in one message.
+            let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+            if sink.send(Message::Text(backlog.into())).await.is_err() {
+                return "the connection failed";
+            }
+            let mut resend_history = false;
+            let mut history_sent = std::time::Instant::now();
+            loop {
+                if std::mem::take(&mut resend_history) && history_sent.elapsed() >= HISTORY_RESENT_EVERY {
+                    history_sent = std::time::Instant::now();
+                    let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+                    match tokio::time::timeout(stall_limit, sink.send(Message::Text(backlog.into()))).await {
+                        Ok(Ok(())) => {}
+                        Ok(Err(_)) => return "the connection failed",
+                        Err(_) => return "stalled: it took no data for its dead-connection limit",
+                    }
+                }
+                let text: String = tokio::select! {
+                    // Replies first: a reader that ended leaves its last replies and the close here.
+                    biased;
+                    reply = reply_rx.recv() => match reply {
+                        Some(Outgoing::Text(text)) => text,
+                        Some(Outgoing::Close(code, reason)) => {
+                            let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
+                            let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
+                            return "closed by the server (a broken message)";
+                        }
+                        // The client sent a close frame: the WebSocket layer has queued the echo of
+                        // its code (RFC 6455, 5.5.1); flushing the sink sends it.
+                        Some(Outgoing::CloseEcho) => {
+                            let _ = tokio::time::timeout(stall_limit, sink.close()).await;
+                            return "closed by the viewer";
+                        }
+                        None => return "closed by the viewer",
+                    },
+                    Ok(()) = &mut evicted => {
+                        let frame = axum::extract::ws::CloseFrame {
+                            code: axum::extract::ws::close_code::AGAIN,
+                            reason: "the server is full and a viewer with the control token needed this seat".into(),
+                        };
+                        let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
+                        return "its seat was given to a token holder";
+                    }
+                    changed = frames.changed() => {
+                        if changed.is_err() { return "the server is stopping"; }
+                        frames.borrow_and_update().to_string()
+                    }
+                    event = events.recv() => match event {
+                        Ok(text) => text.to_string(),
+                        // A viewer too slow for the event stream misses events, not the connection.
+                        Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+                        Err(_) => return "the server is stopping",
+                    },
+                };
+                // A viewer that has taken nothing for its limit (it stopped reading, or its network
+                // died without a FIN) is let go: it would hold a seat and a task for good. Meanwhile
+                // it holds one frame here (the watch channel skips the rest): memory stays bounded.
+                let sent_at = std::time::Instant::now();
+                match tokio::time::timeout(stall_limit, sink.send(Message::Text(text.into()))).await {
+                    Ok(Ok(())) => resend_history = sent_at.elapsed() >= RESUMED_AFTER,
                     Ok(Err(_)) => return "the connection failed",
                     Err(_) => return "stalled: it took no data for its dead-connection limit",
                 }
             }
-            let text: String = tokio::select! {
-                // Replies first: a reader that ended leaves its last replies and the close here.
-                biased;
-                reply = reply_rx.recv() => match reply {
-                    Some(Outgoing::Text(text)) => text,
-                    Some(Outgoing::Close(code, reason)) => {
-                        let frame = axum::extract::ws::CloseFrame { code, reason: reason.into() };
-                        let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
-                        return "closed by the server (a broken message)";
-                    }
-                    // The client sent a close frame: the WebSocket layer has queued the echo of
-                    // its code (RFC 6455, 5.5.1); flushing the sink sends it.
-                    Some(Outgoing::CloseEcho) => {
-                        let _ = tokio::time::timeout(stall_limit, sink.close()).await;
-                        return "closed by the viewer";
-                    }
-                    None => return "closed by the viewer",
-                },
-                Ok(()) = &mut evicted => {
-                    let frame = axum::extract::ws::CloseFrame {
-                        code: axum::extract::ws::close_code::AGAIN,
-                        reason: "the server is full and a viewer with the control token needed this seat".into(),
-                    };
-                    let _ = tokio::time::timeout(stall_limit, sink.send(Message::Close(Some(frame)))).await;
-                    return "its seat was given to a token holder";
-                }
-                changed = frames.changed() => {
-                    if changed.is_err() { return "the server is stopping"; }
-                    frames.borrow_and_update().to_string()
-                }
-                event = events.recv() => match event {
-                    Ok(text) => text.to_string(),
-                    // A viewer too slow for the event stream misses events, not the connection.
-                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
-                    Err(_) => return "the server is stopping",
-                },
-            };
-            // A viewer that has taken nothing for its limit (it stopped reading, or its network
-            // died without a FIN) is let go: it would hold a seat and a task for good. Meanwhile
-            // it holds one frame here (the watch channel skips the rest): memory stays bounded.
-            let sent_at = std::time::Instant::now();
-            match tokio::time::timeout(stall_limit, sink.send(Message::Text(text.into()))).await {
-                Ok(Ok(())) => resend_history = sent_at.elapsed() >= RESUMED_AFTER,
-                Ok(Err(_)) => return "the connection failed",
-                Err(_) => return "stalled: it took no data for its dead-connection limit",
-            }
         }
+        .await;
+        // However it ended, a close frame the WebSocket layer has queued (the echo of the
+        // viewer's own close, RFC 6455 5.5.1) goes out before the connection is dropped.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(1), sink.close()).await;
+        why
     };
     let commands = state.robot.commands.clone();
     let reader = async move {
