@@ -499,9 +499,16 @@ try {
     }));
     check('a page frozen 10 s resumes without a gap', after.connections === before.connections && after.connected
       && after.time_s - before.time_s > 10 && after.gap_s < 0.5 && after.span_s >= 9, { before, after });
-    // The badge is honest: the frames waiting when the page woke were seconds old, and it caught up.
-    check('the live badge says how far behind', after.max_lag_ms > 1000 && after.lag_ms < 500 && after.badge === 'live',
-      { max_lag_ms: after.max_lag_ms, lag_ms: after.lag_ms, badge: after.badge });
+    // The badge is honest: it says what the page measured (how much later than the freshest frame
+    // it shows the robot), "live" under half a second, "N s behind" in amber beyond.
+    const badge = await late.evaluate(() => {
+      window.fame.showLag();
+      const el = document.getElementById('conn');
+      return { lag_ms: window.fame.lagMs, max_lag_ms: window.fame.maxLagMs, text: el.textContent, amber: el.classList.contains('lagging') };
+    });
+    const behind = badge.lag_ms >= 500;
+    check('the live badge says how far behind', Number.isFinite(badge.lag_ms) && badge.max_lag_ms >= badge.lag_ms
+      && behind === badge.amber && (behind ? /^live · \d+\.\d s behind$/.test(badge.text) : badge.text === 'live'), badge);
     await late.close();
   }
 

@@ -361,6 +361,7 @@ function buildSimulationControls(hello) {
   fame.debuggerCsv = debuggerCsv;
   // Commands from the console (and tests): `await fame.send({type: 'pause'})` resolves with the reply.
   fame.send = send;
+  fame.showLag = showLag;
   $('follow').onchange = (e) => view && (view.follow = e.target.checked);
   $('show-envelope').onchange = (e) => view && (view.envelope.visible = e.target.checked);
 }
