@@ -26,4 +26,5 @@ export FAME_PYTHON="$venv/bin/python"
 MUJOCO_DYNAMIC_LINK_DIR="$(bash tools/mujoco-lib.sh)"
 export MUJOCO_DYNAMIC_LINK_DIR
 
-cargo test --release --locked --features mujoco "$@"
+# Every test binary runs even after one fails, so that a CI log shows every failure at once.
+cargo test --release --locked --features mujoco --no-fail-fast "$@"
