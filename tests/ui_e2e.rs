@@ -39,25 +39,31 @@ async fn run_ui(physics: fame::sim::Physics, engine_title: &str) -> String {
     let shot = artifacts.join("ui.png");
     let control_url = server.control_url();
     let engine_title = engine_title.to_string();
+    let envs = [
+        ("FAME_URL", control_url),
+        ("FAME_ARTIFACTS", artifacts.display().to_string()),
+        ("FAME_SWITCH_TO", "fame".to_string()),
+        ("FAME_ENGINE", engine_title),
+        ("CHROMIUM", chromium),
+    ];
+    let stdout = run_script("web/e2e/ui.e2e.mjs", envs.to_vec()).await;
+    assert!(std::fs::metadata(&shot).map(|m| m.len() > 10_000).unwrap_or(false), "no screenshot at {}", shot.display());
+    stdout
+}
+
+/// Runs an end-to-end script of `web/e2e/` with node (from `web/`, where playwright-core is);
+/// prints what it printed and returns its stdout, having asserted that it passed.
+async fn run_script(script: &'static str, envs: Vec<(&'static str, String)>) -> String {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let output = tokio::task::spawn_blocking(move || {
-        Command::new("node")
-            .arg(root.join("web/e2e/ui.e2e.mjs"))
-            .current_dir(root.join("web"))
-            .env("FAME_URL", &control_url)
-            .env("FAME_ARTIFACTS", &artifacts)
-            .env("FAME_SWITCH_TO", "fame")
-            .env("FAME_ENGINE", engine_title)
-            .env("CHROMIUM", chromium)
-            .output()
-            .expect("run node")
+        Command::new("node").arg(root.join(script)).current_dir(root.join("web")).envs(envs).output().expect("run node")
     })
     .await
     .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
     println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
-    assert!(output.status.success(), "UI checks failed:\n{stdout}");
-    assert!(std::fs::metadata(&shot).map(|m| m.len() > 10_000).unwrap_or(false), "no screenshot at {}", shot.display());
-    stdout.into_owned()
+    assert!(output.status.success(), "{script} failed:\n{stdout}");
+    stdout
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -127,19 +133,5 @@ async fn a_mesh_that_will_not_load_is_retried_then_stood_in_for() {
     .await
     .unwrap();
     let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
-    let url = server.control_url();
-    let output = tokio::task::spawn_blocking(move || {
-        Command::new("node")
-            .arg(root.join("web/e2e/meshes.e2e.mjs"))
-            .current_dir(root.join("web"))
-            .env("FAME_URL", &url)
-            .env("CHROMIUM", chromium)
-            .output()
-            .expect("run node")
-    })
-    .await
-    .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    println!("{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
-    assert!(output.status.success(), "mesh checks failed:\n{stdout}");
+    run_script("web/e2e/meshes.e2e.mjs", vec![("FAME_URL", server.control_url()), ("CHROMIUM", chromium)]).await;
 }

@@ -3,16 +3,11 @@
 // and says so; every other mesh is drawn. Run by tests/ui_e2e.rs against `fame serve --meshes`;
 // standalone: FAME_URL=http://127.0.0.1:8080 node web/e2e/meshes.e2e.mjs
 
-import { chromium } from 'playwright-core';
+import { launchChromium } from './browser.mjs';
 
 const url = process.env.FAME_URL ?? 'http://127.0.0.1:8080';
 const broken = process.env.FAME_BROKEN_MESH ?? 'right_shoulder_yaw_link.STL';
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium',
-  headless: true,
-  args: ['--no-sandbox', '--disable-gpu', '--use-gl=angle', '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic'],
-});
+const browser = await launchChromium();
 let ok = false;
 try {
   const page = await browser.newPage({ viewport: { width: 900, height: 700 } });

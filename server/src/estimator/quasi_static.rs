@@ -203,23 +203,52 @@ pub fn force_contributions(jac: &Matrix3xX<f64>, residual: &[f64], config: &Esti
         let column = jac.fixed_view::<3, 1>(0, k);
         jjt += column * column.transpose();
     }
-    let eigen = SymmetricEigen::new(jjt);
-    let sigma_min_m = eigen.eigenvalues.min().max(0.0).sqrt();
-    let threshold = config.singular_threshold_m;
-    let damping_m2 = if sigma_min_m < threshold {
-        (1.0 - (sigma_min_m / threshold).powi(2)) * config.max_damping_m.powi(2)
-    } else {
-        0.0
-    };
+    let damped = DampedInverse::of(jjt, config);
     let mut w = Matrix3::zeros();
     for i in 0..3 {
-        let u = eigen.eigenvectors.column(i);
-        let denominator = eigen.eigenvalues[i].max(0.0) + damping_m2;
-        if denominator > 0.0 {
+        if let Some(denominator) = damped.denominator(i) {
+            let u = damped.eigen.eigenvectors.column(i);
             w += u * u.transpose() / denominator;
         }
     }
     residual.iter().enumerate().map(|(k, r)| w * jac.fixed_view::<3, 1>(0, k) * *r).collect()
+}
+
+/// `(J J^T + lambda^2 I)^-1` as its eigen-decomposition and the damping `lambda^2` chosen from
+/// the smallest singular value (Maciejewski & Klein): the one place both the estimate and its
+/// per-joint shares take it from.
+struct DampedInverse {
+    eigen: SymmetricEigen<f64, nalgebra::U3>,
+    sigma_min_m: f64,
+    inverse_condition: f64,
+    damping_m2: f64,
+    near_singular: bool,
+}
+
+impl DampedInverse {
+    fn of(jjt: Matrix3<f64>, config: &EstimatorConfig) -> DampedInverse {
+        let eigen = SymmetricEigen::new(jjt);
+        let sigma_sq_min = eigen.eigenvalues.min().max(0.0);
+        let sigma_sq_max = eigen.eigenvalues.max().max(f64::MIN_POSITIVE);
+        let sigma_min_m = sigma_sq_min.sqrt();
+        let threshold = config.singular_threshold_m;
+        let near_singular = sigma_min_m < threshold;
+        let damping_m2 =
+            if near_singular { (1.0 - (sigma_min_m / threshold).powi(2)) * config.max_damping_m.powi(2) } else { 0.0 };
+        DampedInverse {
+            eigen,
+            sigma_min_m,
+            inverse_condition: (sigma_sq_min / sigma_sq_max).sqrt(),
+            damping_m2,
+            near_singular,
+        }
+    }
+
+    /// `sigma_i^2 + lambda^2` of eigen-direction `i`, none where it is zero.
+    fn denominator(&self, i: usize) -> Option<f64> {
+        let denominator = self.eigen.eigenvalues[i].max(0.0) + self.damping_m2;
+        (denominator > 0.0).then_some(denominator)
+    }
 }
 
 /// The hand force F whose joint torques `J^T F` are `residual` (chain order, N m), through the
@@ -234,28 +263,20 @@ pub fn force_from_joint_residual(jac: &Matrix3xX<f64>, residual: &[f64], config:
         j_residual += column * *r;
         jjt += column * column.transpose();
     }
-    let eigen = SymmetricEigen::new(jjt);
-    let sigma_sq_min = eigen.eigenvalues.min().max(0.0);
-    let sigma_sq_max = eigen.eigenvalues.max().max(f64::MIN_POSITIVE);
-    let sigma_min_m = sigma_sq_min.sqrt();
-    let threshold = config.singular_threshold_m;
-    let near_singular = sigma_min_m < threshold;
-    let damping_m2 =
-        if near_singular { (1.0 - (sigma_min_m / threshold).powi(2)) * config.max_damping_m.powi(2) } else { 0.0 };
-    // (J J^T + lambda^2 I)^-1 through the eigen-decomposition we already have.
+    // (J J^T + lambda^2 I)^-1 through its eigen-decomposition.
+    let damped = DampedInverse::of(jjt, config);
     let mut force_n = Vector3::zeros();
     for i in 0..3 {
-        let u = eigen.eigenvectors.column(i);
-        let denominator = eigen.eigenvalues[i].max(0.0) + damping_m2;
-        if denominator > 0.0 {
+        if let Some(denominator) = damped.denominator(i) {
+            let u = damped.eigen.eigenvectors.column(i);
             force_n += u * (u.dot(&j_residual) / denominator);
         }
     }
     ForceEstimate {
         force_n,
-        sigma_min_m,
-        inverse_condition: (sigma_sq_min / sigma_sq_max).sqrt(),
-        damping_m2,
-        near_singular,
+        sigma_min_m: damped.sigma_min_m,
+        inverse_condition: damped.inverse_condition,
+        damping_m2: damped.damping_m2,
+        near_singular: damped.near_singular,
     }
 }
