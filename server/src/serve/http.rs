@@ -68,7 +68,7 @@ impl RateLimit {
 /// The peer's address, as the accept loop recorded it (none: a router served without it, in a
 /// unit test).
 fn peer_of(request_extensions: &axum::http::Extensions) -> Option<std::net::SocketAddr> {
-    request_extensions.get::<axum::extract::ConnectInfo<std::net::SocketAddr>>().map(|c| c.0)
+    request_extensions.get::<Connection>().map(|c| c.peer)
 }
 
 /// The peer's IP address for the log ("?" when unknown).
@@ -333,6 +333,13 @@ async fn websocket(
     )
 }
 
+/// The `history` message of what `history` holds now: the frames taken under its lock, the
+/// message built after the lock is let go.
+fn backlog_of(history: &std::sync::Mutex<super::robot_thread::FrameHistory>) -> String {
+    let frames = history.lock().unwrap_or_else(|e| e.into_inner()).frames();
+    super::robot_thread::history_message(&frames)
+}
+
 /// A token viewer's claim on the controlling seat, let go when its connection ends.
 struct HeldSeat {
     seat: Arc<super::robot_thread::ControlSeat>,
@@ -469,7 +476,7 @@ async fn viewer(
                 return "the connection failed";
             }
             // What happened before this viewer looked: the last 30 s, decimated, in one message.
-            let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+            let backlog = backlog_of(&history);
             if sink.send(Message::Text(backlog.into())).await.is_err() {
                 return "the connection failed";
             }
@@ -478,7 +485,7 @@ async fn viewer(
             loop {
                 if std::mem::take(&mut resend_history) && history_sent.elapsed() >= HISTORY_RESENT_EVERY {
                     history_sent = std::time::Instant::now();
-                    let backlog = history.lock().unwrap_or_else(|e| e.into_inner()).message();
+                    let backlog = backlog_of(&history);
                     match tokio::time::timeout(stall_limit, sink.send(Message::Text(backlog.into()))).await {
                         Ok(Ok(())) => {}
                         Ok(Err(_)) => return "the connection failed",

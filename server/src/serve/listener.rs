@@ -58,20 +58,19 @@ impl Connection {
     /// Sets how long sent data may stay unacknowledged, or the peer's receive window closed,
     /// before the kernel drops the connection (TCP_USER_TIMEOUT).
     pub fn set_dead_after(&self, limit: Duration) {
-        // The descriptor is open: this value lives only as long as the connection's task.
-        let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
-        let _ = socket2::SockRef::from(&fd).set_tcp_user_timeout(Some(limit));
+        let _ = socket2::SockRef::from(&self.socket()).set_tcp_user_timeout(Some(limit));
     }
-}
 
-impl Connection {
     /// Caps the kernel's send buffer (SO_SNDBUF; Linux keeps twice this for its bookkeeping): a
     /// viewer that reads slowly then holds about a second of frames in flight and skips the rest,
     /// instead of the kernel's autotuned megabytes of ever older frames.
     pub fn set_send_buffer(&self, bytes: usize) {
+        let _ = socket2::SockRef::from(&self.socket()).set_send_buffer_size(bytes);
+    }
+
+    fn socket(&self) -> std::os::fd::BorrowedFd<'_> {
         // The descriptor is open: this value lives only as long as the connection's task.
-        let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) };
-        let _ = socket2::SockRef::from(&fd).set_send_buffer_size(bytes);
+        unsafe { std::os::fd::BorrowedFd::borrow_raw(self.fd) }
     }
 }
 
@@ -188,7 +187,6 @@ where
     let peer = connection.peer;
     let service = hyper::service::service_fn(move |mut request: hyper::Request<hyper::body::Incoming>| {
         request.extensions_mut().insert(connection.clone());
-        request.extensions_mut().insert(axum::extract::ConnectInfo(connection.peer));
         let mut app = app.clone();
         async move { tower_service::Service::call(&mut app, request).await }
     });

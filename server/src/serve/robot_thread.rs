@@ -192,20 +192,15 @@ impl FrameHistory {
         }
     }
 
-    /// The `history` message: `{"type":"history","every":5,"frames":[frame, ...]}`, the frames
-    /// spliced in as they were serialised (no second serialisation).
+    /// The frames kept, oldest first (shared texts: taken under the lock in microseconds, the
+    /// message built outside it, so the 50 Hz loop never waits for a viewer's backlog).
+    pub fn frames(&self) -> Vec<Arc<str>> {
+        self.frames.iter().map(|(_, f)| f.clone()).collect()
+    }
+
+    /// The `history` message of the frames kept ([`history_message`]).
     pub fn message(&self) -> String {
-        let bytes: usize = self.frames.iter().map(|(_, f)| f.len() + 1).sum();
-        let mut out = String::with_capacity(bytes + 64);
-        out.push_str(&format!("{{\"type\":\"history\",\"every\":{HISTORY_EVERY},\"frames\":["));
-        for (k, (_, frame)) in self.frames.iter().enumerate() {
-            if k > 0 {
-                out.push(',');
-            }
-            out.push_str(frame);
-        }
-        out.push_str("]}");
-        out
+        history_message(&self.frames())
     }
 
     /// Frames kept now.
@@ -217,6 +212,22 @@ impl FrameHistory {
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
+}
+
+/// The `history` message: `{"type":"history","every":5,"frames":[frame, ...]}`, the frames spliced
+/// in as they were serialised (no second serialisation).
+pub fn history_message(frames: &[Arc<str>]) -> String {
+    let bytes: usize = frames.iter().map(|f| f.len() + 1).sum();
+    let mut out = String::with_capacity(bytes + 64);
+    out.push_str(&format!("{{\"type\":\"history\",\"every\":{HISTORY_EVERY},\"frames\":["));
+    for (k, frame) in frames.iter().enumerate() {
+        if k > 0 {
+            out.push(',');
+        }
+        out.push_str(frame);
+    }
+    out.push_str("]}");
+    out
 }
 
 /// What the network side holds to talk to the robot thread.
